@@ -1,0 +1,48 @@
+cmake_minimum_required(VERSION 3.18)
+project(magicvo_cl VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+add_compile_options(-Wall -Wextra)
+
+find_package(OpenCL REQUIRED)
+find_package(CLBlast REQUIRED)
+find_package(Eigen3 REQUIRED NO_MODULE)
+find_package(CLI11 REQUIRED)
+find_package(fmt REQUIRED)
+
+# --- OpenCL kernels: every kernels/*.cl is embedded into the library, so the program runs from any
+# directory. The generated file is rebuilt whenever a .cl file changes.
+file(GLOB MAGICVO_KERNEL_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/kernels/*.cl)
+set(MAGICVO_EMBEDDED_KERNELS ${CMAKE_CURRENT_BINARY_DIR}/generated/embedded_kernels.cpp)
+string(REPLACE ";" "|" MAGICVO_KERNEL_SOURCE_LIST "${MAGICVO_KERNEL_SOURCES}")
+add_custom_command(
+  OUTPUT ${MAGICVO_EMBEDDED_KERNELS}
+  COMMAND ${CMAKE_COMMAND} -DOUTPUT=${MAGICVO_EMBEDDED_KERNELS} "-DSOURCES=${MAGICVO_KERNEL_SOURCE_LIST}"
+          -P ${CMAKE_CURRENT_SOURCE_DIR}/cmake/EmbedKernels.cmake
+  DEPENDS ${MAGICVO_KERNEL_SOURCES} ${CMAKE_CURRENT_SOURCE_DIR}/cmake/EmbedKernels.cmake
+  COMMENT "Embedding OpenCL kernels" VERBATIM)
+
+# --- The library: runtime, tensors, GEMM, layers (lib/) and data (datasets/).
+file(GLOB_RECURSE MAGICVO_LIB_SOURCES CONFIGURE_DEPENDS
+     ${CMAKE_CURRENT_SOURCE_DIR}/lib/*.cpp ${CMAKE_CURRENT_SOURCE_DIR}/datasets/*.cpp)
+add_library(magicvo_core ${MAGICVO_LIB_SOURCES} ${MAGICVO_EMBEDDED_KERNELS})
+target_include_directories(magicvo_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/lib ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_definitions(magicvo_core PUBLIC CL_HPP_TARGET_OPENCL_VERSION=120 CL_HPP_MINIMUM_OPENCL_VERSION=120
+                           CL_HPP_ENABLE_EXCEPTIONS CL_TARGET_OPENCL_VERSION=120)
+target_link_libraries(magicvo_core PUBLIC OpenCL::OpenCL clblast Eigen3::Eigen fmt::fmt)
+
+# --- The command-line program.
+file(GLOB MAGICVO_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/trainers/*.cpp
+     ${CMAKE_CURRENT_SOURCE_DIR}/trainers/cli/*.cpp)
+add_executable(magicvo ${MAGICVO_CLI_SOURCES})
+target_link_libraries(magicvo PRIVATE magicvo_core CLI11::CLI11)
+
+option(MAGICVO_BUILD_TESTS "Build the GoogleTest suites" ON)
+if(MAGICVO_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(tests)
+endif()

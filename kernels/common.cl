@@ -1,0 +1,10 @@
+// Prelude prepended to every kernel file by the program cache (lib/runtime/context.cpp).
+// Kernels are written once over `real` and built with -DREAL=float for training or
+// -DREAL=double -DREAL_IS_DOUBLE=1 for gradient checks on devices with cl_khr_fp64.
+#ifndef REAL
+#define REAL float
+#endif
+#ifdef REAL_IS_DOUBLE
+#pragma OPENCL EXTENSION cl_khr_fp64 : enable
+#endif
+typedef REAL real;

@@ -1,0 +1,231 @@
+#include "blas/gemm.hpp"
+
+#include <clblast.h>
+
+#include <cstdlib>
+#include <mutex>
+#include <map>
+#include <vector>
+#include <unordered_map>
+
+#include "core/error.hpp"
+
+namespace magicvo {
+
+std::string clblast_status_name(int status) {
+  using clblast::StatusCode;
+  switch (static_cast<StatusCode>(status)) {
+#define MAGICVO_CLBLAST_STATUS(name) \
+  case StatusCode::name:             \
+    return #name;
+    MAGICVO_CLBLAST_STATUS(kSuccess)
+    MAGICVO_CLBLAST_STATUS(kOpenCLCompilerNotAvailable)
+    MAGICVO_CLBLAST_STATUS(kTempBufferAllocFailure)
+    MAGICVO_CLBLAST_STATUS(kOpenCLOutOfResources)
+    MAGICVO_CLBLAST_STATUS(kOpenCLOutOfHostMemory)
+    MAGICVO_CLBLAST_STATUS(kOpenCLBuildProgramFailure)
+    MAGICVO_CLBLAST_STATUS(kInvalidValue)
+    MAGICVO_CLBLAST_STATUS(kInvalidCommandQueue)
+    MAGICVO_CLBLAST_STATUS(kInvalidMemObject)
+    MAGICVO_CLBLAST_STATUS(kInvalidBinary)
+    MAGICVO_CLBLAST_STATUS(kInvalidBuildOptions)
+    MAGICVO_CLBLAST_STATUS(kInvalidProgram)
+    MAGICVO_CLBLAST_STATUS(kInvalidProgramExecutable)
+    MAGICVO_CLBLAST_STATUS(kInvalidKernelName)
+    MAGICVO_CLBLAST_STATUS(kInvalidKernelDefinition)
+    MAGICVO_CLBLAST_STATUS(kInvalidKernel)
+    MAGICVO_CLBLAST_STATUS(kInvalidArgIndex)
+    MAGICVO_CLBLAST_STATUS(kInvalidArgValue)
+    MAGICVO_CLBLAST_STATUS(kInvalidArgSize)
+    MAGICVO_CLBLAST_STATUS(kInvalidKernelArgs)
+    MAGICVO_CLBLAST_STATUS(kInvalidLocalNumDimensions)
+    MAGICVO_CLBLAST_STATUS(kInvalidLocalThreadsTotal)
+    MAGICVO_CLBLAST_STATUS(kInvalidLocalThreadsDim)
+    MAGICVO_CLBLAST_STATUS(kInvalidGlobalOffset)
+    MAGICVO_CLBLAST_STATUS(kInvalidEventWaitList)
+    MAGICVO_CLBLAST_STATUS(kInvalidEvent)
+    MAGICVO_CLBLAST_STATUS(kInvalidOperation)
+    MAGICVO_CLBLAST_STATUS(kInvalidBufferSize)
+    MAGICVO_CLBLAST_STATUS(kInvalidGlobalWorkSize)
+    MAGICVO_CLBLAST_STATUS(kNotImplemented)
+    MAGICVO_CLBLAST_STATUS(kInvalidMatrixA)
+    MAGICVO_CLBLAST_STATUS(kInvalidMatrixB)
+    MAGICVO_CLBLAST_STATUS(kInvalidMatrixC)
+    MAGICVO_CLBLAST_STATUS(kInvalidVectorX)
+    MAGICVO_CLBLAST_STATUS(kInvalidVectorY)
+    MAGICVO_CLBLAST_STATUS(kInvalidDimension)
+    MAGICVO_CLBLAST_STATUS(kInvalidLeadDimA)
+    MAGICVO_CLBLAST_STATUS(kInvalidLeadDimB)
+    MAGICVO_CLBLAST_STATUS(kInvalidLeadDimC)
+    MAGICVO_CLBLAST_STATUS(kInvalidIncrementX)
+    MAGICVO_CLBLAST_STATUS(kInvalidIncrementY)
+    MAGICVO_CLBLAST_STATUS(kInsufficientMemoryA)
+    MAGICVO_CLBLAST_STATUS(kInsufficientMemoryB)
+    MAGICVO_CLBLAST_STATUS(kInsufficientMemoryC)
+    MAGICVO_CLBLAST_STATUS(kInsufficientMemoryX)
+    MAGICVO_CLBLAST_STATUS(kInsufficientMemoryY)
+    MAGICVO_CLBLAST_STATUS(kInsufficientMemoryTemp)
+    MAGICVO_CLBLAST_STATUS(kInvalidBatchCount)
+    MAGICVO_CLBLAST_STATUS(kInvalidOverrideKernel)
+    MAGICVO_CLBLAST_STATUS(kMissingOverrideParameter)
+    MAGICVO_CLBLAST_STATUS(kInvalidLocalMemUsage)
+    MAGICVO_CLBLAST_STATUS(kNoHalfPrecision)
+    MAGICVO_CLBLAST_STATUS(kNoDoublePrecision)
+    MAGICVO_CLBLAST_STATUS(kInvalidVectorScalar)
+    MAGICVO_CLBLAST_STATUS(kInsufficientMemoryScalar)
+    MAGICVO_CLBLAST_STATUS(kDatabaseError)
+    MAGICVO_CLBLAST_STATUS(kUnknownError)
+    MAGICVO_CLBLAST_STATUS(kUnexpectedError)
+#undef MAGICVO_CLBLAST_STATUS
+  }
+  return "status " + std::to_string(status);
+}
+
+namespace {
+
+bool is_pocl_cpu(const DeviceEntry& device) {
+  return device.is_cpu && device.platform_name.find("Portable Computing Language") != std::string::npos;
+}
+
+bool defaults_requested() {
+  const char* env = std::getenv("MAGICVO_GEMM_DEFAULTS");
+  return env && std::string(env) == "1";
+}
+
+// Hand-picked Xgemm parameters for PoCL on x86 CPUs (`magicvo bench gemm` prints them against the
+// database's fallback, side by side; about 4-5x on the encoder's shapes on two cores).
+const std::unordered_map<std::string, size_t> kPoclXgemm = {
+    {"GEMMK", 0}, {"KREG", 1}, {"KWG", 32}, {"KWI", 2},  {"MDIMA", 8}, {"MDIMC", 8}, {"MWG", 64}, {"NDIMB", 8},
+    {"NDIMC", 8}, {"NWG", 64}, {"SA", 1},   {"SB", 1},   {"STRM", 0},  {"STRN", 0},  {"VWM", 8},  {"VWN", 8}};
+
+struct DeviceTuning {
+  GemmTuning tuning;
+  // The database's parameters per precision, read before the first override so they can be restored.
+  std::unordered_map<int, std::unordered_map<std::string, size_t>> database;
+};
+
+std::mutex tuning_mutex;
+std::map<cl_device_id, DeviceTuning> tunings;
+
+std::vector<clblast::Precision> precisions_of(Context& context) {
+  if (context.has_fp64()) return {clblast::Precision::kSingle, clblast::Precision::kDouble};
+  return {clblast::Precision::kSingle};
+}
+
+void check_status(clblast::StatusCode status, const char* call, Context& context) {
+  if (status != clblast::StatusCode::kSuccess)
+    fail("CLBlast {}(Xgemm) on '{}' failed: {}", call, context.info().name,
+         clblast_status_name(static_cast<int>(status)));
+}
+
+void apply(Context& context, DeviceTuning& state, GemmTuning tuning) {
+  const cl_device_id id = context.device()();
+  for (auto precision : precisions_of(context)) {
+    const auto& parameters = tuning == GemmTuning::kPinned ? kPoclXgemm : state.database.at(static_cast<int>(precision));
+    check_status(clblast::OverrideParameters(id, "Xgemm", precision, parameters), "OverrideParameters", context);
+  }
+  state.tuning = tuning;
+}
+
+// The device's tuning state, set up on first use with the rule in gemm.hpp.
+DeviceTuning& tuning_state(Context& context) {
+  const cl_device_id id = context.device()();
+  auto found = tunings.find(id);
+  if (found != tunings.end()) return found->second;
+  DeviceTuning state{GemmTuning::kDatabase, {}};
+  for (auto precision : precisions_of(context)) {
+    auto& parameters = state.database[static_cast<int>(precision)];
+    check_status(clblast::RetrieveParameters(id, "Xgemm", precision, parameters), "RetrieveParameters", context);
+  }
+  DeviceTuning& stored = tunings.emplace(id, std::move(state)).first->second;
+  if (!defaults_requested() && is_pocl_cpu(context.info())) apply(context, stored, GemmTuning::kPinned);
+  return stored;
+}
+
+// Elements a row-major matrix of `rows`×`cols` with leading dimension `ld` spans.
+size_t matrix_extent(size_t rows, size_t cols, size_t ld) { return rows == 0 ? 0 : (rows - 1) * ld + cols; }
+
+template <typename T>
+void check_operand(const char* routine, const char* which, const Tensor<T>& tensor, size_t rows, size_t cols,
+                   size_t ld, size_t stride, size_t batch) {
+  if (tensor.empty()) fail("{}: matrix {} is an empty tensor", routine, which);
+  if (ld < cols) fail("{}: leading dimension of {} is {}, less than its {} columns", routine, which, ld, cols);
+  const size_t needed = (batch - 1) * stride + matrix_extent(rows, cols, ld);
+  if (needed > tensor.numel())
+    fail("{}: matrix {} ({}×{}, ld {}, batch {}, stride {}) needs {} elements, tensor {} has {}", routine, which, rows,
+         cols, ld, batch, stride, needed, shape_string(tensor.shape()), tensor.numel());
+}
+
+clblast::Transpose to_clblast(Transpose t) { return t == Transpose::kYes ? clblast::Transpose::kYes : clblast::Transpose::kNo; }
+
+template <typename T>
+const char* routine_name(bool batched) {
+  if (std::is_same_v<T, double>) return batched ? "CLBlast DgemmStridedBatched" : "CLBlast Dgemm";
+  return batched ? "CLBlast SgemmStridedBatched" : "CLBlast Sgemm";
+}
+
+}  // namespace
+
+void set_gemm_tuning(Context& context, GemmTuning tuning) {
+  std::lock_guard<std::mutex> lock(tuning_mutex);
+  DeviceTuning& state = tuning_state(context);
+  if (state.tuning != tuning) apply(context, state, tuning);
+}
+
+GemmTuning gemm_tuning(Context& context) {
+  std::lock_guard<std::mutex> lock(tuning_mutex);
+  return tuning_state(context).tuning;
+}
+
+std::string gemm_tuning_name(GemmTuning tuning) {
+  return tuning == GemmTuning::kPinned ? "pinned PoCL-CPU parameters" : "CLBlast database";
+}
+
+template <typename T>
+void gemm_strided_batched(Transpose transpose_a, Transpose transpose_b, size_t m, size_t n, size_t k, T alpha,
+                          const Tensor<T>& a, size_t lda, size_t stride_a, const Tensor<T>& b, size_t ldb,
+                          size_t stride_b, T beta, Tensor<T>& c, size_t ldc, size_t stride_c, size_t batch) {
+  const bool batched = batch != 1;
+  const char* routine = routine_name<T>(batched);
+  if (m == 0 || n == 0 || batch == 0) return;
+  if (k == 0) fail("{}: k = 0 (an empty inner dimension) is not supported", routine);
+  const bool ta = transpose_a == Transpose::kYes, tb = transpose_b == Transpose::kYes;
+  check_operand(routine, "A", a, ta ? k : m, ta ? m : k, lda, stride_a, batch);
+  check_operand(routine, "B", b, tb ? n : k, tb ? k : n, ldb, stride_b, batch);
+  check_operand(routine, "C", c, m, n, ldc, stride_c, batch);
+  Context& context = c.context();
+  gemm_tuning(context);  // settles the device's parameters before its first GEMM
+  cl_command_queue queue = context.queue()();
+  clblast::StatusCode status;
+  if (batched) {
+    status = clblast::GemmStridedBatched<T>(clblast::Layout::kRowMajor, to_clblast(transpose_a),
+                                            to_clblast(transpose_b), m, n, k, alpha, a.buffer()(), a.offset(), lda,
+                                            stride_a, b.buffer()(), b.offset(), ldb, stride_b, beta, c.buffer()(),
+                                            c.offset(), ldc, stride_c, batch, &queue, nullptr);
+  } else {
+    status = clblast::Gemm<T>(clblast::Layout::kRowMajor, to_clblast(transpose_a), to_clblast(transpose_b), m, n, k,
+                              alpha, a.buffer()(), a.offset(), lda, b.buffer()(), b.offset(), ldb, beta, c.buffer()(),
+                              c.offset(), ldc, &queue, nullptr);
+  }
+  if (status != clblast::StatusCode::kSuccess)
+    fail("{} (m={}, n={}, k={}, transA={}, transB={}, batch={}) on '{}' failed: {} ({})", routine, m, n, k, ta, tb,
+         batch, context.info().name, clblast_status_name(static_cast<int>(status)), static_cast<int>(status));
+}
+
+template <typename T>
+void gemm(Transpose transpose_a, Transpose transpose_b, size_t m, size_t n, size_t k, T alpha, const Tensor<T>& a,
+          size_t lda, const Tensor<T>& b, size_t ldb, T beta, Tensor<T>& c, size_t ldc) {
+  gemm_strided_batched(transpose_a, transpose_b, m, n, k, alpha, a, lda, 0, b, ldb, 0, beta, c, ldc, 0, 1);
+}
+
+#define MAGICVO_INSTANTIATE_GEMM(T)                                                                                 \
+  template void gemm<T>(Transpose, Transpose, size_t, size_t, size_t, T, const Tensor<T>&, size_t, const Tensor<T>&, \
+                        size_t, T, Tensor<T>&, size_t);                                                              \
+  template void gemm_strided_batched<T>(Transpose, Transpose, size_t, size_t, size_t, T, const Tensor<T>&, size_t,   \
+                                        size_t, const Tensor<T>&, size_t, size_t, T, Tensor<T>&, size_t, size_t,     \
+                                        size_t);
+MAGICVO_INSTANTIATE_GEMM(float)
+MAGICVO_INSTANTIATE_GEMM(double)
+#undef MAGICVO_INSTANTIATE_GEMM
+
+}  // namespace magicvo

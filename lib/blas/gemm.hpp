@@ -1,0 +1,37 @@
+#pragma once
+// General matrix multiply through CLBlast, row-major:  C = alpha * op(A) * op(B) + beta * C,
+// with op(A) m×k, op(B) k×n and C m×n. Each matrix is a tensor (its offset is where the matrix
+// starts) and a leading dimension (the distance in elements between rows as stored).
+// Every CLBlast status other than success becomes an Error naming the routine and the status.
+#include <cstddef>
+
+#include "runtime/tensor.hpp"
+
+namespace magicvo {
+
+enum class Transpose { kNo, kYes };
+
+template <typename T>
+void gemm(Transpose transpose_a, Transpose transpose_b, size_t m, size_t n, size_t k, T alpha, const Tensor<T>& a,
+          size_t lda, const Tensor<T>& b, size_t ldb, T beta, Tensor<T>& c, size_t ldc);
+
+// `batch` independent products; matrix i of A starts i*stride_a elements after A's first, and so on.
+template <typename T>
+void gemm_strided_batched(Transpose transpose_a, Transpose transpose_b, size_t m, size_t n, size_t k, T alpha,
+                          const Tensor<T>& a, size_t lda, size_t stride_a, const Tensor<T>& b, size_t ldb,
+                          size_t stride_b, T beta, Tensor<T>& c, size_t ldc, size_t stride_c, size_t batch);
+
+// The name of a CLBlast status code ("kInvalidLeadDimA"), or "status N".
+std::string clblast_status_name(int status);
+
+// Which Xgemm kernel parameters CLBlast uses on a device. CLBlast's database has no entry for PoCL's
+// CPU device and its fallback is slow there, so on that device the project pins parameters of its
+// own (kPinned); elsewhere the database is used. Chosen once per device on its first GEMM, from
+// this rule, unless MAGICVO_GEMM_DEFAULTS=1 asks for the database everywhere. `magicvo bench gemm`
+// switches between the two to compare them side by side.
+enum class GemmTuning { kDatabase, kPinned };
+void set_gemm_tuning(Context& context, GemmTuning tuning);
+GemmTuning gemm_tuning(Context& context);
+std::string gemm_tuning_name(GemmTuning tuning);
+
+}  // namespace magicvo

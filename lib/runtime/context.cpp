@@ -1,0 +1,73 @@
+#include "runtime/context.hpp"
+
+#include "core/error.hpp"
+#include "runtime/kernel_sources.hpp"
+
+namespace magicvo {
+
+Context::Context(const DeviceEntry& device) : info_(device) {
+  if (info_.device.get() == nullptr) fail("Context: device entry {} ('{}') has no OpenCL device handle", info_.index_label(), info_.name);
+  try {
+    context_ = cl::Context(info_.device);
+    queue_ = cl::CommandQueue(context_, info_.device);
+  } catch (const cl::Error& error) {
+    fail("opening OpenCL device {} ('{}'): {}", info_.index_label(), info_.name, describe(error));
+  }
+}
+
+Context Context::open(const std::string& spec) {
+  const auto devices = enumerate_devices();
+  return Context(choose_device(devices, device_spec_from(spec)));
+}
+
+cl::Program Context::build(const std::string& name, const std::string& source, const std::string& options) const {
+  cl::Program program(context_, source);
+  try {
+    program.build(std::vector<cl::Device>{info_.device}, options.c_str());
+  } catch (const cl::Error& error) {
+    std::string log;
+    try {
+      log = program.getBuildInfo<CL_PROGRAM_BUILD_LOG>(info_.device);
+    } catch (const cl::Error&) {
+      log = "(the driver returned no build log)";
+    }
+    if (error.err() == CL_BUILD_PROGRAM_FAILURE || error.err() == CL_INVALID_BUILD_OPTIONS)
+      throw KernelBuildError(name, options, log.empty() ? describe(error) : log);
+    fail("building OpenCL kernel '{}' (options '{}'): {}\n{}", name, options, describe(error), log);
+  }
+  return program;
+}
+
+const cl::Program& Context::program(const std::string& name, const std::string& options) {
+  const auto key = std::make_pair(name, options);
+  auto found = programs_.find(key);
+  if (found != programs_.end()) return found->second;
+
+  const auto& sources = embedded_kernel_sources();
+  const auto source = sources.find(name);
+  if (source == sources.end()) fail("no embedded OpenCL kernel file kernels/{}.cl", name);
+  std::string text;
+  if (name != "common") {
+    const auto prelude = sources.find("common");
+    if (prelude != sources.end()) text = prelude->second;
+  }
+  // #line keeps the compiler's messages pointing at lines of the kernel's own file.
+  text += "\n#line 1\n" + source->second;
+  return programs_.emplace(key, build(name + ".cl", text, options)).first->second;
+}
+
+cl::Kernel& Context::kernel(const std::string& program_name, const std::string& function,
+                            const std::string& options) {
+  const std::string key = program_name + '\n' + function + '\n' + options;
+  auto found = kernels_.find(key);
+  if (found != kernels_.end()) return found->second;
+  const cl::Program& built = program(program_name, options);
+  try {
+    return kernels_.emplace(key, cl::Kernel(built, function.c_str())).first->second;
+  } catch (const cl::Error& error) {
+    fail("creating kernel '{}' from kernels/{}.cl (options '{}'): {}", function, program_name, options,
+         describe(error));
+  }
+}
+
+}  // namespace magicvo

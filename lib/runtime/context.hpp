@@ -1,0 +1,57 @@
+#pragma once
+// An OpenCL device opened for work: context, in-order queue, and the in-memory cache of compiled
+// programs (one build per program name and option set, per context). PoCL keeps its own on-disk
+// cache of compiled binaries underneath; we do not add a second one.
+#include <map>
+#include <string>
+#include <type_traits>
+#include <utility>
+
+#include "runtime/device.hpp"
+#include "runtime/opencl.hpp"
+
+namespace magicvo {
+
+class Context {
+ public:
+  explicit Context(const DeviceEntry& device);
+  // Opens the device chosen by `spec` (see choose_device; empty: $MAGICVO_DEVICE, then the default).
+  static Context open(const std::string& spec = "");
+
+  Context(const Context&) = delete;
+  Context& operator=(const Context&) = delete;
+  Context(Context&&) = default;
+  Context& operator=(Context&&) = default;
+
+  const DeviceEntry& info() const { return info_; }
+  const cl::Device& device() const { return info_.device; }
+  const cl::Context& cl_context() const { return context_; }
+  cl::CommandQueue& queue() { return queue_; }
+  bool has_fp64() const { return info_.fp64; }
+  void finish() { queue_.finish(); }
+
+  // The program built from the embedded kernels/<name>.cl with `options`, built on first use.
+  // The common prelude (kernels/common.cl) is prepended to every program.
+  const cl::Program& program(const std::string& name, const std::string& options = "");
+  // A kernel object for `function` of that program; cached, so its arguments are set before each launch.
+  cl::Kernel& kernel(const std::string& program_name, const std::string& function, const std::string& options = "");
+
+  // Builds `source` without caching; a failure raises KernelBuildError with `name`, the options and the log.
+  cl::Program build(const std::string& name, const std::string& source, const std::string& options) const;
+
+ private:
+  DeviceEntry info_;
+  cl::Context context_;
+  cl::CommandQueue queue_;
+  std::map<std::pair<std::string, std::string>, cl::Program> programs_;
+  std::map<std::string, cl::Kernel> kernels_;
+};
+
+// The -D options that instantiate a kernel file for float or double ("real" in the .cl sources).
+template <typename T>
+std::string precision_options() {
+  static_assert(std::is_same_v<T, float> || std::is_same_v<T, double>, "kernels exist for float and double");
+  return std::is_same_v<T, double> ? "-DREAL=double -DREAL_IS_DOUBLE=1" : "-DREAL=float";
+}
+
+}  // namespace magicvo

@@ -1,0 +1,57 @@
+#pragma once
+// Setting a kernel's arguments and enqueueing it, with errors that name the kernel.
+//
+// Argument convention shared by every kernel in kernels/: a Tensor argument fills two kernel
+// parameters, its buffer and its element offset (`global real* x, const int x_offset`). Sizes and
+// indices are passed as int; `as_int` refuses values that do not fit.
+#include <climits>
+
+#include "core/error.hpp"
+#include "runtime/tensor.hpp"
+
+namespace magicvo {
+
+inline int as_int(size_t value) {
+  if (value > static_cast<size_t>(INT_MAX)) fail("size {} does not fit a 32-bit kernel index", value);
+  return static_cast<int>(value);
+}
+
+namespace detail {
+inline cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, int value) {
+  kernel.setArg(index, static_cast<cl_int>(value));
+  return index + 1;
+}
+inline cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, float value) {
+  kernel.setArg(index, value);
+  return index + 1;
+}
+inline cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, double value) {
+  kernel.setArg(index, value);
+  return index + 1;
+}
+inline cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, cl_uint value) {
+  kernel.setArg(index, value);
+  return index + 1;
+}
+template <typename T>
+cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, const Tensor<T>& tensor) {
+  kernel.setArg(index, tensor.buffer());
+  kernel.setArg(index + 1, static_cast<cl_int>(as_int(tensor.offset())));
+  return index + 2;
+}
+}  // namespace detail
+
+// Sets `args` in order and enqueues `kernel` over `global` work-items; `local` may be cl::NullRange.
+template <typename... Args>
+void launch(Context& context, cl::Kernel& kernel, const cl::NDRange& global, const cl::NDRange& local,
+            const Args&... args) {
+  try {
+    cl_uint index = 0;
+    ((index = detail::set_kernel_arg(kernel, index, args)), ...);
+    context.queue().enqueueNDRangeKernel(kernel, cl::NullRange, global, local);
+  } catch (const cl::Error& error) {
+    fail("launching OpenCL kernel '{}': {}", kernel.getInfo<CL_KERNEL_FUNCTION_NAME>(), describe(error));
+  }
+}
+
+}  // namespace magicvo

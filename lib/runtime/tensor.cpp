@@ -1,0 +1,104 @@
+#include "runtime/tensor.hpp"
+
+#include <algorithm>
+
+#include "core/error.hpp"
+
+namespace magicvo {
+
+size_t element_count(const Shape& shape) {
+  size_t count = 1;
+  for (size_t extent : shape) count *= extent;
+  return count;
+}
+
+std::string shape_string(const Shape& shape) {
+  std::string out = "(";
+  for (size_t i = 0; i < shape.size(); ++i) out += (i ? ", " : "") + std::to_string(shape[i]);
+  return out + ")";
+}
+
+template <typename T>
+Tensor<T>::Tensor(Context& context, Shape shape) : context_(&context), shape_(std::move(shape)) {
+  if constexpr (std::is_same_v<T, double>) {
+    if (!context.has_fp64())
+      fail("double-precision tensor requested on '{}', which lacks cl_khr_fp64", context.info().name);
+  }
+  const size_t bytes = std::max<size_t>(numel(), 1) * sizeof(T);
+  if (bytes > context.info().max_allocation_bytes)
+    fail("tensor {} needs {} bytes, over the device's largest allocation ({} bytes on '{}')", shape_string(shape_),
+         bytes, context.info().max_allocation_bytes, context.info().name);
+  try {
+    buffer_ = cl::Buffer(context.cl_context(), CL_MEM_READ_WRITE, bytes);
+  } catch (const cl::Error& error) {
+    fail("allocating tensor {} ({} bytes): {}", shape_string(shape_), bytes, describe(error));
+  }
+  fill(T(0));
+}
+
+template <typename T>
+Tensor<T> Tensor<T>::from_host(Context& context, Shape shape, const std::vector<T>& values) {
+  Tensor tensor(context, std::move(shape));
+  tensor.upload(values);
+  return tensor;
+}
+
+template <typename T>
+size_t Tensor<T>::dim(size_t axis) const {
+  if (axis >= shape_.size()) fail("axis {} out of range for tensor of shape {}", axis, shape_string(shape_));
+  return shape_[axis];
+}
+
+template <typename T>
+void Tensor<T>::upload(const std::vector<T>& values) {
+  if (values.size() != numel())
+    fail("upload of {} values into tensor of shape {} ({} elements)", values.size(), shape_string(shape_), numel());
+  if (values.empty()) return;
+  context_->queue().enqueueWriteBuffer(buffer_, CL_TRUE, offset_ * sizeof(T), values.size() * sizeof(T),
+                                       values.data());
+}
+
+template <typename T>
+std::vector<T> Tensor<T>::download() const {
+  std::vector<T> values(numel());
+  if (values.empty()) return values;
+  context_->queue().enqueueReadBuffer(buffer_, CL_TRUE, offset_ * sizeof(T), values.size() * sizeof(T),
+                                      values.data());
+  return values;
+}
+
+template <typename T>
+void Tensor<T>::fill(T value) {
+  if (numel() == 0) return;
+  context_->queue().enqueueFillBuffer(buffer_, value, offset_ * sizeof(T), numel() * sizeof(T));
+}
+
+template <typename T>
+void Tensor<T>::copy_from(const Tensor& other) {
+  if (other.numel() != numel())
+    fail("copy of tensor {} into tensor {}: element counts differ", shape_string(other.shape_), shape_string(shape_));
+  if (numel() == 0) return;
+  context_->queue().enqueueCopyBuffer(other.buffer_, buffer_, other.offset_ * sizeof(T), offset_ * sizeof(T),
+                                      numel() * sizeof(T));
+}
+
+template <typename T>
+Tensor<T> Tensor<T>::view(size_t offset, Shape shape) const {
+  const size_t count = element_count(shape);
+  if (offset + count > numel())
+    fail("view of {} elements at offset {} runs past the end of tensor {} ({} elements)", count, offset,
+         shape_string(shape_), numel());
+  return Tensor(context_, buffer_, offset_ + offset, std::move(shape));
+}
+
+template <typename T>
+Tensor<T> Tensor<T>::reshaped(Shape shape) const {
+  if (element_count(shape) != numel())
+    fail("cannot reshape tensor {} to {}: element counts differ", shape_string(shape_), shape_string(shape));
+  return view(0, std::move(shape));
+}
+
+template class Tensor<float>;
+template class Tensor<double>;
+
+}  // namespace magicvo

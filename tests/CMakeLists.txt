@@ -1,0 +1,12 @@
+find_package(GTest REQUIRED)
+include(GoogleTest)
+
+file(GLOB MAGICVO_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
+add_executable(magicvo_tests ${MAGICVO_TEST_SOURCES})
+target_link_libraries(magicvo_tests PRIVATE magicvo_core GTest::gtest GTest::gtest_main)
+# Tests that run the command-line program find it here; shared/ (beside the project) is optional.
+target_compile_definitions(magicvo_tests PRIVATE MAGICVO_CLI_PATH="$<TARGET_FILE:magicvo>"
+                           MAGICVO_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared")
+add_dependencies(magicvo_tests magicvo)
+# One process per test keeps a failing case from hiding the rest; the device is opened per process.
+gtest_discover_tests(magicvo_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900)

@@ -1,0 +1,205 @@
+// The OpenCL runtime: device selection, the program cache, build errors, tensors and views.
+#include <gtest/gtest.h>
+
+#include "core/error.hpp"
+#include "runtime/elementwise.hpp"
+#include "runtime/kernel_sources.hpp"
+#include "runtime/tensor.hpp"
+#include "test_support.hpp"
+
+namespace magicvo {
+namespace {
+
+using testing::device;
+
+DeviceEntry fake_device(size_t platform, size_t index, std::string name, bool gpu) {
+  DeviceEntry entry;
+  entry.platform_index = platform;
+  entry.device_index = index;
+  entry.platform_name = "Platform " + std::to_string(platform);
+  entry.name = std::move(name);
+  entry.is_gpu = gpu;
+  entry.is_cpu = !gpu;
+  return entry;
+}
+
+std::string error_of(const std::function<void()>& action) {
+  try {
+    action();
+  } catch (const Error& error) {
+    return error.what();
+  }
+  return "";
+}
+
+TEST(DeviceSelection, DefaultIsFirstGpuElseFirstDevice) {
+  std::vector<DeviceEntry> devices = {fake_device(0, 0, "pthread-cpu", false), fake_device(1, 0, "Radeon RX", true),
+                                      fake_device(1, 1, "GeForce RTX", true)};
+  EXPECT_EQ(choose_device(devices, "").name, "Radeon RX");
+  devices.erase(devices.begin() + 1, devices.end());
+  EXPECT_EQ(choose_device(devices, "").name, "pthread-cpu");
+}
+
+TEST(DeviceSelection, ByIndexAndByNameSubstring) {
+  const std::vector<DeviceEntry> devices = {fake_device(0, 0, "pthread-cpu", false),
+                                            fake_device(1, 0, "Radeon RX", true),
+                                            fake_device(1, 1, "GeForce RTX", true)};
+  EXPECT_EQ(choose_device(devices, "1:1").name, "GeForce RTX");
+  EXPECT_EQ(choose_device(devices, "0:0").name, "pthread-cpu");
+  EXPECT_EQ(choose_device(devices, "geforce").name, "GeForce RTX");  // case-insensitive
+  EXPECT_EQ(choose_device(devices, "r").name, "pthread-cpu");        // all match: the first listed wins
+  EXPECT_EQ(choose_device(devices, "R").name, "pthread-cpu");
+}
+
+TEST(DeviceSelection, NoMatchNamesTheSpecAndListsDevices) {
+  const std::vector<DeviceEntry> devices = {fake_device(0, 0, "pthread-cpu", false)};
+  const std::string by_index = error_of([&] { choose_device(devices, "2:5"); });
+  EXPECT_NE(by_index.find("No OpenCL device 2:5"), std::string::npos) << by_index;
+  EXPECT_NE(by_index.find("pthread-cpu"), std::string::npos) << by_index;
+  const std::string by_name = error_of([&] { choose_device(devices, "titan"); });
+  EXPECT_NE(by_name.find("'titan'"), std::string::npos) << by_name;
+  EXPECT_NE(by_name.find("0:0"), std::string::npos) << by_name;
+  const std::string none = error_of([&] { choose_device({}, ""); });
+  EXPECT_NE(none.find("pocl-opencl-icd"), std::string::npos) << none;
+}
+
+TEST(DeviceSelection, EnvironmentVariableIsTheFallback) {
+  ::setenv(kDeviceEnvVariable, "from-env", 1);
+  EXPECT_EQ(device_spec_from(""), "from-env");
+  EXPECT_EQ(device_spec_from("0:0"), "0:0");
+  ::unsetenv(kDeviceEnvVariable);
+  EXPECT_EQ(device_spec_from(""), "");
+}
+
+TEST(DeviceSelection, NoPlatformSaysWhichPackageBringsPocl) {
+  // An empty vendor directory makes the ICD loader see no platform at all.
+  std::string output;
+  const int status = testing::run_command(
+      std::string("OCL_ICD_VENDORS=/nonexistent-magicvo-vendors ") + MAGICVO_CLI_PATH + " devices", output);
+  EXPECT_NE(status, 0) << output;
+  EXPECT_NE(output.find("No OpenCL platform found"), std::string::npos) << output;
+  EXPECT_NE(output.find("pocl-opencl-icd"), std::string::npos) << output;
+}
+
+TEST(DeviceSelection, UnknownDeviceFromEnvironmentFailsTheCommand) {
+  std::string output;
+  const int status = testing::run_command(
+      std::string("MAGICVO_DEVICE=no-such-device-xyz ") + MAGICVO_CLI_PATH + " devices", output);
+  EXPECT_NE(status, 0) << output;
+  EXPECT_NE(output.find("'no-such-device-xyz'"), std::string::npos) << output;
+}
+
+TEST(DevicesCommand, ListsTheDeviceUnderTest) {
+  std::string output;
+  ASSERT_EQ(testing::run_command(std::string(MAGICVO_CLI_PATH) + " devices", output), 0) << output;
+  const auto devices = enumerate_devices();
+  for (const auto& entry : devices) EXPECT_NE(output.find(entry.name), std::string::npos) << output;
+  EXPECT_NE(output.find("selected: "), std::string::npos) << output;
+  EXPECT_NE(output.find("fp64"), std::string::npos) << output;
+}
+
+TEST(ProgramCache, BrokenKernelRaisesErrorWithBuildLog) {
+  const std::string source = "kernel void broken(global float* x) { x[0] = undeclared_thing_42; }";
+  try {
+    device().build("broken_on_purpose.cl", source, "-DSOMETHING=1");
+    FAIL() << "a kernel with an undeclared identifier built";
+  } catch (const KernelBuildError& error) {
+    EXPECT_EQ(error.kernel(), "broken_on_purpose.cl");
+    EXPECT_EQ(error.options(), "-DSOMETHING=1");
+    EXPECT_NE(error.build_log().find("undeclared_thing_42"), std::string::npos) << error.build_log();
+    const std::string message = error.what();
+    EXPECT_NE(message.find("broken_on_purpose.cl"), std::string::npos);
+    EXPECT_NE(message.find("-DSOMETHING=1"), std::string::npos);
+    EXPECT_NE(message.find("undeclared_thing_42"), std::string::npos);
+  }
+}
+
+TEST(ProgramCache, BuildsOncePerNameAndOptions) {
+  Context& context = device();
+  const cl::Program& first = context.program("elementwise", "-DREAL=float");
+  const cl::Program& again = context.program("elementwise", "-DREAL=float");
+  EXPECT_EQ(first(), again());
+  if (context.has_fp64()) {
+    const cl::Program& other = context.program("elementwise", precision_options<double>());
+    EXPECT_NE(first(), other());
+  }
+  EXPECT_EQ(&context.kernel("elementwise", "axpby", "-DREAL=float"),
+            &context.kernel("elementwise", "axpby", "-DREAL=float"));
+}
+
+TEST(ProgramCache, UnknownFileOrFunctionIsNamed) {
+  const std::string missing_file = error_of([] { device().program("no_such_kernel_file"); });
+  EXPECT_NE(missing_file.find("kernels/no_such_kernel_file.cl"), std::string::npos) << missing_file;
+  const std::string missing_function = error_of([] { device().kernel("elementwise", "no_such_function"); });
+  EXPECT_NE(missing_function.find("no_such_function"), std::string::npos) << missing_function;
+}
+
+TEST(ProgramCache, EveryEmbeddedKernelFileBuildsInBothPrecisions) {
+  Context& context = device();
+  for (const auto& [name, source] : embedded_kernel_sources()) {
+    EXPECT_FALSE(source.empty()) << name;
+    EXPECT_NO_THROW(context.program(name, precision_options<float>())) << name;
+    if (context.has_fp64()) {
+      EXPECT_NO_THROW(context.program(name, precision_options<double>())) << name;
+    }
+  }
+}
+
+TEST(Tensor, UploadDownloadFillAndViews) {
+  Context& context = device();
+  const auto values = testing::random_values<float>(24, 7);
+  auto tensor = Tensor<float>::from_host(context, {2, 3, 4}, values);
+  EXPECT_EQ(tensor.download(), values);
+  EXPECT_EQ(tensor.dim(2), 4u);
+
+  auto middle = tensor.view(8, {4, 2});  // elements 8..15
+  const auto middle_values = middle.download();
+  EXPECT_EQ(middle_values, std::vector<float>(values.begin() + 8, values.begin() + 16));
+  middle.fill(2.5f);
+  const auto after = tensor.download();
+  for (size_t i = 0; i < after.size(); ++i) EXPECT_EQ(after[i], (i >= 8 && i < 16) ? 2.5f : values[i]) << i;
+
+  auto nested = middle.view(3, {2});  // elements 11..12 of the whole tensor
+  EXPECT_EQ(nested.offset(), 11u);
+  nested.upload({-1.0f, -2.0f});
+  EXPECT_EQ(tensor.download()[11], -1.0f);
+  EXPECT_EQ(tensor.download()[12], -2.0f);
+
+  EXPECT_NE(error_of([&] { tensor.view(20, {5}); }).find("runs past the end"), std::string::npos);
+  EXPECT_NE(error_of([&] { tensor.reshaped({5, 5}); }).find("cannot reshape"), std::string::npos);
+  EXPECT_NE(error_of([&] { tensor.upload({1.0f}); }).find("upload of 1 values"), std::string::npos);
+  EXPECT_EQ(Tensor<float>(context, {3, 3}).download(), std::vector<float>(9, 0.0f));  // zero-initialised
+}
+
+TEST(Tensor, DoublePrecisionWhereTheDeviceHasFp64) {
+  Context& context = device();
+  if (!context.has_fp64()) {
+    const std::string message = error_of([&] { Tensor<double>(context, {2}); });
+    EXPECT_NE(message.find("cl_khr_fp64"), std::string::npos) << message;
+    GTEST_SKIP() << context.info().name << " has no cl_khr_fp64";
+  }
+  const std::vector<double> values = {1.0 / 3.0, -1e-300, 12345.678901234567};
+  EXPECT_EQ(Tensor<double>::from_host(context, {3}, values).download(), values);
+}
+
+TEST(Elementwise, AxpbyAndScaleOnViewsMatchTheHost) {
+  Context& context = device();
+  const auto x_values = testing::random_values<float>(1001, 1);
+  const auto y_values = testing::random_values<float>(1010, 2);
+  auto x = Tensor<float>::from_host(context, {1001}, x_values);
+  auto y = Tensor<float>::from_host(context, {1010}, y_values);
+  auto y_window = y.view(9, {1000});
+  axpby(2.0f, x.view(1, {1000}), -0.5f, y_window);
+  auto result = y.download();
+  for (size_t i = 0; i < 1010; ++i) {
+    const float expected = (i >= 9 && i < 1009) ? 2.0f * x_values[i - 8] + -0.5f * y_values[i] : y_values[i];
+    EXPECT_FLOAT_EQ(result[i], expected) << i;
+  }
+  scale(3.0f, x, x);
+  const auto scaled = x.download();
+  for (size_t i = 0; i < x_values.size(); ++i) EXPECT_FLOAT_EQ(scaled[i], 3.0f * x_values[i]);
+  EXPECT_NE(error_of([&] { axpby(1.0f, x, 1.0f, y); }).find("different element counts"), std::string::npos);
+}
+
+}  // namespace
+}  // namespace magicvo

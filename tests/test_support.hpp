@@ -1,0 +1,31 @@
+#pragma once
+// Shared by the test suites: the device under test ($MAGICVO_DEVICE or the default) and helpers.
+#include <gtest/gtest.h>
+
+#include <random>
+#include <string>
+#include <vector>
+
+#include "runtime/context.hpp"
+
+namespace magicvo::testing {
+
+// Opened once per test process.
+inline Context& device() {
+  static Context context = Context::open();
+  return context;
+}
+
+template <typename T>
+std::vector<T> random_values(size_t count, uint32_t seed, T low = T(-1), T high = T(1)) {
+  std::mt19937 generator(seed);
+  std::uniform_real_distribution<double> distribution(low, high);
+  std::vector<T> values(count);
+  for (auto& v : values) v = static_cast<T>(distribution(generator));
+  return values;
+}
+
+// Runs a shell command, returns its exit status and fills `output` with stdout and stderr.
+int run_command(const std::string& command, std::string& output);
+
+}  // namespace magicvo::testing

@@ -1,0 +1,27 @@
+// `magicvo devices`: every OpenCL platform and device, and which one a run would use.
+#include <fmt/format.h>
+
+#include "runtime/device.hpp"
+#include "trainers/cli/commands.hpp"
+
+namespace magicvo::cli {
+
+CLI::Option* add_device_option(CLI::App& command, std::string& spec) {
+  return command.add_option("--device,-d", spec,
+                            "OpenCL device: P:D index (see `magicvo devices`) or part of its name; default "
+                            "$MAGICVO_DEVICE, else the first GPU, else the first device");
+}
+
+void add_devices_command(CLI::App& app) {
+  auto* command = app.add_subcommand("devices", "List OpenCL platforms and devices");
+  auto spec = std::make_shared<std::string>();
+  add_device_option(*command, *spec);
+  command->callback([spec] {
+    const auto devices = enumerate_devices();
+    fmt::print("{}", format_device_table(devices));
+    const DeviceEntry& chosen = choose_device(devices, device_spec_from(*spec));
+    fmt::print("selected: {} {}\n", chosen.index_label(), chosen.name);
+  });
+}
+
+}  // namespace magicvo::cli

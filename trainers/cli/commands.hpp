@@ -1,0 +1,13 @@
+#pragma once
+// Each subcommand of `magicvo` registers itself on the application here; main.cpp only wires them.
+#include <CLI/CLI.hpp>
+
+namespace magicvo::cli {
+
+void add_devices_command(CLI::App& app);
+void add_bench_command(CLI::App& app);
+
+// Adds the --device option every device-using command shares; see choose_device for its forms.
+CLI::Option* add_device_option(CLI::App& command, std::string& spec);
+
+}  // namespace magicvo::cli

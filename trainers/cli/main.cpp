@@ -1,0 +1,26 @@
+// `magicvo`: the command-line front end. Errors of any layer reach here as exceptions; they are
+// printed with what failed and the program exits non-zero.
+#include <cstdio>
+
+#include "core/error.hpp"
+#include "runtime/opencl.hpp"
+#include "trainers/cli/commands.hpp"
+
+int main(int argc, char** argv) {
+  CLI::App app{"MagicVO-CL: train and evaluate MagicVO visual odometry on any OpenCL device", "magicvo"};
+  app.require_subcommand(1);
+  magicvo::cli::add_devices_command(app);
+  magicvo::cli::add_bench_command(app);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& error) {
+    return app.exit(error);
+  } catch (const cl::Error& error) {
+    std::fprintf(stderr, "error: OpenCL: %s\n", magicvo::describe(error).c_str());
+    return 1;
+  } catch (const std::exception& error) {
+    std::fprintf(stderr, "error: %s\n", error.what());
+    return 1;
+  }
+  return 0;
+}
