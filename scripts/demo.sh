@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
-# The README's main job. Until the trainer lands it sets up, lists the OpenCL devices and runs the
-# speed check of the GEMM layer that everything else is built on.
+# The README's main job. Until the trainer lands it sets up, lists the OpenCL devices, checks every
+# kernel's gradients and measures the GEMM layer and the encoder.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
 BUILD_DIR=${MAGICVO_BUILD_DIR:-build}
 "$BUILD_DIR"/magicvo devices
+"$BUILD_DIR"/magicvo gradcheck
 "$BUILD_DIR"/magicvo bench gemm
+"$BUILD_DIR"/magicvo bench encoder

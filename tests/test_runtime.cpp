@@ -136,11 +136,14 @@ TEST(ProgramCache, UnknownFileOrFunctionIsNamed) {
 
 TEST(ProgramCache, EveryEmbeddedKernelFileBuildsInBothPrecisions) {
   Context& context = device();
+  // Files whose kernels take their geometry as -D parameters get one valid set here.
+  const std::map<std::string, std::string> geometry = {{"conv", " -DKSIZE=3 -DSTRIDE=2 -DPAD=1"}};
   for (const auto& [name, source] : embedded_kernel_sources()) {
     EXPECT_FALSE(source.empty()) << name;
-    EXPECT_NO_THROW(context.program(name, precision_options<float>())) << name;
+    const std::string extra = geometry.count(name) ? geometry.at(name) : "";
+    EXPECT_NO_THROW(context.program(name, precision_options<float>() + extra)) << name;
     if (context.has_fp64()) {
-      EXPECT_NO_THROW(context.program(name, precision_options<double>())) << name;
+      EXPECT_NO_THROW(context.program(name, precision_options<double>() + extra)) << name;
     }
   }
 }

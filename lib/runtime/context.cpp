@@ -1,5 +1,9 @@
 #include "runtime/context.hpp"
 
+#include <cstdlib>
+#include <fstream>
+#include <sstream>
+
 #include "core/error.hpp"
 #include "runtime/kernel_sources.hpp"
 
@@ -43,17 +47,27 @@ const cl::Program& Context::program(const std::string& name, const std::string& 
   auto found = programs_.find(key);
   if (found != programs_.end()) return found->second;
 
+  // The prelude comes first; #line makes the compiler's messages point into the file itself.
+  std::string text = name == "common" ? "" : kernel_source("common") + "\n#line 1\n";
+  text += kernel_source(name);
+  return programs_.emplace(key, build(name + ".cl", text, options)).first->second;
+}
+
+std::string kernel_source(const std::string& name) {
+  // A kernel developer can point MAGICVO_KERNEL_DIR at a folder of .cl files to run edited kernels
+  // without rebuilding; the tests use it to check that a broken kernel is caught.
+  if (const char* directory = std::getenv(kKernelDirEnvVariable); directory && *directory) {
+    const std::string path = std::string(directory) + "/" + name + ".cl";
+    std::ifstream file(path);
+    if (!file) fail("cannot read OpenCL kernel file {} (from ${})", path, kKernelDirEnvVariable);
+    std::ostringstream text;
+    text << file.rdbuf();
+    return text.str();
+  }
   const auto& sources = embedded_kernel_sources();
   const auto source = sources.find(name);
   if (source == sources.end()) fail("no embedded OpenCL kernel file kernels/{}.cl", name);
-  std::string text;
-  if (name != "common") {
-    const auto prelude = sources.find("common");
-    if (prelude != sources.end()) text = prelude->second;
-  }
-  // #line keeps the compiler's messages pointing at lines of the kernel's own file.
-  text += "\n#line 1\n" + source->second;
-  return programs_.emplace(key, build(name + ".cl", text, options)).first->second;
+  return source->second;
 }
 
 cl::Kernel& Context::kernel(const std::string& program_name, const std::string& function,

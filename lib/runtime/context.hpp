@@ -47,6 +47,10 @@ class Context {
   std::map<std::string, cl::Kernel> kernels_;
 };
 
+// The source of kernels/<name>.cl: the embedded copy, or <dir>/<name>.cl when $MAGICVO_KERNEL_DIR is set.
+inline constexpr const char* kKernelDirEnvVariable = "MAGICVO_KERNEL_DIR";
+std::string kernel_source(const std::string& name);
+
 // The -D options that instantiate a kernel file for float or double ("real" in the .cl sources).
 template <typename T>
 std::string precision_options() {

@@ -3,6 +3,7 @@
 #include <fmt/format.h>
 
 #include "blas/gemm.hpp"
+#include "model/flownet_encoder.hpp"
 #include "trainers/cli/commands.hpp"
 #include "trainers/cli/timing.hpp"
 
@@ -46,6 +47,66 @@ void bench_gemm(const std::string& device_spec, int repeats) {
   set_gemm_tuning(context, GemmTuning::kPinned);
 }
 
+struct EncoderBenchOptions {
+  std::string device;
+  int repeats = 2;
+  size_t batch = 1, height = 192, width = 640;
+  double width_multiplier = 1.0;
+};
+
+// Forward and backward of every encoder layer at the given input, timed one layer at a time, and
+// the whole encoder end to end. FLOPs count multiply-adds as two; backward = weight gradient plus
+// input gradient (conv1 computes no input gradient: its input is the data).
+void bench_encoder(const EncoderBenchOptions& o) {
+  Context context = Context::open(o.device);
+  EncoderConfig config;
+  config.width_multiplier = o.width_multiplier;
+  FlowNetEncoder<float> encoder(context, config);
+  HostRandom random(1);
+  encoder.init_default(random);
+  fmt::print("device: {}; GEMM: {}\nFlowNetS encoder, input {}x6x{}x{}, width x{}, float32; best of {} runs\n",
+             context.info().name, gemm_tuning_name(gemm_tuning(context)), o.batch, o.height, o.width,
+             o.width_multiplier, o.repeats);
+  fmt::print("{:<9} {:<18} {:>16} {:>10} {:>9} {:>10} {:>9}\n", "layer", "shape", "output", "fwd ms", "GF/s",
+             "bwd ms", "GF/s");
+  Shape shape = {o.batch, 6, o.height, o.width};
+  double total_forward = 0, total_backward = 0, flops_forward = 0, flops_backward = 0;
+  for (size_t i = 0; i < encoder.layer_count(); ++i) {
+    Conv2d<float>& layer = encoder.layer(i);
+    const Shape out = layer.output_shape(shape);
+    Tensor<float> x(context, shape), y(context, out), dy(context, out), dx(context, shape);
+    Tensor<float> workspace(context, {layer.workspace_elements(shape[2], shape[3])});
+    x.fill(0.5f);
+    const double forward_flops = 2.0 * element_count(out) * layer.shape().col_rows();
+    const double forward = best_time(context, o.repeats, [&] { layer.forward(x, y, workspace); });
+    const bool input_grad = i > 0;
+    const double backward = best_time(context, o.repeats, [&] {
+      dy.fill(1.0f);
+      layer.backward(x, y, dy, input_grad ? &dx : nullptr, workspace);
+    });
+    const double backward_flops = forward_flops * (input_grad ? 2 : 1);
+    fmt::print("{:<9} {:<18} {:>16} {:>10.2f} {:>9.1f} {:>10.2f} {:>9.1f}\n", encoder.layer_name(i),
+               layer.shape().to_string(), shape_string({out[1], out[2], out[3]}), forward * 1e3,
+               forward_flops / forward / 1e9, backward * 1e3, backward_flops / backward / 1e9);
+    total_forward += forward;
+    total_backward += backward;
+    flops_forward += forward_flops;
+    flops_backward += backward_flops;
+    shape = out;
+  }
+  fmt::print("{:<9} {:<18} {:>16} {:>10.2f} {:>9.1f} {:>10.2f} {:>9.1f}\n", "sum", "", "", total_forward * 1e3,
+             flops_forward / total_forward / 1e9, total_backward * 1e3, flops_backward / total_backward / 1e9);
+  Tensor<float> x(context, {o.batch, 6, o.height, o.width});
+  Tensor<float> dy(context, encoder.output_shape(x.shape()));
+  const double whole = best_time(context, o.repeats, [&] {
+    encoder.forward(x);
+    dy.fill(1.0f);
+    encoder.backward(dy);
+  });
+  fmt::print("whole encoder forward+backward: {:.1f} ms ({:.1f} GF/s), {:.1f} ms per frame pair\n", whole * 1e3,
+             (flops_forward + flops_backward) / whole / 1e9, whole * 1e3 / o.batch);
+}
+
 }  // namespace
 
 void add_bench_command(CLI::App& app) {
@@ -61,6 +122,17 @@ void add_bench_command(CLI::App& app) {
   gemm_command->add_option("--repeats", options->repeats, "timed runs per figure (the best is kept)")
       ->check(CLI::PositiveNumber);
   gemm_command->callback([options] { bench_gemm(options->device, options->repeats); });
+
+  auto* encoder_command = bench->add_subcommand("encoder", "FlowNetS encoder forward and backward, per layer");
+  auto encoder_options = std::make_shared<EncoderBenchOptions>();
+  add_device_option(*encoder_command, encoder_options->device);
+  encoder_command->add_option("--repeats", encoder_options->repeats, "timed runs per figure")->check(CLI::PositiveNumber);
+  encoder_command->add_option("--batch", encoder_options->batch, "frame pairs per pass")->check(CLI::PositiveNumber);
+  encoder_command->add_option("--height", encoder_options->height, "input height")->check(CLI::PositiveNumber);
+  encoder_command->add_option("--width", encoder_options->width, "input width")->check(CLI::PositiveNumber);
+  encoder_command->add_option("--width-multiplier", encoder_options->width_multiplier, "channel multiplier")
+      ->check(CLI::PositiveNumber);
+  encoder_command->callback([encoder_options] { bench_encoder(*encoder_options); });
 }
 
 }  // namespace magicvo::cli

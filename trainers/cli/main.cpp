@@ -11,6 +11,7 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   magicvo::cli::add_devices_command(app);
   magicvo::cli::add_bench_command(app);
+  magicvo::cli::add_gradcheck_command(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& error) {

@@ -1,0 +1,52 @@
+// Bias and LeakyReLU, shared by convolutions (inner = H*W) and fully connected layers (inner = 1).
+// Tensors are (N, C, inner), row-major; each is passed as (buffer, element offset).
+// The slope is positive, so sign(output) == sign(pre-activation): the backward pass reads the
+// layer's output and no pre-activation copy is kept.
+
+// y = act(y + bias[c]) in place, where act is LeakyReLU(slope) when apply_activation != 0.
+kernel void bias_activation_forward(const int total, const int channels, const int inner, global real* y,
+                                    const int y_offset, global const real* bias, const int bias_offset,
+                                    const int has_bias, const int apply_activation, const real slope) {
+  const int i = get_global_id(0);
+  if (i >= total) return;
+  real value = y[y_offset + i];
+  if (has_bias) value += bias[bias_offset + (i / inner) % channels];
+  if (apply_activation && value < (real)0) value *= slope;
+  y[y_offset + i] = value;
+}
+
+// dz = dy * act'(.) judged from the output y; dz may alias dy.
+kernel void leaky_relu_backward(const int total, global const real* dy, const int dy_offset, global const real* y,
+                                const int y_offset, global real* dz, const int dz_offset, const real slope) {
+  const int i = get_global_id(0);
+  if (i >= total) return;
+  const real g = dy[dy_offset + i];
+  dz[dz_offset + i] = y[y_offset + i] > (real)0 ? g : g * slope;
+}
+
+// db[c] += sum over n and the inner positions of dz[n, c, :]. One work-group of BIAS_GRAD_GROUP
+// work-items per channel; each sums a fixed stride of the elements, then a fixed-shape tree adds
+// the partial sums: the same inputs give the same bits on the same device (no atomics).
+#ifndef BIAS_GRAD_GROUP
+#define BIAS_GRAD_GROUP 64
+#endif
+kernel __attribute__((reqd_work_group_size(BIAS_GRAD_GROUP, 1, 1))) void bias_grad(
+    const int batch, const int channels, const int inner, global const real* dz, const int dz_offset, global real* db,
+    const int db_offset) {
+  local real partial[BIAS_GRAD_GROUP];
+  const int c = get_group_id(0);
+  const int lid = get_local_id(0);
+  const int per_channel = batch * inner;
+  real sum = 0;
+  for (int j = lid; j < per_channel; j += BIAS_GRAD_GROUP) {
+    const int n = j / inner, p = j - n * inner;
+    sum += dz[dz_offset + (n * channels + c) * inner + p];
+  }
+  partial[lid] = sum;
+  barrier(CLK_LOCAL_MEM_FENCE);
+  for (int width = BIAS_GRAD_GROUP / 2; width > 0; width /= 2) {
+    if (lid < width) partial[lid] += partial[lid + width];
+    barrier(CLK_LOCAL_MEM_FENCE);
+  }
+  if (lid == 0) db[db_offset + c] += partial[0];
+}

@@ -1,0 +1,209 @@
+#include "gradcheck/checks.hpp"
+
+#include <fmt/format.h>
+
+#include <algorithm>
+
+#include "core/error.hpp"
+#include "layers/activation.hpp"
+#include "layers/conv2d.hpp"
+#include "model/flownet_encoder.hpp"
+
+namespace magicvo {
+
+namespace {
+
+template <typename T>
+GradCheckOptions<T> options_for(uint64_t seed, size_t max_points = 24) {
+  GradCheckOptions<T> options;
+  options.seed = seed;
+  options.max_points = max_points;
+  return options;
+}
+
+template <typename T>
+Tensor<T> random_tensor(Context& context, Shape shape, HostRandom& random, double scale = 1.0) {
+  std::vector<T> values(element_count(shape));
+  for (auto& v : values) v = static_cast<T>(random.uniform(-scale, scale));
+  return Tensor<T>::from_host(context, std::move(shape), values);
+}
+
+template <typename T>
+std::vector<GradCheckRow> check_conv(Context& context, Conv2dShape shape, bool leaky, Shape input, uint64_t seed) {
+  HostRandom random(seed);
+  auto conv = std::make_shared<Conv2d<T>>(context, "conv", shape, leaky);
+  conv->init_default(random);
+  auto x = std::make_shared<Tensor<T>>(random_tensor<T>(context, input, random));
+  auto dx = std::make_shared<Tensor<T>>(context, input);
+  auto y = std::make_shared<Tensor<T>>(context, conv->output_shape(input));
+  auto dz = std::make_shared<Tensor<T>>(context, y->shape());
+  auto workspace = std::make_shared<Tensor<T>>(context, Shape{conv->workspace_elements(input[2], input[3])});
+  Differentiable<T> f;
+  f.layer = "conv";
+  f.tensors = {{"input", *x, *dx},
+               {"weight", conv->weight().value, conv->weight().grad},
+               {"bias", conv->bias().value, conv->bias().grad}};
+  f.forward = [=] {
+    conv->forward(*x, *y, *workspace);
+    return *y;
+  };
+  f.backward = [=](const Tensor<T>& dy) {
+    dz->copy_from(dy);  // Conv2d::backward consumes its dy
+    conv->backward(*x, *y, *dz, dx.get(), *workspace);
+  };
+  if (leaky) f.activation_signs = [=] {
+    std::vector<uint8_t> signs;
+    append_signs(*y, signs);
+    return signs;
+  };
+  return check_gradients(f, options_for<T>(seed));
+}
+
+template <typename T>
+std::vector<GradCheckRow> check_bias_leaky_relu(Context& context, uint64_t seed) {
+  HostRandom random(seed);
+  const Shape shape = {3, 5, 4, 3};
+  auto x = std::make_shared<Tensor<T>>(random_tensor<T>(context, shape, random));
+  auto bias = std::make_shared<Tensor<T>>(random_tensor<T>(context, {5}, random, 0.5));
+  auto dx = std::make_shared<Tensor<T>>(context, shape);
+  auto dbias = std::make_shared<Tensor<T>>(context, Shape{5});
+  auto y = std::make_shared<Tensor<T>>(context, shape);
+  Differentiable<T> f;
+  f.layer = "bias_leaky_relu";
+  f.tensors = {{"input", *x, *dx}, {"bias", *bias, *dbias}};
+  f.forward = [=] {
+    y->copy_from(*x);
+    bias_activation_forward<T>(*y, bias.get(), 5, 12, true);
+    return *y;
+  };
+  f.backward = [=](const Tensor<T>& dy) {
+    leaky_relu_backward<T>(dy, *y, *dx);
+    bias_grad_accumulate<T>(*dx, 3, 5, 12, *dbias);
+  };
+  f.activation_signs = [=] {
+    std::vector<uint8_t> signs;
+    append_signs(*y, signs);
+    return signs;
+  };
+  return check_gradients(f, options_for<T>(seed, 200));
+}
+
+template <typename T>
+std::vector<GradCheckRow> check_encoder(Context& context, uint64_t seed) {
+  HostRandom random(seed);
+  EncoderConfig config;
+  config.width_multiplier = 1.0 / 32;  // channels 2, 4, 8, 8, 16, 16, 16, 16, 32
+  config.conv6_1 = true;
+  auto encoder = std::make_shared<FlowNetEncoder<T>>(context, config);
+  encoder->init_default(random);
+  const Shape input = {2, 6, 96, 128};  // conv6 and conv6_1 see 2x2 maps, so every tap matters
+  auto x = std::make_shared<Tensor<T>>(random_tensor<T>(context, input, random));
+  auto dx = std::make_shared<Tensor<T>>(context, input);
+  auto dz = std::make_shared<Tensor<T>>(context, encoder->output_shape(input));
+  Differentiable<T> f;
+  f.layer = "encoder";
+  f.tensors.push_back({"input", *x, *dx});
+  for (auto* p : encoder->parameters()) f.tensors.push_back({p->name, p->value, p->grad});
+  f.forward = [=] { return encoder->forward(*x); };
+  f.backward = [=](const Tensor<T>& dy) {
+    dz->copy_from(dy);
+    encoder->backward(*dz, dx.get());
+  };
+  f.activation_signs = [=] {
+    std::vector<uint8_t> signs;
+    for (const auto& a : encoder->activations()) append_signs(a, signs);
+    return signs;
+  };
+  return check_gradients(f, options_for<T>(seed, 6));
+}
+
+template <typename Function>
+std::function<std::vector<GradCheckRow>(Context&, bool)> both_precisions(Function function) {
+  return [function](Context& context, bool use_double) {
+    return use_double ? function(context, double()) : function(context, float());
+  };
+}
+
+}  // namespace
+
+const std::vector<GradCheckCase>& gradient_check_cases() {
+  static const std::vector<GradCheckCase> cases = [] {
+    std::vector<GradCheckCase> list;
+    struct ConvCase {
+      Conv2dShape shape;
+      bool leaky;
+      Shape input;
+    };
+    const ConvCase conv_cases[] = {
+        {{3, 4, 7, 2, 3}, true, {2, 3, 11, 13}},  // conv1's geometry
+        {{4, 5, 5, 2, 2}, true, {3, 4, 9, 10}},   // conv2, conv3
+        {{5, 3, 3, 1, 1}, true, {1, 5, 5, 7}},    // conv3_1 ... conv5_1
+        {{3, 6, 3, 2, 1}, false, {2, 3, 8, 8}},   // conv6 without activation
+        {{2, 3, 1, 1, 0}, true, {2, 2, 3, 4}},    // 1x1
+    };
+    for (const auto& c : conv_cases) {
+      const std::string description =
+          fmt::format("{}x{}/{} pad {}, {}->{} ch, input {}{}", c.shape.kernel, c.shape.kernel, c.shape.stride,
+                      c.shape.padding, c.shape.in_channels, c.shape.out_channels, shape_string(c.input),
+                      c.leaky ? ", LeakyReLU" : "");
+      list.push_back({"conv", description, both_precisions([c](Context& context, auto zero) {
+                        using T = decltype(zero);
+                        return check_conv<T>(context, c.shape, c.leaky, c.input, 11 + c.shape.kernel);
+                      })});
+    }
+    list.push_back({"bias_leaky_relu", "bias + LeakyReLU(0.1), (3, 5, 4, 3)",
+                    both_precisions([](Context& context, auto zero) {
+                      return check_bias_leaky_relu<decltype(zero)>(context, 12);
+                    })});
+    list.push_back({"encoder", "FlowNetS + conv6_1, width 1/32, input (2, 6, 96, 128)",
+                    both_precisions([](Context& context, auto zero) {
+                      return check_encoder<decltype(zero)>(context, 13);
+                    })});
+    return list;
+  }();
+  return cases;
+}
+
+std::vector<std::string> gradient_check_layers() {
+  std::vector<std::string> layers;
+  for (const auto& c : gradient_check_cases())
+    if (std::find(layers.begin(), layers.end(), c.layer) == layers.end()) layers.push_back(c.layer);
+  return layers;
+}
+
+bool GradCheckReport::passed() const {
+  return !rows.empty() && std::all_of(rows.begin(), rows.end(), [](const auto& r) { return r.second.passed; });
+}
+
+GradCheckReport run_gradient_checks(Context& context, const std::string& layer, bool force_float) {
+  GradCheckReport report;
+  report.use_double = context.has_fp64() && !force_float;
+  for (const auto& c : gradient_check_cases()) {
+    if (!layer.empty() && c.layer != layer) continue;
+    for (auto& row : c.run(context, report.use_double)) report.rows.emplace_back(&c, row);
+  }
+  if (report.rows.empty()) {
+    std::string known;
+    for (const auto& name : gradient_check_layers()) known += (known.empty() ? "" : ", ") + name;
+    fail("gradcheck: no check for layer '{}' (known: {})", layer, known);
+  }
+  return report;
+}
+
+std::string format_gradient_report(const GradCheckReport& report) {
+  const GradCheckOptions<double> d;
+  const GradCheckOptions<float> f;
+  std::string out = fmt::format(
+      "precision: {}; step h = {:g}; a point passes when |analytic - numeric| <= {:g} * max(|analytic|, |numeric|, 1)\n",
+      report.use_double ? "double" : "float", report.use_double ? d.step : f.step,
+      report.use_double ? d.tolerance : f.tolerance);
+  out += fmt::format("{:<16} {:<56} {:<17} {:>6} {:>7} {:>10} {:>11} {:>11}  {}\n", "layer", "problem", "tensor",
+                     "points", "skipped", "max |grad|", "max abs err", "max rel err", "verdict");
+  for (const auto& [c, row] : report.rows)
+    out += fmt::format("{:<16} {:<56} {:<17} {:>6} {:>7} {:>10.2e} {:>11.3e} {:>11.3e}  {}\n", row.layer,
+                       c->description, row.tensor, row.checked, row.skipped, row.max_gradient, row.max_abs_error,
+                       row.max_rel_error, !row.passed ? "FAIL" : row.conclusive() ? "ok" : "no point");
+  return out;
+}
+
+}  // namespace magicvo

@@ -1,0 +1,62 @@
+#pragma once
+// 2-D convolution over NCHW batches, square kernels, any stride and padding, with bias and an
+// optional fused LeakyReLU: y = act(W * x + b). Forward, backward-data, backward-weight and bias
+// gradient, all by im2col/col2im (kernels/conv.cl) and CLBlast GEMM, one image at a time through
+// a workspace the caller provides (so a stack of layers shares one). No atomics anywhere: the
+// same inputs give the same bits on the same device.
+#include <string>
+
+#include "layers/parameter.hpp"
+
+namespace magicvo {
+
+struct Conv2dShape {
+  size_t in_channels = 0, out_channels = 0, kernel = 1, stride = 1, padding = 0;
+
+  size_t output_extent(size_t input) const;  // (input + 2*padding - kernel) / stride + 1
+  size_t col_rows() const { return in_channels * kernel * kernel; }
+  std::string to_string() const;  // "64->128 k5 s2 p2"
+};
+
+template <typename T>
+class Conv2d {
+ public:
+  // `name` prefixes the parameter names: "conv1.0" gives "conv1.0.weight" (O, I, K, K) and
+  // "conv1.0.bias" (O), FlowNetPytorch's names.
+  Conv2d(Context& context, std::string name, Conv2dShape shape, bool leaky_relu);
+
+  const Conv2dShape& shape() const { return shape_; }
+  bool leaky_relu() const { return leaky_relu_; }
+  Parameter<T>& weight() { return weight_; }
+  Parameter<T>& bias() { return bias_; }
+  ParameterList<T> parameters() { return {&weight_, &bias_}; }
+
+  // PyTorch's default for Conv2d: weight and bias ~ U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
+  void init_default(HostRandom& random);
+
+  Shape output_shape(const Shape& input) const;  // (N, C, H, W) -> (N, O, OH, OW)
+  // Elements the workspace needs for an input of height × width.
+  size_t workspace_elements(size_t height, size_t width) const;
+
+  // y = act(conv(x) + b). x (N, C, H, W); y must have output_shape(x).
+  void forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace);
+
+  // From the forward pass's x and y and the output gradient dy: adds to weight().grad and
+  // bias().grad, and writes dx when it is non-null. dy is consumed: it is overwritten with the
+  // gradient before the activation.
+  void backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, Tensor<T>* dx, Tensor<T>& workspace);
+
+ private:
+  std::string geometry_options() const;
+
+  Context* context_;
+  std::string name_;
+  Conv2dShape shape_;
+  bool leaky_relu_;
+  Parameter<T> weight_, bias_;
+};
+
+extern template class Conv2d<float>;
+extern template class Conv2d<double>;
+
+}  // namespace magicvo

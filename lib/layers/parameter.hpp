@@ -1,0 +1,33 @@
+#pragma once
+// A trainable tensor with its gradient, named as PyTorch names it (`conv1.0.weight`,
+// `lstm.weight_ih_l0`), so weights move between this library and PyTorch by name.
+#include <string>
+#include <vector>
+
+#include "core/random.hpp"
+#include "runtime/tensor.hpp"
+
+namespace magicvo {
+
+template <typename T>
+struct Parameter {
+  std::string name;
+  Tensor<T> value;
+  Tensor<T> grad;  // same shape; backward passes add into it, the optimizer step reads it
+
+  Parameter() = default;
+  Parameter(Context& context, std::string parameter_name, Shape shape)
+      : name(std::move(parameter_name)), value(context, shape), grad(context, shape) {}
+
+  // value ~ U(-bound, bound), drawn on the host from `random` in element order.
+  void init_uniform(HostRandom& random, double bound) {
+    std::vector<T> values(value.numel());
+    for (auto& v : values) v = static_cast<T>(random.uniform(-bound, bound));
+    value.upload(values);
+  }
+};
+
+template <typename T>
+using ParameterList = std::vector<Parameter<T>*>;
+
+}  // namespace magicvo

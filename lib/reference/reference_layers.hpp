@@ -1,0 +1,34 @@
+#pragma once
+// Host reference implementations in double precision, written directly from the definitions
+// (no im2col, no GEMM), used by the tests to check the device kernels.
+#include <vector>
+
+#include "layers/conv2d.hpp"
+
+namespace magicvo::reference {
+
+// A row-major NCHW array.
+struct Array4 {
+  size_t n = 0, c = 0, h = 0, w = 0;
+  std::vector<double> data;
+  Array4() = default;
+  Array4(size_t n_, size_t c_, size_t h_, size_t w_) : n(n_), c(c_), h(h_), w(w_), data(n_ * c_ * h_ * w_, 0.0) {}
+  double& at(size_t i, size_t j, size_t y, size_t x) { return data[((i * c + j) * h + y) * w + x]; }
+  double at(size_t i, size_t j, size_t y, size_t x) const { return data[((i * c + j) * h + y) * w + x]; }
+};
+
+double leaky_relu(double value, double slope);
+
+// y = act(conv(x, weight) + bias), weight (O, I, K, K) row-major.
+Array4 conv2d_forward(const Array4& x, const std::vector<double>& weight, const std::vector<double>& bias,
+                      const Conv2dShape& shape, bool leaky_relu, double slope);
+
+struct Conv2dGradients {
+  Array4 dx;
+  std::vector<double> dweight, dbias;
+};
+// Gradients for output gradient dy, given the forward pass's output y (for the activation).
+Conv2dGradients conv2d_backward(const Array4& x, const std::vector<double>& weight, const Array4& y, const Array4& dy,
+                                const Conv2dShape& shape, bool leaky_relu, double slope);
+
+}  // namespace magicvo::reference

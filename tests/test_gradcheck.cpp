@@ -1,0 +1,129 @@
+// The gradient-check harness and `magicvo gradcheck`: every check passes on the device under test,
+// the harness catches a wrong gradient, and the command fails, naming the layer, when a kernel is
+// broken on purpose.
+#include <gtest/gtest.h>
+
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include "gradcheck/checks.hpp"
+#include "core/error.hpp"
+#include "layers/activation.hpp"
+#include "runtime/kernel_sources.hpp"
+#include "test_support.hpp"
+
+namespace magicvo {
+namespace {
+
+TEST(GradCheck, EveryCheckPassesAndEveryTensorIsCheckedInDouble) {
+  Context& context = testing::device();
+  if (!context.has_fp64()) GTEST_SKIP() << "no cl_khr_fp64 on " << context.info().name;
+  const GradCheckReport report = run_gradient_checks(context, "");
+  EXPECT_TRUE(report.passed()) << format_gradient_report(report);
+  for (const auto& [c, row] : report.rows) {
+    EXPECT_GT(row.checked, 0u) << row.layer << " / " << row.tensor << " (" << c->description << ")";
+    EXPECT_GT(row.max_gradient, 0.0) << row.layer << " / " << row.tensor << ": every checked gradient was zero";
+  }
+  std::cout << format_gradient_report(report);
+}
+
+TEST(GradCheck, FloatChecksPassWhereTheyHavePoints) {
+  const GradCheckReport report = run_gradient_checks(testing::device(), "conv", /*force_float=*/true);
+  EXPECT_TRUE(report.passed()) << format_gradient_report(report);
+  size_t conclusive = 0;
+  for (const auto& [c, row] : report.rows) conclusive += row.conclusive();
+  EXPECT_GE(conclusive, report.rows.size() - 2) << format_gradient_report(report);
+}
+
+TEST(GradCheck, HarnessCatchesAWrongGradient) {
+  // y = 2x, but the "backward" claims dy/dx = 2.1.
+  Context& context = testing::device();
+  auto x = std::make_shared<Tensor<float>>(Tensor<float>::from_host(context, {5}, {1, 2, 3, 4, 5}));
+  auto dx = std::make_shared<Tensor<float>>(context, Shape{5});
+  auto y = std::make_shared<Tensor<float>>(context, Shape{5});
+  Differentiable<float> f;
+  f.layer = "wrong";
+  f.tensors = {{"input", *x, *dx}};
+  f.forward = [=] {
+    y->copy_from(*x);
+    bias_activation_forward<float>(*y, nullptr, 1, 5, false);  // identity
+    return *y;
+  };
+  f.backward = [=](const Tensor<float>& dy) { dx->copy_from(dy); };  // right
+  auto rows = check_gradients(f, GradCheckOptions<float>{});
+  ASSERT_EQ(rows.size(), 1u);
+  EXPECT_TRUE(rows[0].passed);
+  EXPECT_EQ(rows[0].checked, 5u);
+  f.backward = [=](const Tensor<float>& dy) {  // wrong by 10%
+    dx->copy_from(dy);
+    auto scaled = std::vector<float>(dx->download());
+    for (auto& v : scaled) v *= 1.1f;
+    dx->upload(scaled);
+  };
+  rows = check_gradients(f, GradCheckOptions<float>{});
+  EXPECT_FALSE(rows[0].passed);
+}
+
+TEST(GradCheck, UnknownLayerIsAnError) {
+  try {
+    run_gradient_checks(testing::device(), "no_such_layer");
+    FAIL() << "an unknown layer ran";
+  } catch (const Error& error) {
+    EXPECT_NE(std::string(error.what()).find("'no_such_layer'"), std::string::npos);
+    EXPECT_NE(std::string(error.what()).find("conv"), std::string::npos) << "known layers listed";
+  }
+}
+
+// Writes every embedded kernel into a fresh folder, with `edit` applied to one of them.
+std::string kernel_folder_with(const std::string& file, const std::string& from, const std::string& to) {
+  namespace fs = std::filesystem;
+  const fs::path folder = fs::temp_directory_path() / ("magicvo-broken-kernels-" + std::to_string(::getpid()));
+  fs::create_directories(folder);
+  for (const auto& [name, source] : embedded_kernel_sources()) {
+    std::string text = source;
+    if (name == file) {
+      const size_t at = text.find(from);
+      EXPECT_NE(at, std::string::npos) << "'" << from << "' not in kernels/" << file << ".cl";
+      if (at != std::string::npos) text.replace(at, from.size(), to);
+    }
+    std::ofstream(folder / (name + ".cl")) << text;
+  }
+  return folder.string();
+}
+
+TEST(GradCheckCommand, PassesOnTheDevice) {
+  std::string output;
+  const int status = testing::run_command(std::string(MAGICVO_CLI_PATH) + " gradcheck --layer conv", output);
+  EXPECT_EQ(status, 0) << output;
+  EXPECT_NE(output.find(" 0 failed"), std::string::npos) << output;
+}
+
+TEST(GradCheckCommand, FailsAndNamesTheLayerWhenABackwardKernelIsBroken) {
+  // col2im (the input gradient of every convolution) drops the last kernel column.
+  const std::string folder = kernel_folder_with("conv", "for (int kw = 0; kw < KSIZE; ++kw)",
+                                                "for (int kw = 0; kw < KSIZE - 1; ++kw)");
+  std::string output;
+  const int status = testing::run_command(
+      "MAGICVO_KERNEL_DIR=" + folder + " " + MAGICVO_CLI_PATH + " gradcheck --layer conv", output);
+  std::filesystem::remove_all(folder);
+  EXPECT_NE(status, 0) << output;
+  EXPECT_NE(output.find("FAILED"), std::string::npos) << output;
+  EXPECT_NE(output.find("conv / input"), std::string::npos) << output;
+  EXPECT_EQ(output.find("conv / weight"), std::string::npos) << "only the input gradient is broken:\n" << output;
+}
+
+TEST(GradCheckCommand, FailsWhenTheBiasGradientKernelIsBroken) {
+  // bias_grad's tree reduction stops one level early, losing half of every channel's sum.
+  const std::string folder = kernel_folder_with("activation", "width > 0; width /= 2", "width > 1; width /= 2");
+  std::string output;
+  const int status = testing::run_command(
+      "MAGICVO_KERNEL_DIR=" + folder + " " + MAGICVO_CLI_PATH + " gradcheck --layer bias_leaky_relu", output);
+  std::filesystem::remove_all(folder);
+  EXPECT_NE(status, 0) << output;
+  EXPECT_NE(output.find("bias_leaky_relu / bias"), std::string::npos) << output;
+}
+
+}  // namespace
+}  // namespace magicvo
