@@ -24,7 +24,12 @@ TEST(GradCheck, EveryCheckPassesAndEveryTensorIsCheckedInDouble) {
   EXPECT_TRUE(report.passed()) << format_gradient_report(report);
   for (const auto& [c, row] : report.rows) {
     EXPECT_GT(row.checked, 0u) << row.layer << " / " << row.tensor << " (" << c->description << ")";
-    EXPECT_GT(row.max_gradient, 0.0) << row.layer << " / " << row.tensor << ": every checked gradient was zero";
+    // With T = 1 there is no recurrence: weight_hh's gradient is zero by definition.
+    const bool no_recurrence = c->description.find("input (1, 1,") != std::string::npos &&
+                               row.tensor.find("weight_hh") != std::string::npos;
+    if (!no_recurrence) {
+      EXPECT_GT(row.max_gradient, 0.0) << row.layer << " / " << row.tensor << ": every checked gradient was zero";
+    }
   }
   std::cout << format_gradient_report(report);
 }

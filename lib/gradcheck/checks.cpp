@@ -7,7 +7,11 @@
 #include "core/error.hpp"
 #include "layers/activation.hpp"
 #include "layers/conv2d.hpp"
+#include "layers/dropout.hpp"
+#include "layers/linear.hpp"
+#include "layers/lstm.hpp"
 #include "model/flownet_encoder.hpp"
+#include "model/pose_head.hpp"
 
 namespace magicvo {
 
@@ -117,6 +121,98 @@ std::vector<GradCheckRow> check_encoder(Context& context, uint64_t seed) {
   return check_gradients(f, options_for<T>(seed, 6));
 }
 
+template <typename T>
+std::vector<GradCheckRow> check_linear(Context& context, bool leaky, uint64_t seed) {
+  HostRandom random(seed);
+  auto linear = std::make_shared<Linear<T>>(context, "fc", 7, 5, leaky);
+  linear->init_default(random);
+  auto x = std::make_shared<Tensor<T>>(random_tensor<T>(context, {4, 7}, random));
+  auto dx = std::make_shared<Tensor<T>>(context, Shape{4, 7});
+  auto y = std::make_shared<Tensor<T>>(context, Shape{4, 5});
+  auto dz = std::make_shared<Tensor<T>>(context, Shape{4, 5});
+  Differentiable<T> f;
+  f.layer = "linear";
+  f.tensors = {{"input", *x, *dx}, {"weight", linear->weight().value, linear->weight().grad},
+               {"bias", linear->bias().value, linear->bias().grad}};
+  f.forward = [=] {
+    linear->forward(*x, *y);
+    return *y;
+  };
+  f.backward = [=](const Tensor<T>& dy) {
+    dz->copy_from(dy);
+    linear->backward(*x, *y, *dz, dx.get());
+  };
+  if (leaky) f.activation_signs = [=] {
+    std::vector<uint8_t> signs;
+    append_signs(*y, signs);
+    return signs;
+  };
+  return check_gradients(f, options_for<T>(seed, 40));
+}
+
+template <typename T>
+std::vector<GradCheckRow> check_head(Context& context, uint64_t seed) {
+  HostRandom random(seed);
+  auto head = std::make_shared<PoseHead<T>>(context, "fc", 10, 8);
+  head->init_default(random);
+  auto x = std::make_shared<Tensor<T>>(random_tensor<T>(context, {2, 3, 10}, random));
+  auto dx = std::make_shared<Tensor<T>>(context, Shape{2, 3, 10});
+  auto dz = std::make_shared<Tensor<T>>(context, Shape{6, 6});
+  Differentiable<T> f;
+  f.layer = "head";
+  f.tensors.push_back({"input", *x, *dx});
+  for (auto* p : head->parameters()) f.tensors.push_back({p->name, p->value, p->grad});
+  f.forward = [=] { return head->forward(*x); };
+  f.backward = [=](const Tensor<T>& dy) {
+    dz->copy_from(dy);
+    head->backward(*dz, dx.get());
+  };
+  f.activation_signs = [=] {
+    std::vector<uint8_t> signs;
+    append_signs(head->hidden(), signs);
+    return signs;
+  };
+  return check_gradients(f, options_for<T>(seed, 30));
+}
+
+template <typename T>
+std::vector<GradCheckRow> check_dropout(Context& context, uint64_t seed) {
+  HostRandom random(seed);
+  auto x = std::make_shared<Tensor<T>>(random_tensor<T>(context, {3, 17}, random));
+  auto dx = std::make_shared<Tensor<T>>(context, Shape{3, 17});
+  auto y = std::make_shared<Tensor<T>>(context, Shape{3, 17});
+  auto dropout = std::make_shared<Dropout<T>>(0.4);
+  Differentiable<T> f;
+  f.layer = "dropout";
+  f.tensors = {{"input", *x, *dx}};
+  f.forward = [=] {
+    RandomStream stream{seed, 5};  // reseeded for every evaluation: the same mask each time
+    dropout->forward(*x, *y, stream, true);
+    return *y;
+  };
+  f.backward = [=](const Tensor<T>& dy) { dropout->backward(dy, *dx); };
+  return check_gradients(f, options_for<T>(seed, 51));
+}
+
+template <typename T>
+std::vector<GradCheckRow> check_lstm(Context& context, const LstmConfig& config, Shape input, uint64_t seed) {
+  HostRandom random(seed);
+  auto lstm = std::make_shared<Lstm<T>>(context, "lstm", config);
+  lstm->init_default(random);
+  auto x = std::make_shared<Tensor<T>>(random_tensor<T>(context, input, random));
+  auto dx = std::make_shared<Tensor<T>>(context, input);
+  Differentiable<T> f;
+  f.layer = "lstm";
+  f.tensors.push_back({"input", *x, *dx});
+  for (auto* p : lstm->parameters()) f.tensors.push_back({p->name.substr(5), p->value, p->grad});
+  f.forward = [=] {
+    RandomStream stream{seed, 0};  // the same dropout masks in every evaluation
+    return lstm->forward(*x, stream, true);
+  };
+  f.backward = [=](const Tensor<T>& dy) { lstm->backward(dy, dx.get()); };
+  return check_gradients(f, options_for<T>(seed, 10));
+}
+
 template <typename Function>
 std::function<std::vector<GradCheckRow>(Context&, bool)> both_precisions(Function function) {
   return [function](Context& context, bool use_double) {
@@ -155,6 +251,36 @@ const std::vector<GradCheckCase>& gradient_check_cases() {
                     both_precisions([](Context& context, auto zero) {
                       return check_bias_leaky_relu<decltype(zero)>(context, 12);
                     })});
+    list.push_back({"linear", "7->5, LeakyReLU, input (4, 7)", both_precisions([](Context& context, auto zero) {
+                      return check_linear<decltype(zero)>(context, true, 14);
+                    })});
+    list.push_back({"linear", "7->5, no activation, input (4, 7)", both_precisions([](Context& context, auto zero) {
+                      return check_linear<decltype(zero)>(context, false, 15);
+                    })});
+    list.push_back({"head", "10->8->LeakyReLU->6, input (2, 3, 10)", both_precisions([](Context& context, auto zero) {
+                      return check_head<decltype(zero)>(context, 16);
+                    })});
+    list.push_back({"dropout", "p = 0.4, (3, 17), replayed mask", both_precisions([](Context& context, auto zero) {
+                      return check_dropout<decltype(zero)>(context, 17);
+                    })});
+    struct LstmCase {
+      LstmConfig config;
+      Shape input;
+    };
+    const LstmCase lstm_cases[] = {
+        {{4, 3, 1, false, 0.0}, {2, 3, 4}},  // one layer, one direction
+        {{5, 3, 2, true, 0.3}, {2, 4, 5}},   // the paper's structure, small: 2 layers, bidirectional, dropout
+        {{3, 2, 1, true, 0.0}, {1, 1, 3}},   // T = 1
+    };
+    for (const auto& c : lstm_cases) {
+      const std::string description =
+          fmt::format("I={} H={} {} layer(s), {}{}, input {}", c.config.input_size, c.config.hidden_size,
+                      c.config.layers, c.config.bidirectional ? "bidirectional" : "unidirectional",
+                      c.config.dropout > 0 ? fmt::format(", dropout {}", c.config.dropout) : "", shape_string(c.input));
+      list.push_back({"lstm", description, both_precisions([c](Context& context, auto zero) {
+                        return check_lstm<decltype(zero)>(context, c.config, c.input, 18 + c.config.layers);
+                      })});
+    }
     list.push_back({"encoder", "FlowNetS + conv6_1, width 1/32, input (2, 6, 96, 128)",
                     both_precisions([](Context& context, auto zero) {
                       return check_encoder<decltype(zero)>(context, 13);
@@ -197,12 +323,18 @@ std::string format_gradient_report(const GradCheckReport& report) {
       "precision: {}; step h = {:g}; a point passes when |analytic - numeric| <= {:g} * max(|analytic|, |numeric|, 1)\n",
       report.use_double ? "double" : "float", report.use_double ? d.step : f.step,
       report.use_double ? d.tolerance : f.tolerance);
-  out += fmt::format("{:<16} {:<56} {:<17} {:>6} {:>7} {:>10} {:>11} {:>11}  {}\n", "layer", "problem", "tensor",
-                     "points", "skipped", "max |grad|", "max abs err", "max rel err", "verdict");
+  size_t problem_width = 7, tensor_width = 6;
+  for (const auto& [c, row] : report.rows) {
+    problem_width = std::max(problem_width, c->description.size());
+    tensor_width = std::max(tensor_width, row.tensor.size());
+  }
+  out += fmt::format("{:<16} {:<{}} {:<{}} {:>6} {:>7} {:>10} {:>11} {:>11}  {}\n", "layer", "problem", problem_width,
+                     "tensor", tensor_width, "points", "skipped", "max |grad|", "max abs err", "max rel err", "verdict");
   for (const auto& [c, row] : report.rows)
-    out += fmt::format("{:<16} {:<56} {:<17} {:>6} {:>7} {:>10.2e} {:>11.3e} {:>11.3e}  {}\n", row.layer,
-                       c->description, row.tensor, row.checked, row.skipped, row.max_gradient, row.max_abs_error,
-                       row.max_rel_error, !row.passed ? "FAIL" : row.conclusive() ? "ok" : "no point");
+    out += fmt::format("{:<16} {:<{}} {:<{}} {:>6} {:>7} {:>10.2e} {:>11.3e} {:>11.3e}  {}\n", row.layer,
+                       c->description, problem_width, row.tensor, tensor_width, row.checked, row.skipped,
+                       row.max_gradient, row.max_abs_error, row.max_rel_error,
+                       !row.passed ? "FAIL" : row.conclusive() ? "ok" : "no point");
   return out;
 }
 

@@ -1,5 +1,7 @@
 #include "reference/reference_layers.hpp"
 
+#include <cmath>
+
 namespace magicvo::reference {
 
 double leaky_relu(double value, double slope) { return value < 0 ? value * slope : value; }
@@ -50,6 +52,58 @@ Conv2dGradients conv2d_backward(const Array4& x, const std::vector<double>& weig
               }
         }
   return g;
+}
+
+}  // namespace magicvo::reference
+
+namespace magicvo::reference {
+
+namespace {
+double sigmoid(double x) { return 1.0 / (1.0 + std::exp(-x)); }
+}  // namespace
+
+std::vector<double> lstm_forward(const std::vector<double>& x, size_t batch, size_t steps, size_t input_size,
+                                 size_t hidden, bool bidirectional,
+                                 const std::vector<std::vector<LstmDirectionWeights>>& weights, double dropout,
+                                 RandomStream* stream) {
+  const size_t directions = bidirectional ? 2 : 1, width = directions * hidden;
+  std::vector<double> input = x;
+  size_t in = input_size;
+  std::vector<double> output;
+  for (size_t l = 0; l < weights.size(); ++l) {
+    output.assign(batch * steps * width, 0.0);
+    for (size_t d = 0; d < directions; ++d) {
+      const LstmDirectionWeights& w = weights[l][d];
+      for (size_t b = 0; b < batch; ++b) {
+        std::vector<double> h(hidden, 0.0), c(hidden, 0.0), pre(4 * hidden);
+        for (size_t s = 0; s < steps; ++s) {
+          const size_t t = d == 1 ? steps - 1 - s : s;
+          const double* xt = &input[(b * steps + t) * in];
+          for (size_t r = 0; r < 4 * hidden; ++r) {
+            double sum = w.bias_ih[r] + w.bias_hh[r];
+            for (size_t k = 0; k < in; ++k) sum += w.weight_ih[r * in + k] * xt[k];
+            for (size_t k = 0; k < hidden; ++k) sum += w.weight_hh[r * hidden + k] * h[k];
+            pre[r] = sum;
+          }
+          for (size_t j = 0; j < hidden; ++j) {  // gate order i, f, g, o
+            const double i = sigmoid(pre[j]), f = sigmoid(pre[hidden + j]);
+            const double g = std::tanh(pre[2 * hidden + j]), o = sigmoid(pre[3 * hidden + j]);
+            c[j] = f * c[j] + i * g;
+            h[j] = o * std::tanh(c[j]);
+            output[(b * steps + t) * width + d * hidden + j] = h[j];
+          }
+        }
+      }
+    }
+    if (l + 1 < weights.size() && dropout > 0 && stream) {
+      const uint64_t offset = stream->reserve(output.size());
+      for (size_t i = 0; i < output.size(); ++i)
+        output[i] = philox_uniform(stream->seed, offset, i) >= float(dropout) ? output[i] / (1.0 - dropout) : 0.0;
+    }
+    input = output;
+    in = width;
+  }
+  return output;
 }
 
 }  // namespace magicvo::reference

@@ -3,6 +3,7 @@
 // (no im2col, no GEMM), used by the tests to check the device kernels.
 #include <vector>
 
+#include "core/philox.hpp"
 #include "layers/conv2d.hpp"
 
 namespace magicvo::reference {
@@ -30,5 +31,22 @@ struct Conv2dGradients {
 // Gradients for output gradient dy, given the forward pass's output y (for the activation).
 Conv2dGradients conv2d_backward(const Array4& x, const std::vector<double>& weight, const Array4& y, const Array4& dy,
                                 const Conv2dShape& shape, bool leaky_relu, double slope);
+
+}  // namespace magicvo::reference
+
+namespace magicvo::reference {
+
+// One LSTM direction's parameters, PyTorch layout, as doubles.
+struct LstmDirectionWeights {
+  std::vector<double> weight_ih, weight_hh, bias_ih, bias_hh;  // (4H, I), (4H, H), (4H), (4H)
+};
+
+// nn.LSTM(batch_first=True) forward from the definition: x (B, T, I) row-major -> (B, T, D·H).
+// weights[l][d]. With dropout > 0 the outputs of every layer but the last are dropped with the
+// masks the device draws from `stream` (lib/core/philox.hpp), in the same order.
+std::vector<double> lstm_forward(const std::vector<double>& x, size_t batch, size_t steps, size_t input_size,
+                                 size_t hidden, bool bidirectional,
+                                 const std::vector<std::vector<LstmDirectionWeights>>& weights, double dropout,
+                                 RandomStream* stream);
 
 }  // namespace magicvo::reference

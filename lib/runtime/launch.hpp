@@ -29,6 +29,10 @@ inline cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, double value) {
   kernel.setArg(index, value);
   return index + 1;
 }
+inline cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, cl_ulong value) {
+  kernel.setArg(index, value);
+  return index + 1;
+}
 inline cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, cl_uint value) {
   kernel.setArg(index, value);
   return index + 1;

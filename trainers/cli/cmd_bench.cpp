@@ -3,6 +3,7 @@
 #include <fmt/format.h>
 
 #include "blas/gemm.hpp"
+#include "layers/lstm.hpp"
 #include "model/flownet_encoder.hpp"
 #include "trainers/cli/commands.hpp"
 #include "trainers/cli/timing.hpp"
@@ -107,6 +108,44 @@ void bench_encoder(const EncoderBenchOptions& o) {
              (flops_forward + flops_backward) / whole / 1e9, whole * 1e3 / o.batch);
 }
 
+struct LstmBenchOptions {
+  std::string device;
+  int repeats = 2;
+  size_t input = 30720, hidden = 1000, layers = 2, steps = 6;
+  std::vector<size_t> batches = {1, 4};
+};
+
+// FLOPs of one LSTM direction-layer forward: input projection 2·B·T·4H·I, recurrence 2·B·(T-1)·4H·H;
+// backward twice that (weight gradients and input gradients).
+void bench_lstm(const LstmBenchOptions& o) {
+  Context context = Context::open(o.device);
+  LstmConfig config{o.input, o.hidden, o.layers, true, 0.5};
+  Lstm<float> lstm(context, "lstm", config);
+  HostRandom random(1);
+  lstm.init_default(random);
+  fmt::print("device: {}; GEMM: {}\nBi-LSTM I={} H={} layers={} T={}, dropout 0.5, float32; best of {} runs\n",
+             context.info().name, gemm_tuning_name(gemm_tuning(context)), o.input, o.hidden, o.layers, o.steps,
+             o.repeats);
+  fmt::print("{:>3} {:>12} {:>9} {:>12} {:>9} {:>14}\n", "B", "forward ms", "GF/s", "backward ms", "GF/s",
+             "ms per pair");
+  for (size_t batch : o.batches) {
+    Tensor<float> x(context, {batch, o.steps, o.input}), dx(context, {batch, o.steps, o.input});
+    Tensor<float> dy(context, {batch, o.steps, lstm.output_size()});
+    x.fill(0.1f);
+    dy.fill(0.01f);
+    double flops = 0;
+    for (size_t l = 0; l < o.layers; ++l) {
+      const double in = l == 0 ? o.input : lstm.output_size();
+      flops += 2 * 2.0 * batch * 4 * o.hidden * (o.steps * in + (o.steps - 1) * o.hidden);
+    }
+    RandomStream stream{1, 0};
+    const double forward = best_time(context, o.repeats, [&] { lstm.forward(x, stream, true); });
+    const double backward = best_time(context, o.repeats, [&] { lstm.backward(dy, &dx); });
+    fmt::print("{:>3} {:>12.1f} {:>9.1f} {:>12.1f} {:>9.1f} {:>14.1f}\n", batch, forward * 1e3, flops / forward / 1e9,
+               backward * 1e3, 2 * flops / backward / 1e9, (forward + backward) * 1e3 / (batch * o.steps));
+  }
+}
+
 }  // namespace
 
 void add_bench_command(CLI::App& app) {
@@ -133,6 +172,18 @@ void add_bench_command(CLI::App& app) {
   encoder_command->add_option("--width-multiplier", encoder_options->width_multiplier, "channel multiplier")
       ->check(CLI::PositiveNumber);
   encoder_command->callback([encoder_options] { bench_encoder(*encoder_options); });
+
+  auto* lstm_command = bench->add_subcommand("lstm", "Bi-LSTM forward and backward at the paper's size");
+  auto lstm_options = std::make_shared<LstmBenchOptions>();
+  add_device_option(*lstm_command, lstm_options->device);
+  lstm_command->add_option("--repeats", lstm_options->repeats, "timed runs per figure")->check(CLI::PositiveNumber);
+  lstm_command->add_option("--input", lstm_options->input, "input features (30720 = 1024x3x10)")
+      ->check(CLI::PositiveNumber);
+  lstm_command->add_option("--hidden", lstm_options->hidden, "units per direction")->check(CLI::PositiveNumber);
+  lstm_command->add_option("--layers", lstm_options->layers, "stacked layers")->check(CLI::PositiveNumber);
+  lstm_command->add_option("--steps", lstm_options->steps, "sequence length T")->check(CLI::PositiveNumber);
+  lstm_command->add_option("--batch", lstm_options->batches, "batch sizes to measure")->delimiter(',');
+  lstm_command->callback([lstm_options] { bench_lstm(*lstm_options); });
 }
 
 }  // namespace magicvo::cli

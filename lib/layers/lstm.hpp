@@ -1,0 +1,79 @@
+#pragma once
+// Multi-layer, optionally bidirectional LSTM with PyTorch's conventions (nn.LSTM, batch_first):
+// gates i, f, g, o; parameters `<prefix>.weight_ih_l{k}` (4H × I), `weight_hh_l{k}` (4H × H),
+// `bias_ih_l{k}`, `bias_hh_l{k}`, with `_reverse` for the backward direction; zero initial state;
+// input (B, T, I); output (B, T, D·H) with the directions side by side; dropout on the outputs of
+// every layer but the last, in training.
+//
+// Forward, per layer and direction: the input projection of all steps as one GEMM, the recurrence
+// as one GEMM per step, gates and cell update fused in one kernel (kernels/lstm.cl). Backward
+// through time mirrors it; weight gradients are accumulated by GEMMs in a fixed order, no atomics.
+#include <string>
+#include <vector>
+
+#include "core/philox.hpp"
+#include "layers/dropout.hpp"
+#include "layers/parameter.hpp"
+
+namespace magicvo {
+
+struct LstmConfig {
+  size_t input_size = 0;
+  size_t hidden_size = 0;
+  size_t layers = 1;
+  bool bidirectional = true;
+  double dropout = 0.0;  // between layers, as nn.LSTM's `dropout`
+};
+
+template <typename T>
+class Lstm {
+ public:
+  Lstm(Context& context, std::string prefix, const LstmConfig& config);
+
+  const LstmConfig& config() const { return config_; }
+  size_t directions() const { return config_.bidirectional ? 2 : 1; }
+  size_t output_size() const { return directions() * config_.hidden_size; }
+  // In nn.LSTM's order: per layer, weight_ih, weight_hh, bias_ih, bias_hh, then the _reverse ones.
+  ParameterList<T> parameters();
+  Parameter<T>& parameter(size_t layer, size_t direction, size_t which);  // which: 0 W_ih, 1 W_hh, 2 b_ih, 3 b_hh
+  // PyTorch's default: every parameter ~ U(-1/sqrt(H), 1/sqrt(H)).
+  void init_default(HostRandom& random);
+
+  // x (B, T, I) -> (B, T, D·H), valid until the next forward. Dropout between layers draws from
+  // `stream` in training.
+  const Tensor<T>& forward(const Tensor<T>& x, RandomStream& stream, bool training);
+  // From the gradient of the output (not modified): adds every parameter's gradient, writes dx
+  // (B, T, I) when non-null.
+  void backward(const Tensor<T>& dy, Tensor<T>* dx);
+
+ private:
+  struct Direction {
+    Parameter<T> weight_ih, weight_hh, bias_ih, bias_hh;
+    Tensor<T> gates, cell, dgates;  // (B, T, 4H), (B, T, H), (B, T, 4H)
+  };
+  struct Layer {
+    std::vector<Direction> directions;
+    Tensor<T> output;         // (B, T, D·H)
+    Tensor<T> dropped;        // the next layer's input: dropout(output), when dropout is on
+    Tensor<T> output_grad;    // gradient of `output`
+    Tensor<T> input_grad;     // gradient of this layer's input (B, T, in), for layers above the first
+    Dropout<T> dropout;
+  };
+  void allocate(size_t batch, size_t steps);
+  void forward_direction(Layer& layer, Direction& d, size_t column, const Tensor<T>& input, size_t input_size);
+  void backward_direction(Layer& layer, Direction& d, size_t column, const Tensor<T>& input, size_t input_size,
+                          Tensor<T>* input_grad, bool accumulate_input_grad);
+
+  Context* context_;
+  std::string prefix_;
+  LstmConfig config_;
+  std::vector<Layer> layers_;
+  size_t batch_ = 0, steps_ = 0;
+  Tensor<T> input_;                // the last forward's input
+  Tensor<T> dh_rec_, dc_carry_;    // (B, H) scratch of backward through time
+};
+
+extern template class Lstm<float>;
+extern template class Lstm<double>;
+
+}  // namespace magicvo

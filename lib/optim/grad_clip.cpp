@@ -1,0 +1,68 @@
+#include "optim/grad_clip.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+#include "core/error.hpp"
+#include "runtime/elementwise.hpp"
+#include "runtime/launch.hpp"
+
+namespace magicvo {
+
+namespace {
+constexpr size_t kReduceGroup = 256;  // REDUCE_GROUP of kernels/reduce.cl
+constexpr size_t kMaxGroups = 256;    // fixed per size, so the summation order depends only on n
+}  // namespace
+
+template <typename T>
+double sum_of_squares(const Tensor<T>& tensor) {
+  const size_t n = tensor.numel();
+  if (n == 0) return 0.0;
+  const size_t groups = std::min(kMaxGroups, (n + kReduceGroup - 1) / kReduceGroup);
+  Context& context = tensor.context();
+  Tensor<T> partial(context, {groups});
+  launch(context,
+         context.kernel("reduce", "sum_squares", precision_options<T>() + " -DREDUCE_GROUP=" + std::to_string(kReduceGroup)),
+         cl::NDRange(groups * kReduceGroup), cl::NDRange(kReduceGroup), as_int(n), tensor, partial);
+  double sum = 0;
+  for (T value : partial.download()) sum += double(value);
+  return sum;
+}
+
+template <typename T>
+double global_grad_norm(const ParameterList<T>& parameters) {
+  double sum = 0;
+  for (const auto* p : parameters) sum += sum_of_squares(p->grad);
+  return std::sqrt(sum);
+}
+
+template <typename T>
+double clip_grad_norm(const ParameterList<T>& parameters, double max_norm) {
+  if (!(max_norm > 0)) fail("gradient clipping: max_norm must be positive, got {}", max_norm);
+  const double norm = global_grad_norm(parameters);
+  if (!std::isfinite(norm)) return norm;  // the caller reports non-finite gradients; scaling would hide them
+  const double coefficient = max_norm / (norm + 1e-6);
+  if (coefficient < 1.0)
+    for (auto* p : parameters) scale(static_cast<T>(coefficient), p->grad, p->grad);
+  return norm;
+}
+
+template <typename T>
+ParameterList<T> parameters_with_prefix(const ParameterList<T>& parameters, const std::string& prefix) {
+  ParameterList<T> selected;
+  for (auto* p : parameters)
+    if (p->name.compare(0, prefix.size(), prefix) == 0) selected.push_back(p);
+  if (selected.empty()) fail("no parameter name starts with '{}'", prefix);
+  return selected;
+}
+
+#define MAGICVO_INSTANTIATE(T)                                                                      \
+  template double sum_of_squares<T>(const Tensor<T>&);                                             \
+  template double global_grad_norm<T>(const ParameterList<T>&);                                    \
+  template double clip_grad_norm<T>(const ParameterList<T>&, double);                              \
+  template ParameterList<T> parameters_with_prefix<T>(const ParameterList<T>&, const std::string&);
+MAGICVO_INSTANTIATE(float)
+MAGICVO_INSTANTIATE(double)
+#undef MAGICVO_INSTANTIATE
+
+}  // namespace magicvo

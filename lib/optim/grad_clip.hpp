@@ -1,0 +1,28 @@
+#pragma once
+// Gradient norms and clipping, as torch.nn.utils.clip_grad_norm_ does it: the global L2 norm over a
+// set of gradients, and when it exceeds max_norm every gradient is scaled by max_norm / (norm + 1e-6).
+// The norm is reduced in a fixed order (kernels/reduce.cl, then the host in double), so the same
+// gradients give the same bits.
+#include <string>
+
+#include "layers/parameter.hpp"
+
+namespace magicvo {
+
+// sum of squares of one tensor, deterministic.
+template <typename T>
+double sum_of_squares(const Tensor<T>& tensor);
+
+// sqrt of the sum over `parameters` of their gradients' squares.
+template <typename T>
+double global_grad_norm(const ParameterList<T>& parameters);
+
+// Clips `parameters`' gradients to global norm `max_norm`; returns the norm before clipping.
+template <typename T>
+double clip_grad_norm(const ParameterList<T>& parameters, double max_norm);
+
+// The parameters whose names start with `prefix` ("lstm." for the paper's clipping of the LSTM).
+template <typename T>
+ParameterList<T> parameters_with_prefix(const ParameterList<T>& parameters, const std::string& prefix);
+
+}  // namespace magicvo
