@@ -1,5 +1,5 @@
 cmake_minimum_required(VERSION 3.18)
-project(magicvo_cl VERSION 0.1.0 LANGUAGES CXX)
+project(magicvo_cl VERSION 0.1.0 LANGUAGES C CXX)
 
 set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
@@ -13,6 +13,8 @@ find_package(CLBlast REQUIRED)
 find_package(Eigen3 REQUIRED NO_MODULE)
 find_package(CLI11 REQUIRED)
 find_package(fmt REQUIRED)
+find_package(HDF5 REQUIRED COMPONENTS C CXX)
+find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 
 # --- OpenCL kernels: every kernels/*.cl is embedded into the library, so the program runs from any
 # directory. The generated file is rebuilt whenever a .cl file changes.
@@ -33,13 +35,17 @@ add_library(magicvo_core ${MAGICVO_LIB_SOURCES} ${MAGICVO_EMBEDDED_KERNELS})
 target_include_directories(magicvo_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/lib ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_definitions(magicvo_core PUBLIC CL_HPP_TARGET_OPENCL_VERSION=120 CL_HPP_MINIMUM_OPENCL_VERSION=120
                            CL_HPP_ENABLE_EXCEPTIONS CL_TARGET_OPENCL_VERSION=120)
-target_link_libraries(magicvo_core PUBLIC OpenCL::OpenCL clblast Eigen3::Eigen fmt::fmt)
+target_include_directories(magicvo_core PRIVATE ${HDF5_INCLUDE_DIRS})
+target_link_libraries(magicvo_core PUBLIC OpenCL::OpenCL clblast Eigen3::Eigen fmt::fmt ${OpenCV_LIBS}
+                      PRIVATE ${HDF5_LIBRARIES})
 
 # --- The command-line program.
 file(GLOB MAGICVO_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/trainers/*.cpp
      ${CMAKE_CURRENT_SOURCE_DIR}/trainers/cli/*.cpp)
 add_executable(magicvo ${MAGICVO_CLI_SOURCES})
 target_link_libraries(magicvo PRIVATE magicvo_core CLI11::CLI11)
+# Defaults that point into the source tree (configs, the PyTorch baseline script); each has an option.
+target_compile_definitions(magicvo PRIVATE MAGICVO_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 option(MAGICVO_BUILD_TESTS "Build the GoogleTest suites" ON)
 if(MAGICVO_BUILD_TESTS)

@@ -6,6 +6,7 @@ add_executable(magicvo_tests ${MAGICVO_TEST_SOURCES})
 target_link_libraries(magicvo_tests PRIVATE magicvo_core GTest::gtest GTest::gtest_main)
 # Tests that run the command-line program find it here; shared/ (beside the project) is optional.
 target_compile_definitions(magicvo_tests PRIVATE MAGICVO_CLI_PATH="$<TARGET_FILE:magicvo>"
+                           MAGICVO_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
                            MAGICVO_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared")
 add_dependencies(magicvo_tests magicvo)
 # One process per test keeps a failing case from hiding the rest; the device is opened per process.

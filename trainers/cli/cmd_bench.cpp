@@ -2,8 +2,13 @@
 // run (the machines are shared and noisy) and printed with their ratio.
 #include <fmt/format.h>
 
+#include <cstdio>
+#include <thread>
+
 #include "blas/gemm.hpp"
+#include "config/config.hpp"
 #include "layers/lstm.hpp"
+#include "model/training_step.hpp"
 #include "model/flownet_encoder.hpp"
 #include "trainers/cli/commands.hpp"
 #include "trainers/cli/timing.hpp"
@@ -146,6 +151,80 @@ void bench_lstm(const LstmBenchOptions& o) {
   }
 }
 
+struct StepBenchOptions {
+  std::string device, config = std::string(MAGICVO_SOURCE_DIR) + "/configs/paper.yaml";
+  std::string torch_script = std::string(MAGICVO_SOURCE_DIR) + "/scripts/torch_magicvo.py";
+  size_t batch = 1, steps = 6;
+  int repeats = 2;
+  bool skip_torch = false;
+};
+
+std::string run_and_capture(const std::string& command, int& status) {
+  std::string output;
+  FILE* pipe = popen((command + " 2>&1").c_str(), "r");
+  if (!pipe) {
+    status = -1;
+    return output;
+  }
+  char buffer[4096];
+  size_t read;
+  while ((read = fread(buffer, 1, sizeof buffer, pipe)) > 0) output.append(buffer, read);
+  status = pclose(pipe);
+  return output;
+}
+
+// One full training step (forward, loss, backward, clipping, the optimizer) of the configured
+// model, next to PyTorch's time for the same step measured in the same run by
+// scripts/torch_magicvo.py (when python3-torch is installed).
+void bench_step(const StepBenchOptions& o) {
+  const Config config = load_config(o.config);
+  const ModelConfig& m = config.model;
+  double ours = 0;
+  {
+    Context context = Context::open(o.device);
+    MagicVO<float> model(context, m);
+    model.init_default(config.seed);
+    auto optimizer = make_optimizer<float>(config.optimizer, model.parameters());
+    const Shape frames_shape = {o.batch, o.steps + 1, m.frame_channels, m.input_height, m.input_width};
+    Tensor<float> frames(context, frames_shape), target(context, {o.batch, o.steps, 6});
+    frames.fill(0.5f);
+    target.fill(0.01f);
+    RandomStream stream{config.seed, 0};
+    fmt::print("device: {}; GEMM: {}\nconfig {}: {}x{} frames, encoder x{}, Bi-LSTM {}x{}, {} parameters; B={} T={}\n",
+               context.info().name, gemm_tuning_name(gemm_tuning(context)), o.config, m.input_height, m.input_width,
+               m.encoder.width_multiplier, m.lstm_layers, m.lstm_hidden, model.parameter_count(), o.batch, o.steps);
+    ours = best_time(context, o.repeats, [&] {
+      training_step(model, *optimizer, frames, target, stream, config.loss, config.clip);
+    });
+    fmt::print("magicvo-cl ({} {}): step {:.3f} s, {:.3f} s per pair\n", config.optimizer.type,
+               config.clip.max_norm > 0 ? "+ clip " + config.clip.scope : "", ours, ours / (o.batch * o.steps));
+  }  // the device memory is released before PyTorch runs
+  if (o.skip_torch) return;
+  int status = 0;
+  run_and_capture("/usr/bin/python3 -c 'import torch'", status);
+  if (status != 0) {
+    fmt::print("pytorch: not measured (python3-torch is not installed: apt-get install python3-torch)\n");
+    return;
+  }
+  const std::string command = fmt::format(
+      "/usr/bin/python3 {} bench --batch {} --steps {} --frame-channels {} --height {} --width {} --encoder-width {} "
+      "--conv6_1 {} --final-activation {} --hidden {} --layers {} --head-hidden {} --lstm-dropout {} --head-dropout {} "
+      "--rotation-weight {} --lr {} --max-norm {} --clip-scope {} --threads {}",
+      o.torch_script, o.batch, o.steps, m.frame_channels, m.input_height, m.input_width, m.encoder.width_multiplier,
+      int(m.encoder.conv6_1), int(m.encoder.final_activation), m.lstm_hidden, m.lstm_layers, m.head_hidden,
+      m.lstm_dropout, m.head_dropout, config.loss.rotation_weight, config.optimizer.learning_rate, config.clip.max_norm,
+      config.clip.scope, std::max(1u, std::thread::hardware_concurrency()));
+  const std::string output = run_and_capture(command, status);
+  fmt::print("pytorch (same step, same machine, this run): {}", output);
+  const size_t at = output.find("step ");
+  if (status != 0 || at == std::string::npos) {
+    fmt::print("pytorch: the script failed (status {})\n", status);
+    return;
+  }
+  const double theirs = std::stod(output.substr(at + 5));
+  fmt::print("ratio magicvo-cl / pytorch: {:.2f} (above 1: slower than PyTorch)\n", ours / theirs);
+}
+
 }  // namespace
 
 void add_bench_command(CLI::App& app) {
@@ -184,6 +263,17 @@ void add_bench_command(CLI::App& app) {
   lstm_command->add_option("--steps", lstm_options->steps, "sequence length T")->check(CLI::PositiveNumber);
   lstm_command->add_option("--batch", lstm_options->batches, "batch sizes to measure")->delimiter(',');
   lstm_command->callback([lstm_options] { bench_lstm(*lstm_options); });
+
+  auto* step_command = bench->add_subcommand("step", "One full training step, beside PyTorch's time for it");
+  auto step_options = std::make_shared<StepBenchOptions>();
+  add_device_option(*step_command, step_options->device);
+  step_command->add_option("--config,-c", step_options->config, "model configuration")->check(CLI::ExistingFile);
+  step_command->add_option("--batch", step_options->batch, "windows per step")->check(CLI::PositiveNumber);
+  step_command->add_option("--steps", step_options->steps, "frame pairs per window (T)")->check(CLI::PositiveNumber);
+  step_command->add_option("--repeats", step_options->repeats, "timed runs")->check(CLI::PositiveNumber);
+  step_command->add_option("--torch-script", step_options->torch_script, "scripts/torch_magicvo.py");
+  step_command->add_flag("--no-torch", step_options->skip_torch, "do not run the PyTorch baseline");
+  step_command->callback([step_options] { bench_step(*step_options); });
 }
 
 }  // namespace magicvo::cli

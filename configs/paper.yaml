@@ -1,0 +1,30 @@
+%YAML:1.0
+---
+# The paper's configuration (MagicVO, section 3 and 4.3): real KITTI at 192x640, FlowNetS widths,
+# a 2x1000 Bi-LSTM, Adagrad at 0.001, gradient clipping in the Bi-LSTM. Needs a GPU: the model has
+# about 293 million parameters, nearly all in the first LSTM layer's input weights.
+model:
+  frame_channels: 3             # RGB frames; two are stacked into 6 channels per pair
+  input_height: 192             # frames are resized to input_height x input_width
+  input_width: 640
+  encoder_width: 1.0            # channel multiplier of the FlowNetS encoder (1 = Table 1's widths)
+  encoder_conv6_1: false        # FlowNetS's conv6_1 after conv6 (Table 1 stops at conv6)
+  encoder_final_activation: true  # LeakyReLU(0.1) after the last conv, as FlowNetS
+  lstm_hidden: 1000             # units per direction
+  lstm_layers: 2
+  lstm_dropout: 0.5             # between the Bi-LSTM layers
+  head_dropout: 0.5             # on the Bi-LSTM's output, before the fully connected layers
+  head_hidden: 128              # units of the first fully connected layer (2000 -> 128 -> 6)
+  seed: 1                       # parameter initialisation
+loss:
+  rotation_weight: 100          # w of equation 5: |t_hat - t|^2 + w |phi_hat - phi|^2
+optimizer:
+  type: adagrad                 # adagrad | adam | sgd
+  learning_rate: 0.001
+  weight_decay: 0.0             # L2, added to the gradient
+  lr_decay: 0.0                 # Adagrad: lr / (1 + (step - 1) * lr_decay)
+  initial_accumulator: 0.0      # Adagrad: starting value of the sum of squares
+  adagrad_eps: 1.0e-10
+clip:
+  max_norm: 1.0                 # global L2 norm; 0 turns clipping off
+  scope: lstm                   # lstm: the Bi-LSTM's gradients (the paper); all: every parameter

@@ -1,0 +1,59 @@
+#pragma once
+// A small typed layer over HDF5 (the C++ API of libhdf5): datasets of float, double or integers by
+// slash path with their shapes, strings, and listing of groups. Every failure is an Error that
+// names the file and the dataset. Used by checkpoints, pretrained weights and the PyTorch parity data.
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "runtime/tensor.hpp"
+
+namespace H5 {
+class H5File;
+}
+
+namespace magicvo {
+
+class Hdf5File {
+ public:
+  enum class Mode { kRead, kCreate };  // kCreate truncates
+  Hdf5File(const std::string& path, Mode mode);
+  ~Hdf5File();
+  Hdf5File(Hdf5File&&) noexcept;
+  Hdf5File& operator=(Hdf5File&&) noexcept;
+
+  const std::string& path() const { return path_; }
+  bool exists(const std::string& object) const;  // a dataset or group at that path
+  Shape shape_of(const std::string& dataset) const;
+  // Names directly under `group` ("/" for the root), sorted.
+  std::vector<std::string> list(const std::string& group) const;
+
+  // Values of a numeric dataset converted to T (HDF5 converts between float and double).
+  template <typename T>
+  std::vector<T> read(const std::string& dataset, Shape* shape = nullptr) const;
+  // Reads a dataset whose shape must be `expected`; says what was found otherwise.
+  template <typename T>
+  std::vector<T> read_exactly(const std::string& dataset, const Shape& expected) const;
+  std::string read_string(const std::string& dataset) const;
+
+  // Writes a dataset (creating the groups on its path); T is stored as itself.
+  template <typename T>
+  void write(const std::string& dataset, const Shape& shape, const std::vector<T>& values);
+  void write_string(const std::string& dataset, const std::string& value);
+  void flush();
+
+ private:
+  void ensure_groups(const std::string& dataset);
+  std::string path_;
+  std::unique_ptr<H5::H5File> file_;
+};
+
+// Device tensor <-> dataset helpers.
+template <typename T>
+void write_tensor(Hdf5File& file, const std::string& dataset, const Tensor<T>& tensor);
+// Fills `tensor` from a dataset of exactly its shape.
+template <typename T>
+void read_tensor(const Hdf5File& file, const std::string& dataset, Tensor<T>& tensor);
+
+}  // namespace magicvo

@@ -1,0 +1,116 @@
+#include "model/magicvo.hpp"
+
+#include "core/error.hpp"
+#include "runtime/launch.hpp"
+
+namespace magicvo {
+
+namespace {
+EncoderConfig encoder_config(const ModelConfig& config) {
+  EncoderConfig encoder = config.encoder;
+  encoder.input_channels = 2 * config.frame_channels;
+  return encoder;
+}
+}  // namespace
+
+template <typename T>
+MagicVO<T>::MagicVO(Context& context, const ModelConfig& config)
+    : context_(&context),
+      config_(config),
+      encoder_(context, encoder_config(config)),
+      feature_size_(encoder_.feature_size(config.input_height, config.input_width)),
+      lstm_(context, "lstm", LstmConfig{feature_size_, config.lstm_hidden, config.lstm_layers, true, config.lstm_dropout}),
+      head_dropout_(config.head_dropout),
+      head_(context, "fc", 2 * config.lstm_hidden, config.head_hidden) {
+  config_.encoder = encoder_config(config);
+}
+
+template <typename T>
+ParameterList<T> MagicVO<T>::parameters() {
+  ParameterList<T> list = encoder_.parameters();
+  for (auto* p : lstm_.parameters()) list.push_back(p);
+  for (auto* p : head_.parameters()) list.push_back(p);
+  return list;
+}
+
+template <typename T>
+size_t MagicVO<T>::parameter_count() {
+  size_t count = 0;
+  for (auto* p : parameters()) count += p->value.numel();
+  return count;
+}
+
+template <typename T>
+void MagicVO<T>::init_default(uint64_t seed) {
+  HostRandom random(seed);
+  encoder_.init_default(random);
+  lstm_.init_default(random);
+  head_.init_default(random);
+}
+
+template <typename T>
+void MagicVO<T>::zero_grad() {
+  for (auto* p : parameters()) p->grad.fill(T(0));
+}
+
+template <typename T>
+const Tensor<T>& MagicVO<T>::forward(const Tensor<T>& frames, RandomStream& stream, bool training) {
+  const Shape& s = frames.shape();
+  if (s.size() != 5 || s[1] < 2 || s[2] != config_.frame_channels || s[3] != config_.input_height ||
+      s[4] != config_.input_width)
+    fail("MagicVO: frames must be (B, T+1 >= 2, {}, {}, {}), got {}", config_.frame_channels, config_.input_height,
+         config_.input_width, shape_string(s));
+  const size_t batch = s[0], steps = s[1] - 1, channels = s[2], area = s[3] * s[4];
+  if (batch != batch_ || steps != steps_) {
+    pairs_ = Tensor<T>(*context_, {batch * steps, 2 * channels, s[3], s[4]});
+    lstm_dropped_ = Tensor<T>(*context_, {batch, steps, lstm_.output_size()});
+    dfeatures_ = Tensor<T>(*context_, {batch, steps, feature_size_});
+    dlstm_ = Tensor<T>(*context_, {batch, steps, lstm_.output_size()});
+    batch_ = batch;
+    steps_ = steps;
+  }
+  launch(*context_, context_->kernel("model", "stack_pairs", precision_options<T>()),
+         cl::NDRange(area, 2 * channels, batch * steps), cl::NullRange, as_int(batch), as_int(steps), as_int(channels),
+         as_int(area), frames, pairs_);
+  const Tensor<T>& features = encoder_.forward(pairs_);
+  const Tensor<T>& sequence = lstm_.forward(features.reshaped({batch, steps, feature_size_}), stream, training);
+  head_dropout_.forward(sequence, lstm_dropped_, stream, training);
+  poses_ = head_.forward(lstm_dropped_.reshaped({batch * steps, lstm_.output_size()})).reshaped({batch, steps, 6});
+  return poses_;
+}
+
+template <typename T>
+void MagicVO<T>::backward(Tensor<T>& dpose) {
+  if (batch_ == 0) fail("MagicVO: backward called before forward");
+  if (dpose.numel() != batch_ * steps_ * 6)
+    fail("MagicVO: pose gradient {} does not match the poses ({}, {}, 6)", shape_string(dpose.shape()), batch_, steps_);
+  Tensor<T> dhead_input = dlstm_.reshaped({batch_ * steps_, lstm_.output_size()});
+  Tensor<T> dhead = dpose.reshaped({batch_ * steps_, 6});
+  head_.backward(dhead, &dhead_input);
+  head_dropout_.backward(dlstm_, dlstm_);
+  lstm_.backward(dlstm_, &dfeatures_);
+  Tensor<T> dencoder = dfeatures_.reshaped(encoder_.output_shape(pairs_.shape()));
+  encoder_.backward(dencoder, nullptr);
+}
+
+template <typename T>
+double pose_loss(const Tensor<T>& pose, const Tensor<T>& target, double rotation_weight, Tensor<T>& dpose) {
+  if (pose.numel() % 6 != 0 || target.numel() != pose.numel() || dpose.numel() != pose.numel())
+    fail("pose loss: pose {}, target {} and gradient {} must be equal multiples of 6", shape_string(pose.shape()),
+         shape_string(target.shape()), shape_string(dpose.shape()));
+  const size_t pairs = pose.numel() / 6;
+  Context& context = pose.context();
+  Tensor<T> terms(context, {pairs});
+  launch(context, context.kernel("model", "pose_loss", precision_options<T>()), cl::NDRange(pairs), cl::NullRange,
+         as_int(pairs), T(rotation_weight), pose, target, terms, dpose);
+  double sum = 0;
+  for (T term : terms.download()) sum += double(term);
+  return sum / double(pairs);
+}
+
+template class MagicVO<float>;
+template class MagicVO<double>;
+template double pose_loss<float>(const Tensor<float>&, const Tensor<float>&, double, Tensor<float>&);
+template double pose_loss<double>(const Tensor<double>&, const Tensor<double>&, double, Tensor<double>&);
+
+}  // namespace magicvo

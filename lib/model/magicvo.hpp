@@ -1,0 +1,69 @@
+#pragma once
+// MagicVO (paper, section 3): frame pairs stacked into 2C channels -> FlowNetS encoder -> flattened
+// features (B, T, F) -> Bi-LSTM -> dropout -> pose head -> (B, T, 6) relative poses
+// (translation, then Euler angles). Parameter names are those of the PyTorch module the project's
+// scripts build (conv1.0.weight ..., lstm.weight_ih_l0 ..., fc.0.weight ...), in that order.
+#include <memory>
+#include <string>
+
+#include "layers/dropout.hpp"
+#include "layers/lstm.hpp"
+#include "model/flownet_encoder.hpp"
+#include "model/pose_head.hpp"
+
+namespace magicvo {
+
+struct ModelConfig {
+  size_t frame_channels = 3;  // RGB
+  size_t input_height = 192, input_width = 640;
+  EncoderConfig encoder;      // input_channels is set to 2 * frame_channels
+  size_t lstm_hidden = 1000, lstm_layers = 2;
+  double lstm_dropout = 0.5;  // between the LSTM layers
+  double head_dropout = 0.5;  // on the Bi-LSTM's output, before the head
+  size_t head_hidden = 128;
+};
+
+template <typename T>
+class MagicVO {
+ public:
+  MagicVO(Context& context, const ModelConfig& config);
+
+  const ModelConfig& config() const { return config_; }
+  size_t feature_size() const { return feature_size_; }
+  FlowNetEncoder<T>& encoder() { return encoder_; }
+  Lstm<T>& lstm() { return lstm_; }
+  PoseHead<T>& head() { return head_; }
+  ParameterList<T> parameters();
+  size_t parameter_count();
+  // PyTorch-like defaults (see each layer), drawn from one generator seeded with `seed`, in
+  // parameter order.
+  void init_default(uint64_t seed);
+  void zero_grad();
+
+  // frames (B, T+1, C, H, W) -> poses (B, T, 6), valid until the next forward.
+  const Tensor<T>& forward(const Tensor<T>& frames, RandomStream& stream, bool training);
+  // From d loss / d pose (consumed): adds every parameter's gradient.
+  void backward(Tensor<T>& dpose);
+
+ private:
+  Context* context_;
+  ModelConfig config_;
+  FlowNetEncoder<T> encoder_;
+  size_t feature_size_;
+  Lstm<T> lstm_;
+  Dropout<T> head_dropout_;
+  PoseHead<T> head_;
+  size_t batch_ = 0, steps_ = 0;
+  Tensor<T> pairs_, lstm_dropped_, dfeatures_, dlstm_;
+  Tensor<T> poses_;  // the head's output viewed as (B, T, 6)
+};
+
+// The loss of the paper's equation 5: mean over batch and time of |t_hat - t|^2 + w |phi_hat - phi|^2.
+// Writes its gradient into dpose; the sum is taken on the host in a fixed order.
+template <typename T>
+double pose_loss(const Tensor<T>& pose, const Tensor<T>& target, double rotation_weight, Tensor<T>& dpose);
+
+extern template class MagicVO<float>;
+extern template class MagicVO<double>;
+
+}  // namespace magicvo

@@ -1,0 +1,33 @@
+#pragma once
+// One training step: zero the gradients, forward, the pose loss, backward, gradient clipping, the
+// optimizer's update. Shared by the trainer, the PyTorch parity test and `magicvo bench step`.
+#include <string>
+
+#include "model/magicvo.hpp"
+#include "optim/optimizer.hpp"
+
+namespace magicvo {
+
+struct LossConfig {
+  double rotation_weight = 100.0;  // w of equation 5 (DeepVO's value)
+};
+
+struct ClipConfig {
+  double max_norm = 1.0;      // 0 turns clipping off
+  std::string scope = "lstm";  // "lstm": the Bi-LSTM's gradients, as the paper; "all": every parameter
+};
+
+struct StepResult {
+  double loss = 0;
+  double grad_norm = 0;  // of the clipped set, before clipping (0 when clipping is off)
+};
+
+template <typename T>
+StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tensor<T>& frames, const Tensor<T>& target,
+                         RandomStream& stream, const LossConfig& loss, const ClipConfig& clip);
+
+// The parameters `clip` applies to.
+template <typename T>
+ParameterList<T> clipped_parameters(MagicVO<T>& model, const ClipConfig& clip);
+
+}  // namespace magicvo

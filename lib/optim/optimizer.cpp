@@ -1,0 +1,131 @@
+#include "optim/optimizer.hpp"
+
+#include <cmath>
+
+#include "core/error.hpp"
+#include "runtime/launch.hpp"
+
+namespace magicvo {
+
+namespace {
+
+template <typename T>
+std::vector<Tensor<T>> state_like(const ParameterList<T>& parameters, T initial) {
+  std::vector<Tensor<T>> state;
+  for (const auto* p : parameters) {
+    state.emplace_back(p->value.context(), p->value.shape());
+    if (initial != T(0)) state.back().fill(initial);
+  }
+  return state;
+}
+
+template <typename T>
+cl::Kernel& optim_kernel(const Parameter<T>& p, const char* name) {
+  return p.value.context().kernel("optim", name, precision_options<T>());
+}
+
+template <typename T>
+class Adagrad final : public Optimizer<T> {
+ public:
+  Adagrad(const OptimizerConfig& c, ParameterList<T> parameters)
+      : Optimizer<T>("adagrad", std::move(parameters)), config_(c), sum_(state_like(this->parameters_, T(c.initial_accumulator))) {}
+  void step() override {
+    ++this->steps_;
+    const T lr_t = T(config_.learning_rate / (1.0 + double(this->steps_ - 1) * config_.lr_decay));
+    for (size_t i = 0; i < this->parameters_.size(); ++i) {
+      Parameter<T>& p = *this->parameters_[i];
+      launch(p.value.context(), optim_kernel(p, "adagrad_step"), cl::NDRange(p.value.numel()), cl::NullRange,
+             as_int(p.value.numel()), p.value, p.grad, sum_[i], lr_t, T(config_.adagrad_eps), T(config_.weight_decay));
+    }
+  }
+  std::vector<OptimizerState<T>> state() override {
+    std::vector<OptimizerState<T>> out;
+    for (size_t i = 0; i < sum_.size(); ++i) out.push_back({this->parameters_[i]->name + "/sum", &sum_[i]});
+    return out;
+  }
+
+ private:
+  OptimizerConfig config_;
+  std::vector<Tensor<T>> sum_;
+};
+
+template <typename T>
+class Adam final : public Optimizer<T> {
+ public:
+  Adam(const OptimizerConfig& c, ParameterList<T> parameters)
+      : Optimizer<T>("adam", std::move(parameters)),
+        config_(c),
+        exp_avg_(state_like(this->parameters_, T(0))),
+        exp_avg_sq_(state_like(this->parameters_, T(0))) {}
+  void step() override {
+    ++this->steps_;
+    const double t = double(this->steps_);
+    const T step_size = T(config_.learning_rate / (1.0 - std::pow(config_.beta1, t)));
+    const T correction2_sqrt = T(std::sqrt(1.0 - std::pow(config_.beta2, t)));
+    for (size_t i = 0; i < this->parameters_.size(); ++i) {
+      Parameter<T>& p = *this->parameters_[i];
+      launch(p.value.context(), optim_kernel(p, "adam_step"), cl::NDRange(p.value.numel()), cl::NullRange,
+             as_int(p.value.numel()), p.value, p.grad, exp_avg_[i], exp_avg_sq_[i], T(config_.beta1), T(config_.beta2),
+             step_size, correction2_sqrt, T(config_.adam_eps), T(config_.weight_decay));
+    }
+  }
+  std::vector<OptimizerState<T>> state() override {
+    std::vector<OptimizerState<T>> out;
+    for (size_t i = 0; i < exp_avg_.size(); ++i) {
+      out.push_back({this->parameters_[i]->name + "/exp_avg", &exp_avg_[i]});
+      out.push_back({this->parameters_[i]->name + "/exp_avg_sq", &exp_avg_sq_[i]});
+    }
+    return out;
+  }
+
+ private:
+  OptimizerConfig config_;
+  std::vector<Tensor<T>> exp_avg_, exp_avg_sq_;
+};
+
+template <typename T>
+class Sgd final : public Optimizer<T> {
+ public:
+  Sgd(const OptimizerConfig& c, ParameterList<T> parameters)
+      : Optimizer<T>("sgd", std::move(parameters)), config_(c) {
+    if (c.momentum != 0) buffer_ = state_like(this->parameters_, T(0));
+  }
+  void step() override {
+    const int first = this->steps_ == 0 ? 1 : 0;
+    ++this->steps_;
+    for (size_t i = 0; i < this->parameters_.size(); ++i) {
+      Parameter<T>& p = *this->parameters_[i];
+      const Tensor<T>& buffer = buffer_.empty() ? p.grad : buffer_[i];  // unused without momentum
+      launch(p.value.context(), optim_kernel(p, "sgd_step"), cl::NDRange(p.value.numel()), cl::NullRange,
+             as_int(p.value.numel()), p.value, p.grad, buffer, T(config_.learning_rate), T(config_.momentum),
+             T(config_.weight_decay), first);
+    }
+  }
+  std::vector<OptimizerState<T>> state() override {
+    std::vector<OptimizerState<T>> out;
+    for (size_t i = 0; i < buffer_.size(); ++i)
+      out.push_back({this->parameters_[i]->name + "/momentum_buffer", &buffer_[i]});
+    return out;
+  }
+
+ private:
+  OptimizerConfig config_;
+  std::vector<Tensor<T>> buffer_;
+};
+
+}  // namespace
+
+template <typename T>
+std::unique_ptr<Optimizer<T>> make_optimizer(const OptimizerConfig& config, ParameterList<T> parameters) {
+  if (!(config.learning_rate > 0)) fail("optimizer: learning_rate must be positive, got {}", config.learning_rate);
+  if (config.weight_decay < 0) fail("optimizer: weight_decay must not be negative, got {}", config.weight_decay);
+  if (config.type == "adagrad") return std::make_unique<Adagrad<T>>(config, std::move(parameters));
+  if (config.type == "adam") return std::make_unique<Adam<T>>(config, std::move(parameters));
+  if (config.type == "sgd") return std::make_unique<Sgd<T>>(config, std::move(parameters));
+  fail("optimizer: unknown type '{}' (adagrad, adam or sgd)", config.type);
+}
+
+template std::unique_ptr<Optimizer<float>> make_optimizer<float>(const OptimizerConfig&, ParameterList<float>);
+template std::unique_ptr<Optimizer<double>> make_optimizer<double>(const OptimizerConfig&, ParameterList<double>);
+
+}  // namespace magicvo

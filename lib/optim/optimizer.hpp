@@ -1,0 +1,56 @@
+#pragma once
+// Optimizers on the device, with torch.optim's update rules and defaults: Adagrad (the paper's),
+// Adam and SGD with momentum, each with optional L2 weight decay. Their state is exposed by name
+// (`<parameter>/sum`, `/exp_avg`, `/exp_avg_sq`, `/momentum_buffer`, and the step count) so
+// checkpoints can save and restore it exactly.
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "layers/parameter.hpp"
+
+namespace magicvo {
+
+struct OptimizerConfig {
+  std::string type = "adagrad";  // adagrad | adam | sgd
+  double learning_rate = 1e-3;
+  double weight_decay = 0.0;
+  // Adagrad
+  double lr_decay = 0.0;
+  double initial_accumulator = 0.0;
+  double adagrad_eps = 1e-10;
+  // Adam
+  double beta1 = 0.9, beta2 = 0.999, adam_eps = 1e-8;
+  // SGD
+  double momentum = 0.0;
+};
+
+template <typename T>
+struct OptimizerState {
+  std::string name;  // "<parameter name>/<state name>"
+  Tensor<T>* tensor;
+};
+
+template <typename T>
+class Optimizer {
+ public:
+  virtual ~Optimizer() = default;
+  // One update of every parameter from its gradient.
+  virtual void step() = 0;
+  const std::string& type() const { return type_; }
+  uint64_t steps() const { return steps_; }
+  void set_steps(uint64_t steps) { steps_ = steps; }
+  // The per-parameter state tensors, for checkpoints (loaded in place).
+  virtual std::vector<OptimizerState<T>> state() = 0;
+
+ protected:
+  Optimizer(std::string type, ParameterList<T> parameters) : type_(std::move(type)), parameters_(std::move(parameters)) {}
+  std::string type_;
+  ParameterList<T> parameters_;
+  uint64_t steps_ = 0;
+};
+
+template <typename T>
+std::unique_ptr<Optimizer<T>> make_optimizer(const OptimizerConfig& config, ParameterList<T> parameters);
+
+}  // namespace magicvo

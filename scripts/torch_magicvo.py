@@ -1,0 +1,159 @@
+#!/usr/bin/python3
+"""MagicVO in PyTorch, the same architecture and parameter names as MagicVO-CL.
+
+Used two ways:
+  parity: writes an HDF5 file with a randomly initialised model's weights, an input window, targets,
+          outputs, the loss, every parameter's gradient and the parameters after one Adagrad step
+          with gradient clipping, for tests/test_parity.cpp to replay on an OpenCL device;
+  bench:  times the same training step and prints seconds per step and per frame pair, for
+          `magicvo bench step` to print beside its own figure.
+
+Needs Debian's python3-torch (and python3-h5py for parity). Run with --help for the options.
+"""
+import argparse
+import time
+
+import torch
+import torch.nn as nn
+
+
+def conv(in_channels, out_channels, kernel, stride, activation=True):
+    layers = [nn.Conv2d(in_channels, out_channels, kernel, stride, (kernel - 1) // 2, bias=True)]
+    if activation:
+        layers.append(nn.LeakyReLU(0.1))
+    return nn.Sequential(*layers)
+
+
+FLOWNETS = [("conv1", 64, 7, 2), ("conv2", 128, 5, 2), ("conv3", 256, 5, 2), ("conv3_1", 256, 3, 1),
+            ("conv4", 512, 3, 2), ("conv4_1", 512, 3, 1), ("conv5", 512, 3, 2), ("conv5_1", 512, 3, 1),
+            ("conv6", 1024, 3, 2), ("conv6_1", 1024, 3, 1)]
+
+
+class MagicVO(nn.Module):
+    def __init__(self, a):
+        super().__init__()
+        layers = FLOWNETS if a.conv6_1 else FLOWNETS[:9]
+        channels = 2 * a.frame_channels
+        self.layer_names = []
+        for i, (name, width, kernel, stride) in enumerate(layers):
+            out = max(1, round(width * a.encoder_width))
+            last = i + 1 == len(layers)
+            setattr(self, name, conv(channels, out, kernel, stride, activation=not last or a.final_activation))
+            self.layer_names.append(name)
+            channels = out
+        with torch.no_grad():
+            probe = torch.zeros(1, 2 * a.frame_channels, a.height, a.width)
+            for name in self.layer_names:
+                probe = getattr(self, name)(probe)
+        self.features = probe.numel()
+        self.lstm = nn.LSTM(self.features, a.hidden, num_layers=a.layers, batch_first=True, bidirectional=True,
+                            dropout=a.lstm_dropout if a.layers > 1 else 0.0)
+        self.head_dropout = nn.Dropout(a.head_dropout)
+        self.fc = nn.Sequential(nn.Linear(2 * a.hidden, a.head_hidden), nn.LeakyReLU(0.1), nn.Linear(a.head_hidden, 6))
+
+    def forward(self, frames):  # (B, T+1, C, H, W) -> (B, T, 6)
+        b, t1 = frames.shape[:2]
+        pairs = torch.cat([frames[:, :-1], frames[:, 1:]], dim=2)
+        x = pairs.reshape(b * (t1 - 1), *pairs.shape[2:])
+        for name in self.layer_names:
+            x = getattr(self, name)(x)
+        out, _ = self.lstm(x.reshape(b, t1 - 1, -1))
+        return self.fc(self.head_dropout(out))
+
+
+def pose_loss(pose, target, w):  # the paper's equation 5: mean over batch and time
+    return (((pose[..., :3] - target[..., :3]) ** 2).sum(-1) + w * ((pose[..., 3:] - target[..., 3:]) ** 2).sum(-1)).mean()
+
+
+def clipped(model, scope):
+    return list(model.lstm.parameters()) if scope == "lstm" else list(model.parameters())
+
+
+def arguments():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("mode", choices=["parity", "bench"])
+    p.add_argument("--out", help="parity: the HDF5 file to write")
+    p.add_argument("--batch", type=int, default=1)
+    p.add_argument("--steps", type=int, default=6, help="T: frame pairs per window")
+    p.add_argument("--frame-channels", type=int, default=3)
+    p.add_argument("--height", type=int, default=192)
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--encoder-width", type=float, default=1.0)
+    p.add_argument("--conv6_1", type=int, default=0)
+    p.add_argument("--final-activation", type=int, default=1)
+    p.add_argument("--hidden", type=int, default=1000)
+    p.add_argument("--layers", type=int, default=2)
+    p.add_argument("--head-hidden", type=int, default=128)
+    p.add_argument("--lstm-dropout", type=float, default=0.0)
+    p.add_argument("--head-dropout", type=float, default=0.0)
+    p.add_argument("--rotation-weight", type=float, default=100.0)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--max-norm", type=float, default=1.0)
+    p.add_argument("--clip-scope", choices=["lstm", "all"], default="lstm")
+    p.add_argument("--double", type=int, default=1, help="parity: compute in float64")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0)
+    return p.parse_args()
+
+
+def parity(a):
+    import h5py
+    if a.double:
+        torch.set_default_dtype(torch.float64)
+    torch.manual_seed(a.seed)
+    model = MagicVO(a)
+    frames = torch.randn(a.batch, a.steps + 1, a.frame_channels, a.height, a.width)
+    target = torch.randn(a.batch, a.steps, 6) * 0.1
+    with h5py.File(a.out, "w") as f:
+        for name, value in model.state_dict().items():
+            f[f"params/{name}"] = value.numpy()
+        f["frames"] = frames.numpy()
+        f["target"] = target.numpy()
+        optimizer = torch.optim.Adagrad(model.parameters(), lr=a.lr)
+        model.train()
+        optimizer.zero_grad()
+        pose = model(frames)
+        loss = pose_loss(pose, target, a.rotation_weight)
+        loss.backward()
+        f["output"] = pose.detach().numpy()
+        f["loss"] = [loss.item()]
+        for name, p in model.named_parameters():
+            f[f"grads/{name}"] = p.grad.numpy()
+        norm = torch.nn.utils.clip_grad_norm_(clipped(model, a.clip_scope), a.max_norm) if a.max_norm > 0 else 0.0
+        f["grad_norm"] = [float(norm)]
+        optimizer.step()
+        for name, value in model.state_dict().items():
+            f[f"params_after/{name}"] = value.numpy()
+    print(f"wrote {a.out}: {sum(p.numel() for p in model.parameters())} parameters, loss {loss.item():.6g}")
+
+
+def bench(a):
+    torch.set_num_threads(a.threads)
+    torch.manual_seed(a.seed)
+    model = MagicVO(a)
+    optimizer = torch.optim.Adagrad(model.parameters(), lr=a.lr)
+    frames = torch.randn(a.batch, a.steps + 1, a.frame_channels, a.height, a.width)
+    target = torch.randn(a.batch, a.steps, 6) * 0.1
+
+    def step():
+        optimizer.zero_grad()
+        loss = pose_loss(model(frames), target, a.rotation_weight)
+        loss.backward()
+        if a.max_norm > 0:
+            torch.nn.utils.clip_grad_norm_(clipped(model, a.clip_scope), a.max_norm)
+        optimizer.step()
+
+    step()  # warm-up
+    times = []
+    for _ in range(2):
+        start = time.perf_counter()
+        step()
+        times.append(time.perf_counter() - start)
+    best = min(times)
+    print(f"torch {torch.__version__} threads {torch.get_num_threads()} B={a.batch} T={a.steps}: "
+          f"step {best:.3f} s, {best / (a.batch * a.steps):.3f} s per pair")
+
+
+if __name__ == "__main__":
+    args = arguments()
+    parity(args) if args.mode == "parity" else bench(args)

@@ -1,0 +1,202 @@
+// The assembled model, its configuration, the loss and the optimizers.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+
+#include "config/config.hpp"
+#include "core/error.hpp"
+#include "model/training_step.hpp"
+#include "test_support.hpp"
+
+namespace magicvo {
+namespace {
+
+std::string error_of(const std::function<void()>& action) {
+  try {
+    action();
+  } catch (const Error& error) {
+    return error.what();
+  }
+  return "";
+}
+
+const std::string kConfigs = std::string(MAGICVO_SOURCE_DIR) + "/configs/";
+
+TEST(Config, PaperConfigIsThePapersModel) {
+  const Config config = load_config(kConfigs + "paper.yaml");
+  EXPECT_EQ(config.model.input_height, 192u);
+  EXPECT_EQ(config.model.input_width, 640u);
+  EXPECT_EQ(config.model.lstm_hidden, 1000u);
+  EXPECT_EQ(config.model.lstm_layers, 2u);
+  EXPECT_EQ(config.optimizer.type, "adagrad");
+  EXPECT_DOUBLE_EQ(config.optimizer.learning_rate, 0.001);
+  EXPECT_DOUBLE_EQ(config.optimizer.adagrad_eps, 1e-10);
+  EXPECT_EQ(config.clip.scope, "lstm");
+  EXPECT_FALSE(config.model.encoder.conv6_1);
+  EXPECT_TRUE(config.model.encoder.final_activation);
+  // The paper's model: about 293 million parameters (DESIGN.md), counted without allocating it.
+  const size_t features = 1024 * 3 * 10, h = 1000;
+  size_t lstm = 0;
+  for (size_t l = 0; l < 2; ++l) lstm += 2 * (4 * h * ((l == 0 ? features : 2 * h) + h) + 8 * h);
+  EXPECT_NEAR(double(lstm + 14612544 + (2000 * 128 + 128) + (128 * 6 + 6)), 293e6, 2e6);
+}
+
+TEST(Config, EveryConfigInTheProjectLoads) {
+  for (const auto& entry : std::filesystem::directory_iterator(kConfigs))
+    if (entry.path().extension() == ".yaml") {
+      EXPECT_NO_THROW(load_config(entry.path().string())) << entry.path();
+    }
+}
+
+TEST(Config, MistakesAreNamed) {
+  const std::string header = "%YAML:1.0\n---\n";
+  EXPECT_NE(error_of([&] { parse_config(header + "model:\n  lstm_hiden: 3\n", "x.yaml"); })
+                .find("unknown key 'model.lstm_hiden'"),
+            std::string::npos);
+  EXPECT_NE(error_of([&] { parse_config(header + "modle:\n  seed: 3\n", "x.yaml"); }).find("unknown section 'modle'"),
+            std::string::npos);
+  EXPECT_NE(error_of([&] { parse_config(header + "model:\n  lstm_hidden: many\n", "x.yaml"); })
+                .find("x.yaml: model.lstm_hidden must be a number"),
+            std::string::npos);
+  EXPECT_NE(error_of([&] { parse_config(header + "model:\n  lstm_hidden: 2.5\n", "x.yaml"); }).find("whole number"),
+            std::string::npos);
+  EXPECT_NE(error_of([&] { parse_config(header + "model:\n  lstm_dropout: 1.5\n", "x.yaml"); }).find("outside"),
+            std::string::npos);
+  EXPECT_NE(error_of([&] { parse_config(header + "optimizer:\n  type: rmsprop\n", "x.yaml"); })
+                .find("'rmsprop' is not one of: adagrad, adam, sgd"),
+            std::string::npos);
+  EXPECT_NE(error_of([&] { parse_config("model:\n  seed: 1\n", "x.yaml"); }).find("%YAML:1.0"), std::string::npos);
+  EXPECT_NE(error_of([&] { parse_config(header + "model:\n  seed: 1\n   bad: [\n", "x.yaml"); }).find("x.yaml"),
+            std::string::npos);
+  // A trailing comment after a text value is not part of it.
+  EXPECT_EQ(parse_config(header + "clip:\n  scope: all   # every parameter\n", "x.yaml").clip.scope, "all");
+  EXPECT_NE(error_of([] { load_config("/nonexistent/config.yaml"); }).find("/nonexistent/config.yaml"),
+            std::string::npos);
+}
+
+TEST(PoseLoss, MatchesEquationFiveByHand) {
+  Context& context = testing::device();
+  // Two pairs: differences (1, 0, 0 | 0, 0, 0.1) and (0, 2, 0 | 0.2, 0, 0), w = 100.
+  auto pose = Tensor<float>::from_host(context, {1, 2, 6}, {1, 0, 0, 0, 0, 0.1f, 0, 2, 0, 0.2f, 0, 0});
+  auto target = Tensor<float>::from_host(context, {1, 2, 6}, std::vector<float>(12, 0.0f));
+  Tensor<float> dpose(context, {1, 2, 6});
+  const double loss = pose_loss(pose, target, 100.0, dpose);
+  // ((1 + 100 * 0.01) + (4 + 100 * 0.04)) / 2 = (2 + 8) / 2 = 5
+  EXPECT_NEAR(loss, 5.0, 1e-5);
+  const auto d = dpose.download();  // 2 * diff * weight / 2
+  EXPECT_NEAR(d[0], 1.0, 1e-6);
+  EXPECT_NEAR(d[5], 10.0, 1e-5);
+  EXPECT_NEAR(d[7], 2.0, 1e-6);
+  EXPECT_NEAR(d[9], 20.0, 1e-5);
+  EXPECT_EQ(d[1], 0.0f);
+}
+
+// Every optimizer against its torch.optim formula on the host, over three steps.
+TEST(Optimizers, MatchTheirUpdateRules) {
+  Context& context = testing::device();
+  const std::vector<double> p0 = {0.5, -1.0, 2.0, 0.0}, g = {0.1, -0.2, 0.3, 1.0};
+  for (const std::string type : {"adagrad", "adam", "sgd"}) {
+    OptimizerConfig c;
+    c.type = type;
+    c.learning_rate = 0.1;
+    c.weight_decay = 0.01;
+    c.momentum = 0.9;
+    c.lr_decay = 0.05;
+    c.initial_accumulator = 0.1;
+    if (!context.has_fp64()) GTEST_SKIP() << "no cl_khr_fp64";
+    Parameter<double> p(context, "w", {4});
+    p.value.upload(p0);
+    p.grad.upload(g);
+    auto optimizer = make_optimizer<double>(c, {&p});
+    std::vector<double> want = p0, s1(4, type == "adagrad" ? 0.1 : 0.0), s2(4, 0.0);
+    for (int step = 1; step <= 3; ++step) {
+      optimizer->step();
+      for (size_t i = 0; i < 4; ++i) {
+        const double grad = g[i] + c.weight_decay * want[i];
+        if (type == "adagrad") {
+          s1[i] += grad * grad;
+          want[i] -= c.learning_rate / (1 + (step - 1) * c.lr_decay) * grad / (std::sqrt(s1[i]) + c.adagrad_eps);
+        } else if (type == "adam") {
+          s1[i] = c.beta1 * s1[i] + (1 - c.beta1) * grad;
+          s2[i] = c.beta2 * s2[i] + (1 - c.beta2) * grad * grad;
+          const double bc1 = 1 - std::pow(c.beta1, step), bc2 = 1 - std::pow(c.beta2, step);
+          want[i] -= c.learning_rate / bc1 * s1[i] / (std::sqrt(s2[i]) / std::sqrt(bc2) + c.adam_eps);
+        } else {
+          s1[i] = step == 1 ? grad : c.momentum * s1[i] + grad;
+          want[i] -= c.learning_rate * s1[i];
+        }
+      }
+      const auto got = p.value.download();
+      for (size_t i = 0; i < 4; ++i) EXPECT_NEAR(got[i], want[i], 1e-14) << type << " step " << step << " i " << i;
+    }
+    EXPECT_EQ(optimizer->steps(), 3u);
+    const auto state = optimizer->state();
+    ASSERT_FALSE(state.empty()) << type;
+    EXPECT_EQ(state[0].name, type == "adagrad" ? "w/sum" : type == "adam" ? "w/exp_avg" : "w/momentum_buffer");
+  }
+  EXPECT_NE(error_of([] {
+              OptimizerConfig c;
+              c.type = "lbfgs";
+              make_optimizer<float>(c, {});
+            }).find("unknown type 'lbfgs'"),
+            std::string::npos);
+}
+
+TEST(MagicVOModel, ShapesNamesAndSeededInitialisation) {
+  Context& context = testing::device();
+  const Config config = load_config(kConfigs + "tiny.yaml");
+  MagicVO<float> model(context, config.model);
+  EXPECT_EQ(model.feature_size(), 64u * 1 * 2);
+  const auto parameters = model.parameters();
+  EXPECT_EQ(parameters.front()->name, "conv1.0.weight");
+  EXPECT_EQ(parameters[18]->name, "lstm.weight_ih_l0");
+  EXPECT_EQ(parameters.back()->name, "fc.2.bias");
+  model.init_default(config.seed);
+  MagicVO<float> same(context, config.model), other(context, config.model);
+  same.init_default(config.seed);
+  other.init_default(config.seed + 1);
+  EXPECT_EQ(model.parameters()[0]->value.download(), same.parameters()[0]->value.download());
+  EXPECT_NE(model.parameters()[0]->value.download(), other.parameters()[0]->value.download());
+  // conv1: fan_in 6*7*7, so |w| < 1/sqrt(294); LSTM: |w| < 1/sqrt(16).
+  for (float v : model.parameters()[0]->value.download()) EXPECT_LT(std::abs(v), 1 / std::sqrt(294.0f));
+  for (float v : model.lstm().parameters()[0]->value.download()) EXPECT_LT(std::abs(v), 0.25f);
+
+  auto frames = Tensor<float>::from_host(context, {2, 4, 3, 64, 128}, testing::random_values<float>(2 * 4 * 3 * 64 * 128, 1));
+  RandomStream stream{1, 0};
+  EXPECT_EQ(model.forward(frames, stream, false).shape(), (Shape{2, 3, 6}));
+  Tensor<float> wrong(context, {2, 4, 3, 64, 120});
+  EXPECT_NE(error_of([&] { model.forward(wrong, stream, false); }).find("(B, T+1 >= 2, 3, 64, 128)"), std::string::npos);
+}
+
+// Overfitting one fixed batch: 50 Adagrad steps take the loss well below where it started. Dropout
+// is off so that the loss measures the fit, not the masks.
+TEST(MagicVOModel, LossFallsOverFiftyAdagradStepsOnAFixedBatch) {
+  Context& context = testing::device();
+  Config config = load_config(kConfigs + "tiny.yaml");
+  config.model.lstm_dropout = config.model.head_dropout = 0.0;
+  MagicVO<float> model(context, config.model);
+  model.init_default(config.seed);
+  auto optimizer = make_optimizer<float>(config.optimizer, model.parameters());
+  const Shape frames_shape = {2, 4, 3, 64, 128};
+  auto frames = Tensor<float>::from_host(context, frames_shape, testing::random_values<float>(element_count(frames_shape), 3));
+  auto target = Tensor<float>::from_host(context, {2, 3, 6}, testing::random_values<float>(36, 4, -0.2f, 0.2f));
+  RandomStream stream{config.seed, 0};
+  std::vector<double> losses;
+  for (int step = 0; step < 50; ++step)
+    losses.push_back(training_step(model, *optimizer, frames, target, stream, config.loss, config.clip).loss);
+  std::printf("loss: first %.4f, step 10 %.4f, step 25 %.4f, last %.4f\n", losses[0], losses[10], losses[25],
+              losses.back());
+  for (size_t i = 0; i < losses.size(); i += 5) std::printf("%.3f ", losses[i]);
+  std::printf("\n");
+  for (double loss : losses) ASSERT_TRUE(std::isfinite(loss));
+  EXPECT_LT(losses.back(), 0.3 * losses.front());
+  double early = 0, late = 0;  // still falling at the end, not just after the first steps
+  for (int i = 10; i < 20; ++i) early += losses[i];
+  for (int i = 40; i < 50; ++i) late += losses[i];
+  EXPECT_LT(late, early);
+}
+
+}  // namespace
+}  // namespace magicvo

@@ -1,0 +1,194 @@
+// Parity with PyTorch: scripts/torch_magicvo.py builds the same MagicVO in PyTorch (float64),
+// takes one training step (forward, the loss of equation 5, backward, clip_grad_norm_, Adagrad)
+// and writes everything to HDF5; this test loads the weights, replays the step on the device and
+// compares the outputs, the loss, every gradient, the gradient norm and the parameters after the
+// step. Skipped, with a message, where python3-torch or python3-h5py is not installed.
+//
+// Tolerances (each difference relative to the largest magnitude of the compared tensor):
+//   double: 1e-12 for outputs, loss, gradients and norm, 1e-12 absolute for the updated parameters
+//           (seen: 1e-16, 0, 1.2e-15, 4e-16, 2.7e-14);
+//   float:  1e-4 for gradients, 1e-5 for outputs and loss (seen: 1e-6, 8e-8, 3e-8); the update lr * g / sqrt(g^2) = lr * sign(g)
+//           of Adagrad's first step amplifies float error in tiny gradients, so updated parameters
+//           are compared only where |g| > 1e-3 * max |g|, to 1e-6 absolute.
+// The figures seen are printed.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+
+#include <fmt/format.h>
+
+#include "config/config.hpp"
+#include "core/error.hpp"
+#include "io/parameter_io.hpp"
+#include "model/training_step.hpp"
+#include "optim/grad_clip.hpp"
+#include "test_support.hpp"
+
+namespace magicvo {
+namespace {
+
+struct ParityRun {
+  ModelConfig model;
+  size_t batch = 2, steps = 3;
+  double rotation_weight = 100, lr = 1e-2, max_norm = 0.5;
+  std::string clip_scope = "all";
+};
+
+std::string parity_file(const ParityRun& run) {
+  std::string output;
+  if (testing::run_command("/usr/bin/python3 -c 'import torch, h5py'", output) != 0) return "";
+  const std::string path =
+      (std::filesystem::temp_directory_path() / ("magicvo-parity-" + std::to_string(::getpid()) + ".h5")).string();
+  const std::string command = fmt::format(
+      "/usr/bin/python3 {}/scripts/torch_magicvo.py parity --out {} --batch {} --steps {} --frame-channels {} "
+      "--height {} --width {} --encoder-width {} --conv6_1 {} --final-activation {} --hidden {} --layers {} "
+      "--head-hidden {} --rotation-weight {} --lr {} --max-norm {} --clip-scope {} --seed 3",
+      MAGICVO_SOURCE_DIR, path, run.batch, run.steps, run.model.frame_channels, run.model.input_height,
+      run.model.input_width, run.model.encoder.width_multiplier, int(run.model.encoder.conv6_1),
+      int(run.model.encoder.final_activation), run.model.lstm_hidden, run.model.lstm_layers, run.model.head_hidden,
+      run.rotation_weight, run.lr, run.max_norm, run.clip_scope);
+  EXPECT_EQ(testing::run_command(command, output), 0) << command << "\n" << output;
+  return path;
+}
+
+// max |a - b| / max(max |b|, tiny)
+template <typename T>
+double relative_difference(const std::vector<T>& a, const std::vector<double>& b) {
+  double diff = 0, scale = 1e-300;
+  for (size_t i = 0; i < b.size(); ++i) {
+    diff = std::max(diff, std::abs(double(a[i]) - b[i]));
+    scale = std::max(scale, std::abs(b[i]));
+  }
+  return diff / scale;
+}
+
+template <typename T>
+void replay(const std::string& path, const ParityRun& run, double output_tol, double grad_tol) {
+  Context& context = testing::device();
+  const Hdf5File file(path, Hdf5File::Mode::kRead);
+  MagicVO<T> model(context, run.model);
+  load_parameters(file, "/params", model.parameters());
+  const Shape frames_shape = {run.batch, run.steps + 1, run.model.frame_channels, run.model.input_height,
+                              run.model.input_width};
+  auto frames = Tensor<T>::from_host(context, frames_shape, file.read_exactly<T>("/frames", frames_shape));
+  auto target = Tensor<T>::from_host(context, {run.batch, run.steps, 6},
+                                     file.read_exactly<T>("/target", {run.batch, run.steps, 6}));
+  RandomStream stream{1, 0};
+  OptimizerConfig adagrad;
+  adagrad.learning_rate = run.lr;
+  auto optimizer = make_optimizer<T>(adagrad, model.parameters());
+
+  model.zero_grad();
+  const Tensor<T>& pose = model.forward(frames, stream, true);
+  const double output_difference = relative_difference(pose.download(), file.read<double>("/output"));
+  Tensor<T> dpose(context, pose.shape());
+  const double loss = pose_loss(pose, target, run.rotation_weight, dpose);
+  const double torch_loss = file.read<double>("/loss")[0];
+  model.backward(dpose);
+  double worst_grad = 0;
+  std::string worst_name;
+  for (auto* p : model.parameters()) {
+    const double d = relative_difference(p->grad.download(), file.read<double>("/grads/" + p->name));
+    EXPECT_LE(d, grad_tol) << "gradient of " << p->name;
+    if (d > worst_grad) worst_grad = d, worst_name = p->name;
+  }
+  ClipConfig clip{run.max_norm, run.clip_scope};
+  const double norm = clip_grad_norm(clipped_parameters(model, clip), clip.max_norm);
+  const double torch_norm = file.read<double>("/grad_norm")[0];
+  optimizer->step();
+
+  double worst_param = 0;
+  for (auto* p : model.parameters()) {
+    const auto after = p->value.download();
+    const auto want = file.read<double>("/params_after/" + p->name);
+    const auto grad = file.read<double>("/grads/" + p->name);
+    double grad_scale = 0;
+    for (double g : grad) grad_scale = std::max(grad_scale, std::abs(g));
+    for (size_t i = 0; i < want.size(); ++i) {
+      if (!std::is_same_v<T, double> && std::abs(grad[i]) <= 1e-3 * grad_scale) continue;
+      worst_param = std::max(worst_param, std::abs(double(after[i]) - want[i]));
+    }
+  }
+  const char* precision = std::is_same_v<T, double> ? "double" : "float";
+  std::printf("parity (%s): output %.2e, loss %.2e, worst gradient %.2e (%s), norm %.2e, params after step %.2e\n",
+              precision, output_difference, std::abs(loss - torch_loss) / std::abs(torch_loss), worst_grad,
+              worst_name.c_str(), std::abs(norm - torch_norm) / torch_norm, worst_param);
+  EXPECT_LE(output_difference, output_tol);
+  EXPECT_LE(std::abs(loss - torch_loss), output_tol * std::abs(torch_loss));
+  EXPECT_LE(std::abs(norm - torch_norm), grad_tol * torch_norm);
+  const double param_tol = std::is_same_v<T, double> ? 1e-12 : 1e-6;
+  EXPECT_LE(worst_param, param_tol);
+
+  // The library's training_step gives the same parameters as the steps above.
+  MagicVO<T> again(context, run.model);
+  load_parameters(file, "/params", again.parameters());
+  auto optimizer2 = make_optimizer<T>(adagrad, again.parameters());
+  RandomStream stream2{1, 0};
+  const StepResult result = training_step(again, *optimizer2, frames, target, stream2, LossConfig{run.rotation_weight}, clip);
+  EXPECT_EQ(result.loss, loss);
+  EXPECT_EQ(result.grad_norm, norm);
+  for (size_t i = 0; i < model.parameters().size(); ++i)
+    EXPECT_EQ(again.parameters()[i]->value.download(), model.parameters()[i]->value.download());
+}
+
+ParityRun reduced_run() {
+  // The CI configuration: small input, narrow encoder (with conv6_1), small Bi-LSTM.
+  ParityRun run;
+  run.model.input_height = 64;
+  run.model.input_width = 128;
+  run.model.encoder.width_multiplier = 1.0 / 16;
+  run.model.encoder.conv6_1 = true;
+  run.model.lstm_hidden = 12;
+  run.model.lstm_layers = 2;
+  run.model.head_hidden = 10;
+  run.model.lstm_dropout = 0;  // PyTorch's dropout masks come from its own generator
+  run.model.head_dropout = 0;
+  return run;
+}
+
+TEST(PyTorchParity, OneAdagradStepWithClippingMatchesInDouble) {
+  if (!testing::device().has_fp64()) GTEST_SKIP() << "no cl_khr_fp64";
+  const ParityRun run = reduced_run();
+  const std::string path = parity_file(run);
+  if (path.empty()) GTEST_SKIP() << "python3-torch or python3-h5py is not installed (apt-get install python3-torch python3-h5py)";
+  replay<double>(path, run, 1e-12, 1e-12);
+  std::filesystem::remove(path);
+}
+
+TEST(PyTorchParity, OneAdagradStepMatchesInFloat) {
+  ParityRun run = reduced_run();
+  run.clip_scope = "lstm";
+  const std::string path = parity_file(run);
+  if (path.empty()) GTEST_SKIP() << "python3-torch or python3-h5py is not installed (apt-get install python3-torch python3-h5py)";
+  replay<float>(path, run, 1e-5, 1e-4);
+  std::filesystem::remove(path);
+}
+
+TEST(ParameterIo, MismatchesAreListedByName) {
+  Context& context = testing::device();
+  const std::string path = (std::filesystem::temp_directory_path() / "magicvo-params-mismatch.h5").string();
+  {
+    Hdf5File file(path, Hdf5File::Mode::kCreate);
+    file.write<float>("/params/fc.0.weight", {3, 4}, std::vector<float>(12, 1.0f));
+    file.write<float>("/params/extra", {1}, {0.0f});
+  }
+  PoseHead<float> head(context, "fc", 4, 5);
+  const Hdf5File file(path, Hdf5File::Mode::kRead);
+  try {
+    load_parameters(file, "/params", head.parameters());
+    FAIL() << "mismatched parameters loaded";
+  } catch (const Error& error) {
+    const std::string message = error.what();
+    EXPECT_NE(message.find("wrong shape: /params/fc.0.weight is (3, 4) in the file, the model's is (5, 4)"),
+              std::string::npos) << message;
+    EXPECT_NE(message.find("missing: /params/fc.0.bias"), std::string::npos) << message;
+    EXPECT_NE(message.find("not in the model: /params/extra"), std::string::npos) << message;
+    EXPECT_NE(message.find(path), std::string::npos) << message;
+  }
+  std::filesystem::remove(path);
+}
+
+}  // namespace
+}  // namespace magicvo
