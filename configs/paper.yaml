@@ -16,6 +16,19 @@ model:
   head_dropout: 0.5             # on the Bi-LSTM's output, before the fully connected layers
   head_hidden: 128              # units of the first fully connected layer (2000 -> 128 -> 6)
   seed: 1                       # parameter initialisation
+data:
+  root: data/kitti              # the KITTI odometry folder: sequences/XX/image_2/*.png and poses/XX.txt
+  camera: image_2               # the left colour camera
+  train: "00 02 04 06 08 10"    # the paper's split
+  validate: "03 05 07 09"
+  test: "11-21"                 # no ground truth: prediction only
+  steps: 6                      # T: frame pairs per window (T+1 frames through the Bi-LSTM)
+  stride: 6                     # frames between window starts; = steps covers every pair once per epoch
+  batch: 1                      # windows per training step
+  shuffle: true                 # windows in a seeded random order each epoch
+  prefetch: 4                   # batches decoded ahead on a background thread
+  cache_frames: false           # keep preprocessed frames in memory (for small inputs only)
+  stats_every: 5                # normalisation statistics from every 5th training frame
 loss:
   rotation_weight: 100          # w of equation 5: |t_hat - t|^2 + w |phi_hat - phi|^2
 optimizer:

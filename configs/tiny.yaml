@@ -13,6 +13,15 @@ model:
   head_dropout: 0.2
   head_hidden: 16
   seed: 7
+data:
+  root: data/tiny               # rendered by the tests
+  train: "00"
+  validate: "01"
+  test: "02"
+  steps: 3
+  stride: 3
+  batch: 2
+  cache_frames: true
 loss:
   rotation_weight: 100
 optimizer:

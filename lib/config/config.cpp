@@ -134,10 +134,10 @@ Config parse_config(const std::string& text, const std::string& source) {
     fail("config {}: not valid YAML: {}", source, error.err);
   }
   const cv::FileNode root = storage.root();
-  const std::set<std::string> sections = {"model", "loss", "optimizer", "clip"};
+  const std::set<std::string> sections = {"model", "data", "loss", "optimizer", "clip"};
   for (auto it = root.begin(); it != root.end(); ++it)
     if (!sections.count((*it).name()))
-      fail("config {}: unknown section '{}' (known: clip, loss, model, optimizer)", source, (*it).name());
+      fail("config {}: unknown section '{}' (known: clip, data, loss, model, optimizer)", source, (*it).name());
 
   Config config;
   config.source = source;
@@ -158,6 +158,22 @@ Config parse_config(const std::string& text, const std::string& source) {
   m.head_hidden = model.count("head_hidden", m.head_hidden, 1);
   config.seed = model.count("seed", config.seed);
   model.finish();
+
+  Section data(root["data"], source, "data");
+  DataConfig& d = config.data;
+  d.root = data.text("root", d.root);
+  d.camera = data.text("camera", d.camera, {"image_0", "image_1", "image_2", "image_3"});
+  d.train = data.text("train", d.train);
+  d.validate = data.text("validate", d.validate);
+  d.test = data.text("test", d.test);
+  d.steps = data.count("steps", d.steps, 1);
+  d.stride = data.count("stride", d.stride, 1);
+  d.batch = data.count("batch", d.batch, 1);
+  d.shuffle = data.flag("shuffle", d.shuffle);
+  d.prefetch = data.count("prefetch", d.prefetch);
+  d.cache_frames = data.flag("cache_frames", d.cache_frames);
+  d.stats_every = data.count("stats_every", d.stats_every, 1);
+  data.finish();
 
   Section loss(root["loss"], source, "loss");
   config.loss.rotation_weight = loss.number("rotation_weight", config.loss.rotation_weight, 0.0);

@@ -1,6 +1,6 @@
 #pragma once
 // The run configuration, read from a YAML file (configs/*.yaml) with OpenCV's FileStorage, whose
-// YAML files begin with the line `%YAML:1.0`. Sections: model, loss, optimizer, clip. Every key is
+// YAML files begin with the line `%YAML:1.0`. Sections: model, data, loss, optimizer, clip. Every key is
 // optional (the defaults are the paper's); an unknown section or key, a value of the wrong type or
 // out of range is an error naming the file and the key, so a typo never passes silently.
 #include <string>
@@ -11,8 +11,25 @@
 
 namespace magicvo {
 
+// Where the data is and how it is cut into windows (datasets/).
+struct DataConfig {
+  std::string root = "data/kitti";  // a KITTI-layout folder; relative paths are taken from the working directory
+  std::string camera = "image_2";
+  std::string train = "00 02 04 06 08 10";  // the paper's split
+  std::string validate = "03 05 07 09";
+  std::string test = "11-21";
+  size_t steps = 6;          // T: frame pairs per window (T+1 frames)
+  size_t stride = 6;         // frames between window starts (T: every pair once per epoch)
+  size_t batch = 1;          // windows per step
+  bool shuffle = true;       // seeded by model.seed and the epoch
+  size_t prefetch = 4;       // batches prepared ahead on a background thread
+  bool cache_frames = false; // keep preprocessed frames in memory (small inputs, small datasets)
+  size_t stats_every = 5;    // normalisation statistics from every n-th training frame
+};
+
 struct Config {
   ModelConfig model;
+  DataConfig data;
   uint64_t seed = 1;  // model.seed: parameter initialisation (and, later, shuffling and dropout)
   LossConfig loss;
   OptimizerConfig optimizer;

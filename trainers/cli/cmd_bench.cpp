@@ -3,10 +3,12 @@
 #include <fmt/format.h>
 
 #include <cstdio>
+#include <chrono>
 #include <thread>
 
 #include "blas/gemm.hpp"
 #include "config/config.hpp"
+#include "datasets/loader.hpp"
 #include "layers/lstm.hpp"
 #include "model/training_step.hpp"
 #include "model/flownet_encoder.hpp"
@@ -225,6 +227,45 @@ void bench_step(const StepBenchOptions& o) {
   fmt::print("ratio magicvo-cl / pytorch: {:.2f} (above 1: slower than PyTorch)\n", ours / theirs);
 }
 
+struct DataBenchOptions {
+  std::string config, data;
+  size_t batches = 20;
+};
+
+// The loader with and without its background thread: the time to prepare a batch, and how long the
+// consumer waits per batch when each batch is followed by device work of the same length.
+void bench_data(const DataBenchOptions& o) {
+  Config config = load_config(o.config);
+  if (!o.data.empty()) config.data.root = o.data;
+  const DataConfig& d = config.data;
+  auto split = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.train), true, d.camera));
+  const FrameSize size{config.model.input_width, config.model.input_height};
+  const NormalizationStats stats = cached_stats(d.root, split->sequences, size, d.stats_every);
+  LoaderOptions options{d.batch, d.steps, d.stride, config.seed, d.shuffle, 0, false};
+  double synchronous = 0;
+  {
+    WindowLoader loader(split, size, stats, options);
+    const auto start = std::chrono::steady_clock::now();
+    for (size_t i = 0; i < o.batches; ++i) loader.next();
+    synchronous = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() / o.batches;
+  }
+  options.prefetch = std::max<size_t>(d.prefetch, 1);
+  WindowLoader loader(split, size, stats, options);
+  const auto work = std::chrono::duration<double>(synchronous * 1.2);
+  loader.next();  // the first batch is never hidden
+  const double waited_before = loader.waited_seconds();
+  for (size_t i = 1; i < o.batches; ++i) {
+    std::this_thread::sleep_for(work);  // stands in for the device's training step
+    loader.next();
+  }
+  const double waited = (loader.waited_seconds() - waited_before) / (o.batches - 1);
+  fmt::print("data {}: B={} T={} at {}x{}, {} batches\n", d.root, d.batch, d.steps, size.height, size.width, o.batches);
+  fmt::print("preparing a batch (decode, resize, normalise): {:.1f} ms\n", synchronous * 1e3);
+  fmt::print("with prefetch {} and {:.1f} ms of device work per batch: waited {:.2f} ms per batch ({:.1f}% of the "
+             "preparation time)\n",
+             options.prefetch, synchronous * 1.2e3, waited * 1e3, 100 * waited / synchronous);
+}
+
 }  // namespace
 
 void add_bench_command(CLI::App& app) {
@@ -274,6 +315,15 @@ void add_bench_command(CLI::App& app) {
   step_command->add_option("--torch-script", step_options->torch_script, "scripts/torch_magicvo.py");
   step_command->add_flag("--no-torch", step_options->skip_torch, "do not run the PyTorch baseline");
   step_command->callback([step_options] { bench_step(*step_options); });
+
+  auto* data_command = bench->add_subcommand("data", "The data loader: preparation time and the wait with prefetching");
+  auto data_options = std::make_shared<DataBenchOptions>();
+  data_command->add_option("--config,-c", data_options->config, "configuration (its data section)")
+      ->required()
+      ->check(CLI::ExistingFile);
+  data_command->add_option("--data", data_options->data, "dataset folder (default: the config's data.root)");
+  data_command->add_option("--batches", data_options->batches, "batches to time")->check(CLI::Range(2, 100000));
+  data_command->callback([data_options] { bench_data(*data_options); });
 }
 
 }  // namespace magicvo::cli

@@ -1,0 +1,179 @@
+#include "datasets/kitti.hpp"
+
+#include <opencv2/imgcodecs.hpp>
+
+#include <cmath>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include "core/error.hpp"
+
+namespace magicvo {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+// Parses one whitespace-separated number of a text file, naming the file, line and field on failure.
+double parse_number(const std::string& token, const std::string& path, size_t line, size_t field) {
+  char* end = nullptr;
+  const double value = std::strtod(token.c_str(), &end);
+  if (end == token.c_str() || *end != '\0')
+    fail("{}:{}: field {} is not a number: '{}'", path, line, field, token);
+  if (!std::isfinite(value)) fail("{}:{}: field {} is not finite: '{}'", path, line, field, token);
+  return value;
+}
+
+std::vector<std::string> tokens_of(const std::string& line) {
+  std::istringstream stream(line);
+  std::vector<std::string> tokens;
+  for (std::string token; stream >> token;) tokens.push_back(token);
+  return tokens;
+}
+
+}  // namespace
+
+std::vector<Pose> read_poses_file(const std::string& path, size_t expected) {
+  std::ifstream file(path);
+  if (!file) fail("{}: cannot open the poses file", path);
+  std::vector<Pose> poses;
+  std::string line;
+  size_t number = 0;
+  while (std::getline(file, line)) {
+    ++number;
+    const auto tokens = tokens_of(line);
+    if (tokens.empty()) {
+      // Only trailing blank lines are allowed.
+      std::string rest;
+      while (std::getline(file, rest))
+        if (!tokens_of(rest).empty()) fail("{}:{}: empty line inside the poses", path, number);
+      break;
+    }
+    if (tokens.size() != 12) fail("{}:{}: {} fields, a pose has 12 (a row-major 3x4 matrix)", path, number, tokens.size());
+    Pose pose = Pose::Identity();
+    for (size_t i = 0; i < 12; ++i) pose(i / 4, i % 4) = parse_number(tokens[i], path, number, i + 1);
+    const Eigen::Matrix3d r = pose.topLeftCorner<3, 3>();
+    const double orthogonality = (r * r.transpose() - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff();
+    if (orthogonality > 1e-3 || r.determinant() < 0)
+      fail("{}:{}: the 3x3 part is not a rotation (|R R^T - I| = {:.2g}, det {:.3g})", path, number, orthogonality,
+           r.determinant());
+    poses.push_back(pose);
+  }
+  if (poses.empty()) fail("{}: no poses in the file", path);
+  if (expected && poses.size() != expected)
+    fail("{}: {} poses for {} images (one pose per image is needed)", path, poses.size(), expected);
+  return poses;
+}
+
+void write_poses_file(const std::string& path, const std::vector<Pose>& poses) {
+  const fs::path parent = fs::path(path).parent_path();
+  if (!parent.empty()) fs::create_directories(parent);
+  std::ofstream file(path);
+  if (!file) fail("{}: cannot write the poses file", path);
+  for (const auto& pose : poses) {
+    for (int i = 0; i < 12; ++i) file << fmt::format("{:.9e}", pose(i / 4, i % 4)) << (i == 11 ? '\n' : ' ');
+  }
+  if (!file) fail("{}: writing failed", path);
+}
+
+KittiSequence open_sequence(const std::string& root, const std::string& id, bool require_poses,
+                            const std::string& camera) {
+  KittiSequence s;
+  s.id = id;
+  s.camera = camera;
+  if (!fs::is_directory(root)) fail("{}: the dataset folder does not exist", root);
+  s.directory = (fs::path(root) / "sequences" / id).string();
+  if (!fs::is_directory(s.directory)) fail("{}: no such sequence folder (sequence {})", s.directory, id);
+  const fs::path image_dir = fs::path(s.directory) / camera;
+  if (!fs::is_directory(image_dir)) fail("{}: no image folder '{}' in sequence {}", image_dir.string(), camera, id);
+
+  std::vector<std::string> names;
+  for (const auto& entry : fs::directory_iterator(image_dir))
+    if (entry.path().extension() == ".png") names.push_back(entry.path().filename().string());
+  std::sort(names.begin(), names.end());
+  if (names.empty()) fail("{}: no PNG images", image_dir.string());
+  for (size_t i = 0; i < names.size(); ++i) {
+    const std::string expected = fmt::format("{:06d}.png", i);
+    if (names[i] != expected)
+      fail("{}: images must be numbered 000000.png, 000001.png, ... without gaps; found '{}' where '{}' belongs",
+           image_dir.string(), names[i], expected);
+    s.images.push_back((image_dir / names[i]).string());
+  }
+
+  const std::string times_path = (fs::path(s.directory) / "times.txt").string();
+  std::ifstream times(times_path);
+  if (!times) fail("{}: missing (one timestamp per frame)", times_path);
+  std::string line;
+  for (size_t number = 1; std::getline(times, line); ++number) {
+    const auto tokens = tokens_of(line);
+    if (tokens.empty()) continue;
+    if (tokens.size() != 1) fail("{}:{}: one timestamp a line, found {} fields", times_path, number, tokens.size());
+    s.times.push_back(parse_number(tokens[0], times_path, number, 1));
+  }
+  if (s.times.size() != s.images.size())
+    fail("{}: {} timestamps for {} images", times_path, s.times.size(), s.images.size());
+
+  const std::string calib_path = (fs::path(s.directory) / "calib.txt").string();
+  std::ifstream calib(calib_path);
+  if (!calib) fail("{}: missing (the camera matrices P0..P3)", calib_path);
+  const std::string wanted = camera == "image_0" ? "P0:" : camera == "image_1" ? "P1:" : camera == "image_3" ? "P3:" : "P2:";
+  bool found = false;
+  for (size_t number = 1; std::getline(calib, line); ++number) {
+    const auto tokens = tokens_of(line);
+    if (tokens.empty() || tokens[0] != wanted) continue;
+    if (tokens.size() != 13) fail("{}:{}: {} needs 12 numbers, found {}", calib_path, number, wanted, tokens.size() - 1);
+    for (size_t i = 0; i < 12; ++i) s.projection(i / 4, i % 4) = parse_number(tokens[i + 1], calib_path, number, i + 2);
+    found = true;
+  }
+  if (!found) fail("{}: no '{}' line for camera {}", calib_path, wanted, camera);
+
+  const std::string poses_path = (fs::path(root) / "poses" / (id + ".txt")).string();
+  if (fs::exists(poses_path))
+    s.poses = read_poses_file(poses_path, s.images.size());
+  else if (require_poses)
+    fail("{}: missing: sequence {} has no ground-truth poses", poses_path, id);
+
+  const cv::Mat first = cv::imread(s.images[0], cv::IMREAD_UNCHANGED);
+  if (first.empty()) fail("{}: cannot decode the image (unreadable or truncated PNG)", s.images[0]);
+  s.width = first.cols;
+  s.height = first.rows;
+  return s;
+}
+
+void check_images(const KittiSequence& sequence) {
+  for (const auto& path : sequence.images) {
+    const cv::Mat image = cv::imread(path, cv::IMREAD_UNCHANGED);
+    if (image.empty()) fail("{}: cannot decode the image (unreadable or truncated PNG)", path);
+    if (image.cols != sequence.width || image.rows != sequence.height)
+      fail("{}: image is {}x{}, the sequence's first is {}x{}", path, image.cols, image.rows, sequence.width,
+           sequence.height);
+  }
+}
+
+std::vector<std::string> parse_sequence_list(const std::string& text) {
+  std::vector<std::string> ids;
+  std::string normalised = text;
+  for (char& c : normalised)
+    if (c == ',') c = ' ';
+  for (const auto& token : tokens_of(normalised)) {
+    const size_t dash = token.find('-');
+    auto number = [&](const std::string& part) {
+      if (part.empty() || part.find_first_not_of("0123456789") != std::string::npos)
+        fail("sequence list '{}': '{}' is not a sequence number", text, token);
+      return std::stoi(part);
+    };
+    if (dash == std::string::npos) {
+      ids.push_back(fmt::format("{:02d}", number(token)));
+    } else {
+      const int first = number(token.substr(0, dash)), last = number(token.substr(dash + 1));
+      if (last < first) fail("sequence list '{}': range '{}' runs backwards", text, token);
+      for (int i = first; i <= last; ++i) ids.push_back(fmt::format("{:02d}", i));
+    }
+  }
+  if (ids.empty()) fail("sequence list '{}' names no sequence", text);
+  return ids;
+}
+
+}  // namespace magicvo

@@ -1,0 +1,46 @@
+#pragma once
+// The KITTI odometry layout as distributed:
+//   <root>/sequences/XX/image_2/NNNNNN.png   (image_0 for the grey left camera)
+//   <root>/sequences/XX/times.txt            one timestamp (s) per frame
+//   <root>/sequences/XX/calib.txt            "P0: 12 numbers" ... "P3:", optionally "Tr:"
+//   <root>/poses/XX.txt                      12 numbers per frame: row-major 3x4 [R | t], camera to world
+// Sequences 11-21 have no poses: they are readable for prediction. Image sizes are read per
+// sequence. Every problem is an Error naming the file (and line and field).
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "datasets/pose_geometry.hpp"
+
+namespace magicvo {
+
+struct KittiSequence {
+  std::string id;           // "00"
+  std::string directory;    // <root>/sequences/00
+  std::string camera;       // "image_2"
+  std::vector<std::string> images;  // full paths, frame order
+  std::vector<double> times;
+  Eigen::Matrix<double, 3, 4> projection = Eigen::Matrix<double, 3, 4>::Zero();  // the camera's P (P2 for image_2)
+  std::optional<std::vector<Pose>> poses;  // absent for sequences without ground truth
+  int width = 0, height = 0;               // of the first image; all are checked by `check_images`
+
+  size_t frames() const { return images.size(); }
+};
+
+// Reads a poses file (12 finite numbers a line); `expected` frames when non-zero.
+std::vector<Pose> read_poses_file(const std::string& path, size_t expected = 0);
+void write_poses_file(const std::string& path, const std::vector<Pose>& poses);
+
+// Opens sequence `id` of the dataset at `root`, checking the layout: the sequence folder, images
+// numbered 000000.. without gaps, times.txt and calib.txt consistent with them, and the poses file
+// when `require_poses` (or when it exists) with one pose per image.
+KittiSequence open_sequence(const std::string& root, const std::string& id, bool require_poses,
+                            const std::string& camera = "image_2");
+
+// Decodes every image of the sequence and checks its size; throws naming the first bad file.
+void check_images(const KittiSequence& sequence);
+
+// "00,02,04" or "00 02 04" or "0-3" -> {"00", "02", "04"} / {"00", "01", "02", "03"}.
+std::vector<std::string> parse_sequence_list(const std::string& text);
+
+}  // namespace magicvo

@@ -1,0 +1,150 @@
+#include "datasets/loader.hpp"
+
+#include <chrono>
+
+#include "core/error.hpp"
+
+namespace magicvo {
+
+Split open_split(const std::string& root, const std::vector<std::string>& ids, bool require_poses,
+                 const std::string& camera) {
+  Split split{root, {}};
+  for (const auto& id : ids) split.sequences.push_back(open_sequence(root, id, require_poses, camera));
+  return split;
+}
+
+namespace {
+std::vector<size_t> frame_counts(const Split& split) {
+  std::vector<size_t> counts;
+  for (const auto& s : split.sequences) counts.push_back(s.frames());
+  return counts;
+}
+
+LoaderPosition advance(LoaderPosition at, size_t batch, size_t per_epoch) {
+  at.window += batch;
+  if (at.window >= per_epoch) {
+    ++at.epoch;
+    at.window = 0;
+  }
+  return at;
+}
+}  // namespace
+
+WindowLoader::WindowLoader(std::shared_ptr<const Split> split, FrameSize size, NormalizationStats stats,
+                           LoaderOptions options, LoaderPosition start)
+    : split_(std::move(split)),
+      size_(size),
+      stats_(stats),
+      options_(options),
+      sampler_(frame_counts(*split_), options.steps, options.stride, options.seed, options.shuffle),
+      position_(start) {
+  if (options_.batch == 0) fail("loader: the batch size must be at least 1");
+  if (start.window >= sampler_.windows_per_epoch())
+    fail("loader: position {} of epoch {} is past the epoch's {} windows (a checkpoint of another split?)",
+         start.window, start.epoch, sampler_.windows_per_epoch());
+  if (options_.prefetch > 0) worker_ = std::thread([this] { run(); });
+}
+
+WindowLoader::~WindowLoader() {
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    stop_ = true;
+  }
+  space_.notify_all();
+  if (worker_.joinable()) worker_.join();
+}
+
+size_t WindowLoader::batches_per_epoch() const {
+  return (sampler_.windows_per_epoch() + options_.batch - 1) / options_.batch;
+}
+
+std::vector<float> WindowLoader::frame(size_t sequence, size_t index) const {
+  const auto key = std::make_pair(sequence, index);
+  if (options_.cache_frames) {
+    std::lock_guard<std::mutex> lock(cache_mutex_);
+    auto found = cache_.find(key);
+    if (found != cache_.end()) return *found->second;
+  }
+  std::vector<float> values = load_frame(split_->sequences[sequence].images[index], size_);
+  normalize_frame(values, stats_);
+  if (options_.cache_frames) {
+    std::lock_guard<std::mutex> lock(cache_mutex_);
+    cache_.emplace(key, std::make_shared<const std::vector<float>>(values));
+  }
+  return values;
+}
+
+Batch WindowLoader::prepare(LoaderPosition at) const {
+  const std::vector<WindowRef> order = sampler_.epoch_order(at.epoch);
+  Batch batch;
+  batch.epoch = at.epoch;
+  batch.steps = options_.steps;
+  const size_t end = std::min(order.size(), size_t(at.window + options_.batch));
+  batch.windows.assign(order.begin() + at.window, order.begin() + end);
+  batch.batch = batch.windows.size();
+  batch.last_in_epoch = end == order.size();
+  batch.after = advance(at, options_.batch, order.size());
+  const size_t frame_size = 3 * size_.width * size_.height, steps = options_.steps;
+  batch.frames.resize(batch.batch * (steps + 1) * frame_size);
+  bool with_poses = true;
+  for (const auto& w : batch.windows) with_poses = with_poses && split_->sequences[w.sequence].poses.has_value();
+  if (with_poses) batch.targets.resize(batch.batch * steps * 6);
+  for (size_t b = 0; b < batch.batch; ++b) {
+    const WindowRef& w = batch.windows[b];
+    for (size_t t = 0; t <= steps; ++t) {
+      const auto values = frame(w.sequence, w.start + t);
+      std::copy(values.begin(), values.end(), batch.frames.begin() + (b * (steps + 1) + t) * frame_size);
+    }
+    if (!with_poses) continue;
+    const auto& poses = *split_->sequences[w.sequence].poses;
+    for (size_t t = 0; t < steps; ++t) {
+      const PoseVector v = pose_to_vector(relative_pose(poses[w.start + t], poses[w.start + t + 1]));
+      for (size_t k = 0; k < 6; ++k) batch.targets[(b * steps + t) * 6 + k] = float(v[k]);
+    }
+  }
+  return batch;
+}
+
+void WindowLoader::run() {
+  LoaderPosition at = position_;
+  while (true) {
+    {
+      std::unique_lock<std::mutex> lock(mutex_);
+      space_.wait(lock, [this] { return stop_ || queue_.size() < options_.prefetch; });
+      if (stop_) return;
+    }
+    Batch batch;
+    try {
+      batch = prepare(at);
+    } catch (const std::exception& error) {
+      std::lock_guard<std::mutex> lock(mutex_);
+      error_ = error.what();
+      ready_.notify_all();
+      return;
+    }
+    at = batch.after;
+    std::lock_guard<std::mutex> lock(mutex_);
+    queue_.push_back(std::move(batch));
+    ready_.notify_all();
+  }
+}
+
+Batch WindowLoader::next() {
+  Batch batch;
+  if (options_.prefetch == 0) {
+    batch = prepare(position_);
+  } else {
+    const auto start = std::chrono::steady_clock::now();
+    std::unique_lock<std::mutex> lock(mutex_);
+    ready_.wait(lock, [this] { return !queue_.empty() || !error_.empty(); });
+    waited_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    if (queue_.empty()) fail("loading training data: {}", error_);
+    batch = std::move(queue_.front());
+    queue_.pop_front();
+    space_.notify_all();
+  }
+  position_ = batch.after;
+  return batch;
+}
+
+}  // namespace magicvo

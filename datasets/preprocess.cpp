@@ -1,0 +1,109 @@
+#include "datasets/preprocess.hpp"
+
+#include <nlohmann/json.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+
+#include "core/error.hpp"
+
+namespace magicvo {
+
+std::vector<float> load_frame(const std::string& path, const FrameSize& size) {
+  cv::Mat image = cv::imread(path, cv::IMREAD_COLOR);
+  if (image.empty()) fail("{}: cannot decode the image (unreadable or truncated PNG)", path);
+  cv::Mat resized;
+  if (image.cols != int(size.width) || image.rows != int(size.height))
+    cv::resize(image, resized, cv::Size(int(size.width), int(size.height)), 0, 0, cv::INTER_AREA);
+  else
+    resized = image;
+  const size_t area = size.width * size.height;
+  std::vector<float> frame(3 * area);
+  for (int y = 0; y < resized.rows; ++y) {
+    const cv::Vec3b* row = resized.ptr<cv::Vec3b>(y);
+    for (int x = 0; x < resized.cols; ++x) {
+      const size_t p = size_t(y) * size.width + x;
+      for (int c = 0; c < 3; ++c) frame[c * area + p] = row[x][2 - c] * (1.0f / 255.0f);  // BGR -> RGB
+    }
+  }
+  return frame;
+}
+
+void normalize_frame(std::vector<float>& frame, const NormalizationStats& stats) {
+  const size_t area = frame.size() / 3;
+  for (size_t c = 0; c < 3; ++c) {
+    const float mean = float(stats.mean[c]), inverse = float(1.0 / stats.std[c]);
+    for (size_t p = 0; p < area; ++p) frame[c * area + p] = (frame[c * area + p] - mean) * inverse;
+  }
+}
+
+NormalizationStats compute_stats(const std::vector<KittiSequence>& sequences, const FrameSize& size, size_t every) {
+  if (every == 0) every = 1;
+  std::array<double, 3> sum{0, 0, 0}, squares{0, 0, 0};
+  double count = 0;
+  NormalizationStats stats;
+  for (const auto& s : sequences)
+    for (size_t i = 0; i < s.frames(); i += every) {
+      const auto frame = load_frame(s.images[i], size);
+      const size_t area = frame.size() / 3;
+      for (size_t c = 0; c < 3; ++c)
+        for (size_t p = 0; p < area; ++p) {
+          const double v = frame[c * area + p];
+          sum[c] += v;
+          squares[c] += v * v;
+        }
+      count += double(area);
+      ++stats.frames;
+    }
+  if (stats.frames == 0) fail("normalisation statistics: the training split has no frames");
+  for (size_t c = 0; c < 3; ++c) {
+    stats.mean[c] = sum[c] / count;
+    stats.std[c] = std::sqrt(std::max(squares[c] / count - stats.mean[c] * stats.mean[c], 1e-12));
+    if (stats.std[c] < 1e-4) fail("normalisation statistics: channel {} of the training frames is constant", c);
+  }
+  return stats;
+}
+
+std::string stats_cache_path(const std::string& root, const std::vector<KittiSequence>& sequences,
+                             const FrameSize& size) {
+  std::string ids;
+  for (const auto& s : sequences) ids += (ids.empty() ? "" : "-") + s.id + "n" + std::to_string(s.frames());
+  return (std::filesystem::path(root) / fmt::format("magicvo_stats_{}x{}_{}.json", size.height, size.width, ids))
+      .string();
+}
+
+NormalizationStats cached_stats(const std::string& root, const std::vector<KittiSequence>& sequences,
+                                const FrameSize& size, size_t every) {
+  const std::string path = stats_cache_path(root, sequences, size);
+  if (std::ifstream file(path); file) {
+    try {
+      const auto json = nlohmann::json::parse(file);
+      NormalizationStats stats;
+      for (size_t c = 0; c < 3; ++c) {
+        stats.mean[c] = json.at("mean").at(c).get<double>();
+        stats.std[c] = json.at("std").at(c).get<double>();
+      }
+      stats.frames = json.at("frames").get<size_t>();
+      return stats;
+    } catch (const nlohmann::json::exception& error) {
+      fail("{}: a broken statistics cache ({}); delete it to recompute", path, error.what());
+    }
+  }
+  const NormalizationStats stats = compute_stats(sequences, size, every);
+  nlohmann::json json = {{"mean", stats.mean}, {"std", stats.std}, {"frames", stats.frames},
+                         {"size", {size.height, size.width}}};
+  // Written to a temporary name, then renamed: a reader never sees half a file.
+  const std::string temporary = path + ".tmp";
+  {
+    std::ofstream file(temporary);
+    if (!file) return stats;  // a read-only dataset folder: use the numbers without caching them
+    file << json.dump(2) << "\n";
+  }
+  std::filesystem::rename(temporary, path);
+  return stats;
+}
+
+}  // namespace magicvo

@@ -1,0 +1,528 @@
+#include "datasets/synth.hpp"
+
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+
+#include <algorithm>
+#include <array>
+#include <atomic>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <mutex>
+#include <thread>
+#include <unordered_map>
+
+#include "core/error.hpp"
+#include "core/random.hpp"
+#include "datasets/kitti.hpp"
+
+namespace magicvo {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+constexpr double kPi = 3.14159265358979323846;
+constexpr double kCameraHeight = 1.65;  // KITTI's camera height above the road, metres
+
+double clamp(double v, double lo, double hi) { return std::min(std::max(v, lo), hi); }
+
+}  // namespace
+
+// --- trajectory --------------------------------------------------------------------------------
+
+std::vector<Pose> generate_car_trajectory(const TrajectoryOptions& o) {
+  if (o.frames < 2) fail("trajectory: at least 2 frames are needed, got {}", o.frames);
+  HostRandom random(o.seed * 0x9E3779B97F4A7C15ull + 17);
+  const double dt = 1.0 / o.hz;
+  double x = 0, z = 0, heading = 0, speed = random.uniform(4, 9);
+  double target_speed = speed, curvature = 0, target_curvature = 0;
+  double pitch = 0, roll = 0, bump = 0;
+  int speed_timer = 0, curve_timer = 0, stop_timer = 0;
+  std::vector<Pose> poses;
+  poses.reserve(o.frames);
+  for (size_t i = 0; i < o.frames; ++i) {
+    Pose pose = Pose::Identity();
+    pose.topLeftCorner<3, 3>() = rotation_from_euler(pitch, heading, roll);
+    pose.topRightCorner<3, 1>() = Eigen::Vector3d(x, bump, z);
+    if (i == 0) pose = Pose::Identity();
+    poses.push_back(pose);
+
+    // Speed: segments of cruising, slow driving and stops, with bounded acceleration.
+    if (stop_timer > 0) {
+      --stop_timer;
+      target_speed = 0;
+      if (stop_timer == 0) target_speed = random.uniform(5, 12);
+    } else if (--speed_timer <= 0) {
+      const double choice = random.uniform();
+      if (choice < 0.12 && speed > 2) {
+        target_speed = 0;
+        stop_timer = int(random.uniform(20, 60));  // 2-6 s stop
+      } else {
+        target_speed = choice < 0.4 ? random.uniform(3, 7) : random.uniform(7, 14);
+      }
+      speed_timer = int(random.uniform(50, 150));
+    }
+    const double acceleration = clamp(target_speed - speed, -3.0 * dt, 2.0 * dt);
+    speed = std::max(0.0, speed + acceleration);
+    // Steering: straight stretches, gentle curves and intersection turns; yaw rate within
+    // ~35 deg/s and lateral acceleration within ~3.5 m/s^2, curvature changing smoothly.
+    if (--curve_timer <= 0) {
+      const double choice = random.uniform();
+      if (choice < 0.45)
+        target_curvature = 0;
+      else if (choice < 0.88)
+        target_curvature = random.uniform(-1, 1) * 0.015;  // radius >= 67 m
+      else
+        target_curvature = (random.uniform() < 0.5 ? -1 : 1) * random.uniform(0.05, 0.11);  // a turn
+      curve_timer = int(random.uniform(20, 80));
+    }
+    const double limit = std::min(0.6 / std::max(speed, 0.5), 3.5 / std::max(speed * speed, 0.25));
+    const double wanted = clamp(target_curvature, -limit, limit);
+    curvature += clamp(wanted - curvature, -0.02 * dt * 10, 0.02 * dt * 10);
+    heading += curvature * speed * dt;
+    if (heading > kPi) heading -= 2 * kPi;
+    if (heading <= -kPi) heading += 2 * kPi;
+    x += speed * dt * std::sin(heading);
+    z += speed * dt * std::cos(heading);
+    // Small pitch and roll from the road and the suspension (AR(1) processes), a little bounce.
+    pitch = 0.97 * pitch + random.uniform(-1, 1) * 0.0012;
+    roll = 0.97 * roll + random.uniform(-1, 1) * 0.0008 + 0.02 * curvature * speed * speed * dt;
+    bump = 0.9 * bump + random.uniform(-1, 1) * 0.003;
+  }
+  return poses;
+}
+
+TrajectoryStatistics trajectory_statistics(const std::vector<Pose>& poses, double hz) {
+  TrajectoryStatistics s;
+  s.length_m = trajectory_length(poses);
+  std::vector<double> speeds, yaw_rates, pitch_rates, roll_rates;
+  for (const auto& v : relative_vectors(poses)) {
+    speeds.push_back(std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) * hz);
+    pitch_rates.push_back(v[3] * hz * 180 / kPi);
+    yaw_rates.push_back(std::abs(v[4]) * hz * 180 / kPi);
+    roll_rates.push_back(v[5] * hz * 180 / kPi);
+  }
+  if (speeds.empty()) return s;
+  auto mean = [](const std::vector<double>& v) {
+    double sum = 0;
+    for (double x : v) sum += x;
+    return sum / v.size();
+  };
+  auto percentile = [](std::vector<double> v, double p) {
+    std::sort(v.begin(), v.end());
+    return v[std::min(v.size() - 1, size_t(p * (v.size() - 1)))];
+  };
+  auto deviation = [&](const std::vector<double>& v) {
+    const double m = mean(v);
+    double sum = 0;
+    for (double x : v) sum += (x - m) * (x - m);
+    return std::sqrt(sum / v.size());
+  };
+  s.mean_speed = mean(speeds);
+  s.p95_speed = percentile(speeds, 0.95);
+  s.max_speed = *std::max_element(speeds.begin(), speeds.end());
+  s.stopped_fraction = double(std::count_if(speeds.begin(), speeds.end(), [](double v) { return v < 0.3; })) / speeds.size();
+  s.mean_abs_yaw_rate = mean(yaw_rates);
+  s.p95_abs_yaw_rate = percentile(yaw_rates, 0.95);
+  s.pitch_rate_std = deviation(pitch_rates);
+  s.roll_rate_std = deviation(roll_rates);
+  return s;
+}
+
+// --- scene -------------------------------------------------------------------------------------
+
+namespace {
+
+// A hash of integer lattice coordinates to [0, 1), for procedural textures.
+double lattice(int64_t a, int64_t b, uint64_t seed) {
+  uint64_t h = seed ^ (uint64_t(a) * 0x9E3779B97F4A7C15ull) ^ (uint64_t(b) * 0xC2B2AE3D27D4EB4Full);
+  h ^= h >> 33;
+  h *= 0xFF51AFD7ED558CCDull;
+  h ^= h >> 33;
+  h *= 0xC4CEB9FE1A85EC53ull;
+  h ^= h >> 33;
+  return double(h >> 11) * (1.0 / 9007199254740992.0);
+}
+
+// Smooth value noise in [0, 1).
+double value_noise(double u, double v, uint64_t seed) {
+  const double fu = std::floor(u), fv = std::floor(v);
+  const int64_t iu = int64_t(fu), iv = int64_t(fv);
+  double tu = u - fu, tv = v - fv;
+  tu = tu * tu * (3 - 2 * tu);
+  tv = tv * tv * (3 - 2 * tv);
+  const double a = lattice(iu, iv, seed), b = lattice(iu + 1, iv, seed), c = lattice(iu, iv + 1, seed),
+               d = lattice(iu + 1, iv + 1, seed);
+  return (a * (1 - tu) + b * tu) * (1 - tv) + (c * (1 - tu) + d * tu) * tv;
+}
+
+double fractal_noise(double u, double v, uint64_t seed) {
+  return 0.5 * value_noise(u, v, seed) + 0.3 * value_noise(2.1 * u, 2.1 * v, seed + 1) +
+         0.2 * value_noise(4.3 * u, 4.3 * v, seed + 2);
+}
+
+enum class Material { kFacade, kPole, kCar };
+
+// A box standing on the road, rotated by `yaw` about the vertical (y) axis.
+struct Box {
+  Eigen::Vector3d center;  // y at the middle of its height
+  Eigen::Vector3d half;    // half extents along its own x (across), y (height), z (along)
+  double yaw = 0, cos_yaw = 1, sin_yaw = 0;
+  Eigen::Vector3d colour;
+  Material material = Material::kFacade;
+  uint64_t texture_seed = 0;
+  double window_width = 2.5, window_height = 3.0;
+};
+
+struct Hit {
+  double distance = INFINITY;
+  Eigen::Vector3d colour{0, 0, 0};
+};
+
+class Street {
+ public:
+  Street(const std::vector<Pose>& poses, uint64_t seed) : seed_(seed) {
+    HostRandom random(seed * 0xD1B54A32D192ED03ull + 5);
+    // Path samples every ~2 m, for clearance checks.
+    std::vector<Eigen::Vector2d> path;
+    for (const auto& pose : poses) {
+      const Eigen::Vector2d p(pose(0, 3), pose(2, 3));
+      if (path.empty() || (p - path.back()).norm() > 2.0) path.push_back(p);
+    }
+    // Extend the path a little before the start and after the end, so the first and last frames
+    // also look down a built street.
+    auto extend = [&](const Pose& pose, double direction) {
+      const Eigen::Vector2d forward(pose(0, 2), pose(2, 2));
+      const Eigen::Vector2d start(pose(0, 3), pose(2, 3));
+      std::vector<Eigen::Vector2d> extra;
+      for (double s = 4; s <= 80; s += 4) extra.push_back(start + direction * s * forward.normalized());
+      return extra;
+    };
+    const auto before = extend(poses.front(), -1.0), after = extend(poses.back(), 1.0);
+    std::vector<Eigen::Vector2d> all(before.rbegin(), before.rend());
+    all.insert(all.end(), path.begin(), path.end());
+    all.insert(all.end(), after.begin(), after.end());
+    clearance_points_ = all;
+    build_grid();
+    // Objects every ~10 m of path on both sides.
+    double since_last = 1e9;
+    for (size_t i = 1; i < all.size(); ++i) {
+      since_last += (all[i] - all[i - 1]).norm();
+      if (since_last < 9.0) continue;
+      since_last = 0;
+      const Eigen::Vector2d along = (all[i] - all[i - 1]).normalized();
+      const Eigen::Vector2d across(along.y(), -along.x());  // to the right when looking along
+      const double yaw = std::atan2(along.x(), along.y());
+      for (double side : {-1.0, 1.0}) {
+        if (random.uniform() < 0.85) {  // a building, sometimes a gap
+          Box b;
+          const double depth = random.uniform(6, 12), length = random.uniform(7, 14), height = random.uniform(5, 18);
+          const double offset = random.uniform(7.5, 15) + depth / 2;
+          place(b, all[i] + side * offset * across, yaw, depth / 2, height / 2, length / 2);
+          b.colour = Eigen::Vector3d(random.uniform(0.35, 0.9), random.uniform(0.3, 0.8), random.uniform(0.25, 0.75));
+          b.material = Material::kFacade;
+          b.texture_seed = random.next();
+          b.window_width = random.uniform(1.8, 3.2);
+          b.window_height = random.uniform(2.6, 3.6);
+          add_if_clear(b, 5.0);
+        }
+        if (random.uniform() < 0.5) {  // a pole by the road
+          Box p;
+          place(p, all[i] + side * random.uniform(5.0, 6.5) * across, yaw, 0.12, random.uniform(2.5, 4.0), 0.12);
+          p.colour = Eigen::Vector3d(0.75, 0.75, 0.7) * random.uniform(0.5, 1.0);
+          p.material = Material::kPole;
+          add_if_clear(p, 3.5);
+        }
+        if (random.uniform() < 0.3) {  // a parked car
+          Box c;
+          place(c, all[i] + side * random.uniform(3.6, 4.4) * across + random.uniform(-3, 3) * along, yaw, 0.9, 0.75,
+                2.1);
+          c.colour = Eigen::Vector3d(random.uniform(0.05, 0.9), random.uniform(0.05, 0.9), random.uniform(0.05, 0.9));
+          c.material = Material::kCar;
+          c.texture_seed = random.next();
+          add_if_clear(c, 2.5);
+        }
+      }
+    }
+  }
+
+  // The colour seen along a ray (origin and unit direction in world coordinates).
+  Eigen::Vector3d trace(const Eigen::Vector3d& origin, const Eigen::Vector3d& direction,
+                        const std::vector<const Box*>& nearby) const {
+    Hit hit;
+    // The road: the plane y = kCameraHeight (y points down).
+    if (direction.y() > 1e-6) {
+      const double t = (kCameraHeight - origin.y()) / direction.y();
+      if (t > 0 && t < hit.distance) {
+        hit.distance = t;
+        const Eigen::Vector3d p = origin + t * direction;
+        const double grain = fractal_noise(p.x() * 1.3, p.z() * 1.3, seed_ + 11);
+        const double patches = value_noise(p.x() * 0.15, p.z() * 0.15, seed_ + 12);
+        const double speckle = lattice(int64_t(std::floor(p.x() * 6)), int64_t(std::floor(p.z() * 6)), seed_ + 13);
+        double grey = 0.22 + 0.22 * grain + 0.12 * patches + (speckle > 0.985 ? 0.35 : 0.0);
+        // Painted dashes: sparse bright strips on a coarse lattice.
+        const double cell_u = p.x() / 3.0, cell_v = p.z() / 6.0;
+        const int64_t cu = int64_t(std::floor(cell_u)), cv = int64_t(std::floor(cell_v));
+        if (lattice(cu, cv, seed_ + 14) > 0.93 && std::abs(cell_u - cu - 0.5) < 0.05 && cell_v - cv < 0.5) grey = 0.85;
+        hit.colour = Eigen::Vector3d(grey, grey, grey * 0.97);
+      }
+    }
+    for (const Box* box : nearby) intersect(*box, origin, direction, hit);
+    // Sky: a gradient with soft clouds; distance haze for everything else.
+    const Eigen::Vector3d sky = sky_colour(direction);
+    if (!std::isfinite(hit.distance)) return sky;
+    const double haze = 1.0 - std::exp(-hit.distance / 140.0);
+    return (1 - haze) * hit.colour + haze * sky;
+  }
+
+  // The eight corners of a box in world coordinates.
+  static std::array<Eigen::Vector3d, 8> corners(const Box& b) {
+    std::array<Eigen::Vector3d, 8> out;
+    for (int i = 0; i < 8; ++i) {
+      const double x = (i & 1 ? 1 : -1) * b.half.x(), y = (i & 2 ? 1 : -1) * b.half.y(), z = (i & 4 ? 1 : -1) * b.half.z();
+      // Box frame to world: rotate by +yaw about y.
+      out[i] = b.center + Eigen::Vector3d(b.cos_yaw * x + b.sin_yaw * z, y, -b.sin_yaw * x + b.cos_yaw * z);
+    }
+    return out;
+  }
+
+  // The boxes within `radius` of a point, for culling per frame.
+  std::vector<const Box*> boxes_near(const Eigen::Vector3d& point, double radius) const {
+    std::vector<const Box*> out;
+    for (const auto& box : boxes_) {
+      const double dx = box.center.x() - point.x(), dz = box.center.z() - point.z();
+      const double reach = radius + std::max(box.half.x(), box.half.z());
+      if (dx * dx + dz * dz < reach * reach) out.push_back(&box);
+    }
+    return out;
+  }
+
+ private:
+  static void place(Box& b, const Eigen::Vector2d& ground, double yaw, double half_across, double half_height,
+                    double half_along) {
+    b.center = Eigen::Vector3d(ground.x(), kCameraHeight - half_height, ground.y());
+    b.half = Eigen::Vector3d(half_across, half_height, half_along);
+    b.yaw = yaw;
+    b.cos_yaw = std::cos(yaw);
+    b.sin_yaw = std::sin(yaw);
+  }
+
+  // Keeps a box only if no point of the path comes within `margin` of its footprint.
+  void add_if_clear(const Box& b, double margin) {
+    const double reach = std::max(b.half.x(), b.half.z()) + margin;
+    const int cx = int(std::floor(b.center.x() / kCell)), cz = int(std::floor(b.center.z() / kCell));
+    const int span = int(std::ceil(reach / kCell)) + 1;
+    for (int gx = cx - span; gx <= cx + span; ++gx)
+      for (int gz = cz - span; gz <= cz + span; ++gz) {
+        auto found = grid_.find(key(gx, gz));
+        if (found == grid_.end()) continue;
+        for (size_t index : found->second) {
+          const Eigen::Vector2d& p = clearance_points_[index];
+          // The point in the box's frame: inside the footprint grown by `margin` means too close.
+          const double dx = p.x() - b.center.x(), dz = p.y() - b.center.z();
+          const double across = b.cos_yaw * dx - b.sin_yaw * dz, along = b.sin_yaw * dx + b.cos_yaw * dz;
+          if (std::abs(across) < b.half.x() + margin && std::abs(along) < b.half.z() + margin) return;
+        }
+      }
+    boxes_.push_back(b);
+  }
+
+  static int64_t key(int gx, int gz) { return (int64_t(gx) << 32) ^ int64_t(uint32_t(gz)); }
+  void build_grid() {
+    for (size_t i = 0; i < clearance_points_.size(); ++i)
+      grid_[key(int(std::floor(clearance_points_[i].x() / kCell)), int(std::floor(clearance_points_[i].y() / kCell)))]
+          .push_back(i);
+  }
+
+  void intersect(const Box& b, const Eigen::Vector3d& origin, const Eigen::Vector3d& direction, Hit& hit) const {
+    // Into the box's frame: rotate by -yaw about y. Box axes: x across, y height, z along.
+    const Eigen::Vector3d o = origin - b.center;
+    const Eigen::Vector3d lo(b.cos_yaw * o.x() - b.sin_yaw * o.z(), o.y(), b.sin_yaw * o.x() + b.cos_yaw * o.z());
+    const Eigen::Vector3d ld(b.cos_yaw * direction.x() - b.sin_yaw * direction.z(), direction.y(),
+                             b.sin_yaw * direction.x() + b.cos_yaw * direction.z());
+    double near = -INFINITY, far = INFINITY;
+    int axis = -1;
+    for (int k = 0; k < 3; ++k) {
+      if (std::abs(ld[k]) < 1e-12) {
+        if (std::abs(lo[k]) > b.half[k]) return;
+        continue;
+      }
+      double t1 = (-b.half[k] - lo[k]) / ld[k], t2 = (b.half[k] - lo[k]) / ld[k];
+      if (t1 > t2) std::swap(t1, t2);
+      if (t1 > near) {
+        near = t1;
+        axis = k;
+      }
+      far = std::min(far, t2);
+      if (near > far) return;
+    }
+    if (near <= 1e-3 || near >= hit.distance || axis < 0) return;
+    hit.distance = near;
+    const Eigen::Vector3d p = lo + near * ld;  // in the box's frame
+    // Face shading: a fixed sun, so each side of a box has its own brightness.
+    static const double kShade[3] = {0.75, 1.0, 0.9};
+    const double shade = kShade[axis] * (ld[axis] > 0 ? 0.85 : 1.0);
+    Eigen::Vector3d colour = b.colour;
+    if (b.material == Material::kFacade && axis != 1) {
+      // Facade coordinates: u along the face, v up from the ground.
+      const double u = (axis == 0 ? p.z() : p.x()) + b.half[axis == 0 ? 2 : 0];
+      const double v = b.half.y() - p.y();
+      const double wu = u / b.window_width, wv = v / b.window_height;
+      const double fu = wu - std::floor(wu), fv = wv - std::floor(wv);
+      const bool window = v > 1.0 && fu > 0.2 && fu < 0.8 && fv > 0.25 && fv < 0.75;
+      const double lit = lattice(int64_t(std::floor(wu)), int64_t(std::floor(wv)), b.texture_seed);
+      const double grain = 0.8 + 0.4 * fractal_noise(u * 2.0, v * 2.0, b.texture_seed);
+      colour = window ? Eigen::Vector3d(0.15, 0.2, 0.28) * (0.6 + 0.8 * lit) : b.colour * grain;
+    } else if (b.material == Material::kCar) {
+      const double v = b.half.y() - p.y();
+      if (v > 0.9 && axis != 1) colour = Eigen::Vector3d(0.1, 0.12, 0.15);  // windows
+    }
+    hit.colour = colour * shade;
+  }
+
+  Eigen::Vector3d sky_colour(const Eigen::Vector3d& direction) const {
+    const double up = clamp(-direction.y(), 0.0, 1.0);
+    const Eigen::Vector3d horizon(0.78, 0.84, 0.9), zenith(0.35, 0.55, 0.85);
+    Eigen::Vector3d sky = (1 - up) * horizon + up * zenith;
+    const double azimuth = std::atan2(direction.x(), direction.z());
+    const double cloud = fractal_noise(azimuth * 6.0, up * 12.0, seed_ + 21);
+    if (cloud > 0.55) sky = sky * (1 - (cloud - 0.55)) + Eigen::Vector3d(1, 1, 1) * (cloud - 0.55);
+    return sky;
+  }
+
+  static constexpr double kCell = 20.0;
+  uint64_t seed_;
+  std::vector<Box> boxes_;
+  std::vector<Eigen::Vector2d> clearance_points_;
+  std::unordered_map<int64_t, std::vector<size_t>> grid_;
+};
+
+void write_text(const fs::path& path, const std::string& text) {
+  std::ofstream file(path);
+  if (!file) fail("{}: cannot write", path.string());
+  file << text;
+  if (!file) fail("{}: writing failed", path.string());
+}
+
+}  // namespace
+
+Eigen::Matrix<double, 3, 4> kitti_projection(int width, int height) {
+  // KITTI 00's P2 at 1241x376: fx = fy = 718.856, cx = 607.1928, cy = 185.2157, baseline term 45.38608.
+  const double sx = width / 1241.0, sy = height / 376.0;
+  Eigen::Matrix<double, 3, 4> p = Eigen::Matrix<double, 3, 4>::Zero();
+  p(0, 0) = 718.856 * sx;
+  p(1, 1) = 718.856 * sy;
+  p(0, 2) = 607.1928 * sx;
+  p(1, 2) = 185.2157 * sy;
+  p(2, 2) = 1;
+  p(0, 3) = 45.38608 * sx;
+  p(1, 3) = -0.1130887 * sy;
+  p(2, 3) = 0.003779761;
+  return p;
+}
+
+void render_sequence(const std::string& root, const std::string& id, const std::vector<Pose>& poses,
+                     const RenderOptions& options) {
+  if (options.width < 8 || options.height < 8) fail("render: image size {}x{} is too small", options.width, options.height);
+  if (options.supersample < 0 || options.supersample > 4) fail("render: supersample must be 0 (auto) or 1..4");
+  const fs::path sequence = fs::path(root) / "sequences" / id;
+  const fs::path images = sequence / "image_2";
+  fs::create_directories(images);
+  for (const auto& entry : fs::directory_iterator(images))
+    if (entry.path().extension() == ".png") fs::remove(entry.path());
+
+  const Street street(poses, options.seed);
+  const auto projection = kitti_projection(options.width, options.height);
+  const double fx = projection(0, 0), fy = projection(1, 1), cx = projection(0, 2), cy = projection(1, 2);
+  // Anti-aliasing where it is cheap; at KITTI's full size one ray per pixel keeps 1,000 frames
+  // under a minute on two cores.
+  const int ss = options.supersample ? options.supersample : (options.width * options.height <= 640 * 192 ? 2 : 1);
+
+  std::atomic<size_t> next{0};
+  std::atomic<bool> failed{false};
+  std::string failure;
+  std::mutex failure_mutex;
+  auto worker = [&] {
+    for (size_t i; (i = next++) < poses.size() && !failed;) {
+      try {
+        const Eigen::Matrix3d r = poses[i].topLeftCorner<3, 3>();
+        const Eigen::Vector3d origin = poses[i].topRightCorner<3, 1>();
+        // Bin the nearby boxes into screen tiles by their projected bounds, so each ray tests only
+        // the few boxes that can cover its pixel.
+        const auto nearby = street.boxes_near(origin, 160.0);
+        constexpr int kTile = 16;
+        const int tiles_x = (options.width + kTile - 1) / kTile, tiles_y = (options.height + kTile - 1) / kTile;
+        std::vector<std::vector<const Box*>> tiles(size_t(tiles_x) * tiles_y);
+        for (const Box* box : nearby) {
+          double u0 = INFINITY, u1 = -INFINITY, v0 = INFINITY, v1 = -INFINITY;
+          int in_front = 0;
+          bool straddles = false;
+          for (const auto& corner : Street::corners(*box)) {
+            const Eigen::Vector3d c = r.transpose() * (corner - origin);
+            if (c.z() < 0.05) {
+              straddles = true;
+              continue;
+            }
+            ++in_front;
+            u0 = std::min(u0, fx * c.x() / c.z() + cx);
+            u1 = std::max(u1, fx * c.x() / c.z() + cx);
+            v0 = std::min(v0, fy * c.y() / c.z() + cy);
+            v1 = std::max(v1, fy * c.y() / c.z() + cy);
+          }
+          if (in_front == 0) continue;  // wholly behind the camera
+          if (straddles) u0 = v0 = -INFINITY, u1 = v1 = INFINITY;  // partly behind: anywhere on screen
+          const int tx0 = std::max(0, int(std::floor(u0 - 1)) / kTile), tx1 = std::min(tiles_x - 1, int(std::min(u1 + 1, 1e6)) / kTile);
+          const int ty0 = std::max(0, int(std::floor(v0 - 1)) / kTile), ty1 = std::min(tiles_y - 1, int(std::min(v1 + 1, 1e6)) / kTile);
+          if (u1 < 0 || v1 < 0 || u0 > options.width || v0 > options.height) continue;
+          for (int ty = ty0; ty <= ty1; ++ty)
+            for (int tx = tx0; tx <= tx1; ++tx) tiles[size_t(ty) * tiles_x + tx].push_back(box);
+        }
+        cv::Mat image(options.height, options.width, CV_8UC3);
+        for (int v = 0; v < options.height; ++v)
+          for (int u = 0; u < options.width; ++u) {
+            const auto& candidates = tiles[size_t(v / kTile) * tiles_x + u / kTile];
+            Eigen::Vector3d sum(0, 0, 0);
+            for (int a = 0; a < ss; ++a)
+              for (int b = 0; b < ss; ++b) {
+                const double pu = u + (a + 0.5) / ss, pv = v + (b + 0.5) / ss;
+                const Eigen::Vector3d direction = (r * Eigen::Vector3d((pu - cx) / fx, (pv - cy) / fy, 1.0)).normalized();
+                sum += street.trace(origin, direction, candidates);
+              }
+            sum /= double(ss * ss);
+            auto to_byte = [](double c) { return cv::saturate_cast<uint8_t>(std::lround(clamp(c, 0, 1) * 255)); };
+            image.at<cv::Vec3b>(v, u) = cv::Vec3b(to_byte(sum.z()), to_byte(sum.y()), to_byte(sum.x()));  // BGR
+          }
+        const std::string path = (images / fmt::format("{:06d}.png", i)).string();
+        if (!cv::imwrite(path, image)) fail("{}: cannot write the image", path);
+      } catch (const std::exception& error) {
+        std::lock_guard<std::mutex> lock(failure_mutex);
+        failure = error.what();
+        failed = true;
+      }
+    }
+  };
+  const unsigned count = options.threads ? options.threads : std::max(1u, std::thread::hardware_concurrency());
+  std::vector<std::thread> threads;
+  for (unsigned t = 0; t < count; ++t) threads.emplace_back(worker);
+  for (auto& thread : threads) thread.join();
+  if (failed) fail("rendering sequence {}: {}", id, failure);
+
+  std::string times;
+  for (size_t i = 0; i < poses.size(); ++i) times += fmt::format("{:.6e}\n", i * 0.1);
+  write_text(sequence / "times.txt", times);
+  std::string calib;
+  for (int camera = 0; camera < 4; ++camera) {
+    Eigen::Matrix<double, 3, 4> p = projection;
+    if (camera < 2) p.col(3).setZero();  // the grey cameras: cam0 is the reference
+    calib += fmt::format("P{}:", camera);
+    for (int k = 0; k < 12; ++k) calib += fmt::format(" {:.12e}", p(k / 4, k % 4));
+    calib += "\n";
+  }
+  calib += "Tr: 1 0 0 0 0 1 0 0 0 0 1 0\n";
+  write_text(sequence / "calib.txt", calib);
+  write_poses_file((fs::path(root) / "poses" / (id + ".txt")).string(), poses);
+}
+
+}  // namespace magicvo

@@ -1,0 +1,50 @@
+#pragma once
+// Rendered sequences in the KITTI layout: the project's embedded default data.
+//
+// A trajectory generator with a car's motion at 10 Hz (speeds, stops, curves and turns in KITTI's
+// ranges, small pitch and roll), and a ray caster that renders a street along any trajectory:
+// textured asphalt, building facades with windows at varying distances from the road, poles,
+// parked cars, and sky, seen through a pinhole camera with KITTI's P2 intrinsics (scaled to the
+// chosen image size). Everything is a pure function of the seed.
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "datasets/pose_geometry.hpp"
+
+namespace magicvo {
+
+struct TrajectoryOptions {
+  size_t frames = 1000;
+  uint64_t seed = 1;
+  double hz = 10.0;
+};
+
+// Starts at the identity (KITTI's convention), camera axes x right, y down, z forward.
+std::vector<Pose> generate_car_trajectory(const TrajectoryOptions& options);
+
+struct TrajectoryStatistics {
+  double length_m = 0;
+  double mean_speed = 0, p95_speed = 0, max_speed = 0;  // m/s
+  double stopped_fraction = 0;                          // frames below 0.3 m/s
+  double mean_abs_yaw_rate = 0, p95_abs_yaw_rate = 0;   // degrees per second
+  double pitch_rate_std = 0, roll_rate_std = 0;         // degrees per second
+};
+TrajectoryStatistics trajectory_statistics(const std::vector<Pose>& poses, double hz = 10.0);
+
+struct RenderOptions {
+  int width = 1241, height = 376;  // KITTI 00-02's image size
+  uint64_t seed = 1;               // the scene: buildings, textures, colours
+  int supersample = 0;             // rays per pixel along each axis; 0: 2 up to 640x192, 1 above
+  unsigned threads = 0;            // 0: one per core
+};
+
+// KITTI 00's P2 (left colour camera), scaled from 1241x376 to the rendered size.
+Eigen::Matrix<double, 3, 4> kitti_projection(int width, int height);
+
+// Renders `poses` as sequence `id` under `root` in the KITTI layout: sequences/<id>/image_2/*.png,
+// times.txt, calib.txt, and poses/<id>.txt. Overwrites what is there.
+void render_sequence(const std::string& root, const std::string& id, const std::vector<Pose>& poses,
+                     const RenderOptions& options);
+
+}  // namespace magicvo

@@ -1,0 +1,298 @@
+// The KITTI reader on rendered sequences, every bad input it must name, windows and shuffling,
+// the loader's saved position, normalisation statistics and the renderer's determinism.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <set>
+
+#include "config/config.hpp"
+#include "core/error.hpp"
+#include "datasets/kitti.hpp"
+#include "datasets/loader.hpp"
+#include "datasets/preprocess.hpp"
+#include "datasets/synth.hpp"
+#include "datasets/windows.hpp"
+
+namespace magicvo {
+namespace {
+
+namespace fs = std::filesystem;
+
+std::string error_of(const std::function<void()>& action) {
+  try {
+    action();
+  } catch (const Error& error) {
+    return error.what();
+  }
+  return "";
+}
+
+// Two rendered sequences, made once per test process.
+const fs::path& rendered_root() {
+  static const fs::path root = [] {
+    const fs::path r = fs::temp_directory_path() / ("magicvo-data-" + std::to_string(::getpid()));
+    fs::remove_all(r);
+    render_sequence(r.string(), "00", generate_car_trajectory({23, 1, 10.0}), {48, 24, 1, 1, 2});
+    render_sequence(r.string(), "01", generate_car_trajectory({17, 2, 10.0}), {48, 24, 2, 1, 2});
+    return r;
+  }();
+  return root;
+}
+
+// A copy of the rendered dataset to damage.
+fs::path damaged_copy(const std::string& name) {
+  const fs::path copy = fs::temp_directory_path() / ("magicvo-damaged-" + name + "-" + std::to_string(::getpid()));
+  fs::remove_all(copy);
+  fs::copy(rendered_root(), copy, fs::copy_options::recursive);
+  return copy;
+}
+
+TEST(KittiReader, ReadsARenderedSequence) {
+  const KittiSequence s = open_sequence(rendered_root().string(), "00", true);
+  EXPECT_EQ(s.frames(), 23u);
+  EXPECT_EQ(s.width, 48);
+  EXPECT_EQ(s.height, 24);
+  ASSERT_TRUE(s.poses.has_value());
+  const auto generated = generate_car_trajectory({23, 1, 10.0});
+  for (size_t i = 0; i < 23; ++i) EXPECT_LT(((*s.poses)[i] - generated[i]).cwiseAbs().maxCoeff(), 1e-6) << i;
+  EXPECT_NEAR(s.times[10], 1.0, 1e-9);
+  EXPECT_LT((s.projection - kitti_projection(48, 24)).cwiseAbs().maxCoeff(), 1e-9);
+  EXPECT_NO_THROW(check_images(s));
+  EXPECT_EQ(fs::path(s.images[3]).filename(), "000003.png");
+}
+
+TEST(KittiReader, SequencesWithoutPosesAreReadableForPrediction) {
+  const fs::path root = damaged_copy("noposes");
+  fs::remove(root / "poses" / "01.txt");
+  const KittiSequence s = open_sequence(root.string(), "01", /*require_poses=*/false);
+  EXPECT_FALSE(s.poses.has_value());
+  EXPECT_EQ(s.frames(), 17u);
+  const std::string message = error_of([&] { open_sequence(root.string(), "01", true); });
+  EXPECT_NE(message.find("poses/01.txt: missing"), std::string::npos) << message;
+  fs::remove_all(root);
+}
+
+TEST(KittiReader, BadInputIsNamedWithFileAndLine) {
+  const fs::path root = damaged_copy("bad");
+  const std::string poses = (root / "poses" / "00.txt").string();
+  auto lines_of = [](const std::string& path) {
+    std::ifstream file(path);
+    std::vector<std::string> lines;
+    for (std::string line; std::getline(file, line);) lines.push_back(line);
+    return lines;
+  };
+  auto write_lines = [](const std::string& path, const std::vector<std::string>& lines) {
+    std::ofstream file(path);
+    for (const auto& line : lines) file << line << "\n";
+  };
+  const auto original = lines_of(poses);
+  auto open = [&] { return error_of([&] { open_sequence(root.string(), "00", true); }); };
+
+  EXPECT_NE(error_of([] { open_sequence("/nonexistent/kitti", "00", true); }).find("/nonexistent/kitti"),
+            std::string::npos);
+  EXPECT_NE(error_of([&] { open_sequence(root.string(), "07", true); }).find("sequences/07"), std::string::npos);
+
+  write_lines(poses, std::vector<std::string>(original.begin(), original.end() - 2));  // short
+  EXPECT_NE(open().find("00.txt: 21 poses for 23 images"), std::string::npos) << open();
+  auto longer = original;
+  longer.push_back(original.back());
+  write_lines(poses, longer);  // more poses than images
+  EXPECT_NE(open().find("24 poses for 23 images"), std::string::npos) << open();
+  auto nan = original;
+  nan[4] = "1 0 0 nan 0 1 0 0 0 0 1 0";
+  write_lines(poses, nan);
+  EXPECT_NE(open().find("00.txt:5: field 4 is not finite: 'nan'"), std::string::npos) << open();
+  auto text = original;
+  text[6] = "1 0 0 0 0 1 0 x0.5 0 0 1 0";
+  write_lines(poses, text);
+  EXPECT_NE(open().find("00.txt:7: field 8 is not a number: 'x0.5'"), std::string::npos) << open();
+  auto few = original;
+  few[2] = "1 0 0 0 0 1 0 0 0 0 1";
+  write_lines(poses, few);
+  EXPECT_NE(open().find("00.txt:3: 11 fields"), std::string::npos) << open();
+  write_lines(poses, original);
+  EXPECT_EQ(open(), "");
+
+  // A truncated PNG and an unreadable one.
+  const fs::path image = root / "sequences" / "00" / "image_2" / "000005.png";
+  const auto size = fs::file_size(image);
+  fs::resize_file(image, size / 2);
+  const KittiSequence s = open_sequence(root.string(), "00", true);
+  const std::string truncated = error_of([&] { check_images(s); });
+  EXPECT_NE(truncated.find("000005.png: cannot decode"), std::string::npos) << truncated;
+  std::ofstream(root / "sequences" / "00" / "image_2" / "000000.png") << "not a png";
+  EXPECT_NE(open().find("000000.png: cannot decode"), std::string::npos) << open();
+
+  // A gap in the numbering, and times that do not match.
+  fs::remove(root / "sequences" / "01" / "image_2" / "000004.png");
+  const std::string gap = error_of([&] { open_sequence(root.string(), "01", true); });
+  EXPECT_NE(gap.find("'000005.png' where '000004.png' belongs"), std::string::npos) << gap;
+  fs::remove_all(root);
+}
+
+TEST(KittiReader, SequenceLists) {
+  EXPECT_EQ(parse_sequence_list("00,02, 4"), (std::vector<std::string>{"00", "02", "04"}));
+  EXPECT_EQ(parse_sequence_list("11-13"), (std::vector<std::string>{"11", "12", "13"}));
+  EXPECT_THROW(parse_sequence_list("0x"), Error);
+  EXPECT_THROW(parse_sequence_list(""), Error);
+}
+
+TEST(Windows, StrideTCoversEveryPairOnceAndTheTailToo) {
+  const size_t steps = 4;
+  const WindowSampler sampler({21, 23, 5}, steps, steps, 1, false);  // 20 pairs, 22 pairs, 4 pairs
+  std::map<std::pair<size_t, size_t>, int> covered;  // (sequence, pair) -> times
+  for (const auto& w : sampler.epoch_order(0))
+    for (size_t t = 0; t < steps; ++t) ++covered[{w.sequence, w.start + t}];
+  for (size_t pair = 0; pair < 20; ++pair) EXPECT_EQ((covered[{0, pair}]), 1) << pair;  // 20 = 5 windows of 4
+  for (size_t pair = 0; pair < 22; ++pair) EXPECT_GE((covered[{1, pair}]), 1) << pair;  // the tail window overlaps
+  for (size_t pair = 0; pair < 4; ++pair) EXPECT_EQ((covered[{2, pair}]), 1) << pair;
+  EXPECT_EQ(sampler.windows_per_epoch(), 5u + 6u + 1u);
+  // Stride 1: each pair in T windows, fewer at the ends.
+  const WindowSampler dense({21}, steps, 1, 1, false);
+  EXPECT_EQ(dense.windows_per_epoch(), 17u);
+  std::map<size_t, int> dense_cover;
+  for (const auto& w : dense.epoch_order(0))
+    for (size_t t = 0; t < steps; ++t) ++dense_cover[w.start + t];
+  for (size_t pair = 3; pair < 17; ++pair) EXPECT_EQ(dense_cover[pair], 4) << pair;
+  // A window longer than a sequence is an error naming it.
+  EXPECT_NE(error_of([] { WindowSampler({10, 3}, 4, 4, 1, false); }).find("sequence #1 has 3 frames"), std::string::npos);
+}
+
+TEST(Windows, ShufflingIsSeededAndDiffersByEpoch) {
+  const WindowSampler a({200, 150}, 5, 5, 7, true), b({200, 150}, 5, 5, 7, true), c({200, 150}, 5, 5, 8, true);
+  EXPECT_EQ(a.epoch_order(0), b.epoch_order(0));
+  EXPECT_EQ(a.epoch_order(3), b.epoch_order(3));
+  EXPECT_NE(a.epoch_order(0), a.epoch_order(1));
+  EXPECT_NE(a.epoch_order(0), c.epoch_order(0));
+  // A shuffle is a permutation of the same windows.
+  auto sorted = [](std::vector<WindowRef> v) {
+    std::sort(v.begin(), v.end(), [](auto& x, auto& y) { return std::tie(x.sequence, x.start) < std::tie(y.sequence, y.start); });
+    return v;
+  };
+  EXPECT_EQ(sorted(a.epoch_order(2)), WindowSampler({200, 150}, 5, 5, 7, false).epoch_order(0));
+}
+
+TEST(Loader, BatchesCarryFramesAndTargetsAndARestoredPositionContinuesExactly) {
+  auto split = std::make_shared<Split>(open_split(rendered_root().string(), {"00", "01"}, true));
+  const FrameSize size{32, 16};
+  const NormalizationStats stats = compute_stats(split->sequences, size, 1);
+  LoaderOptions options;
+  options.batch = 3;
+  options.steps = 3;
+  options.stride = 2;
+  options.seed = 5;
+  options.prefetch = 2;
+  WindowLoader loader(split, size, stats, options);
+  // Read 1.5 epochs, remembering the position after batch 4.
+  std::vector<Batch> straight;
+  LoaderPosition saved;
+  const size_t total = loader.batches_per_epoch() * 3 / 2 + 1;
+  for (size_t i = 0; i < total; ++i) {
+    straight.push_back(loader.next());
+    if (i == 3) saved = loader.position();
+  }
+  EXPECT_GE(straight.back().epoch, 1u);
+  const Batch& first = straight[0];
+  EXPECT_EQ(first.frames.size(), 3u * 4 * 3 * 16 * 32);
+  EXPECT_EQ(first.targets.size(), 3u * 3 * 6);
+  // Targets are the relative poses of the window's frames.
+  const auto& w = first.windows[1];
+  const auto& poses = *split->sequences[w.sequence].poses;
+  const PoseVector v = pose_to_vector(relative_pose(poses[w.start + 2], poses[w.start + 3]));
+  for (size_t k = 0; k < 6; ++k) EXPECT_NEAR(first.targets[(1 * 3 + 2) * 6 + k], v[k], 1e-6);
+  // Frames are normalised with the statistics.
+  const auto raw = load_frame(split->sequences[w.sequence].images[w.start + 1], size);
+  const size_t frame_size = 3 * 16 * 32;
+  EXPECT_NEAR(first.frames[(1 * 4 + 1) * frame_size + 100], (raw[100] - stats.mean[0]) / stats.std[0], 1e-5);
+
+  WindowLoader resumed(split, size, stats, options, saved);
+  for (size_t i = 4; i < total; ++i) {
+    const Batch b = resumed.next();
+    EXPECT_EQ(b.windows, straight[i].windows) << "batch " << i;
+    EXPECT_EQ(b.frames, straight[i].frames) << "batch " << i;
+    EXPECT_EQ(b.epoch, straight[i].epoch);
+  }
+  // Every window of an epoch is handed out once.
+  std::vector<WindowRef> epoch_windows;
+  for (const auto& b : straight)
+    if (b.epoch == 0) epoch_windows.insert(epoch_windows.end(), b.windows.begin(), b.windows.end());
+  EXPECT_EQ(epoch_windows.size(), loader.windows_per_epoch());
+  EXPECT_TRUE(straight[loader.batches_per_epoch() - 1].last_in_epoch);
+}
+
+TEST(Loader, ABadImageIsReportedByNext) {
+  const fs::path root = damaged_copy("loader");
+  std::ofstream(root / "sequences" / "00" / "image_2" / "000007.png") << "broken";
+  auto split = std::make_shared<Split>(open_split(root.string(), {"00"}, true));
+  LoaderOptions options;
+  options.batch = 100;  // the whole sequence in one batch
+  options.steps = 2;
+  options.stride = 2;
+  options.shuffle = false;
+  WindowLoader loader(split, {32, 16}, NormalizationStats{}, options);
+  const std::string message = error_of([&] { loader.next(); });
+  EXPECT_NE(message.find("000007.png: cannot decode"), std::string::npos) << message;
+  fs::remove_all(root);
+}
+
+TEST(Preprocess, StatisticsAreComputedOnceAndCachedBesideTheData) {
+  const fs::path root = damaged_copy("stats");
+  const Split split = open_split(root.string(), {"00", "01"}, true);
+  const FrameSize size{24, 12};
+  const std::string cache = stats_cache_path(root.string(), split.sequences, size);
+  EXPECT_FALSE(fs::exists(cache));
+  const NormalizationStats computed = cached_stats(root.string(), split.sequences, size, 2);
+  EXPECT_TRUE(fs::exists(cache));
+  // By hand over the same frames.
+  double sum = 0, squares = 0, count = 0;
+  size_t frames = 0;
+  for (const auto& s : split.sequences)
+    for (size_t i = 0; i < s.frames(); i += 2, ++frames) {
+      const auto f = load_frame(s.images[i], size);
+      for (size_t p = 0; p < 24 * 12; ++p) sum += f[p], squares += double(f[p]) * f[p], ++count;
+    }
+  EXPECT_EQ(computed.frames, frames);
+  EXPECT_NEAR(computed.mean[0], sum / count, 1e-9);
+  EXPECT_NEAR(computed.std[0], std::sqrt(squares / count - (sum / count) * (sum / count)), 1e-9);
+  // The second call reads the cache, not the images: a value planted in the file comes back.
+  std::ofstream(cache) << R"({"mean": [0.1, 0.123, 0.3], "std": [0.2, 0.2, 0.2], "frames": 99})";
+  const NormalizationStats again = cached_stats(root.string(), split.sequences, size, 2);
+  EXPECT_EQ(again.mean[1], 0.123);
+  EXPECT_EQ(again.frames, 99u);
+  fs::remove_all(root);
+}
+
+TEST(Synth, RenderingIsDeterministicFromTheSeed) {
+  const fs::path a = fs::temp_directory_path() / ("magicvo-synth-a-" + std::to_string(::getpid()));
+  const fs::path b = fs::temp_directory_path() / ("magicvo-synth-b-" + std::to_string(::getpid()));
+  const auto poses = generate_car_trajectory({4, 9, 10.0});
+  render_sequence(a.string(), "00", poses, {40, 20, 9, 1, 2});
+  render_sequence(b.string(), "00", poses, {40, 20, 9, 1, 1});  // another thread count, same pixels
+  render_sequence(b.string(), "01", poses, {40, 20, 10, 1, 1});
+  auto bytes = [](const fs::path& p) {
+    std::ifstream file(p, std::ios::binary);
+    return std::string(std::istreambuf_iterator<char>(file), {});
+  };
+  for (int i = 0; i < 4; ++i) {
+    const std::string name = fmt::format("{:06d}.png", i);
+    EXPECT_EQ(bytes(a / "sequences/00/image_2" / name), bytes(b / "sequences/00/image_2" / name)) << name;
+    EXPECT_NE(bytes(a / "sequences/00/image_2" / name), bytes(b / "sequences/01/image_2" / name)) << name;
+  }
+  EXPECT_EQ(generate_car_trajectory({50, 3, 10.0}), generate_car_trajectory({50, 3, 10.0}));
+  fs::remove_all(a);
+  fs::remove_all(b);
+}
+
+TEST(Config, DataSectionReadsAndChecks) {
+  const std::string header = "%YAML:1.0\n---\n";
+  const Config config = parse_config(header + "data:\n  root: /tmp/k\n  steps: 5\n  train: \"00 01\"\n", "d.yaml");
+  EXPECT_EQ(config.data.root, "/tmp/k");
+  EXPECT_EQ(config.data.steps, 5u);
+  EXPECT_EQ(parse_sequence_list(config.data.train), (std::vector<std::string>{"00", "01"}));
+  EXPECT_NE(error_of([&] { parse_config(header + "data:\n  steps: 0\n", "d.yaml"); }).find("data.steps"),
+            std::string::npos);
+}
+
+}  // namespace
+}  // namespace magicvo

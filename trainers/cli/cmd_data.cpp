@@ -1,0 +1,97 @@
+// `magicvo synth` (rendered sequences in the KITTI layout) and `magicvo data check`.
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <chrono>
+#include <filesystem>
+
+#include "core/error.hpp"
+#include "datasets/kitti.hpp"
+#include "datasets/synth.hpp"
+#include "trainers/cli/commands.hpp"
+
+namespace magicvo::cli {
+
+namespace {
+
+struct SynthOptions {
+  std::string out, sequence = "00", poses_file;
+  size_t frames = 1000;
+  uint64_t seed = 1;
+  int width = 1241, height = 376, supersample = 0;
+};
+
+void synth(const SynthOptions& o) {
+  const auto start = std::chrono::steady_clock::now();
+  std::vector<Pose> poses;
+  if (!o.poses_file.empty()) {
+    poses = read_poses_file(o.poses_file);
+    if (o.frames < poses.size()) poses.resize(o.frames);
+  } else {
+    poses = generate_car_trajectory({o.frames, o.seed, 10.0});
+  }
+  render_sequence(o.out, o.sequence, poses, {o.width, o.height, o.seed, o.supersample, 0});
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  const auto stats = trajectory_statistics(poses);
+  fmt::print("rendered sequence {} to {}: {} frames of {}x{} in {:.1f} s ({:.1f} ms per frame)\n", o.sequence, o.out,
+             poses.size(), o.width, o.height, seconds, 1e3 * seconds / poses.size());
+  fmt::print("trajectory: {:.0f} m; speed mean {:.1f}, p95 {:.1f}, max {:.1f} m/s; stopped {:.0f}% of frames; "
+             "|yaw rate| mean {:.1f}, p95 {:.1f} deg/s\n",
+             stats.length_m, stats.mean_speed, stats.p95_speed, stats.max_speed, 100 * stats.stopped_fraction,
+             stats.mean_abs_yaw_rate, stats.p95_abs_yaw_rate);
+}
+
+void data_check(const std::string& root, const std::string& sequences, bool decode) {
+  if (!std::filesystem::is_directory(root)) fail("{}: the dataset folder does not exist", root);
+  std::vector<std::string> ids;
+  if (sequences.empty()) {
+    for (const auto& entry : std::filesystem::directory_iterator(std::filesystem::path(root) / "sequences"))
+      if (entry.is_directory()) ids.push_back(entry.path().filename().string());
+    std::sort(ids.begin(), ids.end());
+    if (ids.empty()) fail("{}/sequences: no sequence folders", root);
+  } else {
+    ids = parse_sequence_list(sequences);
+  }
+  fmt::print("{:<4} {:>7} {:>11} {:>6} {:>12}\n", "seq", "frames", "image", "poses", "length (m)");
+  for (const auto& id : ids) {
+    const KittiSequence s = open_sequence(root, id, /*require_poses=*/false);
+    if (decode) check_images(s);
+    fmt::print("{:<4} {:>7} {:>11} {:>6} {:>12}\n", id, s.frames(), fmt::format("{}x{}", s.width, s.height),
+               s.poses ? "yes" : "no", s.poses ? fmt::format("{:.1f}", trajectory_length(*s.poses)) : "-");
+  }
+  fmt::print("{} sequence(s) OK{}\n", ids.size(), decode ? ", every image decoded" : "");
+}
+
+}  // namespace
+
+void add_data_commands(CLI::App& app) {
+  auto* synth_command = app.add_subcommand("synth", "Render a sequence in the KITTI layout along a car trajectory");
+  auto synth_options = std::make_shared<SynthOptions>();
+  synth_command->add_option("--out,-o", synth_options->out, "dataset folder (sequences/ and poses/ go here)")->required();
+  synth_command->add_option("--sequence,-s", synth_options->sequence, "sequence id, e.g. 00");
+  synth_command->add_option("--frames,-n", synth_options->frames, "frames (at 10 Hz)")->check(CLI::Range(2, 100000));
+  synth_command->add_option("--seed", synth_options->seed, "trajectory and scene seed");
+  synth_command->add_option("--poses", synth_options->poses_file,
+                            "render along this KITTI poses file instead of a generated trajectory (first --frames)")
+      ->check(CLI::ExistingFile);
+  synth_command->add_option("--width", synth_options->width, "image width (KITTI: 1241)")->check(CLI::Range(8, 8192));
+  synth_command->add_option("--height", synth_options->height, "image height (KITTI: 376)")->check(CLI::Range(8, 8192));
+  synth_command->add_option("--supersample", synth_options->supersample, "rays per pixel per axis (0: 2 up to 640x192, else 1)")
+      ->check(CLI::Range(0, 4));
+  synth_command->callback([synth_options] { synth(*synth_options); });
+
+  auto* data = app.add_subcommand("data", "Dataset tools");
+  data->require_subcommand(1);
+  auto* check = data->add_subcommand("check", "Validate a KITTI-layout dataset folder");
+  struct CheckOptions {
+    std::string root, sequences;
+    bool quick = false;
+  };
+  auto check_options = std::make_shared<CheckOptions>();
+  check->add_option("--data", check_options->root, "dataset folder")->required();
+  check->add_option("--sequences", check_options->sequences, "e.g. 00,02,04 or 0-10 (default: every sequence folder)");
+  check->add_flag("--quick", check_options->quick, "check the layout without decoding every image");
+  check->callback([check_options] { data_check(check_options->root, check_options->sequences, !check_options->quick); });
+}
+
+}  // namespace magicvo::cli
