@@ -10,7 +10,7 @@
 #include <string>
 #include <vector>
 
-#include "datasets/pose_geometry.hpp"
+#include "geometry/pose_geometry.hpp"
 
 namespace magicvo {
 

@@ -13,6 +13,7 @@ int main(int argc, char** argv) {
   magicvo::cli::add_bench_command(app);
   magicvo::cli::add_gradcheck_command(app);
   magicvo::cli::add_data_commands(app);
+  magicvo::cli::add_metrics_command(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& error) {

@@ -1,4 +1,4 @@
-#include "datasets/pose_geometry.hpp"
+#include "geometry/pose_geometry.hpp"
 
 #include <cmath>
 

@@ -1,0 +1,58 @@
+#pragma once
+// Odometry errors exactly as the KITTI benchmark's development kit computes them
+// (devkit/cpp/evaluate_odometry.cpp): for segment lengths 100, 200, ..., 800 m measured along the
+// ground truth, from first frames every 10 frames, the segment ends at the first frame whose
+// distance exceeds start + length; the error pose is inv(inv(E_f) E_l) (inv(G_f) G_l); its
+// rotation error acos(clamp((trace - 1) / 2)) and translation error |t| are each divided by the
+// nominal length; t_rel and r_rel are means over every segment of every length together (not a
+// mean of per-length means), reported in % and degrees per 100 m. Also the absolute trajectory
+// error and the per-frame relative error.
+#include <string>
+#include <vector>
+
+#include "geometry/pose_geometry.hpp"
+
+namespace magicvo {
+
+struct SegmentError {
+  size_t first_frame = 0, last_frame = 0;
+  double length = 0;            // nominal, metres
+  double rotation_error = 0;    // radians per metre
+  double translation_error = 0; // metres per metre
+};
+
+enum class Alignment { kNone, kRigid, kSimilarity };  // for ATE: none, SE(3) or Sim(3) (Umeyama)
+
+struct OdometryErrors {
+  double t_rel_percent = 0;       // mean translation error over all segments, %
+  double r_rel_deg_per_100m = 0;  // mean rotation error over all segments, degrees per 100 m
+  size_t segments = 0;
+  std::vector<SegmentError> segment_errors;
+  // Per nominal length: (length, mean t %, mean r deg/100 m, segments), for plots.
+  struct PerLength {
+    double length, t_percent, r_deg_per_100m;
+    size_t segments;
+  };
+  std::vector<PerLength> per_length;
+  double ate_m = 0;               // RMSE of positions after the chosen alignment
+  Alignment alignment = Alignment::kNone;
+  double frame_t_error_m = 0;     // mean |translation error| of consecutive-frame relative poses
+  double frame_r_error_deg = 0;   // mean rotation angle error of consecutive-frame relative poses
+  size_t frames = 0;
+};
+
+// Throws when the trajectories differ in length or have fewer than two poses.
+OdometryErrors evaluate_odometry(const std::vector<Pose>& ground_truth, const std::vector<Pose>& estimate,
+                                 Alignment alignment = Alignment::kNone);
+
+// The errors of several sequences together: segment means over the union of their segments,
+// ATE as the RMSE over all their frames, per-frame errors over all their frames.
+OdometryErrors combine(const std::vector<OdometryErrors>& sequences);
+
+Alignment parse_alignment(const std::string& name);  // none | se3 | sim3
+std::string alignment_name(Alignment alignment);
+
+// {"t_rel_percent": ..., "r_rel_deg_per_100m": ..., "ate_m": ..., "segments": ..., ...}
+std::string errors_json(const OdometryErrors& errors);
+
+}  // namespace magicvo
