@@ -28,9 +28,11 @@ add_custom_command(
   DEPENDS ${MAGICVO_KERNEL_SOURCES} ${CMAKE_CURRENT_SOURCE_DIR}/cmake/EmbedKernels.cmake
   COMMENT "Embedding OpenCL kernels" VERBATIM)
 
-# --- The library: runtime, tensors, GEMM, layers (lib/) and data (datasets/).
+# --- The library: runtime, tensors, GEMM, layers (lib/), data (datasets/), training and evaluation (trainers/).
 file(GLOB_RECURSE MAGICVO_LIB_SOURCES CONFIGURE_DEPENDS
      ${CMAKE_CURRENT_SOURCE_DIR}/lib/*.cpp ${CMAKE_CURRENT_SOURCE_DIR}/datasets/*.cpp)
+file(GLOB MAGICVO_TRAINER_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/trainers/*.cpp)
+list(APPEND MAGICVO_LIB_SOURCES ${MAGICVO_TRAINER_SOURCES})
 add_library(magicvo_core ${MAGICVO_LIB_SOURCES} ${MAGICVO_EMBEDDED_KERNELS})
 target_include_directories(magicvo_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/lib ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_definitions(magicvo_core PUBLIC CL_HPP_TARGET_OPENCL_VERSION=120 CL_HPP_MINIMUM_OPENCL_VERSION=120
@@ -40,8 +42,7 @@ target_link_libraries(magicvo_core PUBLIC OpenCL::OpenCL clblast Eigen3::Eigen f
                       PRIVATE ${HDF5_LIBRARIES})
 
 # --- The command-line program.
-file(GLOB MAGICVO_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/trainers/*.cpp
-     ${CMAKE_CURRENT_SOURCE_DIR}/trainers/cli/*.cpp)
+file(GLOB MAGICVO_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/trainers/cli/*.cpp)
 add_executable(magicvo ${MAGICVO_CLI_SOURCES})
 target_link_libraries(magicvo PRIVATE magicvo_core CLI11::CLI11)
 # Defaults that point into the source tree (configs, the PyTorch baseline script); each has an option.

@@ -134,10 +134,10 @@ Config parse_config(const std::string& text, const std::string& source) {
     fail("config {}: not valid YAML: {}", source, error.err);
   }
   const cv::FileNode root = storage.root();
-  const std::set<std::string> sections = {"model", "data", "loss", "optimizer", "clip"};
+  const std::set<std::string> sections = {"model", "data", "train", "loss", "optimizer", "clip"};
   for (auto it = root.begin(); it != root.end(); ++it)
     if (!sections.count((*it).name()))
-      fail("config {}: unknown section '{}' (known: clip, data, loss, model, optimizer)", source, (*it).name());
+      fail("config {}: unknown section '{}' (known: clip, data, loss, model, optimizer, train)", source, (*it).name());
 
   Config config;
   config.source = source;
@@ -174,6 +174,18 @@ Config parse_config(const std::string& text, const std::string& source) {
   d.cache_frames = data.flag("cache_frames", d.cache_frames);
   d.stats_every = data.count("stats_every", d.stats_every, 1);
   data.finish();
+
+  Section train(root["train"], source, "train");
+  TrainConfig& t = config.train;
+  t.epochs = train.count("epochs", t.epochs, 1);
+  t.max_steps = train.count("max_steps", t.max_steps);
+  t.time_budget_minutes = train.number("time_budget_minutes", t.time_budget_minutes, 0.0);
+  t.checkpoint_every = train.count("checkpoint_every", t.checkpoint_every, 1);
+  t.validate = train.flag("validate", t.validate);
+  t.inference_window = train.count("inference_window", t.inference_window);
+  t.pretrained = train.text("pretrained", t.pretrained);
+  t.freeze_encoder = train.flag("freeze_encoder", t.freeze_encoder);
+  train.finish();
 
   Section loss(root["loss"], source, "loss");
   config.loss.rotation_weight = loss.number("rotation_weight", config.loss.rotation_weight, 0.0);

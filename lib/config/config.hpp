@@ -1,6 +1,6 @@
 #pragma once
 // The run configuration, read from a YAML file (configs/*.yaml) with OpenCV's FileStorage, whose
-// YAML files begin with the line `%YAML:1.0`. Sections: model, data, loss, optimizer, clip. Every key is
+// YAML files begin with the line `%YAML:1.0`. Sections: model, data, train, loss, optimizer, clip. Every key is
 // optional (the defaults are the paper's); an unknown section or key, a value of the wrong type or
 // out of range is an error naming the file and the key, so a typo never passes silently.
 #include <string>
@@ -27,9 +27,22 @@ struct DataConfig {
   size_t stats_every = 5;    // normalisation statistics from every n-th training frame
 };
 
+// The training run (trainers/trainer).
+struct TrainConfig {
+  size_t epochs = 10;
+  size_t max_steps = 0;             // stop after this many optimizer steps in all (0: no limit)
+  double time_budget_minutes = 0;   // stop, with a checkpoint, once this much time has passed (0: no limit)
+  size_t checkpoint_every = 500;    // steps between writes of last.h5 (also at each epoch end)
+  bool validate = true;             // a validation pass at each epoch end
+  size_t inference_window = 0;      // pairs per window when predicting whole sequences (0: data.steps)
+  std::string pretrained;           // FlowNetS weights (HDF5, conv1.0.weight ...) for the encoder
+  bool freeze_encoder = false;      // keep the encoder's weights fixed
+};
+
 struct Config {
   ModelConfig model;
   DataConfig data;
+  TrainConfig train;
   uint64_t seed = 1;  // model.seed: parameter initialisation (and, later, shuffling and dropout)
   LossConfig loss;
   OptimizerConfig optimizer;

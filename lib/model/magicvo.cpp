@@ -88,7 +88,8 @@ void MagicVO<T>::backward(Tensor<T>& dpose) {
   Tensor<T> dhead = dpose.reshaped({batch_ * steps_, 6});
   head_.backward(dhead, &dhead_input);
   head_dropout_.backward(dlstm_, dlstm_);
-  lstm_.backward(dlstm_, &dfeatures_);
+  lstm_.backward(dlstm_, encoder_frozen_ ? nullptr : &dfeatures_);
+  if (encoder_frozen_) return;
   Tensor<T> dencoder = dfeatures_.reshaped(encoder_.output_shape(pairs_.shape()));
   encoder_.backward(dencoder, nullptr);
 }

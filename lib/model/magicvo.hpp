@@ -39,6 +39,8 @@ class MagicVO {
   // parameter order.
   void init_default(uint64_t seed);
   void zero_grad();
+  // A frozen encoder keeps its weights: backward stops at its output (and saves its cost).
+  void set_encoder_frozen(bool frozen) { encoder_frozen_ = frozen; }
 
   // frames (B, T+1, C, H, W) -> poses (B, T, 6), valid until the next forward.
   const Tensor<T>& forward(const Tensor<T>& frames, RandomStream& stream, bool training);
@@ -54,6 +56,7 @@ class MagicVO {
   Dropout<T> head_dropout_;
   PoseHead<T> head_;
   size_t batch_ = 0, steps_ = 0;
+  bool encoder_frozen_ = false;
   Tensor<T> pairs_, lstm_dropped_, dfeatures_, dlstm_;
   Tensor<T> poses_;  // the head's output viewed as (B, T, 6)
 };

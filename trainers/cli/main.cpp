@@ -14,6 +14,7 @@ int main(int argc, char** argv) {
   magicvo::cli::add_gradcheck_command(app);
   magicvo::cli::add_data_commands(app);
   magicvo::cli::add_metrics_command(app);
+  magicvo::cli::add_train_commands(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& error) {

@@ -1,0 +1,136 @@
+#include "io/checkpoint.hpp"
+
+#include <fcntl.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdlib>
+#include <filesystem>
+#include <thread>
+
+#include "core/error.hpp"
+#include "io/parameter_io.hpp"
+
+namespace magicvo {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+void fsync_path(const std::string& path, bool directory) {
+  const int fd = ::open(path.c_str(), directory ? O_RDONLY | O_DIRECTORY : O_RDONLY);
+  if (fd < 0) fail("checkpoint: cannot open {} to sync it", path);
+  const int status = ::fsync(fd);
+  ::close(fd);
+  if (status != 0) fail("checkpoint: fsync of {} failed", path);
+}
+
+template <typename T>
+uint64_t scalar(const Hdf5File& file, const std::string& dataset) {
+  return file.read_exactly<T>(dataset, {1})[0];
+}
+
+// A test seam: with MAGICVO_CHECKPOINT_PAUSE_MS set, writing pauses half-way through the temporary
+// file, so a test can kill the process mid-save and show that the previous checkpoint survives.
+void pause_for_tests() {
+  if (const char* ms = std::getenv("MAGICVO_CHECKPOINT_PAUSE_MS"))
+    std::this_thread::sleep_for(std::chrono::milliseconds(std::atol(ms)));
+}
+
+}  // namespace
+
+template <typename T>
+void save_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* optimizer, const TrainingState& state) {
+  const fs::path target(path);
+  const fs::path folder = target.has_parent_path() ? target.parent_path() : fs::path(".");
+  fs::create_directories(folder);
+  const std::string temporary = (folder / ("." + target.filename().string() + ".tmp-" + std::to_string(::getpid()))).string();
+  {
+    Hdf5File file(temporary, Hdf5File::Mode::kCreate);
+    file.write<int64_t>("/format_version", {1}, {kCheckpointVersion});
+    save_parameters(file, "/model", model.parameters());
+    file.flush();
+    pause_for_tests();
+    if (optimizer) {
+      file.write_string("/optimizer/type", optimizer->type());
+      file.write<uint64_t>("/optimizer/steps", {1}, {optimizer->steps()});
+      for (const auto& s : optimizer->state()) write_tensor(file, "/optimizer/state/" + s.name, *s.tensor);
+    }
+    file.write<uint64_t>("/rng/seed", {1}, {state.rng.seed});
+    file.write<uint64_t>("/rng/offset", {1}, {state.rng.offset});
+    file.write<uint64_t>("/loader/epoch", {1}, {state.loader_epoch});
+    file.write<uint64_t>("/loader/window", {1}, {state.loader_window});
+    file.write<uint64_t>("/train/epoch", {1}, {state.epoch});
+    file.write<uint64_t>("/train/step", {1}, {state.step});
+    file.write<double>("/train/best_score", {1}, {state.best_score});
+    file.write<double>("/normalization/mean", {3}, {state.mean.begin(), state.mean.end()});
+    file.write<double>("/normalization/std", {3}, {state.std.begin(), state.std.end()});
+    file.write<uint64_t>("/normalization/frames", {1}, {state.stats_frames});
+    file.write_string("/config", state.config_text);
+    file.flush();
+  }  // closed
+  fsync_path(temporary, false);
+  // Keep the previous checkpoint: a hard link to it survives the rename below.
+  const std::string previous = (folder / (target.stem().string() + ".prev" + target.extension().string())).string();
+  if (fs::exists(target)) {
+    fs::remove(previous);
+    fs::create_hard_link(target, previous);
+  }
+  fs::rename(temporary, target);
+  fsync_path(folder.string(), true);
+}
+
+TrainingState read_checkpoint_state(const std::string& path) {
+  const Hdf5File file(path, Hdf5File::Mode::kRead);
+  if (!file.exists("/format_version")) fail("checkpoint {}: not a MagicVO-CL checkpoint (no /format_version)", path);
+  const int64_t version = file.read_exactly<int64_t>("/format_version", {1})[0];
+  if (version != kCheckpointVersion)
+    fail("checkpoint {}: format version {}, this build reads version {}", path, version, kCheckpointVersion);
+  TrainingState state;
+  state.rng.seed = scalar<uint64_t>(file, "/rng/seed");
+  state.rng.offset = scalar<uint64_t>(file, "/rng/offset");
+  state.loader_epoch = scalar<uint64_t>(file, "/loader/epoch");
+  state.loader_window = scalar<uint64_t>(file, "/loader/window");
+  state.epoch = scalar<uint64_t>(file, "/train/epoch");
+  state.step = scalar<uint64_t>(file, "/train/step");
+  state.best_score = file.read_exactly<double>("/train/best_score", {1})[0];
+  const auto mean = file.read_exactly<double>("/normalization/mean", {3});
+  const auto deviation = file.read_exactly<double>("/normalization/std", {3});
+  for (size_t c = 0; c < 3; ++c) state.mean[c] = mean[c], state.std[c] = deviation[c];
+  state.stats_frames = scalar<uint64_t>(file, "/normalization/frames");
+  state.config_text = file.read_string("/config");
+  return state;
+}
+
+template <typename T>
+TrainingState load_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* optimizer) {
+  TrainingState state = read_checkpoint_state(path);
+  const Hdf5File file(path, Hdf5File::Mode::kRead);
+  load_parameters(file, "/model", model.parameters());
+  if (optimizer) {
+    if (!file.exists("/optimizer/type")) fail("checkpoint {}: no optimizer state to resume from", path);
+    const std::string type = file.read_string("/optimizer/type");
+    if (type != optimizer->type())
+      fail("checkpoint {}: written by optimizer '{}', the configuration asks for '{}'", path, type, optimizer->type());
+    std::string problems;
+    for (const auto& s : optimizer->state()) {
+      const std::string dataset = "/optimizer/state/" + s.name;
+      if (!file.exists(dataset))
+        problems += "\n  missing: " + dataset;
+      else if (file.shape_of(dataset) != s.tensor->shape())
+        problems += fmt::format("\n  wrong shape: {} is {}, expected {}", dataset, shape_string(file.shape_of(dataset)),
+                                shape_string(s.tensor->shape()));
+    }
+    if (!problems.empty()) fail("checkpoint {}: optimizer state does not match:{}", path, problems);
+    for (const auto& s : optimizer->state()) read_tensor(file, "/optimizer/state/" + s.name, *s.tensor);
+    optimizer->set_steps(scalar<uint64_t>(file, "/optimizer/steps"));
+  }
+  return state;
+}
+
+template void save_checkpoint<float>(const std::string&, MagicVO<float>&, Optimizer<float>*, const TrainingState&);
+template void save_checkpoint<double>(const std::string&, MagicVO<double>&, Optimizer<double>*, const TrainingState&);
+template TrainingState load_checkpoint<float>(const std::string&, MagicVO<float>&, Optimizer<float>*);
+template TrainingState load_checkpoint<double>(const std::string&, MagicVO<double>&, Optimizer<double>*);
+
+}  // namespace magicvo

@@ -1,0 +1,47 @@
+#pragma once
+// Training checkpoints in HDF5:
+//   /format_version                      int
+//   /model/<parameter name>              every parameter, with its shape
+//   /optimizer/type, /optimizer/steps    and /optimizer/state/<parameter name>/<state name>
+//   /rng/seed, /rng/offset               the dropout stream (RandomStream)
+//   /loader/epoch, /loader/window        the data loader's position
+//   /train/epoch, /train/step, /train/best_score
+//   /normalization/mean, /std, /frames   the input statistics the model was trained with
+//   /config                              the configuration's text
+// Written atomically: a temporary file in the same folder, flushed, fsync'ed and renamed over the
+// target; the previous checkpoint is kept beside it as <name>.prev.h5. Loading checks the version,
+// every name and shape, and says exactly what does not match.
+#include <array>
+#include <limits>
+#include <string>
+
+#include "core/philox.hpp"
+#include "model/magicvo.hpp"
+#include "optim/optimizer.hpp"
+
+namespace magicvo {
+
+inline constexpr int64_t kCheckpointVersion = 1;
+
+struct TrainingState {
+  uint64_t epoch = 0;  // epochs completed
+  uint64_t step = 0;   // optimizer steps taken
+  uint64_t loader_epoch = 0, loader_window = 0;
+  RandomStream rng;
+  double best_score = std::numeric_limits<double>::infinity();
+  std::array<double, 3> mean{0, 0, 0}, std{1, 1, 1};
+  uint64_t stats_frames = 0;
+  std::string config_text;
+};
+
+template <typename T>
+void save_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* optimizer, const TrainingState& state);
+
+// Loads parameters (and the optimizer's state when `optimizer` is given) into existing objects.
+template <typename T>
+TrainingState load_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* optimizer);
+
+// The state and configuration alone, to build the model a checkpoint holds.
+TrainingState read_checkpoint_state(const std::string& path);
+
+}  // namespace magicvo

@@ -1,0 +1,165 @@
+#include "trainers/evaluation.hpp"
+
+#include <nlohmann/json.hpp>
+
+#include <filesystem>
+#include <fstream>
+
+#include "core/error.hpp"
+#include "trainers/plot.hpp"
+
+namespace magicvo {
+
+namespace fs = std::filesystem;
+
+SequencePrediction predict_sequence(MagicVO<float>& model, const KittiSequence& sequence, const FrameSize& size,
+                                    const NormalizationStats& stats, size_t window, size_t batch) {
+  const size_t pairs = sequence.frames() - 1;
+  if (pairs == 0) fail("predict: sequence {} has a single frame", sequence.id);
+  const size_t steps = window == 0 ? pairs : std::min(window, pairs);
+  auto split = std::make_shared<Split>(Split{"", {sequence}});
+  LoaderOptions options{std::max<size_t>(batch, 1), steps, steps, 0, false, 2, false};
+  WindowLoader loader(split, size, stats, options);
+  Context& context = model.parameters().front()->value.context();
+  SequencePrediction prediction{sequence.id, std::vector<PoseVector>(pairs), {}};
+  std::vector<bool> done(pairs, false);
+  RandomStream unused;
+  for (size_t b = 0; b < loader.batches_per_epoch(); ++b) {
+    const Batch input = loader.next();
+    const Shape shape = {input.batch, steps + 1, 3, size.height, size.width};
+    const auto frames = Tensor<float>::from_host(context, shape, input.frames);
+    const auto poses = model.forward(frames, unused, /*training=*/false).download();
+    for (size_t w = 0; w < input.batch; ++w)
+      for (size_t t = 0; t < steps; ++t) {
+        const size_t pair = input.windows[w].start + t;
+        if (done[pair]) continue;
+        for (size_t k = 0; k < 6; ++k) prediction.relatives[pair][k] = poses[(w * steps + t) * 6 + k];
+        done[pair] = true;
+      }
+  }
+  const Pose start = sequence.poses ? sequence.poses->front() : Pose::Identity();
+  prediction.poses = compose_trajectory(prediction.relatives, start);
+  return prediction;
+}
+
+PoseVector mean_motion(const Split& split) {
+  PoseVector mean{0, 0, 0, 0, 0, 0};
+  size_t count = 0;
+  for (const auto& s : split.sequences) {
+    if (!s.poses) fail("mean motion: sequence {} has no ground truth", s.id);
+    for (const auto& v : relative_vectors(*s.poses)) {
+      for (size_t k = 0; k < 6; ++k) mean[k] += v[k];
+      ++count;
+    }
+  }
+  for (auto& m : mean) m /= double(std::max<size_t>(count, 1));
+  return mean;
+}
+
+Evaluation evaluate_split(MagicVO<float>& model, const Split& split, const FrameSize& size,
+                          const NormalizationStats& stats, size_t window, size_t batch, const PoseVector& mean,
+                          double rotation_weight) {
+  Evaluation out;
+  out.window = window;
+  std::vector<OdometryErrors> model_errors, zero_errors, mean_errors;
+  double loss_sum = 0;
+  size_t pair_count = 0;
+  for (const auto& s : split.sequences) {
+    if (!s.poses) fail("evaluate: sequence {} has no ground truth (use `magicvo predict`)", s.id);
+    SequenceEvaluation e;
+    e.id = s.id;
+    e.ground_truth = *s.poses;
+    e.prediction = predict_sequence(model, s, size, stats, window, batch);
+    const size_t pairs = s.frames() - 1;
+    e.model = evaluate_odometry(e.ground_truth, e.prediction.poses);
+    e.zero_motion = evaluate_odometry(e.ground_truth, std::vector<Pose>(s.frames(), e.ground_truth.front()));
+    e.mean_motion = evaluate_odometry(e.ground_truth,
+                                      compose_trajectory(std::vector<PoseVector>(pairs, mean), e.ground_truth.front()));
+    const auto truth = relative_vectors(e.ground_truth);
+    for (size_t i = 0; i < pairs; ++i) {
+      double term = 0;
+      for (size_t k = 0; k < 6; ++k) {
+        const double d = e.prediction.relatives[i][k] - truth[i][k];
+        term += (k < 3 ? 1.0 : rotation_weight) * d * d;
+      }
+      e.loss += term;
+    }
+    loss_sum += e.loss;
+    pair_count += pairs;
+    e.loss /= double(pairs);
+    model_errors.push_back(e.model);
+    zero_errors.push_back(e.zero_motion);
+    mean_errors.push_back(e.mean_motion);
+    out.sequences.push_back(std::move(e));
+  }
+  out.model = combine(model_errors);
+  out.zero_motion = combine(zero_errors);
+  out.mean_motion = combine(mean_errors);
+  out.loss = loss_sum / double(std::max<size_t>(pair_count, 1));
+  return out;
+}
+
+std::string format_table(const Evaluation& e) {
+  std::string out = fmt::format("{:<6} | {:>9} {:>9} | {:>9} {:>9} | {:>9} {:>9} | {:>9}\n", "", "MagicVO", "",
+                                "zero", "motion", "mean", "motion", "");
+  out += fmt::format("{:<6} | {:>9} {:>9} | {:>9} {:>9} | {:>9} {:>9} | {:>9}\n", "Seq.", "t(%)", "r(°/100m)", "t(%)",
+                     "r(°/100m)", "t(%)", "r(°/100m)", "segments");
+  auto row = [&](const std::string& name, const OdometryErrors& m, const OdometryErrors& z, const OdometryErrors& a) {
+    out += fmt::format("{:<6} | {:>9.2f} {:>9.2f} | {:>9.2f} {:>9.2f} | {:>9.2f} {:>9.2f} | {:>9}\n", name,
+                       m.t_rel_percent, m.r_rel_deg_per_100m, z.t_rel_percent, z.r_rel_deg_per_100m, a.t_rel_percent,
+                       a.r_rel_deg_per_100m, m.segments);
+  };
+  for (const auto& s : e.sequences) row(s.id, s.model, s.zero_motion, s.mean_motion);
+  row("mean", e.model, e.zero_motion, e.mean_motion);
+  return out;
+}
+
+std::string evaluation_json(const Evaluation& e) {
+  nlohmann::json sequences = nlohmann::json::array();
+  for (const auto& s : e.sequences)
+    sequences.push_back({{"sequence", s.id},
+                         {"model", nlohmann::json::parse(errors_json(s.model))},
+                         {"zero_motion", nlohmann::json::parse(errors_json(s.zero_motion))},
+                         {"mean_motion", nlohmann::json::parse(errors_json(s.mean_motion))},
+                         {"loss", s.loss}});
+  const nlohmann::json json = {{"sequences", sequences},
+                               {"mean", {{"model", nlohmann::json::parse(errors_json(e.model))},
+                                         {"zero_motion", nlohmann::json::parse(errors_json(e.zero_motion))},
+                                         {"mean_motion", nlohmann::json::parse(errors_json(e.mean_motion))}}},
+                               {"loss", e.loss},
+                               {"inference_window", e.window}};
+  return json.dump(2);
+}
+
+void write_evaluation(const Evaluation& e, const std::string& folder) {
+  fs::create_directories(folder);
+  for (const auto& s : e.sequences) {
+    write_poses_file((fs::path(folder) / (s.id + ".txt")).string(), s.prediction.poses);
+    Series truth{"ground truth", {}, {}, {40, 40, 40}}, predicted{"MagicVO", {}, {}, {40, 60, 220}};
+    for (const auto& p : s.ground_truth) truth.x.push_back(p(0, 3)), truth.y.push_back(p(2, 3));
+    for (const auto& p : s.prediction.poses) predicted.x.push_back(p(0, 3)), predicted.y.push_back(p(2, 3));
+    PlotOptions trajectory;
+    trajectory.title = fmt::format("sequence {}: t_rel {:.2f} %, r_rel {:.2f} deg/100 m", s.id, s.model.t_rel_percent,
+                                   s.model.r_rel_deg_per_100m);
+    trajectory.x_label = "x (m)";
+    trajectory.y_label = "z (m)";
+    trajectory.equal_axes = true;
+    trajectory.mark_start = true;
+    write_plot((fs::path(folder) / (s.id + "_trajectory.png")).string(), {truth, predicted}, trajectory);
+    Series model_t{"MagicVO t (%)", {}, {}, {40, 60, 220}, true}, zero_t{"zero motion t (%)", {}, {}, {150, 150, 150}, true},
+        mean_t{"mean motion t (%)", {}, {}, {60, 160, 60}, true};
+    for (const auto& p : s.model.per_length) model_t.x.push_back(p.length), model_t.y.push_back(p.t_percent);
+    for (const auto& p : s.zero_motion.per_length) zero_t.x.push_back(p.length), zero_t.y.push_back(p.t_percent);
+    for (const auto& p : s.mean_motion.per_length) mean_t.x.push_back(p.length), mean_t.y.push_back(p.t_percent);
+    PlotOptions errors;
+    errors.title = fmt::format("sequence {}: translation error against segment length", s.id);
+    errors.x_label = "segment length (m)";
+    errors.y_label = "t (%)";
+    write_plot((fs::path(folder) / (s.id + "_errors.png")).string(), {model_t, zero_t, mean_t}, errors);
+  }
+  std::ofstream json(fs::path(folder) / "results.json");
+  json << evaluation_json(e) << "\n";
+  if (!json) fail("{}/results.json: writing failed", folder);
+}
+
+}  // namespace magicvo

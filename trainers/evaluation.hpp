@@ -1,0 +1,56 @@
+#pragma once
+// Running a trained model over whole sequences: predicted relative poses composed into a
+// trajectory, the KITTI errors against the ground truth, and two baselines beside it so a user
+// sees what the network adds: zero motion, and the training split's mean motion per frame.
+#include <string>
+#include <vector>
+
+#include "datasets/loader.hpp"
+#include "metrics/kitti_metrics.hpp"
+#include "model/magicvo.hpp"
+
+namespace magicvo {
+
+struct SequencePrediction {
+  std::string id;
+  std::vector<PoseVector> relatives;  // one per frame pair
+  std::vector<Pose> poses;            // one per frame, starting at the ground truth's first pose (or identity)
+};
+
+// Predicts every pair of a sequence, `window` pairs per forward pass (windows back to back, the
+// last one aligned to the sequence's end; a pair in two windows keeps the first prediction), or
+// the whole sequence in one pass when `window` is 0. `batch` windows go through together.
+SequencePrediction predict_sequence(MagicVO<float>& model, const KittiSequence& sequence, const FrameSize& size,
+                                    const NormalizationStats& stats, size_t window, size_t batch);
+
+// The mean relative pose of the split's consecutive frames (the "mean motion" baseline).
+PoseVector mean_motion(const Split& split);
+
+struct SequenceEvaluation {
+  std::string id;
+  SequencePrediction prediction;
+  std::vector<Pose> ground_truth;
+  OdometryErrors model, zero_motion, mean_motion;
+  double loss = 0;  // the pose loss of eq. 5 over the sequence's pairs
+};
+
+struct Evaluation {
+  std::vector<SequenceEvaluation> sequences;
+  OdometryErrors model, zero_motion, mean_motion;  // over all sequences together
+  double loss = 0;                                 // mean over all pairs
+  size_t window = 0;
+};
+
+Evaluation evaluate_split(MagicVO<float>& model, const Split& split, const FrameSize& size,
+                          const NormalizationStats& stats, size_t window, size_t batch, const PoseVector& mean,
+                          double rotation_weight);
+
+// The paper's Table 2 layout: per sequence t_rel (%) and r_rel (deg/100 m), then the mean, for the
+// model and the two baselines.
+std::string format_table(const Evaluation& evaluation);
+std::string evaluation_json(const Evaluation& evaluation);
+// XX.txt (KITTI format), XX_trajectory.png (x-z, ground truth against prediction), XX_errors.png
+// (error against segment length) per sequence, and results.json, into `folder`.
+void write_evaluation(const Evaluation& evaluation, const std::string& folder);
+
+}  // namespace magicvo

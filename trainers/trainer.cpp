@@ -1,0 +1,262 @@
+#include "trainers/trainer.hpp"
+
+#include <unistd.h>
+
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <csignal>
+#include <filesystem>
+#include <fstream>
+
+#include "config/config.hpp"
+#include "core/error.hpp"
+#include "io/checkpoint.hpp"
+#include "io/parameter_io.hpp"
+#include "optim/grad_clip.hpp"
+#include "trainers/evaluation.hpp"
+#include "trainers/plot.hpp"
+
+namespace magicvo {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+std::atomic<int> stop_signal{0};
+extern "C" void request_stop(int signal) { stop_signal = signal; }
+
+// Installs SIGINT/SIGTERM handlers for the run's lifetime: the current step finishes first.
+class StopOnSignal {
+ public:
+  StopOnSignal() {
+    stop_signal = 0;
+    previous_int_ = std::signal(SIGINT, request_stop);
+    previous_term_ = std::signal(SIGTERM, request_stop);
+  }
+  ~StopOnSignal() {
+    std::signal(SIGINT, previous_int_);
+    std::signal(SIGTERM, previous_term_);
+  }
+
+ private:
+  void (*previous_int_)(int);
+  void (*previous_term_)(int);
+};
+
+// The first parameter whose gradient holds a NaN or an infinity, or "" when all are finite.
+std::string non_finite_gradient(MagicVO<float>& model) {
+  for (auto* p : model.parameters())
+    if (!std::isfinite(sum_of_squares(p->grad))) return p->name + " (gradient)";
+  return "";
+}
+
+void load_pretrained_encoder(MagicVO<float>& model, const std::string& path) {
+  const Hdf5File file(path, Hdf5File::Mode::kRead);
+  // FlowNetPytorch's names sit at the top level of the converted file; decoder keys are ignored.
+  load_parameters(file, "", model.encoder().parameters(), /*strict=*/false);
+}
+
+std::string format_duration(double seconds) {
+  if (!std::isfinite(seconds) || seconds < 0) return "?";
+  const long s = long(seconds);
+  return s >= 3600 ? fmt::format("{}h{:02d}m", s / 3600, (s / 60) % 60) : fmt::format("{}m{:02d}s", s / 60, s % 60);
+}
+
+}  // namespace
+
+TrainResult run_training(const TrainOptions& o) {
+  Config config = load_config(o.config);
+  if (!o.data.empty()) config.data.root = o.data;
+  if (!o.pretrained.empty()) config.train.pretrained = o.pretrained;
+  if (o.freeze_encoder) config.train.freeze_encoder = true;
+  if (o.max_steps) config.train.max_steps = o.max_steps;
+  const DataConfig& d = config.data;
+  const TrainConfig& tc = config.train;
+  const auto start_time = std::chrono::steady_clock::now();
+  auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - start_time).count(); };
+
+  // Data: every sequence is checked before anything is computed.
+  auto train_split = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.train), true, d.camera));
+  std::shared_ptr<Split> validation_split;
+  if (tc.validate)
+    validation_split = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.validate), true, d.camera));
+  const FrameSize size{config.model.input_width, config.model.input_height};
+
+  TrainingState state;
+  if (!o.resume.empty()) state = read_checkpoint_state(o.resume);
+  NormalizationStats stats;
+  if (!o.resume.empty()) {
+    stats.mean = state.mean, stats.std = state.std, stats.frames = state.stats_frames;
+  } else {
+    stats = cached_stats(d.root, train_split->sequences, size, d.stats_every);
+  }
+
+  Context context = Context::open(o.device);
+  MagicVO<float> model(context, config.model);
+  model.init_default(config.seed);
+  if (!tc.pretrained.empty() && o.resume.empty()) load_pretrained_encoder(model, tc.pretrained);
+  ParameterList<float> trained = model.parameters();
+  if (tc.freeze_encoder) {
+    model.set_encoder_frozen(true);
+    trained = model.lstm().parameters();
+    for (auto* p : model.head().parameters()) trained.push_back(p);
+  }
+  auto optimizer = make_optimizer<float>(config.optimizer, trained);
+  if (!o.resume.empty()) {
+    load_checkpoint(o.resume, model, optimizer.get());
+  } else {
+    state.rng = RandomStream{config.seed, 0};
+    state.mean = stats.mean, state.std = stats.std, state.stats_frames = stats.frames;
+  }
+  state.config_text = config.text;
+
+  LoaderOptions loader_options{d.batch, d.steps, d.stride, config.seed, d.shuffle, d.prefetch, d.cache_frames};
+  WindowLoader loader(train_split, size, stats, loader_options, LoaderPosition{state.loader_epoch, state.loader_window});
+  const PoseVector mean = mean_motion(*train_split);
+
+  fs::create_directories(o.out);
+  TrainResult result;
+  result.last_checkpoint = (fs::path(o.out) / "last.h5").string();
+  result.best_checkpoint = (fs::path(o.out) / "best.h5").string();
+  const std::string log_path = (fs::path(o.out) / "train_log.csv").string();
+  const std::string validation_path = (fs::path(o.out) / "validation_log.csv").string();
+  const bool fresh_logs = o.resume.empty() || !fs::exists(log_path);
+  std::ofstream log(log_path, fresh_logs ? std::ios::trunc : std::ios::app);
+  std::ofstream validation_log(validation_path, fresh_logs ? std::ios::trunc : std::ios::app);
+  if (!log || !validation_log) fail("{}: cannot write the logs", o.out);
+  if (fresh_logs) {
+    log << "step,epoch,loss,grad_norm,pairs_per_second,seconds\n";
+    validation_log << "epoch,step,loss,t_rel_percent,r_rel_deg_per_100m,ate_m\n";
+  }
+  // The loss curve is drawn from the logs, so a resumed run's plot shows the whole run.
+  auto draw_curves = [&] {
+    log.flush();
+    validation_log.flush();
+    Series train{"training loss (step)", {}, {}, {200, 100, 40}}, valid{"validation loss (epoch end)", {}, {}, {40, 40, 200}, true};
+    std::ifstream in(log_path);
+    std::string line;
+    std::getline(in, line);
+    while (std::getline(in, line)) {
+      double step = 0, epoch = 0, loss = 0;
+      if (std::sscanf(line.c_str(), "%lf,%lf,%lf", &step, &epoch, &loss) == 3) train.x.push_back(step), train.y.push_back(loss);
+    }
+    std::ifstream vin(validation_path);
+    std::getline(vin, line);
+    while (std::getline(vin, line)) {
+      double epoch = 0, step = 0, loss = 0;
+      if (std::sscanf(line.c_str(), "%lf,%lf,%lf", &epoch, &step, &loss) == 3) valid.x.push_back(step), valid.y.push_back(loss);
+    }
+    PlotOptions plot;
+    plot.title = "MagicVO training";
+    plot.x_label = "step";
+    plot.y_label = "loss (eq. 5)";
+    plot.log_y = true;
+    write_plot((fs::path(o.out) / "loss.png").string(), {train, valid}, plot);
+  };
+  auto save = [&](const std::string& path) {
+    state.loader_epoch = loader.position().epoch;
+    state.loader_window = loader.position().window;
+    save_checkpoint(path, model, optimizer.get(), state);
+  };
+
+  const size_t per_epoch = loader.batches_per_epoch();
+  const bool terminal = !o.quiet && ::isatty(STDERR_FILENO);
+  fmt::print("training {} ({} parameters) on {}: {} windows of T={} in {} sequences, {} steps per epoch, epochs {}..{}\n",
+             o.config, model.parameter_count(), context.info().name, loader.windows_per_epoch(), d.steps,
+             train_split->sequences.size(), per_epoch, state.epoch + 1, tc.epochs);
+  StopOnSignal signals;
+  const Shape target_shape_tail = {d.steps, 6};
+  double recent_rate = 0;
+  const uint64_t first_step = state.step;
+  while (state.epoch < tc.epochs) {
+    const auto step_start = std::chrono::steady_clock::now();
+    const Batch batch = loader.next();
+    const auto frames = Tensor<float>::from_host(
+        context, {batch.batch, d.steps + 1, config.model.frame_channels, size.height, size.width}, batch.frames);
+    const auto targets = Tensor<float>::from_host(context, {batch.batch, target_shape_tail[0], 6}, batch.targets);
+    RandomStream stream = state.rng;
+    const StepResult step = training_step(model, *optimizer, frames, targets, stream, config.loss, config.clip);
+    if (!std::isfinite(step.loss))
+      fail("step {}: the loss is {} (tensor: loss); stopping, {} is the last good checkpoint", state.step + 1, step.loss,
+           fs::exists(result.last_checkpoint) ? result.last_checkpoint : std::string("(none written yet)"));
+    if (!std::isfinite(step.grad_norm) || (config.clip.max_norm == 0 && !non_finite_gradient(model).empty())) {
+      const std::string tensor = non_finite_gradient(model);
+      fail("step {}: a gradient is not finite (tensor: {}); stopping, {} is the last good checkpoint", state.step + 1,
+           tensor.empty() ? "clipped set" : tensor,
+           fs::exists(result.last_checkpoint) ? result.last_checkpoint : std::string("(none written yet)"));
+    }
+    state.rng = stream;
+    ++state.step;
+    const double step_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - step_start).count();
+    const double rate = double(batch.batch * d.steps) / step_seconds;
+    recent_rate = recent_rate == 0 ? rate : 0.9 * recent_rate + 0.1 * rate;
+    log << fmt::format("{},{},{:.6g},{:.6g},{:.3f},{:.3f}\n", state.step, batch.epoch + 1, step.loss, step.grad_norm,
+                       rate, elapsed());
+    const size_t in_epoch = batch.last_in_epoch ? per_epoch : size_t(batch.after.window / d.batch);
+    const double steps_left = double(per_epoch - in_epoch) + double(tc.epochs - batch.epoch - 1) * per_epoch;
+    const std::string progress =
+        fmt::format("epoch {}/{} step {}/{} loss {:.4f} | {:.1f} pairs/s | left {}", batch.epoch + 1, tc.epochs,
+                    in_epoch, per_epoch, step.loss, recent_rate, format_duration(steps_left * d.batch * d.steps / recent_rate));
+    if (terminal)
+      fmt::print(stderr, "\r{:<100}", progress);
+    else if (!o.quiet && (state.step % 50 == 0 || batch.last_in_epoch))
+      fmt::print("{}\n", progress);
+
+    bool wrote = false;
+    if (batch.last_in_epoch) {
+      state.epoch = batch.epoch + 1;
+      if (terminal) fmt::print(stderr, "\n");
+      if (validation_split) {
+        const size_t window = tc.inference_window ? tc.inference_window : d.steps;
+        const Evaluation e = evaluate_split(model, *validation_split, size, stats, window, d.batch, mean,
+                                            config.loss.rotation_weight);
+        validation_log << fmt::format("{},{},{:.6g},{:.6g},{:.6g},{:.6g}\n", state.epoch, state.step, e.loss,
+                                      e.model.t_rel_percent, e.model.r_rel_deg_per_100m, e.model.ate_m);
+        // The KITTI t_rel when the sequences are long enough for 100 m segments, else the loss.
+        const double score = e.model.segments > 0 ? e.model.t_rel_percent : e.loss;
+        const std::string kitti = e.model.segments > 0
+                                      ? fmt::format("t_rel {:.2f} %, r_rel {:.2f} deg/100 m ({} segments)",
+                                                    e.model.t_rel_percent, e.model.r_rel_deg_per_100m, e.model.segments)
+                                      : std::string("t_rel n/a (sequences shorter than 100 m)");
+        fmt::print("epoch {} validation: loss {:.4f}, {}{}\n", state.epoch, e.loss, kitti,
+                   score < state.best_score ? " - best so far" : "");
+        if (score < state.best_score) {
+          state.best_score = score;
+          save(result.best_checkpoint);
+        }
+      }
+      save(result.last_checkpoint);
+      wrote = true;
+      draw_curves();
+    } else if (state.step % tc.checkpoint_every == 0) {
+      save(result.last_checkpoint);
+      wrote = true;
+    }
+    const bool step_limit = tc.max_steps && state.step - first_step >= tc.max_steps;
+    const bool out_of_time = tc.time_budget_minutes > 0 && elapsed() > 60 * tc.time_budget_minutes;
+    if (stop_signal || step_limit || out_of_time) {
+      if (!wrote) save(result.last_checkpoint);
+      draw_curves();
+      if (terminal) fmt::print(stderr, "\n");
+      const std::string why = stop_signal ? fmt::format("signal {}", int(stop_signal))
+                              : step_limit ? fmt::format("the step limit ({} steps)", tc.max_steps)
+                                           : fmt::format("the time budget ({} min)", tc.time_budget_minutes);
+      fmt::print("stopped by {} after step {}: checkpoint written to {} (resume with --resume {})\n", why, state.step,
+                 result.last_checkpoint, result.last_checkpoint);
+      result.interrupted = true;
+      break;
+    }
+  }
+  result.steps = state.step;
+  result.epochs = state.epoch;
+  result.best_score = state.best_score;
+  result.seconds = elapsed();
+  if (!result.interrupted)
+    fmt::print("finished {} epochs, {} steps in {}: {} (best: {})\n", state.epoch, state.step,
+               format_duration(result.seconds), result.last_checkpoint,
+               fs::exists(result.best_checkpoint) ? result.best_checkpoint : "-");
+  return result;
+}
+
+}  // namespace magicvo

@@ -1,0 +1,36 @@
+#pragma once
+// The training loop behind `magicvo train`: epochs over the training split with the configured
+// dropout, clipping and optimizer; a progress line and a CSV log of every step (and of every
+// validation); a validation pass each epoch with the KITTI errors; last.h5 every N steps and at
+// each epoch end, best.h5 on the best validation t_rel; a loss-curve PNG; exact resume from a
+// checkpoint; SIGINT/SIGTERM finish the step, write a checkpoint and exit 0; a loss or gradient
+// that turns NaN or infinite stops the run naming the step and the tensor, the last good
+// checkpoint left intact.
+#include <string>
+
+namespace magicvo {
+
+struct TrainOptions {
+  std::string config;
+  std::string resume;      // a checkpoint to continue from
+  std::string device;      // see choose_device
+  std::string out = "runs/train";
+  std::string data;        // overrides data.root
+  std::string pretrained;  // overrides train.pretrained
+  bool freeze_encoder = false;
+  size_t max_steps = 0;    // overrides train.max_steps when non-zero
+  bool quiet = false;      // no progress line
+};
+
+struct TrainResult {
+  bool interrupted = false;  // stopped by a signal, a step limit or the time budget
+  std::string last_checkpoint, best_checkpoint;
+  uint64_t steps = 0, epochs = 0;
+  double best_score = 0;
+  double seconds = 0;
+};
+
+// Throws Error for bad input and for non-finite values (after saying which step and tensor).
+TrainResult run_training(const TrainOptions& options);
+
+}  // namespace magicvo
