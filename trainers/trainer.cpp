@@ -155,6 +155,11 @@ TrainResult run_training(const TrainOptions& o) {
     write_plot((fs::path(o.out) / "loss.png").string(), {train, valid}, plot);
   };
   auto save = [&](const std::string& path) {
+    // Never write a checkpoint that could not be resumed from: every weight must be finite.
+    for (auto* p : model.parameters())
+      if (!std::isfinite(sum_of_squares(p->value)))
+        fail("step {}: parameter {} is not finite (tensor: {}); stopping without overwriting {}", state.step, p->name,
+             p->name, path);
     state.loader_epoch = loader.position().epoch;
     state.loader_window = loader.position().window;
     save_checkpoint(path, model, optimizer.get(), state);
@@ -178,7 +183,8 @@ TrainResult run_training(const TrainOptions& o) {
     RandomStream stream = state.rng;
     const StepResult step = training_step(model, *optimizer, frames, targets, stream, config.loss, config.clip);
     if (!std::isfinite(step.loss))
-      fail("step {}: the loss is {} (tensor: loss); stopping, {} is the last good checkpoint", state.step + 1, step.loss,
+      fail("step {}: the loss is not finite ({}; tensor: loss); stopping, {} is the last good checkpoint", state.step + 1,
+           step.loss,
            fs::exists(result.last_checkpoint) ? result.last_checkpoint : std::string("(none written yet)"));
     if (!std::isfinite(step.grad_norm) || (config.clip.max_norm == 0 && !non_finite_gradient(model).empty())) {
       const std::string tensor = non_finite_gradient(model);
