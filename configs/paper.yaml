@@ -10,6 +10,7 @@ model:
   encoder_width: 1.0            # channel multiplier of the FlowNetS encoder (1 = Table 1's widths)
   encoder_conv6_1: false        # FlowNetS's conv6_1 after conv6 (Table 1 stops at conv6)
   encoder_final_activation: true  # LeakyReLU(0.1) after the last conv, as FlowNetS
+  encoder_init: flownet         # flownet: FlowNetPytorch's kaiming normal (a = 0.1), biases 0; pytorch: nn.Conv2d's default
   lstm_hidden: 1000             # units per direction
   lstm_layers: 2
   lstm_dropout: 0.5             # between the Bi-LSTM layers

@@ -159,9 +159,20 @@ TEST(MagicVOModel, ShapesNamesAndSeededInitialisation) {
   other.init_default(config.seed + 1);
   EXPECT_EQ(model.parameters()[0]->value.download(), same.parameters()[0]->value.download());
   EXPECT_NE(model.parameters()[0]->value.download(), other.parameters()[0]->value.download());
-  // conv1: fan_in 6*7*7, so |w| < 1/sqrt(294); LSTM: |w| < 1/sqrt(16).
-  for (float v : model.parameters()[0]->value.download()) EXPECT_LT(std::abs(v), 1 / std::sqrt(294.0f));
+  // The encoder: FlowNetPytorch's kaiming normal, conv1's fan_in 6*7*7 gives sd sqrt(2 / (1.01 * 294)),
+  // biases 0. The LSTM: PyTorch's U(-1/sqrt(H), 1/sqrt(H)) with H = 16.
+  const auto conv1 = model.parameters()[0]->value.download();
+  double squares = 0;
+  for (float v : conv1) squares += double(v) * v;
+  const double sd = std::sqrt(squares / conv1.size()), want = std::sqrt(2.0 / (1.01 * 294));
+  EXPECT_NEAR(sd, want, 4 * want / std::sqrt(2.0 * conv1.size())) << "sample sd of " << conv1.size() << " normals";
+  for (float v : model.parameters()[1]->value.download()) EXPECT_EQ(v, 0.0f);
   for (float v : model.lstm().parameters()[0]->value.download()) EXPECT_LT(std::abs(v), 0.25f);
+  ModelConfig pytorch_init = config.model;
+  pytorch_init.encoder.init = "pytorch";
+  MagicVO<float> default_init(context, pytorch_init);
+  default_init.init_default(config.seed);
+  for (float v : default_init.parameters()[0]->value.download()) EXPECT_LT(std::abs(v), 1 / std::sqrt(294.0f));
 
   auto frames = Tensor<float>::from_host(context, {2, 4, 3, 64, 128}, testing::random_values<float>(2 * 4 * 3 * 64 * 128, 1));
   RandomStream stream{1, 0};

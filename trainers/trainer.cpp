@@ -5,6 +5,7 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <csignal>
 #include <filesystem>
 #include <fstream>
@@ -206,8 +207,10 @@ TrainResult run_training(const TrainOptions& o) {
                     in_epoch, per_epoch, step.loss, recent_rate, format_duration(steps_left * d.batch * d.steps / recent_rate));
     if (terminal)
       fmt::print(stderr, "\r{:<100}", progress);
-    else if (!o.quiet && (state.step % 50 == 0 || batch.last_in_epoch))
+    else if (!o.quiet && (state.step % 50 == 0 || batch.last_in_epoch)) {
       fmt::print("{}\n", progress);
+      std::fflush(stdout);  // lines reach a log file as they happen
+    }
 
     bool wrote = false;
     if (batch.last_in_epoch) {
@@ -227,6 +230,7 @@ TrainResult run_training(const TrainOptions& o) {
                                       : std::string("t_rel n/a (sequences shorter than 100 m)");
         fmt::print("epoch {} validation: loss {:.4f}, {}{}\n", state.epoch, e.loss, kitti,
                    score < state.best_score ? " - best so far" : "");
+        std::fflush(stdout);
         if (score < state.best_score) {
           state.best_score = score;
           save(result.best_checkpoint);

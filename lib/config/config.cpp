@@ -151,6 +151,7 @@ Config parse_config(const std::string& text, const std::string& source) {
   m.encoder.width_multiplier = model.number("encoder_width", m.encoder.width_multiplier, 1e-6);
   m.encoder.conv6_1 = model.flag("encoder_conv6_1", m.encoder.conv6_1);
   m.encoder.final_activation = model.flag("encoder_final_activation", m.encoder.final_activation);
+  m.encoder.init = model.text("encoder_init", m.encoder.init, {"flownet", "pytorch"});
   m.lstm_hidden = model.count("lstm_hidden", m.lstm_hidden, 1);
   m.lstm_layers = model.count("lstm_layers", m.lstm_layers, 1);
   m.lstm_dropout = model.number("lstm_dropout", m.lstm_dropout, 0.0, 0.999);

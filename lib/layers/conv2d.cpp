@@ -38,6 +38,12 @@ void Conv2d<T>::init_default(HostRandom& random) {
 }
 
 template <typename T>
+void Conv2d<T>::init_kaiming(HostRandom& random, double a) {
+  weight_.init_normal(random, std::sqrt(2.0 / ((1.0 + a * a) * double(shape_.col_rows()))));
+  bias_.value.fill(T(0));
+}
+
+template <typename T>
 Shape Conv2d<T>::output_shape(const Shape& input) const {
   if (input.size() != 4 || input[1] != shape_.in_channels)
     fail("convolution '{}' ({}) expects input (N, {}, H, W), got {}", name_, shape_.to_string(), shape_.in_channels,

@@ -33,6 +33,10 @@ class Conv2d {
 
   // PyTorch's default for Conv2d: weight and bias ~ U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
   void init_default(HostRandom& random);
+  // FlowNetPytorch's: kaiming_normal_(weight, a) with a = the LeakyReLU slope, i.e.
+  // weight ~ N(0, 2 / ((1 + a^2) fan_in)), and bias 0. Keeps the activations' scale through a deep
+  // stack, where the default above shrinks it by about 3x in variance per layer.
+  void init_kaiming(HostRandom& random, double a = 0.1);
 
   Shape output_shape(const Shape& input) const;  // (N, C, H, W) -> (N, O, OH, OW)
   // Elements the workspace needs for an input of height × width.

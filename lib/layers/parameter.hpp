@@ -19,6 +19,13 @@ struct Parameter {
   Parameter(Context& context, std::string parameter_name, Shape shape)
       : name(std::move(parameter_name)), value(context, shape), grad(context, shape) {}
 
+  // value ~ N(0, deviation^2), drawn on the host from `random` in element order.
+  void init_normal(HostRandom& random, double deviation) {
+    std::vector<T> values(value.numel());
+    for (auto& v : values) v = static_cast<T>(deviation * random.normal());
+    value.upload(values);
+  }
+
   // value ~ U(-bound, bound), drawn on the host from `random` in element order.
   void init_uniform(HostRandom& random, double bound) {
     std::vector<T> values(value.numel());

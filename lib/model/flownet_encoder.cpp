@@ -47,7 +47,14 @@ ParameterList<T> FlowNetEncoder<T>::parameters() {
 
 template <typename T>
 void FlowNetEncoder<T>::init_default(HostRandom& random) {
-  for (auto& layer : layers_) layer->init_default(random);
+  for (auto& layer : layers_) {
+    if (config_.init == "flownet")
+      layer->init_kaiming(random, 0.1);
+    else if (config_.init == "pytorch")
+      layer->init_default(random);
+    else
+      fail("encoder: unknown initialisation '{}' (flownet or pytorch)", config_.init);
+  }
 }
 
 template <typename T>

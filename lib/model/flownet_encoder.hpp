@@ -17,6 +17,7 @@ struct EncoderConfig {
   double width_multiplier = 1.0;  // channels = max(1, round(multiplier * FlowNetS channels))
   bool conv6_1 = false;           // FlowNetS has it; the paper's Table 1 stops at conv6
   bool final_activation = true;   // LeakyReLU after the last layer (FlowNetS: yes)
+  std::string init = "flownet";   // "flownet": FlowNetPytorch's kaiming normal; "pytorch": nn.Conv2d's default
 };
 
 template <typename T>
@@ -29,6 +30,7 @@ class FlowNetEncoder {
   Conv2d<T>& layer(size_t i) { return *layers_[i]; }
   const std::string& layer_name(size_t i) const { return names_[i]; }  // "conv3_1"
   ParameterList<T> parameters();
+  // The initialisation config().init names, layer by layer from conv1.
   void init_default(HostRandom& random);
 
   Shape output_shape(const Shape& input) const;  // (N, 6, H, W) -> (N, C6, H/64, W/64)

@@ -1,0 +1,44 @@
+%YAML:1.0
+---
+# The demo: MagicVO at a size that trains on two CPU cores in about 20 minutes, on the rendered
+# sequences scripts/demo.sh makes (data/demo: sequences 00-03 for training, 04-05 held out).
+# Keys as in configs/paper.yaml; what differs from the paper is said beside it.
+model:
+  input_height: 64              # the paper: 192x640; the frames are rendered at this size
+  input_width: 192
+  encoder_width: 0.25           # FlowNetS channels x 1/4: 16, 32, 64, 64, 128, 128, 128, 128, 256
+  encoder_conv6_1: false
+  encoder_final_activation: true
+  encoder_init: flownet         # flownet: FlowNetPytorch's kaiming normal (a = 0.1), biases 0; pytorch: nn.Conv2d's default
+  lstm_hidden: 128              # the paper: 1000
+  lstm_layers: 2
+  lstm_dropout: 0.2
+  head_dropout: 0.2
+  head_hidden: 64
+  seed: 1
+data:
+  root: data/demo
+  train: "00 01 02 03"
+  validate: "04 05"
+  test: "04 05"
+  steps: 5                      # T
+  stride: 5
+  batch: 4
+  shuffle: true
+  prefetch: 4
+  cache_frames: true            # 4,400 frames of 3x64x192 floats: 650 MB
+  stats_every: 5
+train:
+  epochs: 12
+  time_budget_minutes: 40       # a safety net; the run is sized by epochs, so a rerun repeats it exactly
+  checkpoint_every: 200
+  validate: true
+  inference_window: 0           # predict validation sequences whole through the Bi-LSTM
+loss:
+  rotation_weight: 100
+optimizer:
+  type: adam                    # the paper: Adagrad 0.001 (from pretrained FlowNet weights); from scratch Adam converges in the budget
+  learning_rate: 0.0005
+clip:
+  max_norm: 5.0
+  scope: all
