@@ -29,16 +29,16 @@ data:
   cache_frames: true            # 4,400 frames of 3x64x192 floats: 650 MB
   stats_every: 5
 train:
-  epochs: 12
+  epochs: 11
   time_budget_minutes: 40       # a safety net; the run is sized by epochs, so a rerun repeats it exactly
   checkpoint_every: 200
   validate: true
-  inference_window: 0           # predict validation sequences whole through the Bi-LSTM
+  inference_window: 5           # pairs per forward pass when predicting whole sequences (0 here means T)
 loss:
-  rotation_weight: 100
+  rotation_weight: 1000         # the paper (after DeepVO): 100; measured here, 100 left rotation unlearnt (r_rel 40 vs 28 deg/100 m after 2 epochs)
 optimizer:
   type: adam                    # the paper: Adagrad 0.001 (from pretrained FlowNet weights); from scratch Adam converges in the budget
-  learning_rate: 0.0005
+  learning_rate: 0.001
 clip:
   max_norm: 5.0
   scope: all

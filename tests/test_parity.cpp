@@ -15,6 +15,7 @@
 
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 
 #include <fmt/format.h>
@@ -163,6 +164,24 @@ TEST(PyTorchParity, OneAdagradStepMatchesInFloat) {
   const std::string path = parity_file(run);
   if (path.empty()) GTEST_SKIP() << "python3-torch or python3-h5py is not installed (apt-get install python3-torch python3-h5py)";
   replay<float>(path, run, 1e-5, 1e-4);
+  std::filesystem::remove(path);
+}
+
+// The paper's full size (FlowNetS widths at 192x640, 2x1000 Bi-LSTM, B = 1, T = 6, float): about
+// 2.4 GB of parity data and a few minutes on a CPU, so it runs only when asked:
+//   MAGICVO_PARITY_FULL=1 build/tests/magicvo_tests --gtest_filter=PyTorchParity.PaperSize
+TEST(PyTorchParity, PaperSize) {
+  if (!std::getenv("MAGICVO_PARITY_FULL")) GTEST_SKIP() << "set MAGICVO_PARITY_FULL=1 to run parity at the paper's size";
+  ParityRun run;  // ModelConfig's defaults are the paper's
+  run.batch = 1;
+  run.steps = 6;
+  run.model.lstm_dropout = run.model.head_dropout = 0;
+  run.lr = 1e-3;
+  run.max_norm = 1.0;
+  run.clip_scope = "lstm";
+  const std::string path = parity_file(run);
+  if (path.empty()) GTEST_SKIP() << "python3-torch or python3-h5py is not installed";
+  replay<float>(path, run, 1e-4, 1e-3);  // float against float64 over 30,720-long sums: looser than the reduced run
   std::filesystem::remove(path);
 }
 

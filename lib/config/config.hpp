@@ -34,7 +34,7 @@ struct TrainConfig {
   double time_budget_minutes = 0;   // stop, with a checkpoint, once this much time has passed (0: no limit)
   size_t checkpoint_every = 500;    // steps between writes of last.h5 (also at each epoch end)
   bool validate = true;             // a validation pass at each epoch end
-  size_t inference_window = 0;      // pairs per window when predicting whole sequences (0: data.steps)
+  size_t inference_window = 0;      // pairs per forward pass when predicting whole sequences (0: data.steps)
   std::string pretrained;           // FlowNetS weights (HDF5, conv1.0.weight ...) for the encoder
   bool freeze_encoder = false;      // keep the encoder's weights fixed
 };
