@@ -13,20 +13,14 @@
 #include "datasets/preprocess.hpp"
 #include "datasets/synth.hpp"
 #include "datasets/windows.hpp"
+#include "test_support.hpp"
 
 namespace magicvo {
 namespace {
 
 namespace fs = std::filesystem;
 
-std::string error_of(const std::function<void()>& action) {
-  try {
-    action();
-  } catch (const Error& error) {
-    return error.what();
-  }
-  return "";
-}
+using testing::error_of;
 
 // Two rendered sequences, made once per test process.
 const fs::path& rendered_root() {

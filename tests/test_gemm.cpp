@@ -168,20 +168,12 @@ TEST(Gemm, DoublePrecisionWhereTheDeviceHasFp64) {
 TEST(Gemm, BadArgumentsNameTheRoutineAndOperand) {
   Context& context = testing::device();
   Tensor<float> a(context, {4, 4}), b(context, {4, 4}), c(context, {4, 4});
-  auto message_of = [](const std::function<void()>& action) -> std::string {
-    try {
-      action();
-    } catch (const Error& error) {
-      return error.what();
-    }
-    return "";
-  };
   const std::string small_ld =
-      message_of([&] { gemm(Transpose::kNo, Transpose::kNo, 4, 4, 4, 1.0f, a, 3, b, 4, 0.0f, c, 4); });
+      testing::error_of([&] { gemm(Transpose::kNo, Transpose::kNo, 4, 4, 4, 1.0f, a, 3, b, 4, 0.0f, c, 4); });
   EXPECT_NE(small_ld.find("CLBlast Sgemm"), std::string::npos) << small_ld;
   EXPECT_NE(small_ld.find("leading dimension of A"), std::string::npos) << small_ld;
   const std::string too_small =
-      message_of([&] { gemm(Transpose::kNo, Transpose::kNo, 5, 4, 4, 1.0f, a, 4, b, 4, 0.0f, c, 4); });
+      testing::error_of([&] { gemm(Transpose::kNo, Transpose::kNo, 5, 4, 4, 1.0f, a, 4, b, 4, 0.0f, c, 4); });
   EXPECT_NE(too_small.find("matrix A"), std::string::npos) << too_small;
   EXPECT_NE(too_small.find("needs 20 elements"), std::string::npos) << too_small;
 }

@@ -13,14 +13,7 @@
 namespace magicvo {
 namespace {
 
-std::string error_of(const std::function<void()>& action) {
-  try {
-    action();
-  } catch (const Error& error) {
-    return error.what();
-  }
-  return "";
-}
+using testing::error_of;
 
 const std::string kConfigs = std::string(MAGICVO_SOURCE_DIR) + "/configs/";
 

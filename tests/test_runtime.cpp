@@ -23,14 +23,7 @@ DeviceEntry fake_device(size_t platform, size_t index, std::string name, bool gp
   return entry;
 }
 
-std::string error_of(const std::function<void()>& action) {
-  try {
-    action();
-  } catch (const Error& error) {
-    return error.what();
-  }
-  return "";
-}
+using testing::error_of;
 
 TEST(DeviceSelection, DefaultIsFirstGpuElseFirstDevice) {
   std::vector<DeviceEntry> devices = {fake_device(0, 0, "pthread-cpu", false), fake_device(1, 0, "Radeon RX", true),

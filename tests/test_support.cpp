@@ -4,7 +4,18 @@
 
 #include <cstdio>
 
+#include "core/error.hpp"
+
 namespace magicvo::testing {
+
+std::string error_of(const std::function<void()>& action) {
+  try {
+    action();
+  } catch (const Error& error) {
+    return error.what();
+  }
+  return "";
+}
 
 int run_command(const std::string& command, std::string& output) {
   output.clear();

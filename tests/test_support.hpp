@@ -2,6 +2,7 @@
 // Shared by the test suites: the device under test ($MAGICVO_DEVICE or the default) and helpers.
 #include <gtest/gtest.h>
 
+#include <functional>
 #include <random>
 #include <string>
 #include <vector>
@@ -24,6 +25,9 @@ std::vector<T> random_values(size_t count, uint32_t seed, T low = T(-1), T high 
   for (auto& v : values) v = static_cast<T>(distribution(generator));
   return values;
 }
+
+// The message of the magicvo::Error that `action` throws, or "" when it throws none.
+std::string error_of(const std::function<void()>& action);
 
 // Runs a shell command, returns its exit status and fills `output` with stdout and stderr.
 int run_command(const std::string& command, std::string& output);

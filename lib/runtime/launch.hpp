@@ -5,6 +5,7 @@
 // parameters, its buffer and its element offset (`global real* x, const int x_offset`). Sizes and
 // indices are passed as int; `as_int` refuses values that do not fit.
 #include <climits>
+#include <type_traits>
 
 #include "core/error.hpp"
 #include "runtime/tensor.hpp"
@@ -17,23 +18,12 @@ inline int as_int(size_t value) {
 }
 
 namespace detail {
-inline cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, int value) {
-  kernel.setArg(index, static_cast<cl_int>(value));
-  return index + 1;
-}
-inline cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, float value) {
-  kernel.setArg(index, value);
-  return index + 1;
-}
-inline cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, double value) {
-  kernel.setArg(index, value);
-  return index + 1;
-}
-inline cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, cl_ulong value) {
-  kernel.setArg(index, value);
-  return index + 1;
-}
-inline cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, cl_uint value) {
+// Scalars go in as the kernel's types: int, float, double, ulong, uint.
+template <typename Scalar, typename = std::enable_if_t<std::is_arithmetic_v<Scalar>>>
+cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, Scalar value) {
+  static_assert(std::is_same_v<Scalar, int> || std::is_same_v<Scalar, float> || std::is_same_v<Scalar, double> ||
+                    std::is_same_v<Scalar, cl_ulong> || std::is_same_v<Scalar, cl_uint>,
+                "kernel scalars are int, float, double, cl_ulong or cl_uint");
   kernel.setArg(index, value);
   return index + 1;
 }
