@@ -7,6 +7,7 @@
 #include <string>
 #include <vector>
 
+#include "core/process.hpp"
 #include "runtime/context.hpp"
 
 namespace magicvo::testing {
@@ -29,7 +30,6 @@ std::vector<T> random_values(size_t count, uint32_t seed, T low = T(-1), T high 
 // The message of the magicvo::Error that `action` throws, or "" when it throws none.
 std::string error_of(const std::function<void()>& action);
 
-// Runs a shell command, returns its exit status and fills `output` with stdout and stderr.
-int run_command(const std::string& command, std::string& output);
+using magicvo::run_command;
 
 }  // namespace magicvo::testing

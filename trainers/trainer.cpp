@@ -172,7 +172,6 @@ TrainResult run_training(const TrainOptions& o) {
              o.config, model.parameter_count(), context.info().name, loader.windows_per_epoch(), d.steps,
              train_split->sequences.size(), per_epoch, state.epoch + 1, tc.epochs);
   StopOnSignal signals;
-  const Shape target_shape_tail = {d.steps, 6};
   double recent_rate = 0;
   const uint64_t first_step = state.step;
   while (state.epoch < tc.epochs) {
@@ -180,7 +179,7 @@ TrainResult run_training(const TrainOptions& o) {
     const Batch batch = loader.next();
     const auto frames = Tensor<float>::from_host(
         context, {batch.batch, d.steps + 1, config.model.frame_channels, size.height, size.width}, batch.frames);
-    const auto targets = Tensor<float>::from_host(context, {batch.batch, target_shape_tail[0], 6}, batch.targets);
+    const auto targets = Tensor<float>::from_host(context, {batch.batch, d.steps, 6}, batch.targets);
     RandomStream stream = state.rng;
     const StepResult step = training_step(model, *optimizer, frames, targets, stream, config.loss, config.clip);
     if (!std::isfinite(step.loss))

@@ -8,6 +8,7 @@
 
 #include "blas/gemm.hpp"
 #include "config/config.hpp"
+#include "core/process.hpp"
 #include "datasets/loader.hpp"
 #include "layers/lstm.hpp"
 #include "model/training_step.hpp"
@@ -161,20 +162,6 @@ struct StepBenchOptions {
   bool skip_torch = false;
 };
 
-std::string run_and_capture(const std::string& command, int& status) {
-  std::string output;
-  FILE* pipe = popen((command + " 2>&1").c_str(), "r");
-  if (!pipe) {
-    status = -1;
-    return output;
-  }
-  char buffer[4096];
-  size_t read;
-  while ((read = fread(buffer, 1, sizeof buffer, pipe)) > 0) output.append(buffer, read);
-  status = pclose(pipe);
-  return output;
-}
-
 // One full training step (forward, loss, backward, clipping, the optimizer) of the configured
 // model, next to PyTorch's time for the same step measured in the same run by
 // scripts/torch_magicvo.py (when python3-torch is installed).
@@ -202,9 +189,8 @@ void bench_step(const StepBenchOptions& o) {
                config.clip.max_norm > 0 ? "+ clip " + config.clip.scope : "", ours, ours / (o.batch * o.steps));
   }  // the device memory is released before PyTorch runs
   if (o.skip_torch) return;
-  int status = 0;
-  run_and_capture("/usr/bin/python3 -c 'import torch'", status);
-  if (status != 0) {
+  std::string output;
+  if (run_command("/usr/bin/python3 -c 'import torch'", output) != 0) {
     fmt::print("pytorch: not measured (python3-torch is not installed: apt-get install python3-torch)\n");
     return;
   }
@@ -216,7 +202,7 @@ void bench_step(const StepBenchOptions& o) {
       int(m.encoder.conv6_1), int(m.encoder.final_activation), m.lstm_hidden, m.lstm_layers, m.head_hidden,
       m.lstm_dropout, m.head_dropout, config.loss.rotation_weight, config.optimizer.learning_rate, config.clip.max_norm,
       config.clip.scope, std::max(1u, std::thread::hardware_concurrency()));
-  const std::string output = run_and_capture(command, status);
+  const int status = run_command(command, output);
   fmt::print("pytorch (same step, same machine, this run): {}", output);
   const size_t at = output.find("step ");
   if (status != 0 || at == std::string::npos) {
