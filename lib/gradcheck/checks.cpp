@@ -32,6 +32,14 @@ Tensor<T> random_tensor(Context& context, Shape shape, HostRandom& random, doubl
   return Tensor<T>::from_host(context, std::move(shape), values);
 }
 
+// The kink-detection signs of one LeakyReLU output.
+template <typename T>
+std::vector<uint8_t> signs_of(const Tensor<T>& output) {
+  std::vector<uint8_t> signs;
+  append_signs(output, signs);
+  return signs;
+}
+
 template <typename T>
 std::vector<GradCheckRow> check_conv(Context& context, Conv2dShape shape, bool leaky, Shape input, uint64_t seed) {
   HostRandom random(seed);
@@ -55,11 +63,7 @@ std::vector<GradCheckRow> check_conv(Context& context, Conv2dShape shape, bool l
     dz->copy_from(dy);  // Conv2d::backward consumes its dy
     conv->backward(*x, *y, *dz, dx.get(), *workspace);
   };
-  if (leaky) f.activation_signs = [=] {
-    std::vector<uint8_t> signs;
-    append_signs(*y, signs);
-    return signs;
-  };
+  if (leaky) f.activation_signs = [=] { return signs_of(*y); };
   return check_gradients(f, options_for<T>(seed));
 }
 
@@ -84,11 +88,7 @@ std::vector<GradCheckRow> check_bias_leaky_relu(Context& context, uint64_t seed)
     leaky_relu_backward<T>(dy, *y, *dx);
     bias_grad_accumulate<T>(*dx, 3, 5, 12, *dbias);
   };
-  f.activation_signs = [=] {
-    std::vector<uint8_t> signs;
-    append_signs(*y, signs);
-    return signs;
-  };
+  f.activation_signs = [=] { return signs_of(*y); };
   return check_gradients(f, options_for<T>(seed, 200));
 }
 
@@ -142,11 +142,7 @@ std::vector<GradCheckRow> check_linear(Context& context, bool leaky, uint64_t se
     dz->copy_from(dy);
     linear->backward(*x, *y, *dz, dx.get());
   };
-  if (leaky) f.activation_signs = [=] {
-    std::vector<uint8_t> signs;
-    append_signs(*y, signs);
-    return signs;
-  };
+  if (leaky) f.activation_signs = [=] { return signs_of(*y); };
   return check_gradients(f, options_for<T>(seed, 40));
 }
 
@@ -167,11 +163,7 @@ std::vector<GradCheckRow> check_head(Context& context, uint64_t seed) {
     dz->copy_from(dy);
     head->backward(*dz, dx.get());
   };
-  f.activation_signs = [=] {
-    std::vector<uint8_t> signs;
-    append_signs(head->hidden(), signs);
-    return signs;
-  };
+  f.activation_signs = [=] { return signs_of(head->hidden()); };
   return check_gradients(f, options_for<T>(seed, 30));
 }
 
