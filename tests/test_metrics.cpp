@@ -30,6 +30,23 @@ std::vector<Pose> straight(size_t frames, double step) {
 // rule (the end is the first frame whose distance exceeds start + length).
 size_t frames_spanned(double length, double step) { return size_t(std::floor(length / step)) + 1; }
 
+// The mean of `error(n, length)` over every segment the devkit takes from a straight drive of
+// `frames` frames at `step` per frame (first frames every 10, lengths 100..800 m), and the count.
+template <typename Error>
+std::pair<double, size_t> mean_over_segments(size_t frames, double step, Error error) {
+  double sum = 0;
+  size_t segments = 0;
+  for (double length = 100; length <= 800; length += 100) {
+    const size_t n = frames_spanned(length, step);
+    for (size_t first = 0; first < frames; first += 10)
+      if (first + n < frames) {
+        sum += error(n, length);
+        ++segments;
+      }
+  }
+  return {sum / double(segments), segments};
+}
+
 TEST(KittiMetric, PureScaleErrorGivesItsPercentage) {
   const double step = 1.3, scale = 1.05;
   const auto gt = straight(1000, step);
@@ -37,18 +54,10 @@ TEST(KittiMetric, PureScaleErrorGivesItsPercentage) {
   const OdometryErrors e = evaluate_odometry(gt, est);
   // Every segment: the estimate's displacement is scale * the truth's, so |t_err| = 0.05 * chord,
   // and the chord is n * step for n frames spanned: t = 0.05 * n * step / length.
-  double expected = 0;
-  size_t segments = 0;
-  for (double length = 100; length <= 800; length += 100) {
-    const size_t n = frames_spanned(length, step);
-    for (size_t first = 0; first < 1000; first += 10)
-      if (first + n < 1000) {
-        expected += (scale - 1) * double(n) * step / length;
-        ++segments;
-      }
-  }
+  const auto [expected, segments] =
+      mean_over_segments(1000, step, [&](size_t n, double length) { return (scale - 1) * double(n) * step / length; });
   EXPECT_EQ(e.segments, segments);
-  EXPECT_NEAR(e.t_rel_percent, 100 * expected / segments, 1e-9);
+  EXPECT_NEAR(e.t_rel_percent, 100 * expected, 1e-9);
   EXPECT_NEAR(e.r_rel_deg_per_100m, 0.0, 1e-9);
   EXPECT_GT(e.t_rel_percent, 5.0);  // chord slightly above the nominal length
   EXPECT_LT(e.t_rel_percent, 5.1);
@@ -62,18 +71,10 @@ TEST(KittiMetric, ConstantYawDriftGivesItsRotationRate) {
   std::vector<PoseVector> relatives(1199, PoseVector{0, 0, step, 0, delta, 0});
   const auto est = compose_trajectory(relatives);
   const OdometryErrors e = evaluate_odometry(gt, est);
-  double expected = 0;
-  size_t segments = 0;
-  for (double length = 100; length <= 800; length += 100) {
-    const size_t n = frames_spanned(length, step);
-    for (size_t first = 0; first < 1200; first += 10)
-      if (first + n < 1200) {
-        expected += double(n) * delta / length;
-        ++segments;
-      }
-  }
+  const auto [expected, segments] =
+      mean_over_segments(1200, step, [&](size_t n, double length) { return double(n) * delta / length; });
   EXPECT_EQ(e.segments, segments);
-  EXPECT_NEAR(e.r_rel_deg_per_100m, 100 * 180 / kPi * expected / segments, 1e-8);
+  EXPECT_NEAR(e.r_rel_deg_per_100m, 100 * 180 / kPi * expected, 1e-8);
   EXPECT_NEAR(e.frame_r_error_deg, delta * 180 / kPi, 1e-9);
 }
 

@@ -25,6 +25,7 @@
 #include "io/parameter_io.hpp"
 #include "model/training_step.hpp"
 #include "optim/grad_clip.hpp"
+#include "trainers/torch_baseline.hpp"
 #include "test_support.hpp"
 
 namespace magicvo {
@@ -42,14 +43,10 @@ std::string parity_file(const ParityRun& run) {
   if (testing::run_command("/usr/bin/python3 -c 'import torch, h5py'", output) != 0) return "";
   const std::string path =
       (std::filesystem::temp_directory_path() / ("magicvo-parity-" + std::to_string(::getpid()) + ".h5")).string();
-  const std::string command = fmt::format(
-      "/usr/bin/python3 {}/scripts/torch_magicvo.py parity --out {} --batch {} --steps {} --frame-channels {} "
-      "--height {} --width {} --encoder-width {} --conv6_1 {} --final-activation {} --hidden {} --layers {} "
-      "--head-hidden {} --rotation-weight {} --lr {} --max-norm {} --clip-scope {} --seed 3",
-      MAGICVO_SOURCE_DIR, path, run.batch, run.steps, run.model.frame_channels, run.model.input_height,
-      run.model.input_width, run.model.encoder.width_multiplier, int(run.model.encoder.conv6_1),
-      int(run.model.encoder.final_activation), run.model.lstm_hidden, run.model.lstm_layers, run.model.head_hidden,
-      run.rotation_weight, run.lr, run.max_norm, run.clip_scope);
+  const std::string command =
+      fmt::format("/usr/bin/python3 {}/scripts/torch_magicvo.py parity --out {} --seed 3 {}", MAGICVO_SOURCE_DIR, path,
+                  torch_magicvo_arguments(run.model, {run.batch, run.steps, run.rotation_weight, run.lr, run.max_norm,
+                                                      run.clip_scope}));
   EXPECT_EQ(testing::run_command(command, output), 0) << command << "\n" << output;
   return path;
 }

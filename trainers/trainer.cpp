@@ -182,15 +182,18 @@ TrainResult run_training(const TrainOptions& o) {
     const auto targets = Tensor<float>::from_host(context, {batch.batch, d.steps, 6}, batch.targets);
     RandomStream stream = state.rng;
     const StepResult step = training_step(model, *optimizer, frames, targets, stream, config.loss, config.clip);
+    auto last_good = [&] {
+      return fs::exists(result.last_checkpoint) ? result.last_checkpoint : std::string("(none written yet)");
+    };
     if (!std::isfinite(step.loss))
       fail("step {}: the loss is not finite ({}; tensor: loss); stopping, {} is the last good checkpoint", state.step + 1,
-           step.loss,
-           fs::exists(result.last_checkpoint) ? result.last_checkpoint : std::string("(none written yet)"));
-    if (!std::isfinite(step.grad_norm) || (config.clip.max_norm == 0 && !non_finite_gradient(model).empty())) {
+           step.loss, last_good());
+    // Clipping has measured its set's norm; without clipping every gradient is looked at.
+    if (!std::isfinite(step.grad_norm) || config.clip.max_norm == 0) {
       const std::string tensor = non_finite_gradient(model);
-      fail("step {}: a gradient is not finite (tensor: {}); stopping, {} is the last good checkpoint", state.step + 1,
-           tensor.empty() ? "clipped set" : tensor,
-           fs::exists(result.last_checkpoint) ? result.last_checkpoint : std::string("(none written yet)"));
+      if (!tensor.empty() || !std::isfinite(step.grad_norm))
+        fail("step {}: a gradient is not finite (tensor: {}); stopping, {} is the last good checkpoint", state.step + 1,
+             tensor.empty() ? "clipped set" : tensor, last_good());
     }
     state.rng = stream;
     ++state.step;

@@ -62,6 +62,13 @@ std::string Conv2d<T>::geometry_options() const {
                      shape_.padding);
 }
 
+template <typename T>
+void Conv2d<T>::im2col(const Tensor<T>& image, size_t height, size_t width, const Shape& out, Tensor<T>& col) {
+  launch(*context_, context_->kernel("conv", "im2col", geometry_options()), cl::NDRange(out[2] * out[3], shape_.col_rows()),
+         cl::NullRange, as_int(shape_.in_channels), as_int(height), as_int(width), as_int(out[2]), as_int(out[3]), image,
+         col);
+}
+
 namespace {
 template <typename T>
 void expect_shape(const std::string& layer, const char* what, const Tensor<T>& tensor, const Shape& expected) {
@@ -80,10 +87,8 @@ void Conv2d<T>::forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace) 
   if (workspace.numel() < rows * out_area)
     fail("convolution '{}': workspace has {} elements, needs {}", name_, workspace.numel(), rows * out_area);
   Tensor<T> col = workspace.view(0, {rows, out_area});
-  cl::Kernel& im2col = context_->kernel("conv", "im2col", geometry_options());
   for (size_t n = 0; n < batch; ++n) {
-    launch(*context_, im2col, cl::NDRange(out_area, rows), cl::NullRange, as_int(shape_.in_channels), as_int(height),
-           as_int(width), as_int(out[2]), as_int(out[3]), x.view(n * image, {image}), col);
+    im2col(x.view(n * image, {image}), height, width, out, col);
     Tensor<T> y_n = y.view(n * shape_.out_channels * out_area, {shape_.out_channels, out_area});
     gemm<T>(Transpose::kNo, Transpose::kNo, shape_.out_channels, out_area, rows, T(1), weight_.value, rows, col,
             out_area, T(0), y_n, out_area);
@@ -107,13 +112,11 @@ void Conv2d<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, 
   bias_grad_accumulate<T>(dy, batch, shape_.out_channels, out_area, bias_.grad);
 
   Tensor<T> col = workspace.view(0, {rows, out_area});
-  cl::Kernel& im2col = context_->kernel("conv", "im2col", geometry_options());
   cl::Kernel& col2im = context_->kernel("conv", "col2im", geometry_options());
   for (size_t n = 0; n < batch; ++n) {
     const Tensor<T> dz_n = dy.view(n * out_image, {shape_.out_channels, out_area});
     // dW += dz_n (O × OHW) · col_n^T (OHW × CKK); images are added in order 0, 1, ...
-    launch(*context_, im2col, cl::NDRange(out_area, rows), cl::NullRange, as_int(shape_.in_channels), as_int(height),
-           as_int(width), as_int(out[2]), as_int(out[3]), x.view(n * image, {image}), col);
+    im2col(x.view(n * image, {image}), height, width, out, col);
     gemm<T>(Transpose::kNo, Transpose::kYes, shape_.out_channels, rows, out_area, T(1), dz_n, out_area, col, out_area,
             T(1), weight_.grad, rows);
     if (!dx) continue;

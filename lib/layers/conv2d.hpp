@@ -52,6 +52,8 @@ class Conv2d {
 
  private:
   std::string geometry_options() const;
+  // col (C*K*K, OH*OW) from one image (C, H, W).
+  void im2col(const Tensor<T>& image, size_t height, size_t width, const Shape& out, Tensor<T>& col);
 
   Context* context_;
   std::string name_;

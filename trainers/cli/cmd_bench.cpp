@@ -12,6 +12,7 @@
 #include "datasets/loader.hpp"
 #include "layers/lstm.hpp"
 #include "model/training_step.hpp"
+#include "trainers/torch_baseline.hpp"
 #include "model/flownet_encoder.hpp"
 #include "trainers/cli/commands.hpp"
 #include "trainers/cli/timing.hpp"
@@ -195,13 +196,9 @@ void bench_step(const StepBenchOptions& o) {
     return;
   }
   const std::string command = fmt::format(
-      "/usr/bin/python3 {} bench --batch {} --steps {} --frame-channels {} --height {} --width {} --encoder-width {} "
-      "--conv6_1 {} --final-activation {} --hidden {} --layers {} --head-hidden {} --lstm-dropout {} --head-dropout {} "
-      "--rotation-weight {} --lr {} --max-norm {} --clip-scope {} --threads {}",
-      o.torch_script, o.batch, o.steps, m.frame_channels, m.input_height, m.input_width, m.encoder.width_multiplier,
-      int(m.encoder.conv6_1), int(m.encoder.final_activation), m.lstm_hidden, m.lstm_layers, m.head_hidden,
-      m.lstm_dropout, m.head_dropout, config.loss.rotation_weight, config.optimizer.learning_rate, config.clip.max_norm,
-      config.clip.scope, std::max(1u, std::thread::hardware_concurrency()));
+      "/usr/bin/python3 {} bench --threads {} {}", o.torch_script, std::max(1u, std::thread::hardware_concurrency()),
+      torch_magicvo_arguments(m, {o.batch, o.steps, config.loss.rotation_weight, config.optimizer.learning_rate,
+                                  config.clip.max_norm, config.clip.scope}));
   const int status = run_command(command, output);
   fmt::print("pytorch (same step, same machine, this run): {}", output);
   const size_t at = output.find("step ");
