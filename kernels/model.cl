@@ -1,4 +1,5 @@
-// Model-level kernels: frame-pair stacking and the pose loss of the paper's equation 5.
+// Model-level kernels: frame-pair stacking, the pose head's output standardisation and the pose loss
+// of the paper's equation 5.
 
 // frames (B, T+1, C, H*W) -> pairs (B*T, 2C, H*W): pair (b, t) holds frame t's channels, then frame t+1's.
 kernel void stack_pairs(const int batch, const int steps, const int channels, const int area,
@@ -32,4 +33,17 @@ kernel void pose_loss(const int pairs, const real rotation_weight, global const 
     dpose[dpose_offset + n * 6 + k] = (real)2 * difference * weight / (real)pairs;
   }
   loss_terms[loss_offset + n] = translation + rotation_weight * rotation;
+}
+
+// The head's fixed output affine, per pose component k: x[n, k] = x[n, k] * scale[k] (+ shift[k] when
+// add_shift). Forward maps standardised predictions to metres and radians; backward (add_shift = 0)
+// scales the pose gradient back.
+kernel void pose_affine(const int pairs, global real* x, const int x_offset, global const real* scale,
+                        const int scale_offset, global const real* shift, const int shift_offset,
+                        const int add_shift) {
+  const int i = get_global_id(0);
+  if (i >= pairs * 6) return;
+  const int k = i % 6;
+  const real value = x[x_offset + i] * scale[scale_offset + k];
+  x[x_offset + i] = add_shift ? value + shift[shift_offset + k] : value;
 }

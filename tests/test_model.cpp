@@ -174,6 +174,43 @@ TEST(MagicVOModel, ShapesNamesAndSeededInitialisation) {
   EXPECT_NE(error_of([&] { model.forward(wrong, stream, false); }).find("(B, T+1 >= 2, 3, 64, 128)"), std::string::npos);
 }
 
+// The standardised head is the plain head followed by pose = mean + std * raw, per component: its
+// forward against the plain head's output mapped on the host, its input gradient against the plain
+// head's given the chain rule's dpose * std. Bad statistics are refused by component.
+TEST(PoseHead, StandardisedOutputIsMeanPlusStdTimesThePlainHead) {
+  Context& context = testing::device();
+  const PoseHead<double>::PoseArray mean{0.01, -0.002, 0.9, 0.0003, -0.001, 0.0},
+      deviation{0.012, 0.003, 0.3, 0.0012, 0.015, 0.002};
+  PoseHead<double> plain(context, "fc", 10, 8), standardized(context, "fc", 10, 8);
+  HostRandom random_a(3), random_b(3);
+  plain.init_default(random_a);
+  standardized.init_default(random_b);
+  standardized.set_output_standardization(mean, deviation);
+  const size_t rows = 7;
+  auto x = Tensor<double>::from_host(context, {rows, 10}, testing::random_values<double>(rows * 10, 5));
+  const auto raw = plain.forward(x).download(), pose = standardized.forward(x).download();
+  for (size_t i = 0; i < rows * 6; ++i) EXPECT_NEAR(pose[i], mean[i % 6] + deviation[i % 6] * raw[i], 1e-15) << i;
+
+  const auto upstream = testing::random_values<double>(rows * 6, 6);
+  std::vector<double> chained(upstream);
+  for (size_t i = 0; i < chained.size(); ++i) chained[i] *= deviation[i % 6];
+  auto dpose_plain = Tensor<double>::from_host(context, {rows, 6}, chained);
+  auto dpose_standardized = Tensor<double>::from_host(context, {rows, 6}, upstream);
+  Tensor<double> dx_plain(context, {rows, 10}), dx_standardized(context, {rows, 10});
+  for (auto* p : plain.parameters()) p->grad.fill(0);
+  for (auto* p : standardized.parameters()) p->grad.fill(0);
+  plain.backward(dpose_plain, &dx_plain);
+  standardized.backward(dpose_standardized, &dx_standardized);
+  const auto a = dx_plain.download(), b = dx_standardized.download();
+  for (size_t i = 0; i < a.size(); ++i) EXPECT_NEAR(a[i], b[i], 1e-15) << i;
+  const auto wa = plain.parameters()[2]->grad.download(), wb = standardized.parameters()[2]->grad.download();
+  for (size_t i = 0; i < wa.size(); ++i) EXPECT_NEAR(wa[i], wb[i], 1e-15) << i;
+
+  auto bad = deviation;
+  bad[4] = 0;
+  EXPECT_NE(error_of([&] { standardized.set_output_standardization(mean, bad); }).find("component 4"), std::string::npos);
+}
+
 // Overfitting one fixed batch: 50 Adagrad steps take the loss well below where it started. Dropout
 // is off so that the loss measures the fit, not the masks.
 TEST(MagicVOModel, LossFallsOverFiftyAdagradStepsOnAFixedBatch) {

@@ -10,6 +10,7 @@
 #include <chrono>
 #include <filesystem>
 #include <fstream>
+#include <sstream>
 #include <thread>
 
 #include "config/config.hpp"
@@ -256,6 +257,56 @@ TEST(Checkpoint, MismatchesAndVersionsAreNamed) {
     FAIL();
   } catch (const Error& error) {
     EXPECT_NE(std::string(error.what()).find("format version 99"), std::string::npos) << error.what();
+  }
+}
+
+// With model.standardize_pose (as the demo), the head's statistics are the training split's,
+// computed here from the poses file with Eigen (translation, and the yaw of R = Ry Rx Rz as
+// atan2(R02, R22)), and a checkpoint carries them into a fresh model.
+TEST(Checkpoint, CarriesTheHeadsOutputStandardisation) {
+  const fs::path out = scratch("standardised");
+  std::string text = read_file(kTinyConfig);
+  text.replace(text.find("model:\n"), 7, "model:\n  standardize_pose: true\n");
+  const fs::path config = out / "standardised.yaml";
+  std::ofstream(config) << text;
+  ASSERT_TRUE(load_config(config.string()).model.standardize_pose);
+  train((out / "run").string(), 2, "", config.string());
+  const fs::path checkpoint = out / "run" / "last.h5";
+  std::ifstream poses_file(fs::path(dataset()) / "poses" / "00.txt");
+  std::vector<Eigen::Matrix4d> poses;
+  for (std::string line; std::getline(poses_file, line);) {
+    std::istringstream fields(line);
+    Eigen::Matrix4d pose = Eigen::Matrix4d::Identity();
+    for (int i = 0; i < 12; ++i) fields >> pose(i / 4, i % 4);
+    poses.push_back(pose);
+  }
+  ASSERT_EQ(poses.size(), 60u);
+  std::vector<std::array<double, 4>> motions;  // tx, ty, tz, yaw
+  for (size_t i = 0; i + 1 < poses.size(); ++i) {
+    const Eigen::Matrix4d relative = poses[i].inverse() * poses[i + 1];
+    motions.push_back({relative(0, 3), relative(1, 3), relative(2, 3), std::atan2(relative(0, 2), relative(2, 2))});
+  }
+  const Hdf5File file(checkpoint.string(), Hdf5File::Mode::kRead);
+  const auto stored_mean = file.read<double>("/normalization/pose_mean");
+  const auto stored_std = file.read<double>("/normalization/pose_std");
+  ASSERT_EQ(stored_mean.size(), 6u);
+  ASSERT_EQ(stored_std.size(), 6u);
+  const size_t component[4] = {0, 1, 2, 4};
+  for (size_t c = 0; c < 4; ++c) {
+    double mean = 0, squares = 0;
+    for (const auto& m : motions) mean += m[c] / motions.size();
+    for (const auto& m : motions) squares += (m[c] - mean) * (m[c] - mean) / motions.size();
+    EXPECT_NEAR(stored_mean[component[c]], mean, 1e-9) << "component " << component[c];
+    EXPECT_NEAR(stored_std[component[c]], std::sqrt(squares), 1e-9) << "component " << component[c];
+  }
+  EXPECT_GT(stored_std[2], 0.01);  // the rendered car moves: a real spread, not the identity's 1
+  EXPECT_LT(stored_std[2], 0.9);
+
+  MagicVO<float> model(testing::device(), load_config(config.string()).model);
+  load_checkpoint<float>(checkpoint.string(), model, nullptr);
+  for (size_t k = 0; k < 6; ++k) {
+    EXPECT_EQ(model.head().output_mean()[k], stored_mean[k]);
+    EXPECT_EQ(model.head().output_std()[k], stored_std[k]);
   }
 }
 

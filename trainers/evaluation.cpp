@@ -2,6 +2,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 
@@ -42,18 +43,21 @@ SequencePrediction predict_sequence(MagicVO<float>& model, const KittiSequence& 
   return prediction;
 }
 
-PoseVector mean_motion(const Split& split) {
-  PoseVector mean{0, 0, 0, 0, 0, 0};
-  size_t count = 0;
+MotionStatistics motion_statistics(const Split& split) {
+  std::vector<PoseVector> motions;
   for (const auto& s : split.sequences) {
-    if (!s.poses) fail("mean motion: sequence {} has no ground truth", s.id);
-    for (const auto& v : relative_vectors(*s.poses)) {
-      for (size_t k = 0; k < 6; ++k) mean[k] += v[k];
-      ++count;
-    }
+    if (!s.poses) fail("motion statistics: sequence {} has no ground truth", s.id);
+    for (const auto& v : relative_vectors(*s.poses)) motions.push_back(v);
   }
-  for (auto& m : mean) m /= double(std::max<size_t>(count, 1));
-  return mean;
+  if (motions.empty()) fail("motion statistics: the split has no pair of frames");
+  MotionStatistics out{{0, 0, 0, 0, 0, 0}, {0, 0, 0, 0, 0, 0}};
+  for (const auto& v : motions)
+    for (size_t k = 0; k < 6; ++k) out.mean[k] += v[k];
+  for (auto& m : out.mean) m /= double(motions.size());
+  for (const auto& v : motions)
+    for (size_t k = 0; k < 6; ++k) out.std[k] += (v[k] - out.mean[k]) * (v[k] - out.mean[k]);
+  for (auto& s : out.std) s = std::sqrt(s / double(motions.size()));
+  return out;
 }
 
 Evaluation evaluate_split(MagicVO<float>& model, const Split& split, const FrameSize& size,

@@ -23,8 +23,13 @@ struct SequencePrediction {
 SequencePrediction predict_sequence(MagicVO<float>& model, const KittiSequence& sequence, const FrameSize& size,
                                     const NormalizationStats& stats, size_t window, size_t batch);
 
-// The mean relative pose of the split's consecutive frames (the "mean motion" baseline).
-PoseVector mean_motion(const Split& split);
+// The mean and standard deviation (population) of each component of the relative poses of the
+// split's consecutive frames: the "mean motion" baseline, and the head's output standardisation.
+struct MotionStatistics {
+  PoseVector mean, std;
+};
+MotionStatistics motion_statistics(const Split& split);
+inline PoseVector mean_motion(const Split& split) { return motion_statistics(split).mean; }
 
 struct SequenceEvaluation {
   std::string id;

@@ -105,8 +105,13 @@ TrainResult run_training(const TrainOptions& o) {
   }
   auto optimizer = make_optimizer<float>(config.optimizer, trained);
   if (!o.resume.empty()) {
-    load_checkpoint(o.resume, model, optimizer.get());
+    load_checkpoint(o.resume, model, optimizer.get());  // with the head's output standardisation
   } else {
+    if (config.model.standardize_pose) {
+      MotionStatistics motion = motion_statistics(*train_split);
+      for (auto& s : motion.std) s = s > 0 ? s : 1.0;  // a constant component keeps its scale
+      model.head().set_output_standardization(motion.mean, motion.std);
+    }
     state.rng = RandomStream{config.seed, 0};
     state.mean = stats.mean, state.std = stats.std, state.stats_frames = stats.frames;
   }

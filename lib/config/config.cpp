@@ -157,6 +157,7 @@ Config parse_config(const std::string& text, const std::string& source) {
   m.lstm_dropout = model.number("lstm_dropout", m.lstm_dropout, 0.0, 0.999);
   m.head_dropout = model.number("head_dropout", m.head_dropout, 0.0, 0.999);
   m.head_hidden = model.count("head_hidden", m.head_hidden, 1);
+  m.standardize_pose = model.flag("standardize_pose", m.standardize_pose);
   config.seed = model.count("seed", config.seed);
   model.finish();
 

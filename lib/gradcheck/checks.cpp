@@ -147,10 +147,12 @@ std::vector<GradCheckRow> check_linear(Context& context, bool leaky, uint64_t se
 }
 
 template <typename T>
-std::vector<GradCheckRow> check_head(Context& context, uint64_t seed) {
+std::vector<GradCheckRow> check_head(Context& context, bool standardized, uint64_t seed) {
   HostRandom random(seed);
   auto head = std::make_shared<PoseHead<T>>(context, "fc", 10, 8);
   head->init_default(random);
+  // Spreads like the demo data's: metres per frame for translation, hundredths of radians for angles.
+  if (standardized) head->set_output_standardization({0.01, -0.002, 0.9, 0.0003, -0.001, 0}, {0.012, 0.003, 0.3, 0.0012, 0.015, 0.002});
   auto x = std::make_shared<Tensor<T>>(random_tensor<T>(context, {2, 3, 10}, random));
   auto dx = std::make_shared<Tensor<T>>(context, Shape{2, 3, 10});
   auto dz = std::make_shared<Tensor<T>>(context, Shape{6, 6});
@@ -250,7 +252,11 @@ const std::vector<GradCheckCase>& gradient_check_cases() {
                       return check_linear<decltype(zero)>(context, false, 15);
                     })});
     list.push_back({"head", "10->8->LeakyReLU->6, input (2, 3, 10)", both_precisions([](Context& context, auto zero) {
-                      return check_head<decltype(zero)>(context, 16);
+                      return check_head<decltype(zero)>(context, false, 16);
+                    })});
+    list.push_back({"head", "10->8->LeakyReLU->6, standardised output, input (2, 3, 10)",
+                    both_precisions([](Context& context, auto zero) {
+                      return check_head<decltype(zero)>(context, true, 18);
                     })});
     list.push_back({"dropout", "p = 0.4, (3, 17), replayed mask", both_precisions([](Context& context, auto zero) {
                       return check_dropout<decltype(zero)>(context, 17);

@@ -3,6 +3,7 @@
 #include <fcntl.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstdlib>
 #include <filesystem>
@@ -66,6 +67,10 @@ void save_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* o
     file.write<double>("/normalization/mean", {3}, {state.mean.begin(), state.mean.end()});
     file.write<double>("/normalization/std", {3}, {state.std.begin(), state.std.end()});
     file.write<uint64_t>("/normalization/frames", {1}, {state.stats_frames});
+    const auto& pose_mean = model.head().output_mean();
+    const auto& pose_std = model.head().output_std();
+    file.write<double>("/normalization/pose_mean", {6}, {pose_mean.begin(), pose_mean.end()});
+    file.write<double>("/normalization/pose_std", {6}, {pose_std.begin(), pose_std.end()});
     file.write_string("/config", state.config_text);
     file.flush();
   }  // closed
@@ -107,6 +112,14 @@ TrainingState load_checkpoint(const std::string& path, MagicVO<T>& model, Optimi
   TrainingState state = read_checkpoint_state(path);
   const Hdf5File file(path, Hdf5File::Mode::kRead);
   load_parameters(file, "/model", model.parameters());
+  std::array<double, 6> pose_mean{0, 0, 0, 0, 0, 0}, pose_std{1, 1, 1, 1, 1, 1};
+  if (file.exists("/normalization/pose_mean")) {
+    const auto mean = file.read_exactly<double>("/normalization/pose_mean", {6});
+    const auto deviation = file.read_exactly<double>("/normalization/pose_std", {6});
+    std::copy(mean.begin(), mean.end(), pose_mean.begin());
+    std::copy(deviation.begin(), deviation.end(), pose_std.begin());
+  }
+  model.head().set_output_standardization(pose_mean, pose_std);
   if (optimizer) {
     if (!file.exists("/optimizer/type")) fail("checkpoint {}: no optimizer state to resume from", path);
     const std::string type = file.read_string("/optimizer/type");

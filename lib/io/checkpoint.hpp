@@ -7,6 +7,8 @@
 //   /loader/epoch, /loader/window        the data loader's position
 //   /train/epoch, /train/step, /train/best_score
 //   /normalization/mean, /std, /frames   the input statistics the model was trained with
+//   /normalization/pose_mean, /pose_std  the head's output standardisation (PoseHead; 6 each; absent
+//                                        in checkpoints written before it, which load as 0 and 1)
 //   /config                              the configuration's text
 // Written atomically: a temporary file in the same folder, flushed, fsync'ed and renamed over the
 // target; the previous checkpoint is kept beside it as <name>.prev.h5. Loading checks the version,

@@ -21,6 +21,9 @@ struct ModelConfig {
   double lstm_dropout = 0.5;  // between the LSTM layers
   double head_dropout = 0.5;  // on the Bi-LSTM's output, before the head
   size_t head_hidden = 128;
+  // The head predicts standardised motion (see PoseHead); the statistics come from the training
+  // split's relative poses and travel in checkpoints.
+  bool standardize_pose = false;
 };
 
 template <typename T>

@@ -16,6 +16,11 @@ class PoseHead {
   ParameterList<T> parameters();
   void init_default(HostRandom& random);
   size_t in_features() const { return first_.in_features(); }
+  using PoseArray = std::array<double, kPoseSize>;
+  // pose = mean + std * fc.2(...); the identity (0, 1) unless set. Every std must be positive.
+  void set_output_standardization(const PoseArray& mean, const PoseArray& std);
+  const PoseArray& output_mean() const { return output_mean_; }
+  const PoseArray& output_std() const { return output_std_; }
 
   // x (N, in) -> (N, 6), valid until the next forward.
   const Tensor<T>& forward(const Tensor<T>& x);
@@ -28,6 +33,10 @@ class PoseHead {
   Context* context_;
   Linear<T> first_, second_;
   Tensor<T> input_, hidden_, pose_, dhidden_;
+  PoseArray output_mean_{0, 0, 0, 0, 0, 0}, output_std_{1, 1, 1, 1, 1, 1};
+  bool standardized_ = false;
+  Tensor<T> output_shift_, output_scale_;  // on the device, when standardized_
+  void apply_output_affine(Tensor<T>& x, bool add_shift);
 };
 
 extern template class PoseHead<float>;
