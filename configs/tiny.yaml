@@ -27,6 +27,9 @@ loss:
 optimizer:
   type: adagrad
   learning_rate: 0.01
+  schedule: cosine              # so the tests (exact resume among them) run a schedule
+  warmup_steps: 3
+  final_fraction: 0.1
 clip:
   max_norm: 1.0
   scope: all

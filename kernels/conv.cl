@@ -1,34 +1,40 @@
-// im2col and col2im for 2-D convolution over one NCHW image, square kernels, any stride and padding.
-// col has shape (C*K*K, OH*OW): row (c*K + kh)*K + kw, column oh*OW + ow, holding
-// x[c, oh*STRIDE - PAD + kh, ow*STRIDE - PAD + kw] (0 outside the image). The convolution is then
-// y (O, OH*OW) = W (O, C*K*K) * col, and the gradient of x is col2im(W^T * dy).
-// Geometry comes in as -D parameters (KSIZE, STRIDE, PAD), so each layer shape has its own build.
+// im2col and col2im for 2-D convolution over a batch of NCHW images, square kernels, any stride and
+// padding. For `images` images, col has shape (C*K*K, images*OH*OW): row (c*K + kh)*K + kw, column
+// i*OH*OW + oh*OW + ow, holding x[i, c, oh*STRIDE - PAD + kh, ow*STRIDE - PAD + kw] (0 outside the
+// image). The convolution of the whole batch is then one GEMM, y' (O, images*OH*OW) = W (O, C*K*K) * col,
+// with y' in channel-major order (scatter_channel_major puts it back to (images, O, OH*OW)), and the
+// gradient of x is col2im(W^T * dy'). Geometry comes in as -D parameters (KSIZE, STRIDE, PAD), so
+// each layer shape has its own build.
 
 kernel void im2col(const int channels, const int height, const int width, const int out_height, const int out_width,
-                   global const real* x, const int x_offset, global real* col, const int col_offset) {
+                   const int images, global const real* x, const int x_offset, global real* col, const int col_offset) {
   const int column = get_global_id(0);  // oh*OW + ow
   const int row = get_global_id(1);     // (c*K + kh)*K + kw
+  const int image = get_global_id(2);
   const int out_area = out_height * out_width;
-  if (column >= out_area || row >= channels * KSIZE * KSIZE) return;
+  if (column >= out_area || row >= channels * KSIZE * KSIZE || image >= images) return;
   const int kw = row % KSIZE;
   const int kh = (row / KSIZE) % KSIZE;
   const int c = row / (KSIZE * KSIZE);
   const int oh = column / out_width, ow = column - (column / out_width) * out_width;
   const int h = oh * STRIDE - PAD + kh, w = ow * STRIDE - PAD + kw;
   real value = 0;
-  if (h >= 0 && h < height && w >= 0 && w < width) value = x[x_offset + (c * height + h) * width + w];
-  col[col_offset + row * out_area + column] = value;
+  if (h >= 0 && h < height && w >= 0 && w < width)
+    value = x[x_offset + ((image * channels + c) * height + h) * width + w];
+  col[col_offset + row * images * out_area + image * out_area + column] = value;
 }
 
-// dx[c, h, w] = sum of dcol over every (kh, kw, oh, ow) that im2col read x[c, h, w] into, gathered
-// in a fixed order: one work-item per input element, no atomics, deterministic.
+// dx[i, c, h, w] = sum of dcol over every (kh, kw, oh, ow) that im2col read x[i, c, h, w] into,
+// gathered in a fixed order: one work-item per input element, no atomics, deterministic.
 kernel void col2im(const int channels, const int height, const int width, const int out_height, const int out_width,
-                   global const real* col, const int col_offset, global real* dx, const int dx_offset) {
+                   const int images, global const real* col, const int col_offset, global real* dx,
+                   const int dx_offset) {
   const int w = get_global_id(0);
   const int h = get_global_id(1);
-  const int c = get_global_id(2);
-  if (w >= width || h >= height || c >= channels) return;
+  const int c = get_global_id(2) % channels, image = get_global_id(2) / channels;
+  if (w >= width || h >= height || image >= images) return;
   const int out_area = out_height * out_width;
+  const int row_stride = images * out_area;
   real sum = 0;
   for (int kh = 0; kh < KSIZE; ++kh) {
     const int h_numerator = h + PAD - kh;
@@ -40,8 +46,25 @@ kernel void col2im(const int channels, const int height, const int width, const 
       if (w_numerator < 0 || w_numerator % STRIDE != 0) continue;
       const int ow = w_numerator / STRIDE;
       if (ow >= out_width) continue;
-      sum += col[col_offset + ((c * KSIZE + kh) * KSIZE + kw) * out_area + oh * out_width + ow];
+      sum += col[col_offset + ((c * KSIZE + kh) * KSIZE + kw) * row_stride + image * out_area + oh * out_width + ow];
     }
   }
-  dx[dx_offset + (c * height + h) * width + w] = sum;
+  dx[dx_offset + ((image * channels + c) * height + h) * width + w] = sum;
+}
+
+// Between the batch layout (images, channels, area) and the GEMM's channel-major one
+// (channels, images*area): gather_channel_major reads the first into the second,
+// scatter_channel_major writes the second back into the first.
+kernel void gather_channel_major(const int images, const int channels, const int area, global const real* batch,
+                                 const int batch_offset, global real* major, const int major_offset) {
+  const int p = get_global_id(0), c = get_global_id(1), image = get_global_id(2);
+  if (p >= area || c >= channels || image >= images) return;
+  major[major_offset + (c * images + image) * area + p] = batch[batch_offset + (image * channels + c) * area + p];
+}
+
+kernel void scatter_channel_major(const int images, const int channels, const int area, global const real* major,
+                                  const int major_offset, global real* batch, const int batch_offset) {
+  const int p = get_global_id(0), c = get_global_id(1), image = get_global_id(2);
+  if (p >= area || c >= channels || image >= images) return;
+  batch[batch_offset + (image * channels + c) * area + p] = major[major_offset + (c * images + image) * area + p];
 }

@@ -76,8 +76,10 @@ const ConvCase kConvCases[] = {
     {{2, 3, 1, 1, 0}, true, 3, 3, 4},    {{6, 8, 3, 2, 1}, true, 2, 1, 1},   {{2, 2, 5, 1, 0}, true, 1, 7, 9},
 };
 
+// images_per_gemm: 0 gives the workspace for the whole batch at once; 2 with a batch of 3 makes
+// the layer go through in chunks of 2 and 1.
 template <typename T>
-void check_conv_case(const ConvCase& c) {
+void check_conv_case(const ConvCase& c, size_t images_per_gemm = 0) {
   Context& context = testing::device();
   const Conv2dShape& s = c.shape;
   HostRandom random(42 + s.kernel * 10 + c.batch);
@@ -87,7 +89,9 @@ void check_conv_case(const ConvCase& c) {
   const auto x_values = testing::random_values<T>(element_count(input), 3 + c.batch);
   auto x = Tensor<T>::from_host(context, input, x_values);
   Tensor<T> y(context, conv.output_shape(input));
-  Tensor<T> workspace(context, {conv.workspace_elements(c.height, c.width)});
+  const size_t workspace_size = images_per_gemm == 0 ? conv.workspace_elements(c.batch, c.height, c.width)
+                                                     : images_per_gemm * conv.workspace_elements(1, c.height, c.width);
+  Tensor<T> workspace(context, {workspace_size});
   conv.forward(x, y, workspace);
 
   Array4 xr(c.batch, s.in_channels, c.height, c.width);
@@ -96,7 +100,8 @@ void check_conv_case(const ConvCase& c) {
   const auto bias = as_double(conv.bias().value.download());
   const Array4 want = reference::conv2d_forward(xr, weight, bias, s, c.leaky, kLeakyReluSlope);
   const Array4 magnitude = reference::conv2d_forward(absolute(xr), absolute(weight), absolute(bias), s, false, 0);
-  const std::string label = s.to_string() + " batch " + std::to_string(c.batch);
+  const std::string label = s.to_string() + " batch " + std::to_string(c.batch) +
+                            (images_per_gemm ? " in chunks of " + std::to_string(images_per_gemm) : "");
   const auto y_values = as_double(y.download());
   expect_close(y_values, want.data, magnitude.data, tolerance_factor<T>(s.col_rows()), label + " forward");
 
@@ -124,11 +129,15 @@ void check_conv_case(const ConvCase& c) {
 
 TEST(Conv2d, ForwardAndBackwardMatchTheReferenceInFloat) {
   for (const auto& c : kConvCases) check_conv_case<float>(c);
+  for (const auto& c : kConvCases)
+    if (c.batch == 3) check_conv_case<float>(c, 2);
 }
 
 TEST(Conv2d, ForwardAndBackwardMatchTheReferenceInDouble) {
   if (!testing::device().has_fp64()) GTEST_SKIP() << "no cl_khr_fp64";
   for (const auto& c : kConvCases) check_conv_case<double>(c);
+  for (const auto& c : kConvCases)
+    if (c.batch == 3) check_conv_case<double>(c, 2);
 }
 
 TEST(Conv2d, GradientsAccumulateAndInputGradientIsOptional) {
@@ -137,7 +146,7 @@ TEST(Conv2d, GradientsAccumulateAndInputGradientIsOptional) {
   Conv2d<float> conv(context, "conv", {2, 3, 3, 1, 1}, true);
   conv.init_default(random);
   auto x = Tensor<float>::from_host(context, {2, 2, 5, 5}, testing::random_values<float>(100, 1));
-  Tensor<float> y(context, conv.output_shape(x.shape())), workspace(context, {conv.workspace_elements(5, 5)});
+  Tensor<float> y(context, conv.output_shape(x.shape())), workspace(context, {conv.workspace_elements(2, 5, 5)});
   conv.forward(x, y, workspace);
   const auto dy_values = testing::random_values<float>(y.numel(), 2);
   auto run_backward = [&](Tensor<float>* dx) {

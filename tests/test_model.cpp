@@ -86,14 +86,20 @@ TEST(PoseLoss, MatchesEquationFiveByHand) {
   EXPECT_EQ(d[1], 0.0f);
 }
 
-// Every optimizer against its torch.optim formula on the host, over three steps.
+// Every optimizer against its torch.optim formula on the host, over three steps, at a constant rate
+// and under a cosine schedule (one warm-up step, then 0.1 -> 0.02 over steps 1..3: by hand, the
+// rates are 0.1, 0.02 + 0.08 * (1 + cos(pi / 2)) / 2 = 0.06, and 0.02).
 TEST(Optimizers, MatchTheirUpdateRules) {
   Context& context = testing::device();
   const std::vector<double> p0 = {0.5, -1.0, 2.0, 0.0}, g = {0.1, -0.2, 0.3, 1.0};
+  for (const std::string schedule : {"constant", "cosine"})
   for (const std::string type : {"adagrad", "adam", "sgd"}) {
     OptimizerConfig c;
     c.type = type;
     c.learning_rate = 0.1;
+    c.schedule = schedule;
+    if (schedule == "cosine") c.warmup_steps = 1, c.schedule_steps = 3, c.final_fraction = 0.2;
+    const double rate[4] = {0, 0.1, schedule == "cosine" ? 0.06 : 0.1, schedule == "cosine" ? 0.02 : 0.1};
     c.weight_decay = 0.01;
     c.momentum = 0.9;
     c.lr_decay = 0.05;
@@ -110,19 +116,20 @@ TEST(Optimizers, MatchTheirUpdateRules) {
         const double grad = g[i] + c.weight_decay * want[i];
         if (type == "adagrad") {
           s1[i] += grad * grad;
-          want[i] -= c.learning_rate / (1 + (step - 1) * c.lr_decay) * grad / (std::sqrt(s1[i]) + c.adagrad_eps);
+          want[i] -= rate[step] / (1 + (step - 1) * c.lr_decay) * grad / (std::sqrt(s1[i]) + c.adagrad_eps);
         } else if (type == "adam") {
           s1[i] = c.beta1 * s1[i] + (1 - c.beta1) * grad;
           s2[i] = c.beta2 * s2[i] + (1 - c.beta2) * grad * grad;
           const double bc1 = 1 - std::pow(c.beta1, step), bc2 = 1 - std::pow(c.beta2, step);
-          want[i] -= c.learning_rate / bc1 * s1[i] / (std::sqrt(s2[i]) / std::sqrt(bc2) + c.adam_eps);
+          want[i] -= rate[step] / bc1 * s1[i] / (std::sqrt(s2[i]) / std::sqrt(bc2) + c.adam_eps);
         } else {
           s1[i] = step == 1 ? grad : c.momentum * s1[i] + grad;
-          want[i] -= c.learning_rate * s1[i];
+          want[i] -= rate[step] * s1[i];
         }
       }
       const auto got = p.value.download();
-      for (size_t i = 0; i < 4; ++i) EXPECT_NEAR(got[i], want[i], 1e-14) << type << " step " << step << " i " << i;
+      for (size_t i = 0; i < 4; ++i)
+        EXPECT_NEAR(got[i], want[i], 1e-14) << type << " " << schedule << " step " << step << " i " << i;
     }
     EXPECT_EQ(optimizer->steps(), 3u);
     const auto state = optimizer->state();
@@ -134,6 +141,27 @@ TEST(Optimizers, MatchTheirUpdateRules) {
               c.type = "lbfgs";
               make_optimizer<float>(c, {});
             }).find("unknown type 'lbfgs'"),
+            std::string::npos);
+}
+
+// The schedule by hand: warm-up 4 steps to 0.1, cosine to 0.01 at step 12, flat after.
+TEST(Optimizers, WarmUpThenCosineSchedule) {
+  OptimizerConfig c;
+  c.learning_rate = 0.1;
+  c.schedule = "cosine";
+  c.warmup_steps = 4, c.schedule_steps = 12, c.final_fraction = 0.1;
+  EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 1), 0.025);
+  EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 4), 0.1);
+  EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 5), 0.01 + 0.09 * 0.5 * (1 + std::cos(M_PI / 8)));
+  EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 8), 0.055);  // half way: the mean of 0.1 and 0.01
+  EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 12), 0.01);
+  EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 40), 0.01);
+  c.schedule = "constant";
+  EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 2), 0.05);
+  EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 40), 0.1);
+  c.schedule = "cosine";
+  c.schedule_steps = 4;
+  EXPECT_NE(error_of([&] { make_optimizer<float>(c, {}); }).find("schedule_steps (4) beyond warmup_steps (4)"),
             std::string::npos);
 }
 

@@ -114,7 +114,7 @@ TEST(Trainer, ARunLogsItsStepsAndItsLossFalls) {
   std::ifstream log(out / "train_log.csv");
   std::string header;
   std::getline(log, header);
-  EXPECT_EQ(header, "step,epoch,loss,grad_norm,pairs_per_second,seconds");
+  EXPECT_EQ(header, "step,epoch,loss,grad_norm,pairs_per_second,seconds,learning_rate");
   std::vector<double> losses;
   for (std::string line; std::getline(log, line);) {
     double step, epoch, loss;

@@ -103,6 +103,10 @@ TrainResult run_training(const TrainOptions& o) {
     trained = model.lstm().parameters();
     for (auto* p : model.head().parameters()) trained.push_back(p);
   }
+  LoaderOptions loader_options{d.batch, d.steps, d.stride, config.seed, d.shuffle, d.prefetch, d.cache_frames};
+  WindowLoader loader(train_split, size, stats, loader_options, LoaderPosition{state.loader_epoch, state.loader_window});
+  // A schedule spans the configured epochs (not --max-steps), so a resumed run follows the same curve.
+  config.optimizer.schedule_steps = tc.epochs * loader.batches_per_epoch();
   auto optimizer = make_optimizer<float>(config.optimizer, trained);
   if (!o.resume.empty()) {
     load_checkpoint(o.resume, model, optimizer.get());  // with the head's output standardisation
@@ -117,8 +121,6 @@ TrainResult run_training(const TrainOptions& o) {
   }
   state.config_text = config.text;
 
-  LoaderOptions loader_options{d.batch, d.steps, d.stride, config.seed, d.shuffle, d.prefetch, d.cache_frames};
-  WindowLoader loader(train_split, size, stats, loader_options, LoaderPosition{state.loader_epoch, state.loader_window});
   const PoseVector mean = mean_motion(*train_split);
 
   fs::create_directories(o.out);
@@ -132,7 +134,7 @@ TrainResult run_training(const TrainOptions& o) {
   std::ofstream validation_log(validation_path, fresh_logs ? std::ios::trunc : std::ios::app);
   if (!log || !validation_log) fail("{}: cannot write the logs", o.out);
   if (fresh_logs) {
-    log << "step,epoch,loss,grad_norm,pairs_per_second,seconds\n";
+    log << "step,epoch,loss,grad_norm,pairs_per_second,seconds,learning_rate\n";
     validation_log << "epoch,step,loss,t_rel_percent,r_rel_deg_per_100m,ate_m\n";
   }
   // The loss curve is drawn from the logs, so a resumed run's plot shows the whole run.
@@ -205,8 +207,8 @@ TrainResult run_training(const TrainOptions& o) {
     const double step_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - step_start).count();
     const double rate = double(batch.batch * d.steps) / step_seconds;
     recent_rate = recent_rate == 0 ? rate : 0.9 * recent_rate + 0.1 * rate;
-    log << fmt::format("{},{},{:.6g},{:.6g},{:.3f},{:.3f}\n", state.step, batch.epoch + 1, step.loss, step.grad_norm,
-                       rate, elapsed());
+    log << fmt::format("{},{},{:.6g},{:.6g},{:.3f},{:.3f},{:.6g}\n", state.step, batch.epoch + 1, step.loss,
+                       step.grad_norm, rate, elapsed(), scheduled_learning_rate(config.optimizer, state.step));
     const size_t in_epoch = batch.last_in_epoch ? per_epoch : size_t(batch.after.window / d.batch);
     const double steps_left = double(per_epoch - in_epoch) + double(tc.epochs - batch.epoch - 1) * per_epoch;
     const std::string progress =

@@ -199,6 +199,9 @@ Config parse_config(const std::string& text, const std::string& source) {
   o.learning_rate = optimizer.number("learning_rate", o.learning_rate, 1e-12);
   o.weight_decay = optimizer.number("weight_decay", o.weight_decay, 0.0);
   o.lr_decay = optimizer.number("lr_decay", o.lr_decay, 0.0);
+  o.schedule = optimizer.text("schedule", o.schedule, {"constant", "cosine"});
+  o.warmup_steps = optimizer.count("warmup_steps", o.warmup_steps);
+  o.final_fraction = optimizer.number("final_fraction", o.final_fraction, 0.0, 1.0);
   o.initial_accumulator = optimizer.number("initial_accumulator", o.initial_accumulator, 0.0);
   o.adagrad_eps = optimizer.number("adagrad_eps", o.adagrad_eps, 0.0);
   o.beta1 = optimizer.number("beta1", o.beta1, 0.0, 0.999999);

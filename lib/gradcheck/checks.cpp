@@ -49,7 +49,7 @@ std::vector<GradCheckRow> check_conv(Context& context, Conv2dShape shape, bool l
   auto dx = std::make_shared<Tensor<T>>(context, input);
   auto y = std::make_shared<Tensor<T>>(context, conv->output_shape(input));
   auto dz = std::make_shared<Tensor<T>>(context, y->shape());
-  auto workspace = std::make_shared<Tensor<T>>(context, Shape{conv->workspace_elements(input[2], input[3])});
+  auto workspace = std::make_shared<Tensor<T>>(context, Shape{conv->workspace_elements(input[0], input[2], input[3])});
   Differentiable<T> f;
   f.layer = "conv";
   f.tensors = {{"input", *x, *dx},

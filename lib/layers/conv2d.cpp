@@ -1,5 +1,6 @@
 #include "layers/conv2d.hpp"
 
+#include <algorithm>
 #include <cmath>
 
 #include "blas/gemm.hpp"
@@ -52,8 +53,22 @@ Shape Conv2d<T>::output_shape(const Shape& input) const {
 }
 
 template <typename T>
-size_t Conv2d<T>::workspace_elements(size_t height, size_t width) const {
-  return shape_.col_rows() * shape_.output_extent(height) * shape_.output_extent(width);
+size_t Conv2d<T>::workspace_per_image(size_t height, size_t width) const {
+  return (shape_.col_rows() + shape_.out_channels) * shape_.output_extent(height) * shape_.output_extent(width);
+}
+
+template <typename T>
+size_t Conv2d<T>::workspace_elements(size_t batch, size_t height, size_t width, size_t limit) const {
+  const size_t per_image = workspace_per_image(height, width);
+  return per_image * std::max<size_t>(1, std::min(batch, limit / per_image));
+}
+
+template <typename T>
+size_t Conv2d<T>::images_per_chunk(const Tensor<T>& workspace, size_t height, size_t width) const {
+  const size_t per_image = workspace_per_image(height, width);
+  if (workspace.numel() < per_image)
+    fail("convolution '{}': workspace has {} elements, one image needs {}", name_, workspace.numel(), per_image);
+  return workspace.numel() / per_image;
 }
 
 template <typename T>
@@ -63,10 +78,11 @@ std::string Conv2d<T>::geometry_options() const {
 }
 
 template <typename T>
-void Conv2d<T>::im2col(const Tensor<T>& image, size_t height, size_t width, const Shape& out, Tensor<T>& col) {
-  launch(*context_, context_->kernel("conv", "im2col", geometry_options()), cl::NDRange(out[2] * out[3], shape_.col_rows()),
-         cl::NullRange, as_int(shape_.in_channels), as_int(height), as_int(width), as_int(out[2]), as_int(out[3]), image,
-         col);
+void Conv2d<T>::im2col(const Tensor<T>& images_in, size_t images, size_t height, size_t width, const Shape& out,
+                       Tensor<T>& col) {
+  launch(*context_, context_->kernel("conv", "im2col", geometry_options()),
+         cl::NDRange(out[2] * out[3], shape_.col_rows(), images), cl::NullRange, as_int(shape_.in_channels),
+         as_int(height), as_int(width), as_int(out[2]), as_int(out[3]), as_int(images), images_in, col);
 }
 
 namespace {
@@ -83,17 +99,21 @@ void Conv2d<T>::forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace) 
   const Shape out = output_shape(x.shape());
   expect_shape(name_, "output", y, out);
   const size_t batch = out[0], height = x.dim(2), width = x.dim(3), out_area = out[2] * out[3];
-  const size_t rows = shape_.col_rows(), image = shape_.in_channels * height * width;
-  if (workspace.numel() < rows * out_area)
-    fail("convolution '{}': workspace has {} elements, needs {}", name_, workspace.numel(), rows * out_area);
-  Tensor<T> col = workspace.view(0, {rows, out_area});
-  for (size_t n = 0; n < batch; ++n) {
-    im2col(x.view(n * image, {image}), height, width, out, col);
-    Tensor<T> y_n = y.view(n * shape_.out_channels * out_area, {shape_.out_channels, out_area});
-    gemm<T>(Transpose::kNo, Transpose::kNo, shape_.out_channels, out_area, rows, T(1), weight_.value, rows, col,
-            out_area, T(0), y_n, out_area);
+  const size_t rows = shape_.col_rows(), channels = shape_.out_channels, image = shape_.in_channels * height * width;
+  const size_t chunk = images_per_chunk(workspace, height, width);
+  cl::Kernel& scatter = context_->kernel("conv", "scatter_channel_major", geometry_options());
+  for (size_t n0 = 0; n0 < batch; n0 += chunk) {
+    const size_t m = std::min(chunk, batch - n0), columns = m * out_area;
+    Tensor<T> col = workspace.view(0, {rows, columns});
+    Tensor<T> product = workspace.view(rows * columns, {channels, columns});
+    im2col(x.view(n0 * image, {m * image}), m, height, width, out, col);
+    gemm<T>(Transpose::kNo, Transpose::kNo, channels, columns, rows, T(1), weight_.value, rows, col, columns, T(0),
+            product, columns);
+    Tensor<T> y_chunk = y.view(n0 * channels * out_area, {m * channels * out_area});
+    launch(*context_, scatter, cl::NDRange(out_area, channels, m), cl::NullRange, as_int(m), as_int(channels),
+           as_int(out_area), product, y_chunk);
   }
-  bias_activation_forward<T>(y, &bias_.value, shape_.out_channels, out_area, leaky_relu_);
+  bias_activation_forward<T>(y, &bias_.value, channels, out_area, leaky_relu_);
 }
 
 template <typename T>
@@ -103,29 +123,32 @@ void Conv2d<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, 
   expect_shape(name_, "output gradient", dy, out);
   if (dx) expect_shape(name_, "input gradient", *dx, x.shape());
   const size_t batch = out[0], height = x.dim(2), width = x.dim(3), out_area = out[2] * out[3];
-  const size_t rows = shape_.col_rows(), image = shape_.in_channels * height * width;
-  const size_t out_image = shape_.out_channels * out_area;
-  if (workspace.numel() < rows * out_area)
-    fail("convolution '{}': workspace has {} elements, needs {}", name_, workspace.numel(), rows * out_area);
+  const size_t rows = shape_.col_rows(), channels = shape_.out_channels, image = shape_.in_channels * height * width;
+  const size_t chunk = images_per_chunk(workspace, height, width);
 
   if (leaky_relu_) leaky_relu_backward<T>(dy, y, dy);  // dy now holds dz, the pre-activation gradient
-  bias_grad_accumulate<T>(dy, batch, shape_.out_channels, out_area, bias_.grad);
+  bias_grad_accumulate<T>(dy, batch, channels, out_area, bias_.grad);
 
-  Tensor<T> col = workspace.view(0, {rows, out_area});
+  cl::Kernel& gather = context_->kernel("conv", "gather_channel_major", geometry_options());
   cl::Kernel& col2im = context_->kernel("conv", "col2im", geometry_options());
-  for (size_t n = 0; n < batch; ++n) {
-    const Tensor<T> dz_n = dy.view(n * out_image, {shape_.out_channels, out_area});
-    // dW += dz_n (O × OHW) · col_n^T (OHW × CKK); images are added in order 0, 1, ...
-    im2col(x.view(n * image, {image}), height, width, out, col);
-    gemm<T>(Transpose::kNo, Transpose::kYes, shape_.out_channels, rows, out_area, T(1), dz_n, out_area, col, out_area,
-            T(1), weight_.grad, rows);
+  for (size_t n0 = 0; n0 < batch; n0 += chunk) {
+    const size_t m = std::min(chunk, batch - n0), columns = m * out_area;
+    Tensor<T> col = workspace.view(0, {rows, columns});
+    Tensor<T> dz = workspace.view(rows * columns, {channels, columns});
+    launch(*context_, gather, cl::NDRange(out_area, channels, m), cl::NullRange, as_int(m), as_int(channels),
+           as_int(out_area), dy.view(n0 * channels * out_area, {m * channels * out_area}), dz);
+    // dW += dz (O × m·OHW) · col^T (m·OHW × CKK); chunks are added in order.
+    im2col(x.view(n0 * image, {m * image}), m, height, width, out, col);
+    gemm<T>(Transpose::kNo, Transpose::kYes, channels, rows, columns, T(1), dz, columns, col, columns, T(1),
+            weight_.grad, rows);
     if (!dx) continue;
-    // dcol = W^T (CKK × O) · dz_n (O × OHW), then gathered back onto the image.
-    gemm<T>(Transpose::kYes, Transpose::kNo, rows, out_area, shape_.out_channels, T(1), weight_.value, rows, dz_n,
-            out_area, T(0), col, out_area);
-    Tensor<T> dx_n = dx->view(n * image, {image});
-    launch(*context_, col2im, cl::NDRange(width, height, shape_.in_channels), cl::NullRange,
-           as_int(shape_.in_channels), as_int(height), as_int(width), as_int(out[2]), as_int(out[3]), col, dx_n);
+    // dcol = W^T (CKK × O) · dz (O × m·OHW), then gathered back onto the images.
+    gemm<T>(Transpose::kYes, Transpose::kNo, rows, columns, channels, T(1), weight_.value, rows, dz, columns, T(0), col,
+            columns);
+    Tensor<T> dx_chunk = dx->view(n0 * image, {m * image});
+    launch(*context_, col2im, cl::NDRange(width, height, shape_.in_channels * m), cl::NullRange,
+           as_int(shape_.in_channels), as_int(height), as_int(width), as_int(out[2]), as_int(out[3]), as_int(m), col,
+           dx_chunk);
   }
 }
 

@@ -1,9 +1,11 @@
 #pragma once
 // 2-D convolution over NCHW batches, square kernels, any stride and padding, with bias and an
 // optional fused LeakyReLU: y = act(W * x + b). Forward, backward-data, backward-weight and bias
-// gradient, all by im2col/col2im (kernels/conv.cl) and CLBlast GEMM, one image at a time through
-// a workspace the caller provides (so a stack of layers shares one). No atomics anywhere: the
-// same inputs give the same bits on the same device.
+// gradient, all by im2col/col2im (kernels/conv.cl) and CLBlast GEMM, through a workspace the
+// caller provides (so a stack of layers shares one). As many images as the workspace holds go
+// through one GEMM: per image GEMMs are small (a deep layer has a few output pixels) and each
+// launch costs more than its arithmetic there. No atomics anywhere: the same inputs and workspace
+// size give the same bits on the same device.
 #include <string>
 
 #include "layers/parameter.hpp"
@@ -39,8 +41,10 @@ class Conv2d {
   void init_kaiming(HostRandom& random, double a = 0.1);
 
   Shape output_shape(const Shape& input) const;  // (N, C, H, W) -> (N, O, OH, OW)
-  // Elements the workspace needs for an input of height × width.
-  size_t workspace_elements(size_t height, size_t width) const;
+  // Elements a workspace needs to take `batch` images of height × width at once, or as many of them
+  // as fit in `limit` elements (at least one image).
+  static constexpr size_t kDefaultWorkspaceLimit = size_t(1) << 25;  // 128 MiB of floats
+  size_t workspace_elements(size_t batch, size_t height, size_t width, size_t limit = kDefaultWorkspaceLimit) const;
 
   // y = act(conv(x) + b). x (N, C, H, W); y must have output_shape(x).
   void forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace);
@@ -52,8 +56,12 @@ class Conv2d {
 
  private:
   std::string geometry_options() const;
-  // col (C*K*K, OH*OW) from one image (C, H, W).
-  void im2col(const Tensor<T>& image, size_t height, size_t width, const Shape& out, Tensor<T>& col);
+  // Workspace elements per image: the column matrix and the channel-major GEMM output.
+  size_t workspace_per_image(size_t height, size_t width) const;
+  // Images per GEMM that `workspace` holds; fails naming the layer when not even one.
+  size_t images_per_chunk(const Tensor<T>& workspace, size_t height, size_t width) const;
+  // col (C*K*K, images*OH*OW) from `images` images (images, C, H, W).
+  void im2col(const Tensor<T>& images_in, size_t images, size_t height, size_t width, const Shape& out, Tensor<T>& col);
 
   Context* context_;
   std::string name_;

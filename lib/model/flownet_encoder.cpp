@@ -78,7 +78,7 @@ void FlowNetEncoder<T>::allocate(const Shape& input) {
   Shape shape = input;
   size_t workspace = 0;
   for (const auto& layer : layers_) {
-    workspace = std::max(workspace, layer->workspace_elements(shape[2], shape[3]));
+    workspace = std::max(workspace, layer->workspace_elements(shape[0], shape[2], shape[3]));
     shape = layer->output_shape(shape);
     outputs_.emplace_back(*context_, shape);
     gradients_.emplace_back(*context_, shape);

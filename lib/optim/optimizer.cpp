@@ -19,6 +19,23 @@ std::vector<Tensor<T>> state_like(const ParameterList<T>& parameters, T initial)
   return state;
 }
 
+}  // namespace
+
+double scheduled_learning_rate(const OptimizerConfig& config, uint64_t step) {
+  const double base = config.learning_rate;
+  if (config.warmup_steps > 0 && step <= config.warmup_steps) return base * double(step) / double(config.warmup_steps);
+  if (config.schedule == "constant") return base;
+  if (config.schedule != "cosine") fail("optimizer: unknown schedule '{}' (constant or cosine)", config.schedule);
+  if (config.schedule_steps <= config.warmup_steps)
+    fail("optimizer: the cosine schedule needs schedule_steps ({}) beyond warmup_steps ({})", config.schedule_steps,
+         config.warmup_steps);
+  const double progress = std::min(1.0, double(step - config.warmup_steps) / double(config.schedule_steps - config.warmup_steps));
+  const double floor = config.final_fraction * base;
+  return floor + (base - floor) * 0.5 * (1.0 + std::cos(M_PI * progress));
+}
+
+namespace {
+
 template <typename T>
 cl::Kernel& optim_kernel(const Parameter<T>& p, const char* name) {
   return p.value.context().kernel("optim", name, precision_options<T>());
@@ -31,7 +48,7 @@ class Adagrad final : public Optimizer<T> {
       : Optimizer<T>("adagrad", std::move(parameters)), config_(c), sum_(state_like(this->parameters_, T(c.initial_accumulator))) {}
   void step() override {
     ++this->steps_;
-    const T lr_t = T(config_.learning_rate / (1.0 + double(this->steps_ - 1) * config_.lr_decay));
+    const T lr_t = T(scheduled_learning_rate(config_, this->steps_) / (1.0 + double(this->steps_ - 1) * config_.lr_decay));
     for (size_t i = 0; i < this->parameters_.size(); ++i) {
       Parameter<T>& p = *this->parameters_[i];
       launch(p.value.context(), optim_kernel(p, "adagrad_step"), cl::NDRange(p.value.numel()), cl::NullRange,
@@ -60,7 +77,7 @@ class Adam final : public Optimizer<T> {
   void step() override {
     ++this->steps_;
     const double t = double(this->steps_);
-    const T step_size = T(config_.learning_rate / (1.0 - std::pow(config_.beta1, t)));
+    const T step_size = T(scheduled_learning_rate(config_, this->steps_) / (1.0 - std::pow(config_.beta1, t)));
     const T correction2_sqrt = T(std::sqrt(1.0 - std::pow(config_.beta2, t)));
     for (size_t i = 0; i < this->parameters_.size(); ++i) {
       Parameter<T>& p = *this->parameters_[i];
@@ -93,11 +110,12 @@ class Sgd final : public Optimizer<T> {
   void step() override {
     const int first = this->steps_ == 0 ? 1 : 0;
     ++this->steps_;
+    const T lr = T(scheduled_learning_rate(config_, this->steps_));
     for (size_t i = 0; i < this->parameters_.size(); ++i) {
       Parameter<T>& p = *this->parameters_[i];
       const Tensor<T>& buffer = buffer_.empty() ? p.grad : buffer_[i];  // unused without momentum
       launch(p.value.context(), optim_kernel(p, "sgd_step"), cl::NDRange(p.value.numel()), cl::NullRange,
-             as_int(p.value.numel()), p.value, p.grad, buffer, T(config_.learning_rate), T(config_.momentum),
+             as_int(p.value.numel()), p.value, p.grad, buffer, lr, T(config_.momentum),
              T(config_.weight_decay), first);
     }
   }
@@ -119,6 +137,7 @@ template <typename T>
 std::unique_ptr<Optimizer<T>> make_optimizer(const OptimizerConfig& config, ParameterList<T> parameters) {
   if (!(config.learning_rate > 0)) fail("optimizer: learning_rate must be positive, got {}", config.learning_rate);
   if (config.weight_decay < 0) fail("optimizer: weight_decay must not be negative, got {}", config.weight_decay);
+  scheduled_learning_rate(config, config.warmup_steps + 1);  // an unknown or impossible schedule fails here
   if (config.type == "adagrad") return std::make_unique<Adagrad<T>>(config, std::move(parameters));
   if (config.type == "adam") return std::make_unique<Adam<T>>(config, std::move(parameters));
   if (config.type == "sgd") return std::make_unique<Sgd<T>>(config, std::move(parameters));

@@ -23,7 +23,18 @@ struct OptimizerConfig {
   double beta1 = 0.9, beta2 = 0.999, adam_eps = 1e-8;
   // SGD
   double momentum = 0.0;
+  // The learning-rate schedule, a function of the step alone (so a resumed run repeats it):
+  // constant, or a linear warm-up over warmup_steps followed by a cosine from learning_rate down
+  // to final_fraction * learning_rate at schedule_steps (the trainer sets it to epochs x steps per
+  // epoch). For Adagrad it multiplies lr_decay's rate.
+  std::string schedule = "constant";  // constant | cosine
+  size_t warmup_steps = 0;
+  double final_fraction = 0.0;
+  size_t schedule_steps = 0;
 };
+
+// The base learning rate of optimizer step `step` (1 for the first) under config's schedule.
+double scheduled_learning_rate(const OptimizerConfig& config, uint64_t step);
 
 template <typename T>
 struct OptimizerState {

@@ -85,7 +85,7 @@ void bench_encoder(const EncoderBenchOptions& o) {
     Conv2d<float>& layer = encoder.layer(i);
     const Shape out = layer.output_shape(shape);
     Tensor<float> x(context, shape), y(context, out), dy(context, out), dx(context, shape);
-    Tensor<float> workspace(context, {layer.workspace_elements(shape[2], shape[3])});
+    Tensor<float> workspace(context, {layer.workspace_elements(shape[0], shape[2], shape[3])});
     x.fill(0.5f);
     const double forward_flops = 2.0 * element_count(out) * layer.shape().col_rows();
     const double forward = best_time(context, o.repeats, [&] { layer.forward(x, y, workspace); });
