@@ -1,7 +1,7 @@
 %YAML:1.0
 ---
 # The demo: MagicVO at a size that trains on two CPU cores in about 20 minutes, on the rendered
-# sequences scripts/demo.sh makes (data/demo: sequences 00-03 for training, 04-05 held out).
+# sequences scripts/demo.sh makes (data/demo: 16 sequences for training, 04-05 held out).
 # Keys as in configs/paper.yaml; what differs from the paper is said beside it.
 model:
   input_height: 64              # the paper: 192x640; the frames are rendered at this size
@@ -15,10 +15,11 @@ model:
   lstm_dropout: 0.2
   head_dropout: 0.2
   head_hidden: 64
+  standardize_pose: true        # the paper: false; the last layer predicts standardised motion (all outputs of order one)
   seed: 1
 data:
   root: data/demo
-  train: "00 01 02 03"
+  train: "00 01 02 03 06 07 08 09 10 11 12 13 14 15 16 17"   # 12,784 pairs
   validate: "04 05"
   test: "04 05"
   steps: 5                      # T
@@ -26,10 +27,10 @@ data:
   batch: 4
   shuffle: true
   prefetch: 4
-  cache_frames: true            # 4,400 frames of 3x64x192 floats: 650 MB
+  cache_frames: false           # decoding a 192x64 PNG costs far less than a step; caching 14,000 frames would take 2 GB
   stats_every: 5
 train:
-  epochs: 11
+  epochs: 4                     # 640 steps each: 2,560 steps, about 20 minutes on two cores
   time_budget_minutes: 40       # a safety net; the run is sized by epochs, so a rerun repeats it exactly
   checkpoint_every: 200
   validate: true
@@ -38,7 +39,9 @@ loss:
   rotation_weight: 1000         # the paper (after DeepVO): 100; measured here, 100 left rotation unlearnt (r_rel 40 vs 28 deg/100 m after 2 epochs)
 optimizer:
   type: adam                    # the paper: Adagrad 0.001 (from pretrained FlowNet weights); from scratch Adam converges in the budget
-  learning_rate: 0.001
+  learning_rate: 0.0001         # measured: at 0.001 the encoder (no batch norm) collapses to a constant output
+  schedule: cosine              # down to final_fraction x learning_rate at the last step
+  final_fraction: 0.1
 clip:
   max_norm: 5.0
   scope: all

@@ -16,6 +16,8 @@ model:
   lstm_dropout: 0.5             # between the Bi-LSTM layers
   head_dropout: 0.5             # on the Bi-LSTM's output, before the fully connected layers
   head_hidden: 128              # units of the first fully connected layer (2000 -> 128 -> 6)
+  standardize_pose: false       # true: the last layer predicts standardised motion, pose = mean + std * output, with
+                                # the training split's per-component statistics (stored in checkpoints); the paper does not
   seed: 1                       # parameter initialisation
 data:
   root: data/kitti              # the KITTI odometry folder: sequences/XX/image_2/*.png and poses/XX.txt
@@ -39,6 +41,9 @@ optimizer:
   lr_decay: 0.0                 # Adagrad: lr / (1 + (step - 1) * lr_decay)
   initial_accumulator: 0.0      # Adagrad: starting value of the sum of squares
   adagrad_eps: 1.0e-10
+  schedule: constant            # constant | cosine: from learning_rate down to final_fraction x it over all the epochs
+  warmup_steps: 0               # linear warm-up from 0 over this many steps (either schedule)
+  final_fraction: 0.0           # cosine: the rate at the last step, as a fraction of learning_rate
 clip:
   max_norm: 1.0                 # global L2 norm; 0 turns clipping off
   scope: lstm                   # lstm: the Bi-LSTM's gradients (the paper); all: every parameter

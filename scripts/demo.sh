@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The README's main job, on a fresh machine: set-up and build, render the default dataset (KITTI
-# layout, generated car trajectories: sequences 00-03 for training, 04-05 held out), train the demo
+# layout, generated car trajectories: 16 sequences for training, 04-05 held out), train the demo
 # configuration on the default OpenCL device (PoCL on a CPU-only machine; about 20 minutes on two
 # cores), evaluate on the held-out sequences and print the Table-2-style result beside the
 # zero-motion and mean-motion baselines. Everything lands in one folder, named at the end.
@@ -18,14 +18,15 @@ DEVICE_ARGS=()
 "$MAGICVO" devices "${DEVICE_ARGS[@]}"
 
 # The dataset: rendered once; a marker records how, so a changed recipe renders again.
-RECIPE="v1 192x64 train 00-03 x 800 frames seeds 1-4, held out 04-05 x 600 frames seeds 5-6"
+# Sequence XX is rendered from seed XX + 1; 04 and 05 are the held-out ones (configs/demo.yaml).
+RECIPE="v2 192x64 train 00-03,06-17 x 800 frames, held out 04-05 x 600 frames, seed = id + 1"
 if [ "$(cat "$DATA/.rendered" 2>/dev/null)" != "$RECIPE" ]; then
   rm -rf "$DATA"
-  for i in 0 1 2 3; do
-    "$MAGICVO" synth --out "$DATA" --sequence "0$i" --frames 800 --seed $((i + 1)) --width 192 --height 64
-  done
-  for i in 4 5; do
-    "$MAGICVO" synth --out "$DATA" --sequence "0$i" --frames 600 --seed $((i + 1)) --width 192 --height 64
+  for i in $(seq 0 17); do
+    frames=800
+    [ "$i" = 4 ] || [ "$i" = 5 ] && frames=600
+    "$MAGICVO" synth --out "$DATA" --sequence "$(printf %02d "$i")" --frames "$frames" --seed $((i + 1)) \
+      --width 192 --height 64
   done
   echo "$RECIPE" > "$DATA/.rendered"
 fi

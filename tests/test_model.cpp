@@ -245,6 +245,7 @@ TEST(MagicVOModel, LossFallsOverFiftyAdagradStepsOnAFixedBatch) {
   Context& context = testing::device();
   Config config = load_config(kConfigs + "tiny.yaml");
   config.model.lstm_dropout = config.model.head_dropout = 0.0;
+  config.optimizer.schedule_steps = 50;  // the trainer sets it from the epochs; here, the 50 steps below
   MagicVO<float> model(context, config.model);
   model.init_default(config.seed);
   auto optimizer = make_optimizer<float>(config.optimizer, model.parameters());
