@@ -74,8 +74,18 @@ std::vector<float> WindowLoader::frame(size_t sequence, size_t index) const {
   return values;
 }
 
+std::shared_ptr<const std::vector<WindowRef>> WindowLoader::epoch_order(uint64_t epoch) const {
+  std::lock_guard<std::mutex> lock(order_mutex_);
+  if (!order_ || order_epoch_ != epoch) {
+    order_ = std::make_shared<const std::vector<WindowRef>>(sampler_.epoch_order(epoch));
+    order_epoch_ = epoch;
+  }
+  return order_;
+}
+
 Batch WindowLoader::prepare(LoaderPosition at) const {
-  const std::vector<WindowRef> order = sampler_.epoch_order(at.epoch);
+  const auto order_of_epoch = epoch_order(at.epoch);
+  const std::vector<WindowRef>& order = *order_of_epoch;
   Batch batch;
   batch.epoch = at.epoch;
   batch.steps = options_.steps;

@@ -68,6 +68,8 @@ class WindowLoader {
 
  private:
   std::vector<float> frame(size_t sequence, size_t index) const;
+  // The sampler's order for `epoch`, shuffled once per epoch rather than once per batch.
+  std::shared_ptr<const std::vector<WindowRef>> epoch_order(uint64_t epoch) const;
   void run();
 
   std::shared_ptr<const Split> split_;
@@ -79,6 +81,9 @@ class WindowLoader {
 
   mutable std::mutex cache_mutex_;
   mutable std::map<std::pair<size_t, size_t>, std::shared_ptr<const std::vector<float>>> cache_;
+  mutable std::mutex order_mutex_;
+  mutable uint64_t order_epoch_ = 0;
+  mutable std::shared_ptr<const std::vector<WindowRef>> order_;
 
   std::mutex mutex_;
   std::condition_variable ready_, space_;

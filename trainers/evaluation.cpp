@@ -79,18 +79,19 @@ Evaluation evaluate_split(MagicVO<float>& model, const Split& split, const Frame
     e.zero_motion = evaluate_odometry(e.ground_truth, std::vector<Pose>(s.frames(), e.ground_truth.front()));
     e.mean_motion = evaluate_odometry(e.ground_truth,
                                       compose_trajectory(std::vector<PoseVector>(pairs, mean), e.ground_truth.front()));
-    const auto truth = relative_vectors(e.ground_truth);
-    for (size_t i = 0; i < pairs; ++i) {
-      double term = 0;
-      for (size_t k = 0; k < 6; ++k) {
-        const double d = e.prediction.relatives[i][k] - truth[i][k];
-        term += (k < 3 ? 1.0 : rotation_weight) * d * d;
-      }
-      e.loss += term;
-    }
-    loss_sum += e.loss;
+    // The loss of eq. 5 by the kernel training uses, over the whole sequence.
+    auto flat = [](const std::vector<PoseVector>& motions) {
+      std::vector<float> values;
+      for (const auto& v : motions) values.insert(values.end(), v.begin(), v.end());
+      return values;
+    };
+    Context& context = model.context();
+    const auto predicted = Tensor<float>::from_host(context, {pairs, 6}, flat(e.prediction.relatives));
+    const auto truth = Tensor<float>::from_host(context, {pairs, 6}, flat(relative_vectors(e.ground_truth)));
+    Tensor<float> unused_gradient(context, {pairs, 6});
+    e.loss = pose_loss(predicted, truth, rotation_weight, unused_gradient);
+    loss_sum += e.loss * double(pairs);
     pair_count += pairs;
-    e.loss /= double(pairs);
     model_errors.push_back(e.model);
     zero_errors.push_back(e.zero_motion);
     mean_errors.push_back(e.mean_motion);

@@ -32,6 +32,7 @@ class MagicVO {
   MagicVO(Context& context, const ModelConfig& config);
 
   const ModelConfig& config() const { return config_; }
+  Context& context() { return *context_; }
   size_t feature_size() const { return feature_size_; }
   FlowNetEncoder<T>& encoder() { return encoder_; }
   Lstm<T>& lstm() { return lstm_; }
