@@ -2,7 +2,7 @@
 // padding. For `images` images, col has shape (C*K*K, images*OH*OW): row (c*K + kh)*K + kw, column
 // i*OH*OW + oh*OW + ow, holding x[i, c, oh*STRIDE - PAD + kh, ow*STRIDE - PAD + kw] (0 outside the
 // image). The convolution of the whole batch is then one GEMM, y' (O, images*OH*OW) = W (O, C*K*K) * col,
-// with y' in channel-major order (scatter_channel_major puts it back to (images, O, OH*OW)), and the
+// with y' in channel-major order (swap_leading_axes puts it back to (images, O, OH*OW)), and the
 // gradient of x is col2im(W^T * dy'). Geometry comes in as -D parameters (KSIZE, STRIDE, PAD), so
 // each layer shape has its own build.
 
@@ -52,19 +52,12 @@ kernel void col2im(const int channels, const int height, const int width, const 
   dx[dx_offset + ((image * channels + c) * height + h) * width + w] = sum;
 }
 
-// Between the batch layout (images, channels, area) and the GEMM's channel-major one
-// (channels, images*area): gather_channel_major reads the first into the second,
-// scatter_channel_major writes the second back into the first.
-kernel void gather_channel_major(const int images, const int channels, const int area, global const real* batch,
-                                 const int batch_offset, global real* major, const int major_offset) {
-  const int p = get_global_id(0), c = get_global_id(1), image = get_global_id(2);
-  if (p >= area || c >= channels || image >= images) return;
-  major[major_offset + (c * images + image) * area + p] = batch[batch_offset + (image * channels + c) * area + p];
-}
-
-kernel void scatter_channel_major(const int images, const int channels, const int area, global const real* major,
-                                  const int major_offset, global real* batch, const int batch_offset) {
-  const int p = get_global_id(0), c = get_global_id(1), image = get_global_id(2);
-  if (p >= area || c >= channels || image >= images) return;
-  batch[batch_offset + (image * channels + c) * area + p] = major[major_offset + (c * images + image) * area + p];
+// dst (inner, outer, area) = src (outer, inner, area) with its two leading axes swapped. Between
+// the batch layout (images, channels, area) and the GEMM's channel-major one (channels, images*area)
+// in either direction: outer = images, inner = channels one way, the reverse the other.
+kernel void swap_leading_axes(const int outer, const int inner, const int area, global const real* src,
+                              const int src_offset, global real* dst, const int dst_offset) {
+  const int p = get_global_id(0), j = get_global_id(1), i = get_global_id(2);
+  if (p >= area || j >= inner || i >= outer) return;
+  dst[dst_offset + (j * outer + i) * area + p] = src[src_offset + (i * inner + j) * area + p];
 }

@@ -101,7 +101,7 @@ void Conv2d<T>::forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace) 
   const size_t batch = out[0], height = x.dim(2), width = x.dim(3), out_area = out[2] * out[3];
   const size_t rows = shape_.col_rows(), channels = shape_.out_channels, image = shape_.in_channels * height * width;
   const size_t chunk = images_per_chunk(workspace, height, width);
-  cl::Kernel& scatter = context_->kernel("conv", "scatter_channel_major", geometry_options());
+  cl::Kernel& swap_axes = context_->kernel("conv", "swap_leading_axes", geometry_options());
   for (size_t n0 = 0; n0 < batch; n0 += chunk) {
     const size_t m = std::min(chunk, batch - n0), columns = m * out_area;
     Tensor<T> col = workspace.view(0, {rows, columns});
@@ -110,7 +110,8 @@ void Conv2d<T>::forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace) 
     gemm<T>(Transpose::kNo, Transpose::kNo, channels, columns, rows, T(1), weight_.value, rows, col, columns, T(0),
             product, columns);
     Tensor<T> y_chunk = y.view(n0 * channels * out_area, {m * channels * out_area});
-    launch(*context_, scatter, cl::NDRange(out_area, channels, m), cl::NullRange, as_int(m), as_int(channels),
+    // (O, m, OHW) -> (m, O, OHW)
+    launch(*context_, swap_axes, cl::NDRange(out_area, m, channels), cl::NullRange, as_int(channels), as_int(m),
            as_int(out_area), product, y_chunk);
   }
   bias_activation_forward<T>(y, &bias_.value, channels, out_area, leaky_relu_);
@@ -129,13 +130,14 @@ void Conv2d<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, 
   if (leaky_relu_) leaky_relu_backward<T>(dy, y, dy);  // dy now holds dz, the pre-activation gradient
   bias_grad_accumulate<T>(dy, batch, channels, out_area, bias_.grad);
 
-  cl::Kernel& gather = context_->kernel("conv", "gather_channel_major", geometry_options());
+  cl::Kernel& swap_axes = context_->kernel("conv", "swap_leading_axes", geometry_options());
   cl::Kernel& col2im = context_->kernel("conv", "col2im", geometry_options());
   for (size_t n0 = 0; n0 < batch; n0 += chunk) {
     const size_t m = std::min(chunk, batch - n0), columns = m * out_area;
     Tensor<T> col = workspace.view(0, {rows, columns});
     Tensor<T> dz = workspace.view(rows * columns, {channels, columns});
-    launch(*context_, gather, cl::NDRange(out_area, channels, m), cl::NullRange, as_int(m), as_int(channels),
+    // (m, O, OHW) -> (O, m, OHW)
+    launch(*context_, swap_axes, cl::NDRange(out_area, channels, m), cl::NullRange, as_int(m), as_int(channels),
            as_int(out_area), dy.view(n0 * channels * out_area, {m * channels * out_area}), dz);
     // dW += dz (O × m·OHW) · col^T (m·OHW × CKK); chunks are added in order.
     im2col(x.view(n0 * image, {m * image}), m, height, width, out, col);
