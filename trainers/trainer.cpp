@@ -79,6 +79,9 @@ TrainResult run_training(const TrainOptions& o) {
 
   // Data: every sequence is checked before anything is computed.
   auto train_split = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.train), true, d.camera));
+  // Relative-pose statistics of the training split: the head's output standardisation and the
+  // mean-motion baseline of validation.
+  const MotionStatistics motion = motion_statistics(*train_split);
   std::shared_ptr<Split> validation_split;
   if (tc.validate)
     validation_split = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.validate), true, d.camera));
@@ -112,16 +115,16 @@ TrainResult run_training(const TrainOptions& o) {
     load_checkpoint(o.resume, model, optimizer.get());  // with the head's output standardisation
   } else {
     if (config.model.standardize_pose) {
-      MotionStatistics motion = motion_statistics(*train_split);
-      for (auto& s : motion.std) s = s > 0 ? s : 1.0;  // a constant component keeps its scale
-      model.head().set_output_standardization(motion.mean, motion.std);
+      PoseVector scale = motion.std;
+      for (auto& s : scale) s = s > 0 ? s : 1.0;  // a constant component keeps its scale
+      model.head().set_output_standardization(motion.mean, scale);
     }
     state.rng = RandomStream{config.seed, 0};
     state.mean = stats.mean, state.std = stats.std, state.stats_frames = stats.frames;
   }
   state.config_text = config.text;
 
-  const PoseVector mean = mean_motion(*train_split);
+  const PoseVector& mean = motion.mean;  // the mean-motion baseline of validation
 
   fs::create_directories(o.out);
   TrainResult result;
