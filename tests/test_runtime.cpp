@@ -1,5 +1,8 @@
 // The OpenCL runtime: device selection, the program cache, build errors, tensors and views.
 #include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <filesystem>
 
 #include "core/error.hpp"
 #include "runtime/elementwise.hpp"
@@ -195,6 +198,33 @@ TEST(Elementwise, AxpbyAndScaleOnViewsMatchTheHost) {
   const auto scaled = x.download();
   for (size_t i = 0; i < x_values.size(); ++i) EXPECT_FLOAT_EQ(scaled[i], 3.0f * x_values[i]);
   EXPECT_NE(error_of([&] { axpby(1.0f, x, 1.0f, y); }).find("different element counts"), std::string::npos);
+}
+
+}  // namespace
+}  // namespace magicvo
+
+namespace magicvo {
+namespace {
+
+// The exit crash: with a cold PoCL kernel cache, a process that ended with kernels still queued
+// released their programs (and ran LLVM's static destructors) while PoCL's worker thread was still
+// compiling one, and died with SIGSEGV after its last test passed (10 of 12 runs before the fix).
+// Context's destructor now drains the queue first. This runs a test that leaves work queued, three
+// times, each with an empty kernel cache.
+TEST(Teardown, AProcessLeavingWorkQueuedExitsCleanlyWithAColdKernelCache) {
+  namespace fs = std::filesystem;
+  const std::string self = fs::read_symlink("/proc/self/exe").string();
+  for (int run = 0; run < 3; ++run) {
+    const fs::path cache = fs::temp_directory_path() / fmt::format("magicvo-cold-cache-{}-{}", ::getpid(), run);
+    fs::remove_all(cache);
+    std::string output;
+    const int status = testing::run_command(
+        fmt::format("POCL_CACHE_DIR={} {} --gtest_filter=MagicVOModel.ShapesNamesAndSeededInitialisation", cache.string(),
+                    self),
+        output);
+    fs::remove_all(cache);
+    ASSERT_EQ(status, 0) << "run " << run << " (-1: ended by a signal):\n" << output;
+  }
 }
 
 }  // namespace

@@ -12,11 +12,15 @@
 
 namespace magicvo::testing {
 
-// Opened once per test process.
-inline Context& device() {
-  static Context context = Context::open();
-  return context;
-}
+// Opened once per test process, on first use, and closed (its queue drained) by a global test
+// environment before main returns: closing it in a static destructor raced PoCL's kernel compiler
+// against LLVM's own static destructors (see Teardown.* in test_runtime.cpp).
+Context& device();
+
+// MAGICVO_REQUIRE_FULL=1 (CI sets it): a test whose prerequisite is missing (PyTorch, fp64,
+// ../shared) fails instead of skipping.
+bool full_run_required();
+
 
 template <typename T>
 std::vector<T> random_values(size_t count, uint32_t seed, T low = T(-1), T high = T(1)) {
@@ -31,5 +35,18 @@ std::vector<T> random_values(size_t count, uint32_t seed, T low = T(-1), T high 
 std::string error_of(const std::function<void()>& action);
 
 using magicvo::run_command;
+
+}  // namespace magicvo::testing
+
+// Skips the test (or fails it, under MAGICVO_REQUIRE_FULL=1) when `condition` does not hold.
+#define MAGICVO_REQUIRE(condition, reason)                                                        \
+  do {                                                                                            \
+    if (!(condition)) {                                                                           \
+      if (::magicvo::testing::full_run_required()) FAIL() << "MAGICVO_REQUIRE_FULL=1: " << reason; \
+      GTEST_SKIP() << reason;                                                                     \
+    }                                                                                             \
+  } while (0)
+
+namespace magicvo::testing {
 
 }  // namespace magicvo::testing

@@ -1,5 +1,9 @@
 #include "runtime/context.hpp"
 
+#include <clblast.h>
+
+#include <atomic>
+#include <cstdio>
 #include <cstdlib>
 #include <fstream>
 #include <sstream>
@@ -9,6 +13,10 @@
 
 namespace magicvo {
 
+namespace {
+std::atomic<int> open_contexts{0};
+}
+
 Context::Context(const DeviceEntry& device) : info_(device) {
   if (info_.device.get() == nullptr) fail("Context: device entry {} ('{}') has no OpenCL device handle", info_.index_label(), info_.name);
   try {
@@ -17,6 +25,20 @@ Context::Context(const DeviceEntry& device) : info_(device) {
   } catch (const cl::Error& error) {
     fail("opening OpenCL device {} ('{}'): {}", info_.index_label(), info_.name, describe(error));
   }
+  ++open_contexts;
+}
+
+Context::~Context() {
+  if (queue_() == nullptr) return;  // moved from
+  try {
+    queue_.finish();
+  } catch (const cl::Error& error) {  // a destructor must not throw; say it, the process is ending anyway
+    std::fprintf(stderr, "warning: draining the OpenCL queue of '%s' at teardown: %s\n", info_.name.c_str(),
+                 describe(error).c_str());
+  }
+  kernels_.clear();
+  programs_.clear();
+  if (--open_contexts == 0) clblast::ClearCache();
 }
 
 Context Context::open(const std::string& spec) {

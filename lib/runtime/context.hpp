@@ -20,8 +20,13 @@ class Context {
 
   Context(const Context&) = delete;
   Context& operator=(const Context&) = delete;
-  Context(Context&&) = default;
-  Context& operator=(Context&&) = default;
+  Context(Context&&) = default;  // the moved-from object holds no queue and tears nothing down
+  Context& operator=(Context&&) = delete;
+  // The teardown order is fixed: the queue is drained first (PoCL compiles a kernel on its worker
+  // thread at its first launch; releasing the program, or exiting, while that runs crashed in LLVM),
+  // then kernels, programs, queue and context are released, and with the last open Context,
+  // CLBlast's program cache, before the process's static destructors unload the driver.
+  ~Context();
 
   const DeviceEntry& info() const { return info_; }
   const cl::Device& device() const { return info_.device; }
