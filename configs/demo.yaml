@@ -1,5 +1,3 @@
-%YAML:1.0
----
 # The demo: MagicVO at a size that trains on two CPU cores in about 20 minutes, on the rendered
 # sequences scripts/demo.sh makes (data/demo: 16 sequences for training, 04-05 held out).
 # Keys as in configs/paper.yaml; what differs from the paper is said beside it.
@@ -19,9 +17,9 @@ model:
   seed: 1
 data:
   root: data/demo
-  train: "00 01 02 03 06 07 08 09 10 11 12 13 14 15 16 17"   # 12,784 pairs
-  validate: "04 05"
-  test: "04 05"
+  train: [00, 01, 02, 03, 06, 07, 08, 09, 10, 11, 12, 13, 14, 15, 16, 17]   # 12,784 pairs
+  validate: [04, 05]
+  test: [04, 05]
   steps: 5                      # T
   stride: 5
   batch: 4

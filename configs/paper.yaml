@@ -1,5 +1,3 @@
-%YAML:1.0
----
 # The paper's configuration (MagicVO, section 3 and 4.3): real KITTI at 192x640, FlowNetS widths,
 # a 2x1000 Bi-LSTM, Adagrad at 0.001, gradient clipping in the Bi-LSTM. Needs a GPU: the model has
 # about 293 million parameters, nearly all in the first LSTM layer's input weights.
@@ -22,8 +20,8 @@ model:
 data:
   root: data/kitti              # the KITTI odometry folder: sequences/XX/image_2/*.png and poses/XX.txt
   camera: image_2               # the left colour camera
-  train: "00 02 04 06 08 10"    # the paper's split
-  validate: "03 05 07 09"
+  train: [00, 02, 04, 06, 08, 10]    # the paper's split
+  validate: [03, 05, 07, 09]
   test: "11-21"                 # no ground truth: prediction only
   steps: 6                      # T: frame pairs per window (T+1 frames through the Bi-LSTM)
   stride: 6                     # frames between window starts; = steps covers every pair once per epoch

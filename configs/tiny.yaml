@@ -1,5 +1,3 @@
-%YAML:1.0
----
 # A tiny configuration for tests: small frames, a narrow encoder and a small Bi-LSTM, so a training
 # step takes milliseconds on a CPU. Keys as in configs/paper.yaml.
 model:
@@ -15,9 +13,9 @@ model:
   seed: 7
 data:
   root: data/tiny               # rendered by the tests
-  train: "00"
-  validate: "01"
-  test: "02"
+  train: [00]
+  validate: [01]
+  test: [02]
   steps: 3
   stride: 3
   batch: 2

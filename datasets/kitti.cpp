@@ -78,8 +78,19 @@ void write_poses_file(const std::string& path, const std::vector<Pose>& poses) {
   if (!file) fail("{}: writing failed", path);
 }
 
+void check_sequence_id(const std::string& id) {
+  const bool plain = !id.empty() && id.size() <= 64 && id.front() != '.' &&
+                     id.find_first_not_of("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-.") ==
+                         std::string::npos;
+  if (!plain)
+    fail("sequence id '{}' is not a plain name (letters, digits, '_', '-', '.', not starting with '.'): it names "
+         "sequences/<id> and poses/<id>.txt inside the dataset folder",
+         id);
+}
+
 KittiSequence open_sequence(const std::string& root, const std::string& id, bool require_poses,
                             const std::string& camera) {
+  check_sequence_id(id);
   KittiSequence s;
   s.id = id;
   s.camera = camera;
@@ -153,6 +164,9 @@ void check_images(const KittiSequence& sequence) {
 }
 
 std::vector<std::string> parse_sequence_list(const std::string& text) {
+  // KITTI numbers its sequences 00-21; rendered ones may go further. Numbers are read as digits,
+  // at most six, so nothing overflows, and a range may not name more than kMaxSequences.
+  constexpr int kMaxSequences = 10000;
   std::vector<std::string> ids;
   std::string normalised = text;
   for (char& c : normalised)
@@ -161,7 +175,8 @@ std::vector<std::string> parse_sequence_list(const std::string& text) {
     const size_t dash = token.find('-');
     auto number = [&](const std::string& part) {
       if (part.empty() || part.find_first_not_of("0123456789") != std::string::npos)
-        fail("sequence list '{}': '{}' is not a sequence number", text, token);
+        fail("sequence list '{}': '{}' is not a sequence number (or a range such as 00-10)", text, token);
+      if (part.size() > 6) fail("sequence list '{}': '{}' is not a sequence number (more than six digits)", text, part);
       return std::stoi(part);
     };
     if (dash == std::string::npos) {
@@ -169,6 +184,8 @@ std::vector<std::string> parse_sequence_list(const std::string& text) {
     } else {
       const int first = number(token.substr(0, dash)), last = number(token.substr(dash + 1));
       if (last < first) fail("sequence list '{}': range '{}' runs backwards", text, token);
+      if (last - first >= kMaxSequences || ids.size() + size_t(last - first) >= size_t(kMaxSequences))
+        fail("sequence list '{}': range '{}' names more than {} sequences", text, token, kMaxSequences);
       for (int i = first; i <= last; ++i) ids.push_back(fmt::format("{:02d}", i));
     }
   }

@@ -31,6 +31,9 @@ struct KittiSequence {
 std::vector<Pose> read_poses_file(const std::string& path, size_t expected = 0);
 void write_poses_file(const std::string& path, const std::vector<Pose>& poses);
 
+// Refuses an id that is not a plain name ("00", "kitti_05"): no path separator, no leading dot.
+void check_sequence_id(const std::string& id);
+
 // Opens sequence `id` of the dataset at `root`, checking the layout: the sequence folder, images
 // numbered 000000.. without gaps, times.txt and calib.txt consistent with them, and the poses file
 // when `require_poses` (or when it exists) with one pose per image.

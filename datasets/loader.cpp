@@ -28,6 +28,11 @@ LoaderPosition advance(LoaderPosition at, size_t batch, size_t per_epoch) {
   }
   return at;
 }
+std::vector<std::string> sequence_ids(const Split& split) {
+  std::vector<std::string> ids;
+  for (const auto& s : split.sequences) ids.push_back(s.id);
+  return ids;
+}
 }  // namespace
 
 WindowLoader::WindowLoader(std::shared_ptr<const Split> split, FrameSize size, NormalizationStats stats,
@@ -36,7 +41,7 @@ WindowLoader::WindowLoader(std::shared_ptr<const Split> split, FrameSize size, N
       size_(size),
       stats_(stats),
       options_(options),
-      sampler_(frame_counts(*split_), options.steps, options.stride, options.seed, options.shuffle),
+      sampler_(frame_counts(*split_), options.steps, options.stride, options.seed, options.shuffle, sequence_ids(*split_)),
       position_(start) {
   if (options_.batch == 0) fail("loader: the batch size must be at least 1");
   if (start.window >= sampler_.windows_per_epoch())

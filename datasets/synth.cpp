@@ -427,6 +427,7 @@ void render_sequence(const std::string& root, const std::string& id, const std::
                      const RenderOptions& options) {
   if (options.width < 8 || options.height < 8) fail("render: image size {}x{} is too small", options.width, options.height);
   if (options.supersample < 0 || options.supersample > 4) fail("render: supersample must be 0 (auto) or 1..4");
+  check_sequence_id(id);  // it names folders inside `root`: never a path out of it
   const fs::path sequence = fs::path(root) / "sequences" / id;
   const fs::path images = sequence / "image_2";
   fs::create_directories(images);

@@ -5,6 +5,7 @@
 // restored, so a resumed run sees exactly the remaining samples.
 #include <cstddef>
 #include <cstdint>
+#include <string>
 #include <vector>
 
 namespace magicvo {
@@ -25,8 +26,9 @@ class WindowSampler {
  public:
   // `frames` per sequence. Windows start at 0, stride, 2*stride, ... and, so that no pair of a
   // sequence is left out, one more window ends at the last frame when the stride leaves a tail.
-  // Throws naming the sequence index when a sequence is shorter than one window.
-  WindowSampler(const std::vector<size_t>& frames, size_t steps, size_t stride, uint64_t seed, bool shuffle);
+  // Throws naming the sequence (by its id in `ids`, else its index) when it is shorter than one window.
+  WindowSampler(const std::vector<size_t>& frames, size_t steps, size_t stride, uint64_t seed, bool shuffle,
+                const std::vector<std::string>& ids = {});
 
   size_t steps() const { return steps_; }
   size_t windows_per_epoch() const { return windows_.size(); }

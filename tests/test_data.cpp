@@ -130,6 +130,13 @@ TEST(KittiReader, SequenceLists) {
   EXPECT_EQ(parse_sequence_list("11-13"), (std::vector<std::string>{"11", "12", "13"}));
   EXPECT_THROW(parse_sequence_list("0x"), Error);
   EXPECT_THROW(parse_sequence_list(""), Error);
+  // Too large a number or range is named, not an overflow or an allocation failure.
+  EXPECT_NE(error_of([] { parse_sequence_list("99999999999"); }).find("'99999999999' is not a sequence number (more than six digits)"),
+            std::string::npos);
+  EXPECT_NE(error_of([] { parse_sequence_list("0-2000000000"); }).find("more than six digits"), std::string::npos);
+  EXPECT_NE(error_of([] { parse_sequence_list("0-200000"); }).find("range '0-200000' names more than 10000 sequences"),
+            std::string::npos);
+  EXPECT_NE(error_of([] { parse_sequence_list("../etc"); }).find("'../etc' is not a sequence number"), std::string::npos);
 }
 
 TEST(Windows, StrideTCoversEveryPairOnceAndTheTailToo) {
@@ -151,6 +158,8 @@ TEST(Windows, StrideTCoversEveryPairOnceAndTheTailToo) {
   for (size_t pair = 3; pair < 17; ++pair) EXPECT_EQ(dense_cover[pair], 4) << pair;
   // A window longer than a sequence is an error naming it.
   EXPECT_NE(error_of([] { WindowSampler({10, 3}, 4, 4, 1, false); }).find("sequence #1 has 3 frames"), std::string::npos);
+  EXPECT_NE(error_of([] { WindowSampler({10, 3}, 4, 4, 1, false, {"00", "07"}); }).find("sequence 07 has 3 frames"),
+            std::string::npos);
 }
 
 TEST(Windows, ShufflingIsSeededAndDiffersByEpoch) {
@@ -279,12 +288,11 @@ TEST(Synth, RenderingIsDeterministicFromTheSeed) {
 }
 
 TEST(Config, DataSectionReadsAndChecks) {
-  const std::string header = "%YAML:1.0\n---\n";
-  const Config config = parse_config(header + "data:\n  root: /tmp/k\n  steps: 5\n  train: \"00 01\"\n", "d.yaml");
+  const Config config = parse_config("data:\n  root: /tmp/k\n  steps: 5\n  train: \"00 01\"\n", "d.yaml");
   EXPECT_EQ(config.data.root, "/tmp/k");
   EXPECT_EQ(config.data.steps, 5u);
   EXPECT_EQ(parse_sequence_list(config.data.train), (std::vector<std::string>{"00", "01"}));
-  EXPECT_NE(error_of([&] { parse_config(header + "data:\n  steps: 0\n", "d.yaml"); }).find("data.steps"),
+  EXPECT_NE(error_of([&] { parse_config("data:\n  steps: 0\n", "d.yaml"); }).find("data.steps"),
             std::string::npos);
 }
 

@@ -6,6 +6,7 @@
 #include <fstream>
 
 #include "config/config.hpp"
+#include "datasets/kitti.hpp"
 #include "core/error.hpp"
 #include "model/training_step.hpp"
 #include "test_support.hpp"
@@ -44,29 +45,65 @@ TEST(Config, EveryConfigInTheProjectLoads) {
 }
 
 TEST(Config, MistakesAreNamed) {
-  const std::string header = "%YAML:1.0\n---\n";
-  EXPECT_NE(error_of([&] { parse_config(header + "model:\n  lstm_hiden: 3\n", "x.yaml"); })
-                .find("unknown key 'model.lstm_hiden'"),
+  EXPECT_NE(error_of([&] { parse_config("model:\n  lstm_hiden: 3\n", "x.yaml"); })
+                .find("x.yaml:2: unknown key 'model.lstm_hiden'"),
             std::string::npos);
-  EXPECT_NE(error_of([&] { parse_config(header + "modle:\n  seed: 3\n", "x.yaml"); }).find("unknown section 'modle'"),
+  EXPECT_NE(error_of([&] { parse_config("modle:\n  seed: 3\n", "x.yaml"); }).find("x.yaml:2: unknown section 'modle'"),
             std::string::npos);
-  EXPECT_NE(error_of([&] { parse_config(header + "model:\n  lstm_hidden: many\n", "x.yaml"); })
-                .find("x.yaml: model.lstm_hidden must be a number"),
+  EXPECT_NE(error_of([&] { parse_config("model:\n  lstm_hidden: many\n", "x.yaml"); })
+                .find("x.yaml:2: model.lstm_hidden must be a whole number written in digits, got 'many'"),
             std::string::npos);
-  EXPECT_NE(error_of([&] { parse_config(header + "model:\n  lstm_hidden: 2.5\n", "x.yaml"); }).find("whole number"),
+  EXPECT_NE(error_of([&] { parse_config("model:\n  lstm_hidden: 2.5\n", "x.yaml"); }).find("whole number"),
             std::string::npos);
-  EXPECT_NE(error_of([&] { parse_config(header + "model:\n  lstm_dropout: 1.5\n", "x.yaml"); }).find("outside"),
+  EXPECT_NE(error_of([&] { parse_config("model:\n  lstm_dropout: 1.5\n", "x.yaml"); }).find("outside"),
             std::string::npos);
-  EXPECT_NE(error_of([&] { parse_config(header + "optimizer:\n  type: rmsprop\n", "x.yaml"); })
+  EXPECT_NE(error_of([&] { parse_config("optimizer:\n  type: rmsprop\n", "x.yaml"); })
                 .find("'rmsprop' is not one of: adagrad, adam, sgd"),
             std::string::npos);
-  EXPECT_NE(error_of([&] { parse_config("model:\n  seed: 1\n", "x.yaml"); }).find("%YAML:1.0"), std::string::npos);
-  EXPECT_NE(error_of([&] { parse_config(header + "model:\n  seed: 1\n   bad: [\n", "x.yaml"); }).find("x.yaml"),
-            std::string::npos);
+  // A syntax error names the line and column and says what is wrong.
+  const std::string syntax = error_of([&] { parse_config("model:\n  seed: 1\n  bad: [1, 2\n", "x.yaml"); });
+  EXPECT_NE(syntax.find("x.yaml:4:1:"), std::string::npos) << syntax;  // where the reader gave up: the end
+  EXPECT_NE(syntax.find("not valid YAML: end of sequence flow not found"), std::string::npos) << syntax;
   // A trailing comment after a text value is not part of it.
-  EXPECT_EQ(parse_config(header + "clip:\n  scope: all   # every parameter\n", "x.yaml").clip.scope, "all");
+  EXPECT_EQ(parse_config("clip:\n  scope: all   # every parameter\n", "x.yaml").clip.scope, "all");
   EXPECT_NE(error_of([] { load_config("/nonexistent/config.yaml"); }).find("/nonexistent/config.yaml"),
             std::string::npos);
+}
+
+// Numbers are taken exactly as written: nothing wraps at 2^32, rounds, or turns 1e30 into a cast
+// of undefined result; a key given twice is refused naming both lines.
+TEST(Config, NumbersAreExactAndInRangeAndKeysUnique) {
+  auto error = [](const std::string& text) { return error_of([&] { parse_config(text, "n.yaml"); }); };
+  EXPECT_NE(error("data:\n  batch: 4294967298\n").find("n.yaml:2: data.batch = 4294967298 is outside [1, 1048576]"),
+            std::string::npos)
+      << error("data:\n  batch: 4294967298\n");
+  EXPECT_NE(error("train:\n  epochs: 1e30\n").find("train.epochs must be a whole number written in digits, got '1e30'"),
+            std::string::npos)
+      << error("train:\n  epochs: 1e30\n");
+  EXPECT_NE(error("model:\n  seed: 1e30\n").find("model.seed must be a whole number"), std::string::npos);
+  EXPECT_NE(error("model:\n  seed: 18446744073709551616\n").find("outside"), std::string::npos);
+  EXPECT_NE(error("train:\n  max_steps: -1\n").find("train.max_steps must be a whole number"), std::string::npos);
+  EXPECT_NE(error("optimizer:\n  learning_rate: 1e999\n").find("must be a number"), std::string::npos);
+  EXPECT_NE(error("model:\n  frame_channels: 1\n").find("model.frame_channels = 1 is outside [3, 3]"),
+            std::string::npos);
+  // Seeds use the whole 64-bit range, exactly (a double would round this one).
+  EXPECT_EQ(parse_config("model:\n  seed: 18446744073709551557\n", "n.yaml").seed, 18446744073709551557ull);
+  EXPECT_EQ(parse_config("model:\n  seed: 9007199254740993\n", "n.yaml").seed, 9007199254740993ull);
+  const std::string twice = error("data:\n  batch: 2\n  steps: 3\n  batch: 4\n");
+  EXPECT_NE(twice.find("n.yaml:4: 'data.batch' is given twice (first at line 2)"), std::string::npos) << twice;
+  EXPECT_NE(error("data:\n  batch: 2\ndata:\n  steps: 3\n").find("'data' is given twice"), std::string::npos);
+}
+
+// Configs are plain YAML: lists are YAML lists (text lists and ranges still read), and files
+// written for the earlier OpenCV reader, with its '%YAML:1.0' first line, read the same, as the
+// configuration stored in older checkpoints must.
+TEST(Config, ListsAndTheOldHeaderRead) {
+  const Config list = parse_config("data:\n  train: [00, 02, 04]\n  validate: \"05-07\"\n", "l.yaml");
+  EXPECT_EQ(parse_sequence_list(list.data.train), (std::vector<std::string>{"00", "02", "04"}));
+  EXPECT_EQ(parse_sequence_list(list.data.validate), (std::vector<std::string>{"05", "06", "07"}));
+  const Config old = parse_config("%YAML:1.0\n---\ndata:\n  train: \"00 02\"\n  batch: 3\n", "old.yaml");
+  EXPECT_EQ(old.data.batch, 3u);
+  EXPECT_EQ(parse_sequence_list(old.data.train), (std::vector<std::string>{"00", "02"}));
 }
 
 TEST(PoseLoss, MatchesEquationFiveByHand) {

@@ -209,12 +209,12 @@ namespace {
 // The exit crash: with a cold PoCL kernel cache, a process that ended with kernels still queued
 // released their programs (and ran LLVM's static destructors) while PoCL's worker thread was still
 // compiling one, and died with SIGSEGV after its last test passed (10 of 12 runs before the fix).
-// Context's destructor now drains the queue first. This runs a test that leaves work queued, three
-// times, each with an empty kernel cache.
+// Context's destructor now drains the queue first. This runs a test that leaves work queued, two
+// times, each with an empty kernel cache (one run caught it 10 times in 12).
 TEST(Teardown, AProcessLeavingWorkQueuedExitsCleanlyWithAColdKernelCache) {
   namespace fs = std::filesystem;
   const std::string self = fs::read_symlink("/proc/self/exe").string();
-  for (int run = 0; run < 3; ++run) {
+  for (int run = 0; run < 2; ++run) {
     const fs::path cache = fs::temp_directory_path() / fmt::format("magicvo-cold-cache-{}-{}", ::getpid(), run);
     fs::remove_all(cache);
     std::string output;

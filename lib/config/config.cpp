@@ -1,10 +1,13 @@
 #include "config/config.hpp"
 
-#include <opencv2/core.hpp>
+#include <yaml-cpp/yaml.h>
 
-#include <cctype>
+#include <cerrno>
+#include <charconv>
 #include <cmath>
+#include <cstdlib>
 #include <fstream>
+#include <map>
 #include <set>
 #include <sstream>
 
@@ -14,193 +17,212 @@ namespace magicvo {
 
 namespace {
 
-// OpenCV's YAML reader mishandles trailing comments (it keeps them in text values, and a ':' in
-// one can turn a value into a mapping), so comments are removed before it reads the text: a '#'
-// at the start of a line or after a space, outside quotes, to the end of its line. Lines stay
-// where they are, so the reader's line numbers still point into the file.
-std::string without_comments(const std::string& text) {
-  std::string out;
-  out.reserve(text.size());
-  char quote = 0;
-  bool in_comment = false;
-  for (size_t i = 0; i < text.size(); ++i) {
-    const char c = text[i];
-    if (c == '\n') {
-      in_comment = false;
-      quote = 0;
-    } else if (in_comment) {
-      continue;
-    } else if (quote) {
-      if (c == quote) quote = 0;
-    } else if (c == '"' || c == '\'') {
-      quote = c;
-    } else if (c == '#' && (i == 0 || std::isspace(static_cast<unsigned char>(text[i - 1])))) {
-      in_comment = true;
-      continue;
-    }
-    out += c;
+// "file:line" of a node, for messages (yaml-cpp counts lines from 0).
+std::string where(const std::string& source, const YAML::Node& node) {
+  const YAML::Mark mark = node.Mark();
+  return mark.is_null() ? source : fmt::format("{}:{}", source, mark.line + 1);
+}
+
+// A mapping's keys, each once: a key written twice is an error naming both lines (a YAML reader
+// would silently keep one of the two values).
+std::map<std::string, YAML::Node> keys_of(const YAML::Node& map, const std::string& source, const std::string& name) {
+  std::map<std::string, YAML::Node> keys;
+  for (auto it = map.begin(); it != map.end(); ++it) {
+    if (!it->first.IsScalar()) fail("config {}: a key of '{}' is not a name", where(source, it->first), name);
+    const std::string key = it->first.Scalar();
+    const auto [previous, fresh] = keys.emplace(key, it->second);
+    if (!fresh)
+      fail("config {}: '{}{}' is given twice (first at line {})", where(source, it->first),
+           name.empty() ? "" : name + ".", key, previous->second.Mark().line + 1);
   }
-  return out;
+  return keys;
 }
 
-std::string trimmed(std::string text) {
-  while (!text.empty() && std::isspace(static_cast<unsigned char>(text.back()))) text.pop_back();
-  size_t start = 0;
-  while (start < text.size() && std::isspace(static_cast<unsigned char>(text[start]))) ++start;
-  return text.substr(start);
-}
-
-// Reads the keys of one section, remembering which were used; finish() rejects the rest.
+// Reads the keys of one section, remembering which were used; finish() rejects the rest. Numbers
+// are parsed from the text exactly as written: a whole-number key takes digits only, checked
+// against its range before any conversion, so nothing wraps or rounds.
 class Section {
  public:
-  Section(const cv::FileNode& node, const std::string& source, std::string name)
-      : node_(node), source_(source), name_(std::move(name)) {
-    if (!node_.empty() && !node_.isMap()) fail("config {}: '{}' must be a mapping of keys to values", source_, name_);
+  Section(const YAML::Node& root, const std::string& source, std::string name)
+      : source_(source), name_(std::move(name)) {
+    if (root.IsMap() && root[name_]) node_ = root[name_];
+    if (node_.IsNull()) return;
+    if (!node_.IsMap()) fail("config {}: '{}' must be a mapping of keys to values", where(source_, node_), name_);
+    keys_ = keys_of(node_, source_, name_);
   }
 
   double number(const char* key, double fallback, double low = -INFINITY, double high = INFINITY) {
-    const cv::FileNode value = get(key);
-    if (value.empty()) return fallback;
-    if (!value.isReal() && !value.isInt()) fail("config {}: {}.{} must be a number", source_, name_, key);
-    const double number = static_cast<double>(value);
+    const YAML::Node value = get(key);
+    if (!value) return fallback;
+    const std::string text = scalar(value, key, "a number");
+    char* end = nullptr;
+    errno = 0;
+    const double number = std::strtod(text.c_str(), &end);
+    if (text.empty() || end != text.c_str() + text.size() || errno == ERANGE || !std::isfinite(number))
+      fail("config {}: {}.{} must be a number, got '{}'", where(source_, value), name_, key, text);
     if (!(number >= low && number <= high))
-      fail("config {}: {}.{} = {} is outside [{}, {}]", source_, name_, key, number, low, high);
+      fail("config {}: {}.{} = {} is outside [{}, {}]", where(source_, value), name_, key, text, low, high);
     return number;
   }
 
-  size_t count(const char* key, size_t fallback, size_t low = 0) {
-    const double value = number(key, double(fallback), double(low));
-    if (value != std::floor(value)) fail("config {}: {}.{} must be a whole number, got {}", source_, name_, key, value);
-    return static_cast<size_t>(value);
+  uint64_t count(const char* key, uint64_t fallback, uint64_t low = 0, uint64_t high = uint64_t(1) << 53) {
+    const YAML::Node value = get(key);
+    if (!value) return fallback;
+    const std::string text = scalar(value, key, "a whole number");
+    uint64_t number = 0;
+    const auto [end, error] = std::from_chars(text.data(), text.data() + text.size(), number);
+    if (text.empty() || error == std::errc::invalid_argument || end != text.data() + text.size()) {
+      char* stop = nullptr;
+      const double as_real = std::strtod(text.c_str(), &stop);
+      const bool numeric = !text.empty() && stop == text.c_str() + text.size();
+      fail("config {}: {}.{} must be a whole number written in digits, got '{}'{}", where(source_, value), name_, key,
+           text, numeric && as_real != std::floor(as_real) ? "" : numeric ? " (no exponent or decimal point)" : "");
+    }
+    if (error == std::errc::result_out_of_range || number < low || number > high)
+      fail("config {}: {}.{} = {} is outside [{}, {}]", where(source_, value), name_, key, text, low, high);
+    return number;
   }
 
   bool flag(const char* key, bool fallback) {
-    const cv::FileNode value = get(key);
-    if (value.empty()) return fallback;
-    if (value.isInt() && (int(value) == 0 || int(value) == 1)) return int(value) == 1;
-    if (value.isString()) {
-      const std::string text = trimmed(value);
-      if (text == "true") return true;
-      if (text == "false") return false;
-    }
-    fail("config {}: {}.{} must be true or false (or 1 or 0)", source_, name_, key);
+    const YAML::Node value = get(key);
+    if (!value) return fallback;
+    const std::string text = scalar(value, key, "true or false");
+    if (text == "true" || text == "True" || text == "1") return true;
+    if (text == "false" || text == "False" || text == "0") return false;
+    fail("config {}: {}.{} must be true or false (or 1 or 0), got '{}'", where(source_, value), name_, key, text);
   }
 
   std::string text(const char* key, const std::string& fallback, const std::set<std::string>& allowed = {}) {
-    const cv::FileNode value = get(key);
-    if (value.empty()) return fallback;
-    if (!value.isString()) fail("config {}: {}.{} must be text", source_, name_, key);
-    const std::string text = trimmed(value);
+    const YAML::Node value = get(key);
+    if (!value) return fallback;
+    const std::string text = scalar(value, key, "text");
     if (!allowed.empty() && !allowed.count(text)) {
       std::string options;
       for (const auto& a : allowed) options += (options.empty() ? "" : ", ") + a;
-      fail("config {}: {}.{} = '{}' is not one of: {}", source_, name_, key, text, options);
+      fail("config {}: {}.{} = '{}' is not one of: {}", where(source_, value), name_, key, text, options);
     }
     return text;
   }
 
+  // A list of names: a YAML sequence ([00, 02, 04]) or one text ("00 02 04", "00-10"); returned
+  // as the text form that parse_sequence_list reads.
+  std::string names(const char* key, const std::string& fallback) {
+    const YAML::Node value = get(key);
+    if (!value) return fallback;
+    if (!value.IsSequence()) return scalar(value, key, "a list of sequences");
+    std::string joined;
+    for (const auto& item : value) {
+      if (!item.IsScalar()) fail("config {}: {}.{} must list sequence names", where(source_, item), name_, key);
+      joined += (joined.empty() ? "" : " ") + item.Scalar();
+    }
+    return joined;
+  }
+
   void finish() const {
-    if (node_.empty()) return;
-    for (auto it = node_.begin(); it != node_.end(); ++it) {
-      const std::string key = (*it).name();
+    for (const auto& [key, value] : keys_)
       if (!used_.count(key)) {
         std::string known;
         for (const auto& k : used_) known += (known.empty() ? "" : ", ") + k;
-        fail("config {}: unknown key '{}.{}' (this section reads: {})", source_, name_, key, known);
+        fail("config {}: unknown key '{}.{}' (this section reads: {})", where(source_, value), name_, key, known);
       }
-    }
   }
 
  private:
-  cv::FileNode get(const char* key) {
+  YAML::Node get(const char* key) {
     used_.insert(key);
-    return node_.empty() ? cv::FileNode() : node_[key];
+    const auto found = keys_.find(key);
+    return found == keys_.end() || found->second.IsNull() ? YAML::Node(YAML::NodeType::Undefined) : found->second;
   }
-  cv::FileNode node_;
+  std::string scalar(const YAML::Node& value, const char* key, const char* kind) const {
+    if (!value.IsScalar()) fail("config {}: {}.{} must be {}", where(source_, value), name_, key, kind);
+    return value.Scalar();
+  }
+  YAML::Node node_;
   const std::string& source_;
   std::string name_;
+  std::map<std::string, YAML::Node> keys_;
   std::set<std::string> used_;
 };
 
 }  // namespace
 
 Config parse_config(const std::string& text, const std::string& source) {
-  if (text.rfind("%YAML", 0) != 0)
-    fail("config {}: the first line must be '%YAML:1.0' (OpenCV's YAML reader requires it)", source);
-  cv::FileStorage storage;
+  YAML::Node root;
   try {
-    storage.open(without_comments(text), cv::FileStorage::READ | cv::FileStorage::MEMORY | cv::FileStorage::FORMAT_YAML);
-  } catch (const cv::Exception& error) {
-    fail("config {}: not valid YAML: {}", source, error.err);
+    root = YAML::Load(text);
+  } catch (const YAML::Exception& error) {
+    fail("config {}:{}:{}: not valid YAML: {}", source, error.mark.line + 1, error.mark.column + 1, error.msg);
   }
-  const cv::FileNode root = storage.root();
+  if (!root.IsNull() && !root.IsMap()) fail("config {}: the file must be a mapping of sections (model:, data:, ...)", source);
   const std::set<std::string> sections = {"model", "data", "train", "loss", "optimizer", "clip"};
-  for (auto it = root.begin(); it != root.end(); ++it)
-    if (!sections.count((*it).name()))
-      fail("config {}: unknown section '{}' (known: clip, data, loss, model, optimizer, train)", source, (*it).name());
+  if (root.IsMap())
+    for (const auto& [name, node] : keys_of(root, source, ""))
+      if (!sections.count(name))
+        fail("config {}: unknown section '{}' (known: clip, data, loss, model, optimizer, train)", where(source, node),
+             name);
 
-  Config config;
+Config config;
   config.source = source;
   config.text = text;
 
-  Section model(root["model"], source, "model");
+  Section model(root, source, "model");
   ModelConfig& m = config.model;
-  m.frame_channels = model.count("frame_channels", m.frame_channels, 1);
-  m.input_height = model.count("input_height", m.input_height, 1);
-  m.input_width = model.count("input_width", m.input_width, 1);
+  m.frame_channels = model.count("frame_channels", m.frame_channels, 3, 3);  // RGB frames only, for now
+  m.input_height = model.count("input_height", m.input_height, 1, 16384);
+  m.input_width = model.count("input_width", m.input_width, 1, 16384);
   m.encoder.width_multiplier = model.number("encoder_width", m.encoder.width_multiplier, 1e-6);
   m.encoder.conv6_1 = model.flag("encoder_conv6_1", m.encoder.conv6_1);
   m.encoder.final_activation = model.flag("encoder_final_activation", m.encoder.final_activation);
   m.encoder.init = model.text("encoder_init", m.encoder.init, {"flownet", "pytorch"});
-  m.lstm_hidden = model.count("lstm_hidden", m.lstm_hidden, 1);
-  m.lstm_layers = model.count("lstm_layers", m.lstm_layers, 1);
+  m.lstm_hidden = model.count("lstm_hidden", m.lstm_hidden, 1, 1 << 20);
+  m.lstm_layers = model.count("lstm_layers", m.lstm_layers, 1, 1024);
   m.lstm_dropout = model.number("lstm_dropout", m.lstm_dropout, 0.0, 0.999);
   m.head_dropout = model.number("head_dropout", m.head_dropout, 0.0, 0.999);
-  m.head_hidden = model.count("head_hidden", m.head_hidden, 1);
+  m.head_hidden = model.count("head_hidden", m.head_hidden, 1, 1 << 20);
   m.standardize_pose = model.flag("standardize_pose", m.standardize_pose);
-  config.seed = model.count("seed", config.seed);
+  config.seed = model.count("seed", config.seed, 0, UINT64_MAX);
   model.finish();
 
-  Section data(root["data"], source, "data");
+  Section data(root, source, "data");
   DataConfig& d = config.data;
   d.root = data.text("root", d.root);
   d.camera = data.text("camera", d.camera, {"image_0", "image_1", "image_2", "image_3"});
-  d.train = data.text("train", d.train);
-  d.validate = data.text("validate", d.validate);
-  d.test = data.text("test", d.test);
-  d.steps = data.count("steps", d.steps, 1);
-  d.stride = data.count("stride", d.stride, 1);
-  d.batch = data.count("batch", d.batch, 1);
+  d.train = data.names("train", d.train);
+  d.validate = data.names("validate", d.validate);
+  d.test = data.names("test", d.test);
+  d.steps = data.count("steps", d.steps, 1, 1 << 20);
+  d.stride = data.count("stride", d.stride, 1, 1 << 20);
+  d.batch = data.count("batch", d.batch, 1, 1 << 20);
   d.shuffle = data.flag("shuffle", d.shuffle);
-  d.prefetch = data.count("prefetch", d.prefetch);
+  d.prefetch = data.count("prefetch", d.prefetch, 0, 1024);
   d.cache_frames = data.flag("cache_frames", d.cache_frames);
-  d.stats_every = data.count("stats_every", d.stats_every, 1);
+  d.stats_every = data.count("stats_every", d.stats_every, 1, 1 << 30);
   data.finish();
 
-  Section train(root["train"], source, "train");
+  Section train(root, source, "train");
   TrainConfig& t = config.train;
-  t.epochs = train.count("epochs", t.epochs, 1);
+  t.epochs = train.count("epochs", t.epochs, 1, 1 << 30);
   t.max_steps = train.count("max_steps", t.max_steps);
   t.time_budget_minutes = train.number("time_budget_minutes", t.time_budget_minutes, 0.0);
   t.checkpoint_every = train.count("checkpoint_every", t.checkpoint_every, 1);
   t.validate = train.flag("validate", t.validate);
-  t.inference_window = train.count("inference_window", t.inference_window);
+  t.inference_window = train.count("inference_window", t.inference_window, 0, 1 << 20);
   t.pretrained = train.text("pretrained", t.pretrained);
   t.freeze_encoder = train.flag("freeze_encoder", t.freeze_encoder);
   train.finish();
 
-  Section loss(root["loss"], source, "loss");
+  Section loss(root, source, "loss");
   config.loss.rotation_weight = loss.number("rotation_weight", config.loss.rotation_weight, 0.0);
   loss.finish();
 
-  Section optimizer(root["optimizer"], source, "optimizer");
+  Section optimizer(root, source, "optimizer");
   OptimizerConfig& o = config.optimizer;
   o.type = optimizer.text("type", o.type, {"adagrad", "adam", "sgd"});
   o.learning_rate = optimizer.number("learning_rate", o.learning_rate, 1e-12);
   o.weight_decay = optimizer.number("weight_decay", o.weight_decay, 0.0);
   o.lr_decay = optimizer.number("lr_decay", o.lr_decay, 0.0);
   o.schedule = optimizer.text("schedule", o.schedule, {"constant", "cosine"});
-  o.warmup_steps = optimizer.count("warmup_steps", o.warmup_steps);
+  o.warmup_steps = optimizer.count("warmup_steps", o.warmup_steps, 0, uint64_t(1) << 40);
   o.final_fraction = optimizer.number("final_fraction", o.final_fraction, 0.0, 1.0);
   o.initial_accumulator = optimizer.number("initial_accumulator", o.initial_accumulator, 0.0);
   o.adagrad_eps = optimizer.number("adagrad_eps", o.adagrad_eps, 0.0);
@@ -210,7 +232,7 @@ Config parse_config(const std::string& text, const std::string& source) {
   o.momentum = optimizer.number("momentum", o.momentum, 0.0, 0.999999);
   optimizer.finish();
 
-  Section clip(root["clip"], source, "clip");
+  Section clip(root, source, "clip");
   config.clip.max_norm = clip.number("max_norm", config.clip.max_norm, 0.0);
   config.clip.scope = clip.text("scope", config.clip.scope, {"lstm", "all"});
   clip.finish();

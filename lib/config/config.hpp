@@ -1,8 +1,9 @@
 #pragma once
-// The run configuration, read from a YAML file (configs/*.yaml) with OpenCV's FileStorage, whose
-// YAML files begin with the line `%YAML:1.0`. Sections: model, data, train, loss, optimizer, clip. Every key is
-// optional (the defaults are the paper's); an unknown section or key, a value of the wrong type or
-// out of range is an error naming the file and the key, so a typo never passes silently.
+// The run configuration, read from a YAML file (configs/*.yaml) with yaml-cpp. Sections: model,
+// data, train, loss, optimizer, clip. Every key is optional (the defaults are the paper's); an
+// unknown section or key, a key given twice, a value of the wrong type, not exact or out of range
+// is an error naming the file, line and key, so a typo never passes silently. Files written for
+// the earlier OpenCV reader (a first line `%YAML:1.0`, lists as text) read the same.
 #include <string>
 
 #include "model/magicvo.hpp"
