@@ -305,5 +305,44 @@ TEST(MagicVOModel, LossFallsOverFiftyAdagradStepsOnAFixedBatch) {
   EXPECT_LT(late, early);
 }
 
+// With clip.scope: lstm (the paper's), clipping measures only the LSTM's gradients; the step still
+// looks at every one. Here the head's hidden layer is pushed to 3e38 (its bias) and its output
+// weights to 1e-38, so the poses and the loss are finite while fc.2.weight's gradient
+// (dpose * hidden) overflows to infinity. The step names that tensor and applies no update.
+TEST(MagicVOModel, ANonFiniteGradientOutsideTheClippedSetStopsTheStepBeforeTheUpdate) {
+  Context& context = testing::device();
+  Config config = load_config(kConfigs + "tiny.yaml");
+  config.clip.scope = "lstm";
+  config.optimizer.schedule_steps = 10;
+  config.model.lstm_dropout = config.model.head_dropout = 0.0;
+  MagicVO<float> model(context, config.model);
+  model.init_default(config.seed);
+  auto optimizer = make_optimizer<float>(config.optimizer, model.parameters());
+  Parameter<float>* hidden_bias = nullptr;
+  Parameter<float>* output_weight = nullptr;
+  for (auto* p : model.parameters()) {
+    if (p->name == "fc.0.bias") hidden_bias = p;
+    if (p->name == "fc.2.weight") output_weight = p;
+  }
+  ASSERT_TRUE(hidden_bias && output_weight);
+  hidden_bias->value.upload(std::vector<float>(hidden_bias->value.numel(), 3e38f));
+  output_weight->value.upload(std::vector<float>(output_weight->value.numel(), 1e-38f));
+  const Shape frames_shape = {2, 4, 3, 64, 128};
+  auto frames = Tensor<float>::from_host(context, frames_shape, testing::random_values<float>(element_count(frames_shape), 3));
+  auto target = Tensor<float>::from_host(context, {2, 3, 6}, std::vector<float>(36, 0.0f));
+  std::vector<std::vector<float>> before;
+  for (auto* p : model.parameters()) before.push_back(p->value.download());
+  RandomStream stream{config.seed, 0};
+  const StepResult step = training_step(model, *optimizer, frames, target, stream, config.loss, config.clip);
+  EXPECT_TRUE(std::isfinite(step.loss)) << step.loss;
+  EXPECT_EQ(step.non_finite, "fc.2.weight (gradient)");
+  const auto parameters = model.parameters();
+  for (size_t i = 0; i < parameters.size(); ++i)
+    EXPECT_EQ(parameters[i]->value.download(), before[i]) << parameters[i]->name << " changed: the update was applied";
+  // A non-finite loss stops the step before backward.
+  auto nan_target = Tensor<float>::from_host(context, {2, 3, 6}, std::vector<float>(36, NAN));
+  EXPECT_EQ(training_step(model, *optimizer, frames, nan_target, stream, config.loss, config.clip).non_finite, "loss");
+}
+
 }  // namespace
 }  // namespace magicvo

@@ -45,13 +45,6 @@ class StopOnSignal {
   void (*previous_term_)(int);
 };
 
-// The first parameter whose gradient holds a NaN or an infinity, or "" when all are finite.
-std::string non_finite_gradient(MagicVO<float>& model) {
-  for (auto* p : model.parameters())
-    if (!std::isfinite(sum_of_squares(p->grad))) return p->name + " (gradient)";
-  return "";
-}
-
 void load_pretrained_encoder(MagicVO<float>& model, const std::string& path) {
   const Hdf5File file(path, Hdf5File::Mode::kRead);
   // FlowNetPytorch's names sit at the top level of the converted file; decoder keys are ignored.
@@ -195,16 +188,10 @@ TrainResult run_training(const TrainOptions& o) {
     auto last_good = [&] {
       return fs::exists(result.last_checkpoint) ? result.last_checkpoint : std::string("(none written yet)");
     };
-    if (!std::isfinite(step.loss))
-      fail("step {}: the loss is not finite ({}; tensor: loss); stopping, {} is the last good checkpoint", state.step + 1,
-           step.loss, last_good());
-    // Clipping has measured its set's norm; without clipping every gradient is looked at.
-    if (!std::isfinite(step.grad_norm) || config.clip.max_norm == 0) {
-      const std::string tensor = non_finite_gradient(model);
-      if (!tensor.empty() || !std::isfinite(step.grad_norm))
-        fail("step {}: a gradient is not finite (tensor: {}); stopping, {} is the last good checkpoint", state.step + 1,
-             tensor.empty() ? "clipped set" : tensor, last_good());
-    }
+    if (!step.non_finite.empty())
+      fail("step {}: {} is not finite (tensor: {}); the update was not applied; stopping, {} is the last good checkpoint",
+           state.step + 1, step.non_finite == "loss" ? fmt::format("the loss ({})", step.loss) : "a gradient",
+           step.non_finite, last_good());
     state.rng = stream;
     ++state.step;
     const double step_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - step_start).count();

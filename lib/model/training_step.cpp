@@ -1,5 +1,8 @@
 #include "model/training_step.hpp"
 
+#include <cmath>
+#include <map>
+
 #include "core/error.hpp"
 #include "optim/grad_clip.hpp"
 
@@ -22,8 +25,29 @@ StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tenso
     fail("training step: targets have shape {}, the poses {}", shape_string(target.shape()), shape_string(pose.shape()));
   Tensor<T> dpose(pose.context(), pose.shape());
   result.loss = pose_loss(pose, target, loss.rotation_weight, dpose);
+  if (!std::isfinite(result.loss)) {
+    result.non_finite = "loss";
+    return result;
+  }
   model.backward(dpose);
-  if (clip.max_norm > 0) result.grad_norm = clip_grad_norm(clipped_parameters(model, clip), clip.max_norm);
+  // Each gradient's sum of squares once (a fixed-order reduction): the finiteness check of every
+  // tensor and the clipped set's norm, summed in the clipped set's order.
+  std::map<const Parameter<T>*, double> squares;
+  for (auto* p : model.parameters()) {
+    const double sum = sum_of_squares(p->grad);
+    if (!std::isfinite(sum)) {
+      result.non_finite = p->name + " (gradient)";
+      return result;
+    }
+    squares[p] = sum;
+  }
+  if (clip.max_norm > 0) {
+    const ParameterList<T> clipped = clipped_parameters(model, clip);
+    double sum = 0;
+    for (const auto* p : clipped) sum += squares.at(p);
+    result.grad_norm = std::sqrt(sum);
+    clip_to_norm(clipped, result.grad_norm, clip.max_norm);
+  }
   optimizer.step();
   return result;
 }

@@ -1,6 +1,6 @@
 #pragma once
-// One training step: zero the gradients, forward, the pose loss, backward, gradient clipping, the
-// optimizer's update. Shared by the trainer, the PyTorch parity test and `magicvo bench step`.
+// One training step: zero the gradients, forward, the pose loss, backward, the finiteness of every
+// gradient, gradient clipping, the optimizer's update. Shared by the trainer, the PyTorch parity test and `magicvo bench step`.
 #include <string>
 
 #include "model/magicvo.hpp"
@@ -20,6 +20,10 @@ struct ClipConfig {
 struct StepResult {
   double loss = 0;
   double grad_norm = 0;  // of the clipped set, before clipping (0 when clipping is off)
+  // Empty, or the first tensor that held a NaN or an infinity: "loss", or a parameter's name with
+  // " (gradient)". Every gradient is looked at, whatever clip.scope says; when one is not finite
+  // the step stops there and the optimizer's update is not applied.
+  std::string non_finite;
 };
 
 template <typename T>

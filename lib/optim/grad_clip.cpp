@@ -37,13 +37,18 @@ double global_grad_norm(const ParameterList<T>& parameters) {
 }
 
 template <typename T>
-double clip_grad_norm(const ParameterList<T>& parameters, double max_norm) {
+void clip_to_norm(const ParameterList<T>& parameters, double norm, double max_norm) {
   if (!(max_norm > 0)) fail("gradient clipping: max_norm must be positive, got {}", max_norm);
-  const double norm = global_grad_norm(parameters);
-  if (!std::isfinite(norm)) return norm;  // the caller reports non-finite gradients; scaling would hide them
+  if (!std::isfinite(norm)) return;  // the caller reports non-finite gradients; scaling would hide them
   const double coefficient = max_norm / (norm + 1e-6);
   if (coefficient < 1.0)
     for (auto* p : parameters) scale(static_cast<T>(coefficient), p->grad, p->grad);
+}
+
+template <typename T>
+double clip_grad_norm(const ParameterList<T>& parameters, double max_norm) {
+  const double norm = global_grad_norm(parameters);
+  clip_to_norm(parameters, norm, max_norm);
   return norm;
 }
 
@@ -60,6 +65,7 @@ ParameterList<T> parameters_with_prefix(const ParameterList<T>& parameters, cons
   template double sum_of_squares<T>(const Tensor<T>&);                                             \
   template double global_grad_norm<T>(const ParameterList<T>&);                                    \
   template double clip_grad_norm<T>(const ParameterList<T>&, double);                              \
+  template void clip_to_norm<T>(const ParameterList<T>&, double, double);                          \
   template ParameterList<T> parameters_with_prefix<T>(const ParameterList<T>&, const std::string&);
 MAGICVO_INSTANTIATE(float)
 MAGICVO_INSTANTIATE(double)

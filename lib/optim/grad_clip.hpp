@@ -20,6 +20,9 @@ double global_grad_norm(const ParameterList<T>& parameters);
 // Clips `parameters`' gradients to global norm `max_norm`; returns the norm before clipping.
 template <typename T>
 double clip_grad_norm(const ParameterList<T>& parameters, double max_norm);
+// The same, with the norm already measured (a training step measures every gradient once).
+template <typename T>
+void clip_to_norm(const ParameterList<T>& parameters, double norm, double max_norm);
 
 // The parameters whose names start with `prefix` ("lstm." for the paper's clipping of the LSTM).
 template <typename T>
