@@ -68,16 +68,19 @@ NormalizationStats compute_stats(const std::vector<KittiSequence>& sequences, co
 }
 
 std::string stats_cache_path(const std::string& root, const std::vector<KittiSequence>& sequences,
-                             const FrameSize& size) {
+                             const FrameSize& size, size_t every) {
+  // Everything the statistics depend on: camera, size, sampling and the frames of each sequence.
   std::string ids;
   for (const auto& s : sequences) ids += (ids.empty() ? "" : "-") + s.id + "n" + std::to_string(s.frames());
-  return (std::filesystem::path(root) / fmt::format("magicvo_stats_{}x{}_{}.json", size.height, size.width, ids))
+  const std::string camera = sequences.empty() ? "" : sequences.front().camera;
+  return (std::filesystem::path(root) /
+          fmt::format("magicvo_stats_{}_{}x{}_every{}_{}.json", camera, size.height, size.width, every, ids))
       .string();
 }
 
 NormalizationStats cached_stats(const std::string& root, const std::vector<KittiSequence>& sequences,
                                 const FrameSize& size, size_t every) {
-  const std::string path = stats_cache_path(root, sequences, size);
+  const std::string path = stats_cache_path(root, sequences, size, every);
   if (std::ifstream file(path); file) {
     try {
       const auto json = nlohmann::json::parse(file);

@@ -31,10 +31,10 @@ void normalize_frame(std::vector<float>& frame, const NormalizationStats& stats)
 NormalizationStats compute_stats(const std::vector<KittiSequence>& sequences, const FrameSize& size, size_t every);
 
 // The statistics for this split and size: read from the cache file beside the data when it is
-// there, else computed and written there (<root>/magicvo_stats_<H>x<W>_<ids>.json).
+// there, else computed and written there (<root>/magicvo_stats_<camera>_<H>x<W>_every<N>_<ids>.json).
 NormalizationStats cached_stats(const std::string& root, const std::vector<KittiSequence>& sequences,
                                 const FrameSize& size, size_t every = 5);
 std::string stats_cache_path(const std::string& root, const std::vector<KittiSequence>& sequences,
-                             const FrameSize& size);
+                             const FrameSize& size, size_t every);
 
 }  // namespace magicvo

@@ -1,6 +1,7 @@
 // The KITTI reader on rendered sequences, every bad input it must name, windows and shuffling,
 // the loader's saved position, normalisation statistics and the renderer's determinism.
 #include <gtest/gtest.h>
+#include <opencv2/imgcodecs.hpp>
 
 #include <filesystem>
 #include <fstream>
@@ -9,6 +10,7 @@
 #include "config/config.hpp"
 #include "core/error.hpp"
 #include "datasets/kitti.hpp"
+#include "datasets/preflight.hpp"
 #include "datasets/loader.hpp"
 #include "datasets/preprocess.hpp"
 #include "datasets/synth.hpp"
@@ -243,7 +245,12 @@ TEST(Preprocess, StatisticsAreComputedOnceAndCachedBesideTheData) {
   const fs::path root = damaged_copy("stats");
   const Split split = open_split(root.string(), {"00", "01"}, true);
   const FrameSize size{24, 12};
-  const std::string cache = stats_cache_path(root.string(), split.sequences, size);
+  const std::string cache = stats_cache_path(root.string(), split.sequences, size, 2);
+  // The key holds everything the statistics depend on: another sampling or camera is another file.
+  EXPECT_NE(cache, stats_cache_path(root.string(), split.sequences, size, 3));
+  Split other_camera = split;
+  for (auto& s : other_camera.sequences) s.camera = "image_3";
+  EXPECT_NE(cache, stats_cache_path(root.string(), other_camera.sequences, size, 2));
   EXPECT_FALSE(fs::exists(cache));
   const NormalizationStats computed = cached_stats(root.string(), split.sequences, size, 2);
   EXPECT_TRUE(fs::exists(cache));
@@ -263,6 +270,40 @@ TEST(Preprocess, StatisticsAreComputedOnceAndCachedBesideTheData) {
   const NormalizationStats again = cached_stats(root.string(), split.sequences, size, 2);
   EXPECT_EQ(again.mean[1], 0.123);
   EXPECT_EQ(again.frames, 99u);
+  fs::remove_all(root);
+}
+
+// The pre-flight pass reads every header before training: a truncated PNG, a frame of another size
+// or another channel count deep in a sequence is named; a second pass over unchanged files only
+// lists them (its fingerprint), and a changed file is looked at again.
+TEST(Preflight, EveryImageHeaderIsCheckedAndTheResultRemembered) {
+  const fs::path root = damaged_copy("preflight");
+  const Split split = open_split(root.string(), {"00", "01"}, true);
+  const ImageHeader header = read_image_header(split.sequences[0].images[5]);
+  EXPECT_EQ(header, (ImageHeader{48, 24, 3, 8}));
+  EXPECT_EQ(preflight_images(split.sequences, root.string()), 23u + 17u);
+  EXPECT_EQ(preflight_images(split.sequences, root.string()), 0u) << "the fingerprint should have matched";
+  const fs::path image = root / "sequences" / "01" / "image_2" / "000011.png";
+  const std::string bytes = [&] {
+    std::ifstream in(image, std::ios::binary);
+    return std::string(std::istreambuf_iterator<char>(in), {});
+  }();
+  // Truncated: the header is intact, the end is missing.
+  std::ofstream(image, std::ios::binary) << bytes.substr(0, bytes.size() - 40);
+  std::string message = error_of([&] { preflight_images(split.sequences, root.string()); });
+  EXPECT_NE(message.find("01/image_2/000011.png: truncated PNG"), std::string::npos) << message;
+  // Another size, and a grey frame among colour ones.
+  cv::imwrite(image.string(), cv::Mat(24, 50, CV_8UC3, cv::Scalar(1, 2, 3)));
+  message = error_of([&] { preflight_images(split.sequences, root.string()); });
+  EXPECT_NE(message.find("000011.png: image is 50x24 with 3 channel(s) of 8 bits; the sequence's first"),
+            std::string::npos)
+      << message;
+  cv::imwrite(image.string(), cv::Mat(24, 48, CV_8UC1, cv::Scalar(7)));
+  message = error_of([&] { preflight_images(split.sequences, root.string()); });
+  EXPECT_NE(message.find("000011.png: image is 48x24 with 1 channel(s)"), std::string::npos) << message;
+  std::ofstream(image, std::ios::binary) << "not an image";
+  message = error_of([&] { preflight_images(split.sequences, root.string()); });
+  EXPECT_NE(message.find("000011.png: cannot decode the image"), std::string::npos) << message;
   fs::remove_all(root);
 }
 

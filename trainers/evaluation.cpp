@@ -110,12 +110,15 @@ std::string format_table(const Evaluation& e) {
   out += fmt::format("{:<6} | {:>9} {:>9} | {:>9} {:>9} | {:>9} {:>9} | {:>9}\n", "Seq.", "t(%)", "r(°/100m)", "t(%)",
                      "r(°/100m)", "t(%)", "r(°/100m)", "segments");
   auto row = [&](const std::string& name, const OdometryErrors& m, const OdometryErrors& z, const OdometryErrors& a) {
-    out += fmt::format("{:<6} | {:>9.2f} {:>9.2f} | {:>9.2f} {:>9.2f} | {:>9.2f} {:>9.2f} | {:>9}\n", name,
-                       m.t_rel_percent, m.r_rel_deg_per_100m, z.t_rel_percent, z.r_rel_deg_per_100m, a.t_rel_percent,
-                       a.r_rel_deg_per_100m, m.segments);
+    auto rates = [](const OdometryErrors& e) {
+      return fmt::format("{:>9} {:>9}", format_rate(e.t_rel_percent, e.segments, 2),
+                         format_rate(e.r_rel_deg_per_100m, e.segments, 2));
+    };
+    out += fmt::format("{:<6} | {} | {} | {} | {:>9}\n", name, rates(m), rates(z), rates(a), m.segments);
   };
   for (const auto& s : e.sequences) row(s.id, s.model, s.zero_motion, s.mean_motion);
   row("mean", e.model, e.zero_motion, e.mean_motion);
+  if (e.model.segments == 0) out += "n/a: the sequences are shorter than 100 m, KITTI's shortest segment\n";
   return out;
 }
 
@@ -144,8 +147,9 @@ void write_evaluation(const Evaluation& e, const std::string& folder) {
     for (const auto& p : s.ground_truth) truth.x.push_back(p(0, 3)), truth.y.push_back(p(2, 3));
     for (const auto& p : s.prediction.poses) predicted.x.push_back(p(0, 3)), predicted.y.push_back(p(2, 3));
     PlotOptions trajectory;
-    trajectory.title = fmt::format("sequence {}: t_rel {:.2f} %, r_rel {:.2f} deg/100 m", s.id, s.model.t_rel_percent,
-                                   s.model.r_rel_deg_per_100m);
+    trajectory.title = fmt::format("sequence {}: t_rel {} %, r_rel {} deg/100 m", s.id,
+                                   format_rate(s.model.t_rel_percent, s.model.segments, 2),
+                                   format_rate(s.model.r_rel_deg_per_100m, s.model.segments, 2));
     trajectory.x_label = "x (m)";
     trajectory.y_label = "z (m)";
     trajectory.equal_axes = true;

@@ -9,8 +9,10 @@
 #include <csignal>
 #include <filesystem>
 #include <fstream>
+#include <sstream>
 
 #include "config/config.hpp"
+#include "datasets/preflight.hpp"
 #include "core/error.hpp"
 #include "io/checkpoint.hpp"
 #include "io/parameter_io.hpp"
@@ -51,6 +53,59 @@ void load_pretrained_encoder(MagicVO<float>& model, const std::string& path) {
   load_parameters(file, "", model.encoder().parameters(), /*strict=*/false);
 }
 
+// A resumed run is the same run: its configuration is compared with the checkpoint's, key by key.
+void compare_with_checkpoint(const Config& config, const TrainingState& state, const TrainOptions& o) {
+  const Config stored = parse_config(state.config_text, o.resume + " (its /config)");
+  const auto changes = config_changes(stored, config);
+  if (changes.empty()) return;
+  std::string refused, allowed;
+  for (const auto& c : changes)
+    (c.allowed ? allowed : refused) += fmt::format("\n  {}: {} -> {}", c.key, c.before.empty() ? "\"\"" : c.before,
+                                                   c.after.empty() ? "\"\"" : c.after);
+  if (!refused.empty() && !o.allow_config_change)
+    fail("--resume {}: the configuration differs from the checkpoint's in keys that make it another run:{}\n"
+         "(resume with the checkpoint's values, start a new run, or pass --allow-config-change to take "
+         "responsibility){}",
+         o.resume, refused, allowed.empty() ? "" : "\nallowed changes:" + allowed);
+  fmt::print("resuming {} with a changed configuration:{}{}\n", o.resume, allowed,
+             refused.empty() ? "" : "\naccepted by --allow-config-change:" + refused);
+}
+
+// Nothing is computed before the output folder is known to take files.
+void check_writable(const std::string& folder) {
+  std::error_code error;
+  fs::create_directories(folder, error);
+  if (error) fail("output folder {}: cannot create it ({})", folder, error.message());
+  const fs::path probe = fs::path(folder) / (".magicvo-write-test-" + std::to_string(::getpid()));
+  {
+    std::ofstream file(probe);
+    file << "x";
+    file.close();
+    if (!file) fail("output folder {}: cannot write files there", folder);
+  }
+  fs::remove(probe, error);
+}
+
+// On resume the logs keep the rows up to the checkpoint's step (or epoch), so that rows written
+// after it by a run that was killed are not repeated.
+void truncate_log(const std::string& path, size_t column, uint64_t last) {
+  std::ifstream in(path);
+  if (!in) return;
+  std::string header, line, kept;
+  std::getline(in, header);
+  while (std::getline(in, line)) {
+    std::istringstream fields(line);
+    std::string field;
+    for (size_t c = 0; c <= column; ++c) std::getline(fields, field, ',');
+    char* end = nullptr;
+    const unsigned long long value = std::strtoull(field.c_str(), &end, 10);
+    if (end == field.c_str() || value > last) break;
+    kept += line + "\n";
+  }
+  in.close();
+  std::ofstream(path, std::ios::trunc) << header << "\n" << kept;
+}
+
 std::string format_duration(double seconds) {
   if (!std::isfinite(seconds) || seconds < 0) return "?";
   const long s = long(seconds);
@@ -65,6 +120,7 @@ TrainResult run_training(const TrainOptions& o) {
   if (!o.pretrained.empty()) config.train.pretrained = o.pretrained;
   if (o.freeze_encoder) config.train.freeze_encoder = true;
   if (o.max_steps) config.train.max_steps = o.max_steps;
+  check_writable(o.out);
   const DataConfig& d = config.data;
   const TrainConfig& tc = config.train;
   const auto start_time = std::chrono::steady_clock::now();
@@ -79,9 +135,15 @@ TrainResult run_training(const TrainOptions& o) {
   if (tc.validate)
     validation_split = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.validate), true, d.camera));
   const FrameSize size{config.model.input_width, config.model.input_height};
+  // Every image header, before step 1 (a fingerprint beside the data makes the second run quick).
+  preflight_images(train_split->sequences, d.root);
+  if (validation_split) preflight_images(validation_split->sequences, d.root);
 
   TrainingState state;
-  if (!o.resume.empty()) state = read_checkpoint_state(o.resume);
+  if (!o.resume.empty()) {
+    state = read_checkpoint_state(o.resume);
+    compare_with_checkpoint(config, state, o);
+  }
   NormalizationStats stats;
   if (!o.resume.empty()) {
     stats.mean = state.mean, stats.std = state.std, stats.frames = state.stats_frames;
@@ -119,13 +181,16 @@ TrainResult run_training(const TrainOptions& o) {
 
   const PoseVector& mean = motion.mean;  // the mean-motion baseline of validation
 
-  fs::create_directories(o.out);
   TrainResult result;
   result.last_checkpoint = (fs::path(o.out) / "last.h5").string();
   result.best_checkpoint = (fs::path(o.out) / "best.h5").string();
   const std::string log_path = (fs::path(o.out) / "train_log.csv").string();
   const std::string validation_path = (fs::path(o.out) / "validation_log.csv").string();
   const bool fresh_logs = o.resume.empty() || !fs::exists(log_path);
+  if (!fresh_logs) {
+    truncate_log(log_path, 0, state.step);
+    truncate_log(validation_path, 0, state.epoch);
+  }
   std::ofstream log(log_path, fresh_logs ? std::ios::trunc : std::ios::app);
   std::ofstream validation_log(validation_path, fresh_logs ? std::ios::trunc : std::ios::app);
   if (!log || !validation_log) fail("{}: cannot write the logs", o.out);
@@ -177,6 +242,8 @@ TrainResult run_training(const TrainOptions& o) {
   StopOnSignal signals;
   double recent_rate = 0;
   const uint64_t first_step = state.step;
+  if (state.epoch >= tc.epochs)
+    fmt::print("nothing to train: {} has completed {} of train.epochs = {}\n", o.resume, state.epoch, tc.epochs);
   while (state.epoch < tc.epochs) {
     const auto step_start = std::chrono::steady_clock::now();
     const Batch batch = loader.next();
@@ -199,6 +266,7 @@ TrainResult run_training(const TrainOptions& o) {
     recent_rate = recent_rate == 0 ? rate : 0.9 * recent_rate + 0.1 * rate;
     log << fmt::format("{},{},{:.6g},{:.6g},{:.3f},{:.3f},{:.6g}\n", state.step, batch.epoch + 1, step.loss,
                        step.grad_norm, rate, elapsed(), scheduled_learning_rate(config.optimizer, state.step));
+    log.flush();  // a killed run's log shows every step it finished
     const size_t in_epoch = batch.last_in_epoch ? per_epoch : size_t(batch.after.window / d.batch);
     const double steps_left = double(per_epoch - in_epoch) + double(tc.epochs - batch.epoch - 1) * per_epoch;
     const std::string progress =
@@ -261,7 +329,7 @@ TrainResult run_training(const TrainOptions& o) {
   result.epochs = state.epoch;
   result.best_score = state.best_score;
   result.seconds = elapsed();
-  if (!result.interrupted)
+  if (!result.interrupted && state.step > first_step)
     fmt::print("finished {} epochs, {} steps in {}: {} (best: {})\n", state.epoch, state.step,
                format_duration(result.seconds), result.last_checkpoint,
                fs::exists(result.best_checkpoint) ? result.best_checkpoint : "-");

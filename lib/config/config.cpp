@@ -2,6 +2,7 @@
 
 #include <yaml-cpp/yaml.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <charconv>
 #include <cmath>
@@ -12,6 +13,7 @@
 #include <sstream>
 
 #include "core/error.hpp"
+#include "datasets/kitti.hpp"
 
 namespace magicvo {
 
@@ -237,6 +239,88 @@ Config config;
   config.clip.scope = clip.text("scope", config.clip.scope, {"lstm", "all"});
   clip.finish();
   return config;
+}
+
+std::vector<std::pair<std::string, std::string>> config_values(const Config& c) {
+  auto number = [](double v) { return fmt::format("{}", v); };
+  auto flag = [](bool v) { return std::string(v ? "true" : "false"); };
+  const ModelConfig& m = c.model;
+  const DataConfig& d = c.data;
+  const TrainConfig& t = c.train;
+  const OptimizerConfig& o = c.optimizer;
+  return {{"model.frame_channels", std::to_string(m.frame_channels)},
+          {"model.input_height", std::to_string(m.input_height)},
+          {"model.input_width", std::to_string(m.input_width)},
+          {"model.encoder_width", number(m.encoder.width_multiplier)},
+          {"model.encoder_conv6_1", flag(m.encoder.conv6_1)},
+          {"model.encoder_final_activation", flag(m.encoder.final_activation)},
+          {"model.encoder_init", m.encoder.init},
+          {"model.lstm_hidden", std::to_string(m.lstm_hidden)},
+          {"model.lstm_layers", std::to_string(m.lstm_layers)},
+          {"model.lstm_dropout", number(m.lstm_dropout)},
+          {"model.head_dropout", number(m.head_dropout)},
+          {"model.head_hidden", std::to_string(m.head_hidden)},
+          {"model.standardize_pose", flag(m.standardize_pose)},
+          {"model.seed", std::to_string(c.seed)},
+          {"data.root", d.root},
+          {"data.camera", d.camera},
+          {"data.train", d.train},
+          {"data.validate", d.validate},
+          {"data.test", d.test},
+          {"data.steps", std::to_string(d.steps)},
+          {"data.stride", std::to_string(d.stride)},
+          {"data.batch", std::to_string(d.batch)},
+          {"data.shuffle", flag(d.shuffle)},
+          {"data.prefetch", std::to_string(d.prefetch)},
+          {"data.cache_frames", flag(d.cache_frames)},
+          {"data.stats_every", std::to_string(d.stats_every)},
+          {"train.epochs", std::to_string(t.epochs)},
+          {"train.max_steps", std::to_string(t.max_steps)},
+          {"train.time_budget_minutes", number(t.time_budget_minutes)},
+          {"train.checkpoint_every", std::to_string(t.checkpoint_every)},
+          {"train.validate", flag(t.validate)},
+          {"train.inference_window", std::to_string(t.inference_window)},
+          {"train.pretrained", t.pretrained},
+          {"train.freeze_encoder", flag(t.freeze_encoder)},
+          {"loss.rotation_weight", number(c.loss.rotation_weight)},
+          {"optimizer.type", o.type},
+          {"optimizer.learning_rate", number(o.learning_rate)},
+          {"optimizer.weight_decay", number(o.weight_decay)},
+          {"optimizer.lr_decay", number(o.lr_decay)},
+          {"optimizer.schedule", o.schedule},
+          {"optimizer.warmup_steps", std::to_string(o.warmup_steps)},
+          {"optimizer.final_fraction", number(o.final_fraction)},
+          {"optimizer.initial_accumulator", number(o.initial_accumulator)},
+          {"optimizer.adagrad_eps", number(o.adagrad_eps)},
+          {"optimizer.beta1", number(o.beta1)},
+          {"optimizer.beta2", number(o.beta2)},
+          {"optimizer.adam_eps", number(o.adam_eps)},
+          {"optimizer.momentum", number(o.momentum)},
+          {"clip.max_norm", number(c.clip.max_norm)},
+          {"clip.scope", c.clip.scope}};
+}
+
+std::vector<ConfigChange> config_changes(const Config& before, const Config& after) {
+  // Sequence lists compare by the sequences they name ("00 01" is "00,01" is "0-1").
+  auto canonical = [](const std::string& key, const std::string& value) {
+    if (key != "data.train" && key != "data.validate" && key != "data.test") return value;
+    try {
+      std::string ids;
+      for (const auto& id : parse_sequence_list(value)) ids += (ids.empty() ? "" : " ") + id;
+      return ids;
+    } catch (const Error&) {
+      return value;
+    }
+  };
+  const auto a = config_values(before), b = config_values(after);
+  std::vector<ConfigChange> changes;
+  for (size_t i = 0; i < a.size(); ++i) {
+    const std::string& key = a[i].first;
+    if (canonical(key, a[i].second) == canonical(key, b[i].second)) continue;
+    const bool allowed = std::find(kResumableKeys.begin(), kResumableKeys.end(), key) != kResumableKeys.end();
+    changes.push_back({key, a[i].second, b[i].second, allowed});
+  }
+  return changes;
 }
 
 Config load_config(const std::string& path) {

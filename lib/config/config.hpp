@@ -5,6 +5,8 @@
 // is an error naming the file, line and key, so a typo never passes silently. Files written for
 // the earlier OpenCV reader (a first line `%YAML:1.0`, lists as text) read the same.
 #include <string>
+#include <utility>
+#include <vector>
 
 #include "model/magicvo.hpp"
 #include "model/training_step.hpp"
@@ -53,6 +55,23 @@ struct Config {
 };
 
 Config load_config(const std::string& path);
+
+// Every key of a configuration with its value as text ("model.lstm_hidden" -> "1000"), in the
+// order of the sections above: to compare two runs' configurations.
+std::vector<std::pair<std::string, std::string>> config_values(const Config& config);
+
+// One key whose value differs between a checkpoint's configuration and the current one.
+struct ConfigChange {
+  std::string key, before, after;
+  bool allowed;  // it changes how long, how often or from where, not which run (see kResumableKeys)
+};
+// Keys a resumed run may change without becoming a different run: length and budget, how often it
+// saves and validates, the learning rate, where the data is and how it is loaded.
+inline const std::vector<std::string> kResumableKeys = {
+    "train.epochs",     "train.max_steps",   "train.time_budget_minutes", "train.checkpoint_every",
+    "train.validate",   "train.inference_window", "train.pretrained",    "optimizer.learning_rate",
+    "data.root",        "data.prefetch",     "data.cache_frames"};
+std::vector<ConfigChange> config_changes(const Config& before, const Config& after);
 // Parses YAML text; `source` names it in messages.
 Config parse_config(const std::string& text, const std::string& source);
 

@@ -4,6 +4,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cmath>
 #include <chrono>
 #include <cstdlib>
 #include <filesystem>
@@ -38,6 +39,46 @@ void pause_for_tests() {
     std::this_thread::sleep_for(std::chrono::milliseconds(std::atol(ms)));
 }
 
+template <typename T>
+void write_checkpoint_file(Hdf5File& file, MagicVO<T>& model, Optimizer<T>* optimizer, const TrainingState& state) {
+  file.write<int64_t>("/format_version", {1}, {kCheckpointVersion});
+  save_parameters(file, "/model", model.parameters());
+  file.flush();
+  pause_for_tests();
+  if (optimizer) {
+    file.write_string("/optimizer/type", optimizer->type());
+    file.write<uint64_t>("/optimizer/steps", {1}, {optimizer->steps()});
+    for (const auto& s : optimizer->state()) write_tensor(file, "/optimizer/state/" + s.name, *s.tensor);
+  }
+  file.write<uint64_t>("/rng/seed", {1}, {state.rng.seed});
+  file.write<uint64_t>("/rng/offset", {1}, {state.rng.offset});
+  file.write<uint64_t>("/loader/epoch", {1}, {state.loader_epoch});
+  file.write<uint64_t>("/loader/window", {1}, {state.loader_window});
+  file.write<uint64_t>("/train/epoch", {1}, {state.epoch});
+  file.write<uint64_t>("/train/step", {1}, {state.step});
+  file.write<double>("/train/best_score", {1}, {state.best_score});
+  file.write<double>("/normalization/mean", {3}, {state.mean.begin(), state.mean.end()});
+  file.write<double>("/normalization/std", {3}, {state.std.begin(), state.std.end()});
+  file.write<uint64_t>("/normalization/frames", {1}, {state.stats_frames});
+  const auto& pose_mean = model.head().output_mean();
+  const auto& pose_std = model.head().output_std();
+  file.write<double>("/normalization/pose_mean", {6}, {pose_mean.begin(), pose_mean.end()});
+  file.write<double>("/normalization/pose_std", {6}, {pose_std.begin(), pose_std.end()});
+  file.write_string("/config", state.config_text);
+  file.close();
+}
+
+// The bytes a checkpoint takes, at least: its tensors, plus HDF5's metadata and the small datasets
+// (86 KB for the tiny test model's 84,122 parameters).
+template <typename T>
+uintmax_t checkpoint_bytes(MagicVO<T>& model, Optimizer<T>* optimizer) {
+  uintmax_t elements = 0;
+  for (const auto* p : model.parameters()) elements += p->value.numel();
+  if (optimizer)
+    for (const auto& s : optimizer->state()) elements += s.tensor->numel();
+  return elements * sizeof(T) + (uintmax_t(1) << 17);
+}
+
 }  // namespace
 
 template <typename T>
@@ -45,35 +86,34 @@ void save_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* o
   const fs::path target(path);
   const fs::path folder = target.has_parent_path() ? target.parent_path() : fs::path(".");
   fs::create_directories(folder);
+  // Refuse before writing anything when the file system cannot hold it (the previous checkpoint
+  // stays as it is).
+  const uintmax_t needed = checkpoint_bytes(model, optimizer);
+  std::error_code space_error;
+  const fs::space_info space = fs::space(folder, space_error);
+  if (!space_error && space.available < needed)
+    fail("checkpoint {}: not written: {:.1f} MiB free on the file system of {}, a checkpoint needs about {:.1f} MiB; "
+         "the previous checkpoint is unchanged",
+         path, double(space.available) / (1 << 20), folder.string(), double(needed) / (1 << 20));
   const std::string temporary = (folder / ("." + target.filename().string() + ".tmp-" + std::to_string(::getpid()))).string();
   {
     Hdf5File file(temporary, Hdf5File::Mode::kCreate);
-    file.write<int64_t>("/format_version", {1}, {kCheckpointVersion});
-    save_parameters(file, "/model", model.parameters());
-    file.flush();
-    pause_for_tests();
-    if (optimizer) {
-      file.write_string("/optimizer/type", optimizer->type());
-      file.write<uint64_t>("/optimizer/steps", {1}, {optimizer->steps()});
-      for (const auto& s : optimizer->state()) write_tensor(file, "/optimizer/state/" + s.name, *s.tensor);
+    try {
+      write_checkpoint_file(file, model, optimizer, state);
+    } catch (const Error& error) {
+      // A failed write (the disk filled up meanwhile, an I/O error) must not leave an HDF5 handle
+      // open at exit, nor the partial file: emptying the file frees its space so that HDF5 can
+      // flush and close it, then it is removed.
+      std::error_code ignored;
+      fs::resize_file(temporary, 0, ignored);
+      try {
+        file.close();
+      } catch (const Error&) {
+      }
+      fs::remove(temporary, ignored);
+      fail("{}; checkpoint {} not written, the previous one is unchanged", error.what(), path);
     }
-    file.write<uint64_t>("/rng/seed", {1}, {state.rng.seed});
-    file.write<uint64_t>("/rng/offset", {1}, {state.rng.offset});
-    file.write<uint64_t>("/loader/epoch", {1}, {state.loader_epoch});
-    file.write<uint64_t>("/loader/window", {1}, {state.loader_window});
-    file.write<uint64_t>("/train/epoch", {1}, {state.epoch});
-    file.write<uint64_t>("/train/step", {1}, {state.step});
-    file.write<double>("/train/best_score", {1}, {state.best_score});
-    file.write<double>("/normalization/mean", {3}, {state.mean.begin(), state.mean.end()});
-    file.write<double>("/normalization/std", {3}, {state.std.begin(), state.std.end()});
-    file.write<uint64_t>("/normalization/frames", {1}, {state.stats_frames});
-    const auto& pose_mean = model.head().output_mean();
-    const auto& pose_std = model.head().output_std();
-    file.write<double>("/normalization/pose_mean", {6}, {pose_mean.begin(), pose_mean.end()});
-    file.write<double>("/normalization/pose_std", {6}, {pose_std.begin(), pose_std.end()});
-    file.write_string("/config", state.config_text);
-    file.flush();
-  }  // closed
+  }
   fsync_path(temporary, false);
   // Keep the previous checkpoint: a hard link to it survives the rename below.
   const std::string previous = (folder / (target.stem().string() + ".prev" + target.extension().string())).string();
@@ -101,7 +141,13 @@ TrainingState read_checkpoint_state(const std::string& path) {
   state.best_score = file.read_exactly<double>("/train/best_score", {1})[0];
   const auto mean = file.read_exactly<double>("/normalization/mean", {3});
   const auto deviation = file.read_exactly<double>("/normalization/std", {3});
-  for (size_t c = 0; c < 3; ++c) state.mean[c] = mean[c], state.std[c] = deviation[c];
+  for (size_t c = 0; c < 3; ++c) {
+    if (!std::isfinite(mean[c]) || !std::isfinite(deviation[c]) || !(deviation[c] > 0))
+      fail("checkpoint {}: /normalization/mean, /std of channel {} are {} and {}: they must be finite, the deviation "
+           "positive",
+           path, c, mean[c], deviation[c]);
+    state.mean[c] = mean[c], state.std[c] = deviation[c];
+  }
   state.stats_frames = scalar<uint64_t>(file, "/normalization/frames");
   state.config_text = file.read_string("/config");
   return state;
@@ -116,6 +162,11 @@ TrainingState load_checkpoint(const std::string& path, MagicVO<T>& model, Optimi
   if (file.exists("/normalization/pose_mean")) {
     const auto mean = file.read_exactly<double>("/normalization/pose_mean", {6});
     const auto deviation = file.read_exactly<double>("/normalization/pose_std", {6});
+    for (size_t k = 0; k < 6; ++k)
+      if (!std::isfinite(mean[k]) || !std::isfinite(deviation[k]) || !(deviation[k] > 0))
+        fail("checkpoint {}: /normalization/pose_mean, /pose_std of component {} are {} and {}: they must be finite, "
+             "the deviation positive",
+             path, k, mean[k], deviation[k]);
     std::copy(mean.begin(), mean.end(), pose_mean.begin());
     std::copy(deviation.begin(), deviation.end(), pose_std.begin());
   }

@@ -3,6 +3,7 @@
 #include <H5Cpp.h>
 
 #include <algorithm>
+#include <cmath>
 
 #include "core/error.hpp"
 
@@ -157,6 +158,16 @@ void Hdf5File::write_string(const std::string& dataset, const std::string& value
   }
 }
 
+void Hdf5File::close() {
+  if (!file_) return;
+  try {
+    file_->close();
+  } catch (const H5::Exception& error) {
+    rethrow(path_, "closing", error);
+  }
+  file_.reset();
+}
+
 void Hdf5File::flush() {
   try {
     file_->flush(H5F_SCOPE_GLOBAL);
@@ -172,7 +183,14 @@ void write_tensor(Hdf5File& file, const std::string& dataset, const Tensor<T>& t
 
 template <typename T>
 void read_tensor(const Hdf5File& file, const std::string& dataset, Tensor<T>& tensor) {
-  tensor.upload(file.read_exactly<T>(dataset, tensor.shape()));
+  const std::vector<T> values = file.read_exactly<T>(dataset, tensor.shape());
+  // Weights, optimizer state, pretrained encoders: a NaN or infinity loaded here would surface
+  // steps later as a non-finite loss, or as `nan` poses, far from its cause.
+  for (size_t i = 0; i < values.size(); ++i)
+    if (!std::isfinite(values[i]))
+      fail("HDF5 file {}: dataset '{}' holds a non-finite value ({} at element {} of {})", file.path(), dataset,
+           values[i], i, shape_string(tensor.shape()));
+  tensor.upload(values);
 }
 
 #define MAGICVO_INSTANTIATE(T)                                                                     \

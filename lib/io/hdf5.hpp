@@ -42,6 +42,10 @@ class Hdf5File {
   void write(const std::string& dataset, const Shape& shape, const std::vector<T>& values);
   void write_string(const std::string& dataset, const std::string& value);
   void flush();
+  // Flushes and closes the file now; an Error when that fails. After a failure the handle stays
+  // open, so close() can be called again once the cause is gone (the destructor only tries once,
+  // quietly).
+  void close();
 
  private:
   void ensure_groups(const std::string& dataset);
@@ -52,7 +56,7 @@ class Hdf5File {
 // Device tensor <-> dataset helpers.
 template <typename T>
 void write_tensor(Hdf5File& file, const std::string& dataset, const Tensor<T>& tensor);
-// Fills `tensor` from a dataset of exactly its shape.
+// Fills `tensor` from a dataset of exactly its shape, whose every value must be finite.
 template <typename T>
 void read_tensor(const Hdf5File& file, const std::string& dataset, Tensor<T>& tensor);
 

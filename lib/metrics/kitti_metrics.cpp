@@ -155,13 +155,20 @@ OdometryErrors combine(const std::vector<OdometryErrors>& sequences) {
   return out;
 }
 
+std::string format_rate(double value, size_t segments, int decimals) {
+  return segments == 0 ? std::string("n/a") : fmt::format("{:.{}f}", value, decimals);
+}
+
 std::string errors_json(const OdometryErrors& e) {
   nlohmann::json per_length = nlohmann::json::array();
   for (const auto& p : e.per_length)
     per_length.push_back({{"length_m", p.length}, {"t_percent", p.t_percent}, {"r_deg_per_100m", p.r_deg_per_100m},
                           {"segments", p.segments}});
-  const nlohmann::json json = {{"t_rel_percent", e.t_rel_percent},
-                               {"r_rel_deg_per_100m", e.r_rel_deg_per_100m},
+  // Without a segment the rates are undefined: null, not 0.
+  const nlohmann::json t_rel = e.segments ? nlohmann::json(e.t_rel_percent) : nlohmann::json(nullptr);
+  const nlohmann::json r_rel = e.segments ? nlohmann::json(e.r_rel_deg_per_100m) : nlohmann::json(nullptr);
+  const nlohmann::json json = {{"t_rel_percent", t_rel},
+                               {"r_rel_deg_per_100m", r_rel},
                                {"ate_m", e.ate_m},
                                {"ate_alignment", alignment_name(e.alignment)},
                                {"segments", e.segments},

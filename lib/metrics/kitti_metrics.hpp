@@ -53,6 +53,9 @@ Alignment parse_alignment(const std::string& name);  // none | se3 | sim3
 std::string alignment_name(Alignment alignment);
 
 // {"t_rel_percent": ..., "r_rel_deg_per_100m": ..., "ate_m": ..., "segments": ..., ...}
+// t_rel or r_rel as text with `decimals`, or "n/a" when the trajectory has no segment of 100 m or
+// more (its rates are undefined, not zero).
+std::string format_rate(double value, size_t segments, int decimals);
 std::string errors_json(const OdometryErrors& errors);
 
 }  // namespace magicvo

@@ -46,6 +46,35 @@ Context Context::open(const std::string& spec) {
   return Context(choose_device(devices, device_spec_from(spec)));
 }
 
+void Context::check_allocation(uint64_t bytes, const std::string& what) const {
+  const uint64_t total = info_.global_memory_bytes;
+  if (total > 0 && *allocated_ + bytes > total)
+    fail("{} needs {:.1f} MiB of device memory; {:.1f} MiB are already in use and '{}' has {:.1f} MiB in all "
+         "(a smaller model, batch or input size would fit)",
+         what, double(bytes) / (1 << 20), double(*allocated_) / (1 << 20), info_.name, double(total) / (1 << 20));
+}
+
+namespace {
+struct ReleasedBytes {
+  std::shared_ptr<std::atomic<uint64_t>> counter;
+  uint64_t bytes;
+};
+extern "C" void CL_CALLBACK count_release(cl_mem, void* data) {
+  auto* released = static_cast<ReleasedBytes*>(data);
+  *released->counter -= released->bytes;
+  delete released;
+}
+}  // namespace
+
+void Context::account_allocation(const cl::Buffer& buffer, uint64_t bytes) {
+  auto* released = new ReleasedBytes{allocated_, bytes};
+  if (clSetMemObjectDestructorCallback(buffer(), count_release, released) != CL_SUCCESS) {
+    delete released;
+    return;  // not counted: the driver cannot tell us when it is freed
+  }
+  *allocated_ += bytes;
+}
+
 cl::Program Context::build(const std::string& name, const std::string& source, const std::string& options) const {
   cl::Program program(context_, source);
   try {

@@ -2,7 +2,9 @@
 // An OpenCL device opened for work: context, in-order queue, and the in-memory cache of compiled
 // programs (one build per program name and option set, per context). PoCL keeps its own on-disk
 // cache of compiled binaries underneath; we do not add a second one.
+#include <atomic>
 #include <map>
+#include <memory>
 #include <string>
 #include <type_traits>
 #include <utility>
@@ -41,6 +43,15 @@ class Context {
   // A kernel object for `function` of that program; cached, so its arguments are set before each launch.
   cl::Kernel& kernel(const std::string& program_name, const std::string& function, const std::string& options = "");
 
+  // Device memory held by this context's tensors, in bytes. A tensor that would take it past the
+  // device's global memory is refused before the allocation, naming the sizes (PoCL aborts the
+  // process on an allocation it cannot back).
+  uint64_t allocated_bytes() const { return *allocated_; }
+  // Counts `bytes` against the device's memory until `buffer` is released.
+  void account_allocation(const cl::Buffer& buffer, uint64_t bytes);
+  // Throws when `bytes` more would not fit; `what` names the allocation.
+  void check_allocation(uint64_t bytes, const std::string& what) const;
+
   // Builds `source` without caching; a failure raises KernelBuildError with `name`, the options and the log.
   cl::Program build(const std::string& name, const std::string& source, const std::string& options) const;
 
@@ -50,6 +61,8 @@ class Context {
   cl::CommandQueue queue_;
   std::map<std::pair<std::string, std::string>, cl::Program> programs_;
   std::map<std::string, cl::Kernel> kernels_;
+  // Shared with the buffers' release callbacks, which may run after the Context is gone.
+  std::shared_ptr<std::atomic<uint64_t>> allocated_ = std::make_shared<std::atomic<uint64_t>>(0);
 };
 
 // The source of kernels/<name>.cl: the embedded copy, or <dir>/<name>.cl when $MAGICVO_KERNEL_DIR is set.

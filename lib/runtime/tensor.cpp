@@ -28,11 +28,13 @@ Tensor<T>::Tensor(Context& context, Shape shape) : context_(&context), shape_(st
   if (bytes > context.info().max_allocation_bytes)
     fail("tensor {} needs {} bytes, over the device's largest allocation ({} bytes on '{}')", shape_string(shape_),
          bytes, context.info().max_allocation_bytes, context.info().name);
+  context.check_allocation(bytes, "tensor " + shape_string(shape_));
   try {
     buffer_ = cl::Buffer(context.cl_context(), CL_MEM_READ_WRITE, bytes);
   } catch (const cl::Error& error) {
     fail("allocating tensor {} ({} bytes): {}", shape_string(shape_), bytes, describe(error));
   }
+  context.account_allocation(buffer_, bytes);
   fill(T(0));
 }
 

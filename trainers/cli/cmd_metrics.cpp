@@ -28,8 +28,9 @@ void add_metrics_command(CLI::App& app) {
       return;
     }
     fmt::print("frames {}, segments {}\n", e.frames, e.segments);
-    fmt::print("t_rel {:.3f} %   r_rel {:.3f} deg/100 m   ATE {:.3f} m (alignment {})\n", e.t_rel_percent,
-               e.r_rel_deg_per_100m, e.ate_m, alignment_name(e.alignment));
+    fmt::print("t_rel {} %   r_rel {} deg/100 m   ATE {:.3f} m (alignment {}){}\n", format_rate(e.t_rel_percent, e.segments, 3),
+               format_rate(e.r_rel_deg_per_100m, e.segments, 3), e.ate_m, alignment_name(e.alignment),
+               e.segments ? "" : "\n(the trajectory is shorter than 100 m: no KITTI segment, so no t_rel or r_rel)");
     fmt::print("per frame: {:.4f} m, {:.4f} deg\n", e.frame_t_error_m, e.frame_r_error_deg);
     fmt::print("{:>8} {:>10} {:>16} {:>9}\n", "length", "t (%)", "r (deg/100 m)", "segments");
     for (const auto& p : e.per_length)

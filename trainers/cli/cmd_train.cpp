@@ -4,6 +4,7 @@
 #include <filesystem>
 
 #include "config/config.hpp"
+#include "datasets/preflight.hpp"
 #include "core/error.hpp"
 #include "io/checkpoint.hpp"
 #include "trainers/cli/commands.hpp"
@@ -48,7 +49,10 @@ void add_train_commands(CLI::App& app) {
   train->add_option("--pretrained", t->pretrained, "FlowNetS encoder weights, HDF5 (scripts/convert_flownet.py)")
       ->check(CLI::ExistingFile);
   train->add_flag("--freeze-encoder", t->freeze_encoder, "keep the encoder's weights fixed");
-  train->add_option("--max-steps", t->max_steps, "stop after this many steps (with a checkpoint)");
+  train->add_option("--max-steps", t->max_steps, "stop after this many steps (with a checkpoint)")
+      ->check(CLI::NonNegativeNumber);
+  train->add_flag("--allow-config-change", t->allow_config_change,
+                  "resume even where the configuration differs from the checkpoint's in the model, data or optimizer");
   train->add_flag("--quiet,-q", t->quiet, "no progress line");
   train->callback([t] { run_training(*t); });
 
@@ -63,13 +67,15 @@ void add_train_commands(CLI::App& app) {
   eval->add_option("--sequences", e->sequences, "sequences to evaluate");
   eval->add_option("--out,-o", e->out, "folder for XX.txt, plots and results.json (default: <checkpoint folder>/eval)");
   eval->add_option("--window", e->window,
-                   "pairs per forward pass; 0: the whole sequence at once (default: train.inference_window, else T)");
+                   "pairs per forward pass; 0: the whole sequence at once (default: train.inference_window, else T)")
+      ->check(CLI::NonNegativeNumber);
   add_device_option(*eval, e->device);
   eval->callback([e] {
     LoadedModel loaded = load_model(e->checkpoint, e->device);
     DataConfig& d = loaded.config.data;
     if (!e->data.empty()) d.root = e->data;
     const Split split = open_split(d.root, parse_sequence_list(e->sequences), true, d.camera);
+    preflight_images(split.sequences, d.root);
     const Split train = open_split(d.root, parse_sequence_list(d.train), true, d.camera);
     const size_t window = e->window >= 0 ? size_t(e->window)
                           : loaded.config.train.inference_window ? loaded.config.train.inference_window
@@ -93,7 +99,8 @@ void add_train_commands(CLI::App& app) {
   predict->add_option("--checkpoint", p->checkpoint, "a checkpoint")->required()->check(CLI::ExistingFile);
   predict->add_option("--sequence", p->sequence, "a sequence folder: <root>/sequences/XX")->required();
   predict->add_option("--out,-o", p->out, "the poses file to write")->required();
-  predict->add_option("--window", p->window, "pairs per forward pass; 0: the whole sequence");
+  predict->add_option("--window", p->window, "pairs per forward pass; 0: the whole sequence")
+      ->check(CLI::NonNegativeNumber);
   add_device_option(*predict, p->device);
   predict->callback([p] {
     LoadedModel loaded = load_model(p->checkpoint, p->device);
@@ -101,6 +108,7 @@ void add_train_commands(CLI::App& app) {
     const std::string id = (folder.has_filename() ? folder : folder.parent_path()).filename().string();
     const fs::path root = (folder.has_filename() ? folder : folder.parent_path()).parent_path().parent_path();
     const KittiSequence sequence = open_sequence(root.string(), id, false, loaded.config.data.camera);
+    preflight_images({sequence}, root.string());
     const DataConfig& d = loaded.config.data;
     const size_t window = p->window >= 0 ? size_t(p->window)
                           : loaded.config.train.inference_window ? loaded.config.train.inference_window
