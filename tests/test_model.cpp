@@ -44,6 +44,22 @@ TEST(Config, EveryConfigInTheProjectLoads) {
     }
 }
 
+// What a checkpoint stores: every key written out; it reads back to the same values, for every
+// configuration of the project and one with awkward text.
+TEST(Config, WrittenOutItReadsBackToTheSameValues) {
+  for (const auto& entry : std::filesystem::directory_iterator(kConfigs))
+    if (entry.path().extension() == ".yaml") {
+      const Config config = load_config(entry.path().string());
+      EXPECT_EQ(config_values(parse_config(config_to_yaml(config), "written")), config_values(config)) << entry.path();
+    }
+  Config odd = load_config(kConfigs + "tiny.yaml");
+  odd.data.root = "/data/kitti: \"odometry\" #2";
+  odd.train.pretrained = "";
+  odd.optimizer.learning_rate = 1.0 / 3;
+  odd.seed = 18446744073709551557ull;
+  EXPECT_EQ(config_values(parse_config(config_to_yaml(odd), "written")), config_values(odd)) << config_to_yaml(odd);
+}
+
 TEST(Config, MistakesAreNamed) {
   EXPECT_NE(error_of([&] { parse_config("model:\n  lstm_hiden: 3\n", "x.yaml"); })
                 .find("x.yaml:2: unknown key 'model.lstm_hiden'"),

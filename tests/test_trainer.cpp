@@ -8,6 +8,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <random>
 #include <filesystem>
 #include <fstream>
 #include <sstream>
@@ -15,7 +16,11 @@
 
 #include "config/config.hpp"
 #include "core/error.hpp"
+#include "datasets/preprocess.hpp"
 #include "datasets/synth.hpp"
+#include "geometry/pose_geometry.hpp"
+#include "optim/optimizer.hpp"
+#include "trainers/evaluation.hpp"
 #include "io/checkpoint.hpp"
 #include "io/hdf5.hpp"
 #include "io/parameter_io.hpp"
@@ -45,6 +50,35 @@ const std::string& dataset() {
     return r.string();
   }();
   return root;
+}
+
+// The tiny config with `keys` ("train.checkpoint_every" -> "2") set, written into `folder`.
+std::string config_with(const fs::path& folder, const std::string& name,
+                        const std::vector<std::pair<std::string, std::string>>& keys) {
+  std::ifstream base(kTinyConfig);
+  std::string text(std::istreambuf_iterator<char>(base), {});
+  for (const auto& [dotted, value] : keys) {
+    const std::string section = dotted.substr(0, dotted.find('.')), key = dotted.substr(dotted.find('.') + 1);
+    size_t at = text.find("\n" + section + ":\n");
+    if (at == std::string::npos) {
+      text += "\n" + section + ":\n  " + key + ": " + value + "\n";
+      continue;
+    }
+    at += section.size() + 3;
+    size_t end = text.find("\n", at);
+    for (size_t line = at; line < text.size() && text.compare(line, 2, "  ") == 0; line = end + 1) {
+      end = text.find("\n", line);
+      if (text.compare(line, key.size() + 3, "  " + key + ":") == 0) {
+        text.replace(line, end - line, "  " + key + ": " + value);
+        at = std::string::npos;
+        break;
+      }
+    }
+    if (at != std::string::npos) text.insert(at, "  " + key + ": " + value + "\n");
+  }
+  const fs::path path = folder / (name + ".yaml");
+  std::ofstream(path) << text;
+  return path.string();
 }
 
 TrainResult train(const std::string& out, size_t max_steps, const std::string& resume = "",
@@ -128,10 +162,35 @@ TEST(Trainer, ARunLogsItsStepsAndItsLossFalls) {
   EXPECT_LT(last, 0.5 * first);
   EXPECT_TRUE(fs::exists(out / "loss.png"));
   EXPECT_TRUE(fs::exists(out / "best.h5"));
+  // validation_log.csv: header + epochs 1..4 (10 steps each). Validation sequence 01 is shorter
+  // than 100 m, so the score is the validation loss, and best.h5 holds the step of the smallest.
   std::ifstream validation(out / "validation_log.csv");
-  size_t rows = 0;
-  for (std::string line; std::getline(validation, line);) ++rows;
-  EXPECT_EQ(rows, 1u + 4u);  // header + epochs 1..4 (10 steps each)
+  std::getline(validation, header);
+  EXPECT_EQ(header, "epoch,step,loss,t_rel_percent,r_rel_deg_per_100m,ate_m");
+  std::vector<std::pair<double, uint64_t>> scores;  // (loss, step) per epoch
+  for (std::string line; std::getline(validation, line);) {
+    double epoch, step, loss;
+    ASSERT_EQ(std::sscanf(line.c_str(), "%lf,%lf,%lf", &epoch, &step, &loss), 3) << line;
+    scores.push_back({loss, uint64_t(step)});
+  }
+  ASSERT_EQ(scores.size(), 4u);
+  std::vector<uint64_t> improvements;  // the steps at which best.h5 was written
+  double best = INFINITY;
+  for (const auto& [loss, step] : scores)
+    if (loss < best) best = loss, improvements.push_back(step);
+  const TrainingState best_state = read_checkpoint_state((out / "best.h5").string());
+  EXPECT_EQ(best_state.step, improvements.back());
+  EXPECT_NEAR(best_state.best_score, best, 1e-5 * best);  // the log keeps 6 digits
+  // The previous version of each checkpoint is kept and loads: last.h5 was written at steps 10,
+  // 20, 30 and 40; best.h5 at each improvement.
+  const Config config = load_config(kTinyConfig);
+  MagicVO<float> model(testing::device(), config.model);
+  EXPECT_EQ(load_checkpoint<float>((out / "last.prev.h5").string(), model, nullptr).step, 30u);
+  if (improvements.size() >= 2)
+    EXPECT_EQ(load_checkpoint<float>((out / "best.prev.h5").string(), model, nullptr).step,
+              improvements[improvements.size() - 2]);
+  else
+    EXPECT_FALSE(fs::exists(out / "best.prev.h5"));
 }
 
 // Runs `magicvo <arguments>` in a child process with extra environment; returns its pid.
@@ -192,21 +251,72 @@ TEST(Trainer, AProcessKilledDuringASaveLeavesThePreviousCheckpointLoadable) {
   EXPECT_NO_THROW(load_checkpoint<float>((out / "last.h5").string(), model, nullptr));
 }
 
-TEST(Trainer, SigintFinishesTheStepWritesACheckpointAndExitsZero) {
-  const fs::path out = scratch("sigint");
-  const pid_t pid = spawn({"train", "--config", kTinyConfig, "--data", dataset(), "--out", out.string(), "--quiet"}, {},
-                          (out / "output.txt").string());
-  ASSERT_TRUE(wait_for([&] { return fs::exists(out / "last.h5"); }, 120)) << read_file(out / "output.txt");
-  kill(pid, SIGINT);
+size_t line_count(const fs::path& path) {
+  std::ifstream file(path);
+  size_t lines = 0;
+  for (std::string line; std::getline(file, line);) ++lines;
+  return lines;
+}
+
+// "stopped by signal 15 after step 13: ..." -> 13, or -1 when the line is missing.
+long reported_step(const std::string& output, const std::string& why) {
+  const std::string prefix = "stopped by " + why + " after step ";
+  const size_t at = output.find(prefix);
+  return at == std::string::npos ? -1 : std::atol(output.c_str() + at + prefix.size());
+}
+
+// SIGINT and SIGTERM: the current step finishes, a checkpoint of exactly the step the run reports
+// is written after the signal (not the one that existed before it), the log holds every step up
+// to it, and the exit status is 0.
+class StopSignal : public ::testing::TestWithParam<int> {};
+
+TEST_P(StopSignal, FinishesTheStepWritesItsCheckpointAndExitsZero) {
+  const int signal_number = GetParam();
+  const fs::path out = scratch(fmt::format("signal{}", signal_number));
+  const std::string config = config_with(out, "signal", {{"train.checkpoint_every", "1000"}});  // saves at epoch ends
+  const pid_t pid = spawn({"train", "--config", config, "--data", dataset(), "--out", (out / "run").string(), "--quiet"},
+                          {}, (out / "output.txt").string());
+  // Past the first epoch's checkpoint (step 10), so an old last.h5 is there to be mistaken.
+  ASSERT_TRUE(wait_for([&] { return line_count(out / "run" / "train_log.csv") >= 1 + 12; }, 120))
+      << read_file(out / "output.txt");
+  const auto sent = fs::file_time_type::clock::now();
+  kill(pid, signal_number);
   int status = 0;
   waitpid(pid, &status, 0);
   const std::string output = read_file(out / "output.txt");
   ASSERT_TRUE(WIFEXITED(status)) << output;
   EXPECT_EQ(WEXITSTATUS(status), 0) << output;
-  EXPECT_NE(output.find("stopped by signal 2 after step"), std::string::npos) << output;
-  EXPECT_NE(output.find((out / "last.h5").string()), std::string::npos) << output;
-  const TrainingState state = read_checkpoint_state((out / "last.h5").string());
-  EXPECT_GE(state.step, 10u);
+  const long step = reported_step(output, fmt::format("signal {}", signal_number));
+  ASSERT_GE(step, 12) << output;
+  const fs::path last = out / "run" / "last.h5";
+  EXPECT_NE(output.find(last.string()), std::string::npos) << output;
+  EXPECT_EQ(read_checkpoint_state(last.string()).step, uint64_t(step)) << output;
+  if (step % 10 != 0)  // not an epoch end, whose own save may have come first
+    EXPECT_GE(fs::last_write_time(last), sent) << "the checkpoint predates the signal";
+  EXPECT_EQ(line_count(out / "run" / "train_log.csv"), 1u + size_t(step));
+}
+
+INSTANTIATE_TEST_SUITE_P(Signals, StopSignal, ::testing::Values(SIGINT, SIGTERM),
+                         [](const auto& info) { return info.param == SIGINT ? std::string("SIGINT") : std::string("SIGTERM"); });
+
+TEST(Trainer, TheTimeBudgetStopsWithACheckpointOfTheLastStep) {
+  const fs::path out = scratch("budget");
+  const std::string config = config_with(out, "budget", {{"train.time_budget_minutes", "0.0001"}});  // 6 ms
+  const TrainResult result = train((out / "run").string(), 0, "", config);
+  EXPECT_TRUE(result.interrupted);
+  EXPECT_EQ(result.steps, 1u) << "a step of the tiny model takes longer than 6 ms";
+  EXPECT_EQ(read_checkpoint_state((out / "run" / "last.h5").string()).step, 1u);
+}
+
+// The loader without a background thread (data.prefetch: 0) gives the same run, bit for bit.
+TEST(Trainer, PrefetchZeroGivesTheSameRun) {
+  const fs::path out = scratch("prefetch");
+  const std::string config = config_with(out, "noprefetch", {{"data.prefetch", "0"}});
+  train((out / "default").string(), 6);
+  train((out / "none").string(), 6, "", config);
+  const auto a = contents((out / "default" / "last.h5").string()), b = contents((out / "none" / "last.h5").string());
+  ASSERT_EQ(a.size(), b.size());
+  for (const auto& [name, values] : a) EXPECT_EQ(values, b.at(name)) << name;
 }
 
 TEST(Trainer, ANonFiniteLossStopsTheRunNamingStepAndTensor) {
@@ -384,6 +494,332 @@ for bn in (0, 1):
   } catch (const Error& error) {
     EXPECT_NE(std::string(error.what()).find("wrong shape: /conv1.0.weight"), std::string::npos) << error.what();
   }
+}
+
+
+std::string cli(const std::string& arguments, int* status) {
+  std::string output;
+  *status = testing::run_command(std::string(MAGICVO_CLI_PATH) + " " + arguments, output);
+  return output;
+}
+
+// Resume refuses a configuration that makes another run, naming each key with both values;
+// allowed changes are printed; --allow-config-change takes the rest.
+TEST(Resume, ComparesTheConfigurationWithTheCheckpoints) {
+  const fs::path out = scratch("config-change");
+  const std::string run = (out / "run").string();
+  train(run, 2);
+  const std::string last = run + "/last.h5";
+  const std::string other_batch = config_with(out, "batch3", {{"data.batch", "3"}, {"model.seed", "8"}});
+  int status = 0;
+  std::string output = cli(fmt::format("train --config {} --data {} --out {} --resume {} --max-steps 1 --quiet",
+                                       other_batch, dataset(), run, last), &status);
+  EXPECT_NE(status, 0) << output;
+  EXPECT_NE(output.find("differs from the checkpoint's in keys that make it another run"), std::string::npos) << output;
+  EXPECT_NE(output.find("data.batch: 2 -> 3"), std::string::npos) << output;
+  EXPECT_NE(output.find("model.seed: 7 -> 8"), std::string::npos) << output;
+  EXPECT_EQ(read_checkpoint_state(last).step, 2u) << "nothing was trained";
+
+  const std::string faster = config_with(out, "lr", {{"optimizer.learning_rate", "0.02"}});
+  output = cli(fmt::format("train --config {} --data {} --out {} --resume {} --max-steps 1 --quiet", faster, dataset(),
+                           run, last), &status);
+  EXPECT_EQ(status, 0) << output;
+  EXPECT_NE(output.find("with a changed configuration:\n"), std::string::npos) << output;
+  EXPECT_NE(output.find("\n  optimizer.learning_rate: 0.01 -> 0.02"), std::string::npos) << output;
+  EXPECT_EQ(output.find("data.root"), std::string::npos) << "the same --data is no change:\n" << output;
+  EXPECT_EQ(read_checkpoint_state(last).step, 3u);
+
+  output = cli(fmt::format("train --config {} --data {} --out {} --resume {} --max-steps 1 --quiet --allow-config-change",
+                           other_batch, dataset(), run, last), &status);
+  EXPECT_EQ(status, 0) << output;
+  EXPECT_NE(output.find("accepted by --allow-config-change:"), std::string::npos) << output;
+  EXPECT_NE(output.find("data.batch: 2 -> 3"), std::string::npos) << output;
+}
+
+TEST(Trainer, AnUnwritableOutputFolderIsRefusedBeforeAnyStep) {
+  const fs::path out = scratch("unwritable");
+  std::ofstream(out / "a_file") << "not a folder";
+  int status = 0;
+  const std::string output = cli(fmt::format("train --config {} --data {} --out {} --quiet", kTinyConfig, dataset(),
+                                             (out / "a_file" / "run").string()), &status);
+  EXPECT_NE(status, 0) << output;
+  EXPECT_NE(output.find("output folder " + (out / "a_file" / "run").string() + ": cannot create it"), std::string::npos)
+      << output;
+  EXPECT_EQ(output.find("training "), std::string::npos) << "the run started:\n" << output;
+}
+
+// Mounts a tmpfs of `kilobytes` at `folder` (root only, as CI runs); false when it cannot.
+bool mount_small_filesystem(const fs::path& folder, size_t kilobytes, std::string& output) {
+  fs::create_directories(folder);
+  return ::geteuid() == 0 &&
+         testing::run_command(fmt::format("mount -t tmpfs -o size={}k tmpfs {}", kilobytes, folder.string()), output) == 0;
+}
+
+// The disk fills up while a checkpoint is being written (the test fills a small tmpfs during the
+// save's pause): the save fails, closes its HDF5 file, removes the temporary, and the run exits
+// with the error; the previous checkpoint is whole. Before the fix the process died with SIGSEGV
+// in HDF5's exit handler and left the temporary file behind.
+TEST(Checkpoint, ADiskThatFillsUpDuringASaveLeavesThePreviousOneAndNoTemporary) {
+  const fs::path out = scratch("fills-up");
+  const fs::path small = out / "small";
+  std::string mount_output;
+  MAGICVO_REQUIRE(mount_small_filesystem(small, 3000, mount_output), "cannot mount a small tmpfs (needs root): " + mount_output);
+  const std::string config = config_with(out, "often", {{"train.checkpoint_every", "3"}});
+  const fs::path run = small / "run";
+  const pid_t pid = spawn({"train", "--config", config, "--data", dataset(), "--out", run.string(), "--quiet"},
+                          {"MAGICVO_CHECKPOINT_PAUSE_MS=1500"}, (out / "output.txt").string());
+  const std::string temporary = ".last.h5.tmp-" + std::to_string(pid);
+  bool filled = false;
+  if (wait_for([&] { return fs::exists(run / "last.h5"); }, 120) &&
+      wait_for([&] { return fs::exists(run / temporary); }, 120)) {
+    std::ofstream filler(small / "filler", std::ios::binary);  // until the file system is full
+    const std::string block(65536, 'x');
+    while (filler.write(block.data(), block.size())) {
+    }
+    filled = true;
+  }
+  int status = 0;
+  waitpid(pid, &status, 0);
+  const std::string output = read_file(out / "output.txt");
+  std::vector<std::string> left;
+  for (const auto& entry : fs::directory_iterator(run)) left.push_back(entry.path().filename().string());
+  uint64_t previous_step = 0;
+  std::string load_error;
+  if (fs::exists(run / "last.h5")) {
+    previous_step = read_checkpoint_state((run / "last.h5").string()).step;
+    MagicVO<float> model(testing::device(), load_config(kTinyConfig).model);
+    load_error = testing::error_of([&] { load_checkpoint<float>((run / "last.h5").string(), model, nullptr); });
+  }
+  std::string ignored;
+  testing::run_command("umount " + small.string(), ignored);
+  ASSERT_TRUE(filled) << output;
+  ASSERT_TRUE(WIFEXITED(status)) << "ended by signal " << (WIFSIGNALED(status) ? WTERMSIG(status) : 0) << "\n" << output;
+  EXPECT_EQ(WEXITSTATUS(status), 1) << output;
+  EXPECT_NE(output.find("checkpoint " + (run / "last.h5").string() + " not written, the previous one is unchanged"),
+            std::string::npos)
+      << output;
+  for (const auto& name : left) EXPECT_EQ(name.find(".tmp-"), std::string::npos) << name;
+  EXPECT_EQ(previous_step, 3u);
+  EXPECT_EQ(load_error, "");
+}
+
+// A file system too full for a checkpoint (a 200 kB tmpfs; mounting needs root, as CI runs):
+// the save is refused before anything is written, and the command exits with the error.
+TEST(Checkpoint, AFullFileSystemIsAClearErrorNotACrash) {
+  const fs::path out = scratch("full-disk");
+  const fs::path small = out / "small";
+  std::string mount_output;
+  MAGICVO_REQUIRE(mount_small_filesystem(small, 200, mount_output), "cannot mount a small tmpfs (needs root): " + mount_output);
+  int status = 0;
+  const std::string output = cli(fmt::format("train --config {} --data {} --out {} --max-steps 3 --quiet", kTinyConfig,
+                                             dataset(), (small / "run").string()), &status);
+  std::vector<std::string> left;
+  for (const auto& entry : fs::directory_iterator(small / "run")) left.push_back(entry.path().filename().string());
+  std::string ignored;
+  testing::run_command("umount " + small.string(), ignored);
+  EXPECT_EQ(status, 1) << output;  // an error, not a signal (-1)
+  EXPECT_NE(output.find("not written: 0.2 MiB free on the file system of"), std::string::npos) << output;
+  for (const auto& name : left) EXPECT_EQ(name.find(".tmp-"), std::string::npos) << name;
+}
+
+// Every command that loads a checkpoint or pretrained weights refuses a non-finite tensor, naming
+// the file and the dataset (eval and predict used to print nan; resume reported it steps later).
+TEST(Checkpoint, NonFiniteTensorsAreRefusedByEveryCommand) {
+  const fs::path out = scratch("nan-load");
+  train((out / "run").string(), 2);
+  const Config config = load_config(kTinyConfig);
+  MagicVO<float> model(testing::device(), config.model);
+  OptimizerConfig optimizer_config = config.optimizer;
+  optimizer_config.schedule_steps = 100;
+  auto optimizer = make_optimizer<float>(optimizer_config, model.parameters());
+  TrainingState state = load_checkpoint<float>((out / "run" / "last.h5").string(), model, optimizer.get());
+  for (auto* p : model.parameters())
+    if (p->name == "fc.2.bias") {
+      auto values = p->value.download();
+      values[3] = NAN;
+      p->value.upload(values);
+    }
+  const std::string poisoned = (out / "nan.h5").string();
+  save_checkpoint<float>(poisoned, model, optimizer.get(), state);
+  const std::string sequence = (fs::path(dataset()) / "sequences" / "01").string();
+  const std::vector<std::string> commands = {
+      fmt::format("eval --checkpoint {} --data {} --sequences 01 --out {}", poisoned, dataset(), (out / "eval").string()),
+      fmt::format("predict --checkpoint {} --sequence {} --out {}", poisoned, sequence, (out / "p.txt").string()),
+      fmt::format("train --config {} --data {} --out {} --resume {} --quiet", kTinyConfig, dataset(),
+                  (out / "run").string(), poisoned)};
+  for (const auto& command : commands) {
+    int status = 0;
+    const std::string output = cli(command, &status);
+    EXPECT_NE(status, 0) << command << "\n" << output;
+    EXPECT_NE(output.find(poisoned + ": dataset '/model/fc.2.bias' holds a non-finite value (nan at element 3"),
+              std::string::npos)
+        << command << "\n" << output;
+  }
+  // Input statistics too.
+  for (auto* p : model.parameters())
+    if (p->name == "fc.2.bias") p->value.fill(0.0f);
+  state.std[1] = NAN;
+  const std::string bad_stats = (out / "bad_stats.h5").string();
+  save_checkpoint<float>(bad_stats, model, optimizer.get(), state);
+  int status = 0;
+  std::string output = cli(fmt::format("predict --checkpoint {} --sequence {} --out {}", bad_stats, sequence,
+                                       (out / "p.txt").string()), &status);
+  EXPECT_NE(status, 0) << output;
+  EXPECT_NE(output.find(bad_stats + ": /normalization/mean, /std of channel 1"), std::string::npos) << output;
+  // A pretrained encoder with an infinity.
+  {
+    Hdf5File file((out / "encoder.h5").string(), Hdf5File::Mode::kCreate);
+    auto encoder = model.encoder().parameters();
+    auto values = encoder[0]->value.download();
+    values[0] = INFINITY;
+    encoder[0]->value.upload(values);
+    save_parameters(file, "", encoder);
+  }
+  output = cli(fmt::format("train --config {} --data {} --out {} --pretrained {} --quiet", kTinyConfig, dataset(),
+                           (out / "pretrained").string(), (out / "encoder.h5").string()), &status);
+  EXPECT_NE(status, 0) << output;
+  EXPECT_NE(output.find((out / "encoder.h5").string() + ": dataset '/conv1.0.weight' holds a non-finite value (inf"),
+            std::string::npos)
+      << output;
+}
+
+// A model larger than the device is refused before its allocation, naming the sizes (PoCL used to
+// abort the process on `p->mem_ptr != NULL`). 2 layers of a 12,000-wide Bi-LSTM: 4.6 billion
+// parameters, 37 GB of values and gradients.
+TEST(Trainer, AModelLargerThanTheDeviceIsRefusedBeforeItsAllocation) {
+  const fs::path out = scratch("huge");
+  const std::string config = config_with(out, "huge", {{"model.lstm_hidden", "12000"}});
+  int status = 0;
+  const std::string output =
+      cli(fmt::format("train --config {} --data {} --out {} --quiet", config, dataset(), (out / "run").string()), &status);
+  EXPECT_EQ(status, 1) << output;
+  EXPECT_NE(output.find("the model's Bi-LSTM and head ("), std::string::npos) << output;
+  EXPECT_NE(output.find("MiB of device memory"), std::string::npos) << output;
+}
+
+// Prediction against forward passes made here, window by window, with the documented rule:
+// windows of `window` pairs back to back, the last one aligned to the sequence's end, a pair in
+// two windows keeping its first prediction. `magicvo predict` and `magicvo eval` write the same
+// trajectory, composed from the ground truth's first pose.
+TEST(Evaluation, PredictAndEvalMatchManualPerWindowForwardPasses) {
+  const fs::path out = scratch("predict");
+  train((out / "run").string(), 3);
+  const std::string checkpoint = (out / "run" / "last.h5").string();
+  const Config config = load_config(kTinyConfig);
+  MagicVO<float> model(testing::device(), config.model);
+  const TrainingState state = load_checkpoint<float>(checkpoint, model, nullptr);
+  NormalizationStats stats;
+  stats.mean = state.mean, stats.std = state.std;
+  const KittiSequence sequence = open_sequence(dataset(), "01", true);
+  const size_t pairs = sequence.frames() - 1, window = 5;  // 39 pairs: 7 windows and one more at the end
+  const FrameSize size{config.model.input_width, config.model.input_height};
+  std::vector<PoseVector> manual(pairs);
+  std::vector<bool> done(pairs, false);
+  std::vector<size_t> starts;
+  for (size_t start = 0; start + window <= pairs; start += window) starts.push_back(start);
+  if (starts.back() + window < pairs) starts.push_back(pairs - window);
+  ASSERT_EQ(starts.size(), 8u);
+  ASSERT_EQ(starts.back(), 34u);
+  for (size_t start : starts) {
+    std::vector<float> frames;
+    for (size_t f = start; f <= start + window; ++f) {
+      auto frame = load_frame(sequence.images[f], size);
+      normalize_frame(frame, stats);
+      frames.insert(frames.end(), frame.begin(), frame.end());
+    }
+    const auto input = Tensor<float>::from_host(testing::device(), {1, window + 1, 3, size.height, size.width}, frames);
+    RandomStream unused;
+    const auto poses = model.forward(input, unused, false).download();
+    for (size_t t = 0; t < window; ++t) {
+      if (done[start + t]) continue;
+      for (size_t k = 0; k < 6; ++k) manual[start + t][k] = poses[t * 6 + k];
+      done[start + t] = true;
+    }
+  }
+  const SequencePrediction predicted = predict_sequence(model, sequence, size, stats, window, config.data.batch);
+  for (size_t p = 0; p < pairs; ++p)
+    for (size_t k = 0; k < 6; ++k) EXPECT_NEAR(predicted.relatives[p][k], manual[p][k], 1e-6) << p << " " << k;
+  const auto expected = compose_trajectory(manual, sequence.poses->front());
+  int status = 0;
+  std::string output = cli(fmt::format("predict --checkpoint {} --sequence {}/sequences/01 --out {} --window 5",
+                                       checkpoint, dataset(), (out / "01.txt").string()), &status);
+  ASSERT_EQ(status, 0) << output;
+  output = cli(fmt::format("eval --checkpoint {} --data {} --sequences 01 --window 5 --out {}", checkpoint, dataset(),
+                           (out / "eval").string()), &status);
+  ASSERT_EQ(status, 0) << output;
+  EXPECT_NE(output.find("n/a"), std::string::npos) << "sequence 01 is shorter than 100 m:\n" << output;
+  EXPECT_EQ(output.find(" 0.00 "), std::string::npos) << output;
+  for (const fs::path written : {out / "01.txt", out / "eval" / "01.txt"}) {
+    const auto poses = read_poses_file(written.string(), sequence.frames());
+    for (size_t f = 0; f < poses.size(); ++f)
+      EXPECT_LT((poses[f] - expected[f]).cwiseAbs().maxCoeff(), 1e-5) << written << " frame " << f;
+  }
+  // The rule's window count and its refusal of a negative window.
+  output = cli(fmt::format("predict --checkpoint {} --sequence {}/sequences/01 --out {} --window -5", checkpoint,
+                           dataset(), (out / "x.txt").string()), &status);
+  EXPECT_NE(status, 0) << output;
+  EXPECT_NE(output.find("--window"), std::string::npos) << output;
+}
+
+// kill -9 at 20 seeded random moments of a run that saves every 2 steps (saves, validations and
+// epoch ends among them): each time, what is on disk resumes, the progress lost is at most
+// checkpoint_every steps, and the resumed run ends bit for bit where an uninterrupted run ends.
+TEST(Resume, TwentyRandomKillsAllResumeToTheSameRun) {
+  const fs::path out = scratch("kills");
+  const std::string config = config_with(out, "kills", {{"train.checkpoint_every", "2"}});
+  const size_t total = 16;
+  // The uninterrupted run, timed from its first logged step to its end: the kills fall in that span.
+  const fs::path straight = out / "straight";
+  const pid_t straight_pid = spawn({"train", "--config", config, "--data", dataset(), "--out", straight.string(),
+                                    "--max-steps", std::to_string(total), "--quiet"},
+                                   {}, (out / "straight.txt").string());
+  ASSERT_TRUE(wait_for([&] { return line_count(straight / "train_log.csv") >= 2; }, 120)) << read_file(out / "straight.txt");
+  const auto first_step = std::chrono::steady_clock::now();
+  int status = 0;
+  waitpid(straight_pid, &status, 0);
+  ASSERT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << read_file(out / "straight.txt");
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - first_step).count();
+  const auto reference = contents((straight / "last.h5").string());
+  std::mt19937 random(20261214);
+  std::uniform_real_distribution<double> moment(0.0, seconds);
+  std::string output;
+  size_t largest_loss = 0, resumed_from_checkpoint = 0;
+  for (int kill_number = 0; kill_number < 20; ++kill_number) {
+    const fs::path run = out / fmt::format("run{}", kill_number);
+    const double delay = moment(random);
+    const pid_t pid = spawn({"train", "--config", config, "--data", dataset(), "--out", run.string(), "--max-steps",
+                             std::to_string(total), "--quiet"},
+                            {}, (out / "killed.txt").string());
+    ASSERT_TRUE(wait_for([&] { return line_count(run / "train_log.csv") >= 2; }, 120)) << read_file(out / "killed.txt");
+    std::this_thread::sleep_for(std::chrono::duration<double>(delay));
+    kill(pid, SIGKILL);
+    int wait_status = 0;
+    waitpid(pid, &wait_status, 0);
+    const size_t lines = fs::exists(run / "train_log.csv") ? line_count(run / "train_log.csv") : 0;
+    const size_t finished = lines > 0 ? lines - 1 : 0;  // after the header
+    uint64_t saved = 0;
+    std::string resume;
+    if (fs::exists(run / "last.h5")) {
+      saved = read_checkpoint_state((run / "last.h5").string()).step;
+      resume = " --resume " + (run / "last.h5").string();
+      ++resumed_from_checkpoint;
+    }
+    if (finished > saved) largest_loss = std::max(largest_loss, size_t(finished - saved));
+    EXPECT_LE(finished, saved + 2) << "kill " << kill_number << " at " << delay << " s: " << finished
+                                   << " steps done, checkpoint at " << saved;
+    output = cli(fmt::format("train --config {} --data {} --out {} --max-steps {} --quiet{}", config, dataset(),
+                             run.string(), total - saved, resume), &status);
+    ASSERT_EQ(status, 0) << "kill " << kill_number << " at " << delay << " s:\n" << output;
+    const auto resumed = contents((run / "last.h5").string());
+    ASSERT_EQ(resumed.size(), reference.size());
+    for (const auto& [name, values] : reference)
+      EXPECT_EQ(values, resumed.at(name)) << "kill " << kill_number << " at " << delay << " s: " << name;
+    EXPECT_EQ(line_count(run / "train_log.csv"), 1 + total) << "the log holds each step once";
+    fs::remove_all(run);
+  }
+  std::printf("20 kills within %.2f s of training after the first step: %zu resumed from a checkpoint, the others "
+              "restarted; largest loss of progress %zu steps (checkpoint_every 2)\n",
+              seconds, resumed_from_checkpoint, largest_loss);
 }
 
 }  // namespace

@@ -177,7 +177,7 @@ TrainResult run_training(const TrainOptions& o) {
     state.rng = RandomStream{config.seed, 0};
     state.mean = stats.mean, state.std = stats.std, state.stats_frames = stats.frames;
   }
-  state.config_text = config.text;
+  state.config_text = config_to_yaml(config);  // every key, with the command line's overrides
 
   const PoseVector& mean = motion.mean;  // the mean-motion baseline of validation
 

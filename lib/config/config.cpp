@@ -300,6 +300,31 @@ std::vector<std::pair<std::string, std::string>> config_values(const Config& c) 
           {"clip.scope", c.clip.scope}};
 }
 
+std::string config_to_yaml(const Config& config) {
+  static const std::set<std::string> text_keys = {"model.encoder_init", "data.root",     "data.camera",
+                                                  "data.train",         "data.validate", "data.test",
+                                                  "train.pretrained",   "optimizer.type", "optimizer.schedule",
+                                                  "clip.scope"};
+  YAML::Emitter out;
+  out << YAML::BeginMap;
+  std::string section;
+  for (const auto& [dotted, value] : config_values(config)) {
+    const std::string name = dotted.substr(0, dotted.find('.')), key = dotted.substr(dotted.find('.') + 1);
+    if (name != section) {
+      if (!section.empty()) out << YAML::EndMap;
+      out << YAML::Key << name << YAML::Value << YAML::BeginMap;
+      section = name;
+    }
+    out << YAML::Key << key << YAML::Value;
+    if (text_keys.count(dotted))
+      out << YAML::DoubleQuoted << value;
+    else
+      out << value;
+  }
+  out << YAML::EndMap << YAML::EndMap;
+  return std::string(out.c_str()) + "\n";
+}
+
 std::vector<ConfigChange> config_changes(const Config& before, const Config& after) {
   // Sequence lists compare by the sequences they name ("00 01" is "00,01" is "0-1").
   auto canonical = [](const std::string& key, const std::string& value) {

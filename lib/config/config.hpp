@@ -60,6 +60,10 @@ Config load_config(const std::string& path);
 // order of the sections above: to compare two runs' configurations.
 std::vector<std::pair<std::string, std::string>> config_values(const Config& config);
 
+// The configuration as YAML with every key written out (overrides from the command line applied):
+// what a checkpoint stores, so that a resumed run, eval and predict see the run exactly as it was.
+std::string config_to_yaml(const Config& config);
+
 // One key whose value differs between a checkpoint's configuration and the current one.
 struct ConfigChange {
   std::string key, before, after;

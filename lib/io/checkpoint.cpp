@@ -101,9 +101,9 @@ void save_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* o
     try {
       write_checkpoint_file(file, model, optimizer, state);
     } catch (const Error& error) {
-      // A failed write (the disk filled up meanwhile, an I/O error) must not leave an HDF5 handle
-      // open at exit, nor the partial file: emptying the file frees its space so that HDF5 can
-      // flush and close it, then it is removed.
+      // A failed write (the disk filled up meanwhile, an I/O error) must not leave the partial
+      // file, nor an HDF5 handle that crashes the process later: emptying the file frees its
+      // space so that HDF5 can flush and close it, then it is removed.
       std::error_code ignored;
       fs::resize_file(temporary, 0, ignored);
       try {

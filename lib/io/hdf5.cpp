@@ -27,7 +27,12 @@ template <>
 const H5::PredType& memory_type<uint8_t>() { return H5::PredType::NATIVE_UINT8; }
 
 struct QuietErrors {
-  QuietErrors() { H5::Exception::dontPrint(); }
+  QuietErrors() {
+    // Every file is closed by its owner. HDF5's own exit handler would flush files that are still
+    // open, and after a failed write (a full disk) that crashed in H5close at exit.
+    H5dont_atexit();
+    H5::Exception::dontPrint();
+  }
 };
 const QuietErrors quiet_errors;  // HDF5 would print its error stack on stderr; we raise Errors instead
 
@@ -163,6 +168,9 @@ void Hdf5File::close() {
   try {
     file_->close();
   } catch (const H5::Exception& error) {
+    // HDF5 1.10 crashes when a file whose close failed is closed again (as H5File's destructor
+    // would): the handle is abandoned instead.
+    (void)file_.release();
     rethrow(path_, "closing", error);
   }
   file_.reset();

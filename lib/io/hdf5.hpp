@@ -42,9 +42,8 @@ class Hdf5File {
   void write(const std::string& dataset, const Shape& shape, const std::vector<T>& values);
   void write_string(const std::string& dataset, const std::string& value);
   void flush();
-  // Flushes and closes the file now; an Error when that fails. After a failure the handle stays
-  // open, so close() can be called again once the cause is gone (the destructor only tries once,
-  // quietly).
+  // Flushes and closes the file now; an Error when that fails (the handle is then abandoned:
+  // HDF5 cannot close a file twice).
   void close();
 
  private:

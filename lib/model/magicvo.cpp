@@ -11,6 +11,23 @@ EncoderConfig encoder_config(const ModelConfig& config) {
   encoder.input_channels = 2 * config.frame_channels;
   return encoder;
 }
+
+// The Bi-LSTM's and the head's parameters, values and gradients, against the device's memory
+// before any of them is allocated (at the paper's size they are 99 % of the model); returns
+// `feature_size` for the constructor's initialiser list.
+template <typename T>
+size_t with_memory_checked(Context& context, const ModelConfig& config, size_t feature_size) {
+  const uint64_t h = config.lstm_hidden;
+  uint64_t parameters = 0;
+  for (size_t l = 0; l < config.lstm_layers; ++l) {
+    const uint64_t in = l == 0 ? feature_size : 2 * h;
+    parameters += 2 * (4 * h * in + 4 * h * h + 8 * h);
+  }
+  parameters += 2 * h * config.head_hidden + config.head_hidden + 6 * config.head_hidden + 6;
+  context.check_allocation(2 * parameters * sizeof(T),
+                           fmt::format("the model's Bi-LSTM and head ({} parameters, values and gradients)", parameters));
+  return feature_size;
+}
 }  // namespace
 
 template <typename T>
@@ -18,7 +35,7 @@ MagicVO<T>::MagicVO(Context& context, const ModelConfig& config)
     : context_(&context),
       config_(config),
       encoder_(context, encoder_config(config)),
-      feature_size_(encoder_.feature_size(config.input_height, config.input_width)),
+      feature_size_(with_memory_checked<T>(context, config, encoder_.feature_size(config.input_height, config.input_width))),
       lstm_(context, "lstm", LstmConfig{feature_size_, config.lstm_hidden, config.lstm_layers, true, config.lstm_dropout}),
       head_dropout_(config.head_dropout),
       head_(context, "fc", 2 * config.lstm_hidden, config.head_hidden) {
