@@ -134,7 +134,7 @@ TEST(Conv2d, ForwardAndBackwardMatchTheReferenceInFloat) {
 }
 
 TEST(Conv2d, ForwardAndBackwardMatchTheReferenceInDouble) {
-  if (!testing::device().has_fp64()) GTEST_SKIP() << "no cl_khr_fp64";
+  MAGICVO_REQUIRE(testing::device().has_fp64(), "no cl_khr_fp64");
   for (const auto& c : kConvCases) check_conv_case<double>(c);
   for (const auto& c : kConvCases)
     if (c.batch == 3) check_conv_case<double>(c, 2);
@@ -209,7 +209,7 @@ TEST(FlowNetEncoder, PaperSizeShapesAndPyTorchNames) {
 // The whole encoder against the reference layers chained on the host.
 TEST(FlowNetEncoder, ForwardMatchesChainedReferenceAndIsBitwiseRepeatable) {
   Context& context = testing::device();
-  if (!context.has_fp64()) GTEST_SKIP() << "no cl_khr_fp64";
+  MAGICVO_REQUIRE(context.has_fp64(), "no cl_khr_fp64");
   EncoderConfig config;
   config.width_multiplier = 1.0 / 16;
   FlowNetEncoder<double> encoder(context, config);

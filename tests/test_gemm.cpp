@@ -155,7 +155,7 @@ TEST(Gemm, StridedBatchedMatchesPerMatrixReference) {
 }
 
 TEST(Gemm, DoublePrecisionWhereTheDeviceHasFp64) {
-  if (!testing::device().has_fp64()) GTEST_SKIP() << "no cl_khr_fp64 on " << testing::device().info().name;
+  MAGICVO_REQUIRE(testing::device().has_fp64(), "no cl_khr_fp64 on " << testing::device().info().name);
   for (const GemmCase& g : {GemmCase{33, 1000, 7, false, true}, GemmCase{129, 65, 257, true, false},
                             GemmCase{1, 1, 1, true, true}}) {
     const Check check = run_case<double>(g, 2, 1, -1.5, 0.25, 1, 11);

@@ -10,6 +10,7 @@
 #include "core/random.hpp"
 #include "datasets/kitti.hpp"
 #include "datasets/synth.hpp"
+#include "test_support.hpp"
 
 namespace magicvo {
 namespace {
@@ -67,7 +68,7 @@ TEST(Geometry, RelativePosesComposeBackIntoTheTrajectory) {
 
 TEST(Geometry, RealKittiTrajectoriesRoundTrip) {
   const std::filesystem::path folder = std::filesystem::path(MAGICVO_SHARED_DIR) / "kitti" / "poses";
-  if (!std::filesystem::is_directory(folder)) GTEST_SKIP() << folder << " is not there (shared/ is absent)";
+  MAGICVO_REQUIRE(std::filesystem::is_directory(folder), folder << " is not there (shared/ is absent)");
   // The files print rotations to 7 digits, a little off orthonormal, which Euler angles cannot
   // carry: the round trip is exact for the nearest true rotations, and the raw files' drift is
   // printed for information.
@@ -89,7 +90,7 @@ TEST(Geometry, RealKittiTrajectoriesRoundTrip) {
 // highway sequence 01 and the straight sequence 04, which set the extremes).
 TEST(Trajectory, GeneratedMotionIsInKittisRanges) {
   const std::filesystem::path folder = std::filesystem::path(MAGICVO_SHARED_DIR) / "kitti" / "poses";
-  if (!std::filesystem::is_directory(folder)) GTEST_SKIP() << folder << " is not there (shared/ is absent)";
+  MAGICVO_REQUIRE(std::filesystem::is_directory(folder), folder << " is not there (shared/ is absent)");
   TrajectoryStatistics low, high;
   low.mean_speed = low.p95_speed = low.mean_abs_yaw_rate = low.p95_abs_yaw_rate = low.pitch_rate_std =
       low.roll_rate_std = 1e9;

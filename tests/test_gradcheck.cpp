@@ -11,6 +11,7 @@
 #include "gradcheck/checks.hpp"
 #include "core/error.hpp"
 #include "layers/activation.hpp"
+#include "runtime/elementwise.hpp"
 #include "runtime/kernel_sources.hpp"
 #include "test_support.hpp"
 
@@ -19,7 +20,7 @@ namespace {
 
 TEST(GradCheck, EveryCheckPassesAndEveryTensorIsCheckedInDouble) {
   Context& context = testing::device();
-  if (!context.has_fp64()) GTEST_SKIP() << "no cl_khr_fp64 on " << context.info().name;
+  MAGICVO_REQUIRE(context.has_fp64(), "no cl_khr_fp64 on " << context.info().name);
   const GradCheckReport report = run_gradient_checks(context, "");
   EXPECT_TRUE(report.passed()) << format_gradient_report(report);
   for (const auto& [c, row] : report.rows) {
@@ -71,6 +72,38 @@ TEST(GradCheck, HarnessCatchesAWrongGradient) {
   EXPECT_FALSE(rows[0].passed);
 }
 
+// The float tolerance has a real relative part: y = 0.05 x, and a backward 5e-3 off (10 % of the
+// gradient's scale). The old rule, 1e-2 * max(|a|, |n|, 1), passed it; the round-off bound of this
+// small function allows about 1e-4.
+TEST(GradCheck, FloatToleranceCatchesASmallAbsoluteError) {
+  Context& context = testing::device();
+  auto x = std::make_shared<Tensor<float>>(Tensor<float>::from_host(context, {5}, {0.1f, -0.2f, 0.3f, 0.4f, -0.5f}));
+  auto dx = std::make_shared<Tensor<float>>(context, Shape{5});
+  auto y = std::make_shared<Tensor<float>>(context, Shape{5});
+  Differentiable<float> f;
+  f.layer = "scaled";
+  f.tensors = {{"input", *x, *dx}};
+  f.forward = [=] {
+    y->copy_from(*x);
+    scale(0.05f, *y, *y);
+    return *y;
+  };
+  auto backward_off_by = [=](float offset) {
+    return [=](const Tensor<float>& dy) {
+      auto values = dy.download();
+      for (auto& v : values) v = 0.05f * v + offset;
+      dx->upload(values);
+    };
+  };
+  f.backward = backward_off_by(0.0f);
+  auto rows = check_gradients(f, GradCheckOptions<float>{});
+  EXPECT_TRUE(rows[0].passed) << rows[0].max_abs_error << " allowed " << rows[0].max_allowed;
+  EXPECT_LT(rows[0].max_allowed, 1e-3);
+  f.backward = backward_off_by(5e-3f);
+  rows = check_gradients(f, GradCheckOptions<float>{});
+  EXPECT_FALSE(rows[0].passed) << rows[0].max_abs_error << " allowed " << rows[0].max_allowed;
+}
+
 TEST(GradCheck, UnknownLayerIsAnError) {
   try {
     run_gradient_checks(testing::device(), "no_such_layer");
@@ -103,6 +136,25 @@ TEST(GradCheckCommand, PassesOnTheDevice) {
   const int status = testing::run_command(std::string(MAGICVO_CLI_PATH) + " gradcheck --layer conv", output);
   EXPECT_EQ(status, 0) << output;
   EXPECT_NE(output.find(" 0 failed"), std::string::npos) << output;
+}
+
+// A report whose rows were all inconclusive verified nothing: it is a failure (the command used
+// to exit 0). One conclusive, passing row makes it a pass; one failing row names itself.
+TEST(GradCheck, NothingConclusiveIsAFailure) {
+  const GradCheckCase some_case{"conv", "a problem", nullptr};
+  GradCheckReport report;
+  GradCheckRow skipped{"conv", "weight"};
+  skipped.skipped = 24;
+  report.rows = {{&some_case, skipped}, {&some_case, skipped}};
+  EXPECT_NE(report.failure().find("no gradient check was conclusive"), std::string::npos) << report.failure();
+  GradCheckRow checked{"conv", "bias"};
+  checked.checked = 4;
+  report.rows.push_back({&some_case, checked});
+  EXPECT_EQ(report.failure(), "");
+  checked.passed = false;
+  report.rows.push_back({&some_case, checked});
+  EXPECT_NE(report.failure().find("1 of 4 gradient checks FAILED:\n  conv / bias (a problem)"), std::string::npos)
+      << report.failure();
 }
 
 TEST(GradCheckCommand, FailsAndNamesTheLayerWhenABackwardKernelIsBroken) {

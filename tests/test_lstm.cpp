@@ -75,7 +75,7 @@ void check_lstm_forward(double tolerance) {
 }
 
 TEST(Lstm, ForwardMatchesTheReferenceInDouble) {
-  if (!testing::device().has_fp64()) GTEST_SKIP() << "no cl_khr_fp64";
+  MAGICVO_REQUIRE(testing::device().has_fp64(), "no cl_khr_fp64");
   check_lstm_forward<double>(1e-12);
 }
 
@@ -85,6 +85,7 @@ TEST(Lstm, ForwardMatchesTheReferenceInFloat) { check_lstm_forward<float>(2e-5);
 // the gate order i, f, g, o. With every weight 0, i = f = o = sigmoid(0) = 1/2 and g = tanh(0) = 0.
 TEST(Lstm, GateOrderIsIFGO) {
   Context& context = testing::device();
+  MAGICVO_REQUIRE(context.has_fp64(), "no cl_khr_fp64 on " << context.info().name);
   const double s0 = 0.5, s1 = 1.0 / (1.0 + std::exp(-1.0)), g1 = std::tanh(1.0);
   auto run = [&](std::vector<double> weight_ih) {
     Lstm<double> lstm(context, "lstm", {1, 1, 1, false, 0.0});
@@ -94,7 +95,7 @@ TEST(Lstm, GateOrderIsIFGO) {
     RandomStream stream;
     return lstm.forward(x, stream, false).download();
   };
-  if (!context.has_fp64()) GTEST_SKIP() << "no cl_khr_fp64";
+  MAGICVO_REQUIRE(context.has_fp64(), "no cl_khr_fp64");
   // Only g's weight: g = tanh(1); c1 = i*g = g1/2; h1 = o*tanh(c1); c2 = f*c1 + i*g.
   const double c1 = s0 * g1, c2 = s0 * c1 + s0 * g1;
   auto only_g = run({0, 0, 1, 0});

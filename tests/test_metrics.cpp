@@ -109,7 +109,7 @@ TEST(KittiMetric, DifferentLengthsAreAnError) {
 
 TEST(KittiMetric, RealTrajectoriesWithPerturbedCopies) {
   const std::filesystem::path folder = std::filesystem::path(MAGICVO_SHARED_DIR) / "kitti" / "poses";
-  if (!std::filesystem::is_directory(folder)) GTEST_SKIP() << folder << " is not there (shared/ is absent)";
+  MAGICVO_REQUIRE(std::filesystem::is_directory(folder), folder << " is not there (shared/ is absent)");
   for (const char* id : {"00", "05", "07"}) {
     const auto gt = read_poses_file((folder / (std::string(id) + ".txt")).string());
     EXPECT_NEAR(evaluate_odometry(gt, gt).t_rel_percent, 0.0, 1e-6) << id;

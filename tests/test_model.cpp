@@ -157,7 +157,7 @@ TEST(Optimizers, MatchTheirUpdateRules) {
     c.momentum = 0.9;
     c.lr_decay = 0.05;
     c.initial_accumulator = 0.1;
-    if (!context.has_fp64()) GTEST_SKIP() << "no cl_khr_fp64";
+    MAGICVO_REQUIRE(context.has_fp64(), "no cl_khr_fp64");
     Parameter<double> p(context, "w", {4});
     p.value.upload(p0);
     p.grad.upload(g);
@@ -260,6 +260,7 @@ TEST(MagicVOModel, ShapesNamesAndSeededInitialisation) {
 // head's given the chain rule's dpose * std. Bad statistics are refused by component.
 TEST(PoseHead, StandardisedOutputIsMeanPlusStdTimesThePlainHead) {
   Context& context = testing::device();
+  MAGICVO_REQUIRE(context.has_fp64(), "no cl_khr_fp64 on " << context.info().name);
   const PoseHead<double>::PoseArray mean{0.01, -0.002, 0.9, 0.0003, -0.001, 0.0},
       deviation{0.012, 0.003, 0.3, 0.0012, 0.015, 0.002};
   PoseHead<double> plain(context, "fc", 10, 8), standardized(context, "fc", 10, 8);

@@ -147,10 +147,10 @@ ParityRun reduced_run() {
 }
 
 TEST(PyTorchParity, OneAdagradStepWithClippingMatchesInDouble) {
-  if (!testing::device().has_fp64()) GTEST_SKIP() << "no cl_khr_fp64";
+  MAGICVO_REQUIRE(testing::device().has_fp64(), "no cl_khr_fp64");
   const ParityRun run = reduced_run();
   const std::string path = parity_file(run);
-  if (path.empty()) GTEST_SKIP() << "python3-torch or python3-h5py is not installed (apt-get install python3-torch python3-h5py)";
+  MAGICVO_REQUIRE(!path.empty(), "python3-torch or python3-h5py is not installed (apt-get install python3-torch python3-h5py)");
   replay<double>(path, run, 1e-12, 1e-12);
   std::filesystem::remove(path);
 }
@@ -159,7 +159,7 @@ TEST(PyTorchParity, OneAdagradStepMatchesInFloat) {
   ParityRun run = reduced_run();
   run.clip_scope = "lstm";
   const std::string path = parity_file(run);
-  if (path.empty()) GTEST_SKIP() << "python3-torch or python3-h5py is not installed (apt-get install python3-torch python3-h5py)";
+  MAGICVO_REQUIRE(!path.empty(), "python3-torch or python3-h5py is not installed (apt-get install python3-torch python3-h5py)");
   replay<float>(path, run, 1e-5, 1e-4);
   std::filesystem::remove(path);
 }
@@ -177,7 +177,7 @@ TEST(PyTorchParity, PaperSize) {
   run.max_norm = 1.0;
   run.clip_scope = "lstm";
   const std::string path = parity_file(run);
-  if (path.empty()) GTEST_SKIP() << "python3-torch or python3-h5py is not installed";
+  MAGICVO_REQUIRE(!path.empty(), "python3-torch or python3-h5py is not installed");
   replay<float>(path, run, 1e-4, 1e-3);  // float against float64 over 30,720-long sums: looser than the reduced run
   std::filesystem::remove(path);
 }

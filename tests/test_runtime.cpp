@@ -175,7 +175,7 @@ TEST(Tensor, DoublePrecisionWhereTheDeviceHasFp64) {
   if (!context.has_fp64()) {
     const std::string message = error_of([&] { Tensor<double>(context, {2}); });
     EXPECT_NE(message.find("cl_khr_fp64"), std::string::npos) << message;
-    GTEST_SKIP() << context.info().name << " has no cl_khr_fp64";
+    MAGICVO_REQUIRE(false, context.info().name << " has no cl_khr_fp64 (the refusal above was checked)");
   }
   const std::vector<double> values = {1.0 / 3.0, -1e-300, 12345.678901234567};
   EXPECT_EQ(Tensor<double>::from_host(context, {3}, values).download(), values);

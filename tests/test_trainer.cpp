@@ -422,8 +422,8 @@ TEST(Checkpoint, CarriesTheHeadsOutputStandardisation) {
 
 TEST(Pretrained, FlowNetPytorchCheckpointsConvertAndLoadByName) {
   std::string output;
-  if (testing::run_command("/usr/bin/python3 -c 'import torch, h5py'", output) != 0)
-    GTEST_SKIP() << "python3-torch or python3-h5py is not installed";
+  MAGICVO_REQUIRE(testing::run_command("/usr/bin/python3 -c 'import torch, h5py'", output) == 0,
+                  "python3-torch or python3-h5py is not installed");
   const fs::path out = scratch("pretrained");
   const Config config = load_config(kTinyConfig);
   // A FlowNetS-shaped checkpoint at the tiny widths, as FlowNetPytorch saves it (.pth.tar with a

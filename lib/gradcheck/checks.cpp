@@ -299,6 +299,23 @@ bool GradCheckReport::passed() const {
   return !rows.empty() && std::all_of(rows.begin(), rows.end(), [](const auto& r) { return r.second.passed; });
 }
 
+std::string GradCheckReport::failure() const {
+  size_t failed = 0, conclusive = 0;
+  std::string names;
+  for (const auto& [c, row] : rows) {
+    conclusive += row.conclusive() ? 1 : 0;
+    if (!row.passed) {
+      ++failed;
+      names += fmt::format("\n  {} / {} ({})", row.layer, row.tensor, c->description);
+    }
+  }
+  if (failed) return fmt::format("{} of {} gradient checks FAILED:{}", failed, rows.size(), names);
+  if (conclusive == 0)
+    return "no gradient check was conclusive: every perturbation crossed a LeakyReLU kink, so nothing was verified "
+           "(run in double, on a device with cl_khr_fp64)";
+  return "";
+}
+
 GradCheckReport run_gradient_checks(Context& context, const std::string& layer, bool force_float) {
   GradCheckReport report;
   report.use_double = context.has_fp64() && !force_float;
@@ -318,20 +335,22 @@ std::string format_gradient_report(const GradCheckReport& report) {
   const GradCheckOptions<double> d;
   const GradCheckOptions<float> f;
   std::string out = fmt::format(
-      "precision: {}; step h = {:g}; a point passes when |analytic - numeric| <= {:g} * max(|analytic|, |numeric|, 1)\n",
+      "precision: {}; step h = {:g}; a point passes when |analytic - numeric| <= {:g} * max(|analytic|, |numeric|) + "
+      "{:g} + {:g} * eps * sum|r * y| / h (the difference quotient's round-off)\n",
       report.use_double ? "double" : "float", report.use_double ? d.step : f.step,
-      report.use_double ? d.tolerance : f.tolerance);
+      report.use_double ? d.relative : f.relative, report.use_double ? d.absolute : f.absolute, kNoiseFactor);
   size_t problem_width = 7, tensor_width = 6;
   for (const auto& [c, row] : report.rows) {
     problem_width = std::max(problem_width, c->description.size());
     tensor_width = std::max(tensor_width, row.tensor.size());
   }
-  out += fmt::format("{:<16} {:<{}} {:<{}} {:>6} {:>7} {:>10} {:>11} {:>11}  {}\n", "layer", "problem", problem_width,
-                     "tensor", tensor_width, "points", "skipped", "max |grad|", "max abs err", "max rel err", "verdict");
+  out += fmt::format("{:<16} {:<{}} {:<{}} {:>6} {:>7} {:>10} {:>11} {:>11} {:>11}  {}\n", "layer", "problem",
+                     problem_width, "tensor", tensor_width, "points", "skipped", "max |grad|", "max abs err",
+                     "max rel err", "max allowed", "verdict");
   for (const auto& [c, row] : report.rows)
-    out += fmt::format("{:<16} {:<{}} {:<{}} {:>6} {:>7} {:>10.2e} {:>11.3e} {:>11.3e}  {}\n", row.layer,
+    out += fmt::format("{:<16} {:<{}} {:<{}} {:>6} {:>7} {:>10.2e} {:>11.3e} {:>11.3e} {:>11.3e}  {}\n", row.layer,
                        c->description, problem_width, row.tensor, tensor_width, row.checked, row.skipped,
-                       row.max_gradient, row.max_abs_error, row.max_rel_error,
+                       row.max_gradient, row.max_abs_error, row.max_rel_error, row.max_allowed,
                        !row.passed ? "FAIL" : row.conclusive() ? "ok" : "no point");
   return out;
 }

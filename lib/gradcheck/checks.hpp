@@ -26,6 +26,9 @@ struct GradCheckReport {
   std::vector<std::pair<const GradCheckCase*, GradCheckRow>> rows;
   bool use_double = false;
   bool passed() const;
+  // "" when every row passed and at least one was conclusive; else what went wrong, with the
+  // failed rows named: `magicvo gradcheck` exits non-zero with it.
+  std::string failure() const;
 };
 
 // Runs the cases of `layer` (empty: all) on the context, in double where the device has

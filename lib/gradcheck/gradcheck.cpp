@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <numeric>
 
 #include "core/error.hpp"
@@ -45,6 +46,13 @@ std::vector<GradCheckRow> check_gradients(Differentiable<T>& f, const GradCheckO
   const std::vector<uint8_t> center_signs = f.activation_signs ? f.activation_signs() : std::vector<uint8_t>();
   std::vector<T> r(y.numel());
   for (auto& v : r) v = static_cast<T>(random.uniform(-1.0, 1.0));
+  // The round-off bound of the difference quotient (see gradcheck.hpp).
+  double magnitude = 0;
+  {
+    const auto values = y.download();
+    for (size_t i = 0; i < values.size(); ++i) magnitude += std::abs(double(values[i]) * double(r[i]));
+  }
+  const double noise = kNoiseFactor * double(std::numeric_limits<T>::epsilon()) * magnitude / options.step;
   Tensor<T> dy = Tensor<T>::from_host(y.context(), y.shape(), r);
 
   std::vector<std::vector<T>> analytic;
@@ -76,11 +84,13 @@ std::vector<GradCheckRow> check_gradients(Differentiable<T>& f, const GradCheckO
       const double numeric = (plus - minus) / (2 * options.step);
       const double exact = analytic[ti][j];
       const double error = std::abs(exact - numeric);
-      const double scale = std::max({std::abs(exact), std::abs(numeric), 1.0});
+      const double scale = std::max(std::abs(exact), std::abs(numeric));
+      const double allowed = options.relative * scale + options.absolute + noise;
       row.max_abs_error = std::max(row.max_abs_error, error);
       row.max_gradient = std::max(row.max_gradient, std::abs(exact));
-      row.max_rel_error = std::max(row.max_rel_error, error / scale);
-      if (error > options.tolerance * scale) row.passed = false;
+      row.max_rel_error = std::max(row.max_rel_error, scale > 0 ? error / scale : 0.0);
+      row.max_allowed = std::max(row.max_allowed, allowed);
+      if (error > allowed) row.passed = false;
       ++row.checked;
     }
     rows.push_back(row);

@@ -26,23 +26,13 @@ void add_gradcheck_command(CLI::App& app) {
     fmt::print("device: {} ({})\n", context.info().name, context.info().index_label());
     const GradCheckReport report = run_gradient_checks(context, options->layer, options->force_float);
     fmt::print("{}", format_gradient_report(report));
-    size_t failed = 0, inconclusive = 0;
-    for (const auto& [c, row] : report.rows) {
-      failed += row.passed ? 0 : 1;
-      inconclusive += row.conclusive() ? 0 : 1;
-    }
-    if (failed == 0) {
-      fmt::print("{} passed, 0 failed", report.rows.size() - inconclusive);
-      if (inconclusive)
-        fmt::print(", {} with no usable point (every perturbation crossed a LeakyReLU kink; run in double)",
-                   inconclusive);
-      fmt::print("\n");
-      return;
-    }
-    std::string names;
-    for (const auto& [c, row] : report.rows)
-      if (!row.passed) names += fmt::format("\n  {} / {} ({})", row.layer, row.tensor, c->description);
-    fail("{} of {} gradient checks FAILED:{}", failed, report.rows.size(), names);
+    if (const std::string failure = report.failure(); !failure.empty()) fail("{}", failure);
+    size_t inconclusive = 0;
+    for (const auto& [c, row] : report.rows) inconclusive += row.conclusive() ? 0 : 1;
+    fmt::print("{} passed, 0 failed", report.rows.size() - inconclusive);
+    if (inconclusive)
+      fmt::print(", {} with no usable point (every perturbation crossed a LeakyReLU kink; run in double)", inconclusive);
+    fmt::print("\n");
   });
 }
 
