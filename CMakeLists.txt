@@ -16,6 +16,9 @@ find_package(fmt REQUIRED)
 find_package(HDF5 REQUIRED COMPONENTS C CXX)
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 find_package(yaml-cpp REQUIRED)
+# The host GEMM backend for CPU devices: Debian's OpenBLAS (its cblas.h is in a per-variant folder).
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(OPENBLAS REQUIRED IMPORTED_TARGET openblas)
 
 # --- OpenCL kernels: every kernels/*.cl is embedded into the library, so the program runs from any
 # directory. The generated file is rebuilt whenever a .cl file changes.
@@ -40,7 +43,7 @@ target_compile_definitions(magicvo_core PUBLIC CL_HPP_TARGET_OPENCL_VERSION=120 
                            CL_HPP_ENABLE_EXCEPTIONS CL_TARGET_OPENCL_VERSION=120)
 target_include_directories(magicvo_core PRIVATE ${HDF5_INCLUDE_DIRS})
 target_link_libraries(magicvo_core PUBLIC OpenCL::OpenCL clblast Eigen3::Eigen fmt::fmt ${OpenCV_LIBS}
-                      PRIVATE ${HDF5_LIBRARIES} yaml-cpp)
+                      PRIVATE ${HDF5_LIBRARIES} yaml-cpp PkgConfig::OPENBLAS)
 
 # --- The command-line program.
 file(GLOB MAGICVO_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/trainers/cli/*.cpp)

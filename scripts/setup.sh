@@ -8,7 +8,7 @@ PACKAGES=(
   cmake g++ make pkg-config
   pocl-opencl-icd ocl-icd-opencl-dev opencl-headers opencl-clhpp-headers clinfo
   libclblast-dev libeigen3-dev libopencv-dev libhdf5-dev
-  googletest libgtest-dev libcli11-dev libfmt-dev nlohmann-json3-dev libyaml-cpp-dev
+  googletest libgtest-dev libcli11-dev libfmt-dev nlohmann-json3-dev libyaml-cpp-dev libopenblas-dev
   python3-torch python3-h5py python3-numpy   # the PyTorch parity test and `magicvo bench step`'s baseline
 )
 
@@ -27,6 +27,7 @@ if [ ${#missing[@]} -gt 0 ]; then
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y --no-install-recommends "${missing[@]}"
 fi
 
+[ "${MAGICVO_SKIP_BUILD:-0}" = 1 ] && exit 0  # packages only (scripts/asan.sh builds its own tree)
 BUILD_DIR=${MAGICVO_BUILD_DIR:-build}
 cmake -S . -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=Release
 cmake --build "$BUILD_DIR" -j"$(nproc)"

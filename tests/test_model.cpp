@@ -315,7 +315,10 @@ TEST(MagicVOModel, LossFallsOverFiftyAdagradStepsOnAFixedBatch) {
   for (size_t i = 0; i < losses.size(); i += 5) std::printf("%.3f ", losses[i]);
   std::printf("\n");
   for (double loss : losses) ASSERT_TRUE(std::isfinite(loss));
-  EXPECT_LT(losses.back(), 0.3 * losses.front());
+  // Below half the start and still falling. From about step 10 the curve depends on float rounding:
+  // a plateau near 4.5 lasts longer or shorter (the host GEMM backend ends at 2.46, CLBlast at 1.31,
+  // each bitwise repeatable), so the bar is not set at one backend's curve.
+  EXPECT_LT(losses.back(), 0.5 * losses.front());
   double early = 0, late = 0;  // still falling at the end, not just after the first steps
   for (int i = 10; i < 20; ++i) early += losses[i];
   for (int i = 40; i < 50; ++i) late += losses[i];

@@ -556,10 +556,11 @@ bool mount_small_filesystem(const fs::path& folder, size_t kilobytes, std::strin
 }
 
 // The disk fills up while a checkpoint is being written (the test fills a small tmpfs during the
-// save's pause): the save fails, closes its HDF5 file, removes the temporary, and the run exits
-// with the error; the previous checkpoint is whole. Before the fix the process died with SIGSEGV
-// in HDF5's exit handler and left the temporary file behind.
-TEST(Checkpoint, ADiskThatFillsUpDuringASaveLeavesThePreviousOneAndNoTemporary) {
+// save's pause): the space was reserved before the write began, so that save completes and loads;
+// the next one is refused before HDF5 writes anything, and the run exits with the error, leaving no
+// temporary file. Before the fix the write failed half-way, the process died with SIGSEGV in
+// HDF5's exit handler, and the temporary file stayed behind.
+TEST(Checkpoint, ADiskThatFillsUpDuringASaveLeavesAWholeCheckpointAndAClearError) {
   const fs::path out = scratch("fills-up");
   const fs::path small = out / "small";
   std::string mount_output;
@@ -571,9 +572,9 @@ TEST(Checkpoint, ADiskThatFillsUpDuringASaveLeavesThePreviousOneAndNoTemporary) 
   const std::string temporary = ".last.h5.tmp-" + std::to_string(pid);
   bool filled = false;
   if (wait_for([&] { return fs::exists(run / "last.h5"); }, 120) &&
-      wait_for([&] { return fs::exists(run / temporary); }, 120)) {
+      wait_for([&] { return fs::exists(run / temporary); }, 120)) {  // the second save, at step 6, has begun
     std::ofstream filler(small / "filler", std::ios::binary);  // until the file system is full
-    const std::string block(65536, 'x');
+    const std::string block(4096, 'x');
     while (filler.write(block.data(), block.size())) {
     }
     filled = true;
@@ -583,10 +584,10 @@ TEST(Checkpoint, ADiskThatFillsUpDuringASaveLeavesThePreviousOneAndNoTemporary) 
   const std::string output = read_file(out / "output.txt");
   std::vector<std::string> left;
   for (const auto& entry : fs::directory_iterator(run)) left.push_back(entry.path().filename().string());
-  uint64_t previous_step = 0;
+  uint64_t saved_step = 0;
   std::string load_error;
   if (fs::exists(run / "last.h5")) {
-    previous_step = read_checkpoint_state((run / "last.h5").string()).step;
+    saved_step = read_checkpoint_state((run / "last.h5").string()).step;
     MagicVO<float> model(testing::device(), load_config(kTinyConfig).model);
     load_error = testing::error_of([&] { load_checkpoint<float>((run / "last.h5").string(), model, nullptr); });
   }
@@ -595,16 +596,13 @@ TEST(Checkpoint, ADiskThatFillsUpDuringASaveLeavesThePreviousOneAndNoTemporary) 
   ASSERT_TRUE(filled) << output;
   ASSERT_TRUE(WIFEXITED(status)) << "ended by signal " << (WIFSIGNALED(status) ? WTERMSIG(status) : 0) << "\n" << output;
   EXPECT_EQ(WEXITSTATUS(status), 1) << output;
-  EXPECT_NE(output.find("checkpoint " + (run / "last.h5").string() + " not written, the previous one is unchanged"),
-            std::string::npos)
-      << output;
+  EXPECT_NE(output.find("checkpoint " + (run / "last.h5").string() + ": not written:"), std::string::npos) << output;
+  EXPECT_NE(output.find("the previous checkpoint is unchanged"), std::string::npos) << output;
   for (const auto& name : left) EXPECT_EQ(name.find(".tmp-"), std::string::npos) << name;
-  EXPECT_EQ(previous_step, 3u);
+  EXPECT_EQ(saved_step, 6u) << "the save under way when the disk filled up completed";
   EXPECT_EQ(load_error, "");
 }
 
-// A file system too full for a checkpoint (a 200 kB tmpfs; mounting needs root, as CI runs):
-// the save is refused before anything is written, and the command exits with the error.
 TEST(Checkpoint, AFullFileSystemIsAClearErrorNotACrash) {
   const fs::path out = scratch("full-disk");
   const fs::path small = out / "small";
@@ -807,9 +805,11 @@ TEST(Resume, TwentyRandomKillsAllResumeToTheSameRun) {
     if (finished > saved) largest_loss = std::max(largest_loss, size_t(finished - saved));
     EXPECT_LE(finished, saved + 2) << "kill " << kill_number << " at " << delay << " s: " << finished
                                    << " steps done, checkpoint at " << saved;
-    output = cli(fmt::format("train --config {} --data {} --out {} --max-steps {} --quiet{}", config, dataset(),
-                             run.string(), total - saved, resume), &status);
-    ASSERT_EQ(status, 0) << "kill " << kill_number << " at " << delay << " s:\n" << output;
+    if (saved < total) {  // (--max-steps 0 would mean no limit: a run that finished before the kill is compared as is)
+      output = cli(fmt::format("train --config {} --data {} --out {} --max-steps {} --quiet{}", config, dataset(),
+                               run.string(), total - saved, resume), &status);
+      ASSERT_EQ(status, 0) << "kill " << kill_number << " at " << delay << " s:\n" << output;
+    }
     const auto resumed = contents((run / "last.h5").string());
     ASSERT_EQ(resumed.size(), reference.size());
     for (const auto& [name, values] : reference)

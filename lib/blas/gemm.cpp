@@ -1,5 +1,6 @@
 #include "blas/gemm.hpp"
 
+#include <cblas.h>
 #include <clblast.h>
 
 #include <cstdlib>
@@ -164,7 +165,74 @@ const char* routine_name(bool batched) {
   return batched ? "CLBlast SgemmStridedBatched" : "CLBlast Sgemm";
 }
 
+// The host BLAS's threads: one per compute unit of the CPU device, fixed, so that OpenBLAS splits
+// every product the same way and the results repeat bit for bit.
+void fix_host_threads(Context& context) {
+  static std::once_flag once;
+  std::call_once(once, [&] {
+    const char* env = std::getenv("OPENBLAS_NUM_THREADS");
+    const int threads = env && std::atoi(env) > 0 ? std::atoi(env) : std::max<int>(1, int(context.info().compute_units));
+    openblas_set_num_threads(threads);
+  });
+}
+
+template <typename T>
+void host_gemm(bool ta, bool tb, size_t m, size_t n, size_t k, T alpha, const Tensor<T>& a, size_t lda, size_t stride_a,
+               size_t a_extent, const Tensor<T>& b, size_t ldb, size_t stride_b, size_t b_extent, T beta, Tensor<T>& c,
+               size_t ldc, size_t stride_c, size_t c_extent, size_t batch) {
+  Context& context = c.context();
+  fix_host_threads(context);
+  cl::CommandQueue& queue = context.queue();
+  // Blocking maps: the in-order queue's earlier kernels have finished when they return.
+  auto map = [&](const Tensor<T>& t, size_t extent, cl_map_flags flags) {
+    return static_cast<T*>(
+        queue.enqueueMapBuffer(t.buffer(), CL_TRUE, flags, t.offset() * sizeof(T), extent * sizeof(T)));
+  };
+  T* pc = map(c, c_extent, beta == T(0) ? CL_MAP_WRITE : CL_MAP_READ | CL_MAP_WRITE);
+  const T* pa = map(a, a_extent, CL_MAP_READ);
+  const T* pb = map(b, b_extent, CL_MAP_READ);
+  const auto op_a = ta ? CblasTrans : CblasNoTrans, op_b = tb ? CblasTrans : CblasNoTrans;
+  for (size_t i = 0; i < batch; ++i) {
+    if constexpr (std::is_same_v<T, float>)
+      cblas_sgemm(CblasRowMajor, op_a, op_b, int(m), int(n), int(k), alpha, pa + i * stride_a, int(lda),
+                  pb + i * stride_b, int(ldb), beta, pc + i * stride_c, int(ldc));
+    else
+      cblas_dgemm(CblasRowMajor, op_a, op_b, int(m), int(n), int(k), alpha, pa + i * stride_a, int(lda),
+                  pb + i * stride_b, int(ldb), beta, pc + i * stride_c, int(ldc));
+  }
+  queue.enqueueUnmapMemObject(b.buffer(), const_cast<T*>(pb));
+  queue.enqueueUnmapMemObject(a.buffer(), const_cast<T*>(pa));
+  queue.enqueueUnmapMemObject(c.buffer(), pc);
+}
+
 }  // namespace
+
+GemmBackend parse_gemm_backend(const std::string& name) {
+  if (name == "auto") return GemmBackend::kAuto;
+  if (name == "clblast") return GemmBackend::kClblast;
+  if (name == "host") return GemmBackend::kHost;
+  fail("GEMM backend '{}' is not one of: auto, clblast, host", name);
+}
+
+std::string gemm_backend_name(GemmBackend backend) {
+  return backend == GemmBackend::kHost ? "host" : backend == GemmBackend::kClblast ? "clblast" : "auto";
+}
+
+void set_gemm_backend(Context& context, GemmBackend backend) {
+  if (backend == GemmBackend::kHost && !context.info().is_cpu)
+    fail("gemm.backend: host needs a CPU OpenCL device ('{}' is not one): its buffers are mapped into host memory",
+         context.info().name);
+  context.set_gemm_backend_setting(backend);
+}
+
+GemmBackend gemm_backend(Context& context) {
+  GemmBackend chosen = context.gemm_backend_setting();
+  if (const char* env = std::getenv("MAGICVO_GEMM_BACKEND"); env && *env) chosen = parse_gemm_backend(env);
+  if (chosen == GemmBackend::kAuto) chosen = context.info().is_cpu ? GemmBackend::kHost : GemmBackend::kClblast;
+  if (chosen == GemmBackend::kHost && !context.info().is_cpu)
+    fail("MAGICVO_GEMM_BACKEND=host needs a CPU OpenCL device ('{}' is not one)", context.info().name);
+  return chosen;
+}
 
 void set_gemm_tuning(Context& context, GemmTuning tuning) {
   std::lock_guard<std::mutex> lock(tuning_mutex);
@@ -194,6 +262,12 @@ void gemm_strided_batched(Transpose transpose_a, Transpose transpose_b, size_t m
   check_operand(routine, "B", b, tb ? n : k, tb ? k : n, ldb, stride_b, batch);
   check_operand(routine, "C", c, m, n, ldc, stride_c, batch);
   Context& context = c.context();
+  if (gemm_backend(context) == GemmBackend::kHost) {
+    host_gemm(ta, tb, m, n, k, alpha, a, lda, stride_a, (batch - 1) * stride_a + matrix_extent(ta ? k : m, ta ? m : k, lda),
+              b, ldb, stride_b, (batch - 1) * stride_b + matrix_extent(tb ? n : k, tb ? k : n, ldb), beta, c, ldc,
+              stride_c, (batch - 1) * stride_c + matrix_extent(m, n, ldc), batch);
+    return;
+  }
   gemm_tuning(context);  // settles the device's parameters before its first GEMM
   cl_command_queue queue = context.queue()();
   clblast::StatusCode status;

@@ -1,8 +1,13 @@
 #pragma once
-// General matrix multiply through CLBlast, row-major:  C = alpha * op(A) * op(B) + beta * C,
-// with op(A) m×k, op(B) k×n and C m×n. Each matrix is a tensor (its offset is where the matrix
-// starts) and a leading dimension (the distance in elements between rows as stored).
-// Every CLBlast status other than success becomes an Error naming the routine and the status.
+// General matrix multiply, row-major:  C = alpha * op(A) * op(B) + beta * C, with op(A) m×k,
+// op(B) k×n and C m×n. Each matrix is a tensor (its offset is where the matrix starts) and a
+// leading dimension (the distance in elements between rows as stored).
+//
+// Two backends (GemmBackend). CLBlast runs on every device. On a CPU device the host's optimised
+// BLAS (OpenBLAS) is faster several times over: the operands are mapped (on a CPU device that is
+// the memory itself, no copy), the product runs on the same cores PoCL would use, at a fixed
+// thread count so the results repeat bit for bit; the precedent is Caffe's OpenCL branch.
+// Every failure becomes an Error naming the routine and the status.
 #include <cstddef>
 
 #include "runtime/tensor.hpp"
@@ -20,6 +25,14 @@ template <typename T>
 void gemm_strided_batched(Transpose transpose_a, Transpose transpose_b, size_t m, size_t n, size_t k, T alpha,
                           const Tensor<T>& a, size_t lda, size_t stride_a, const Tensor<T>& b, size_t ldb,
                           size_t stride_b, T beta, Tensor<T>& c, size_t ldc, size_t stride_c, size_t batch);
+
+// auto: host on CPU devices, CLBlast elsewhere. Set per context (gemm.backend in a config);
+// $MAGICVO_GEMM_BACKEND, when set, overrides it (the tests run under both backends with it).
+GemmBackend parse_gemm_backend(const std::string& name);  // "auto" | "clblast" | "host"
+std::string gemm_backend_name(GemmBackend backend);
+void set_gemm_backend(Context& context, GemmBackend backend);
+// The backend GEMMs on `context` use: never kAuto.
+GemmBackend gemm_backend(Context& context);
 
 // The name of a CLBlast status code ("kInvalidLeadDimA"), or "status N".
 std::string clblast_status_name(int status);

@@ -4,6 +4,8 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
+#include <cstring>
 #include <cmath>
 #include <chrono>
 #include <cstdlib>
@@ -43,8 +45,7 @@ template <typename T>
 void write_checkpoint_file(Hdf5File& file, MagicVO<T>& model, Optimizer<T>* optimizer, const TrainingState& state) {
   file.write<int64_t>("/format_version", {1}, {kCheckpointVersion});
   save_parameters(file, "/model", model.parameters());
-  file.flush();
-  pause_for_tests();
+  pause_for_tests();  // (no flush here: HDF5 truncates the file to its end at every flush, undoing the reservation)
   if (optimizer) {
     file.write_string("/optimizer/type", optimizer->type());
     file.write<uint64_t>("/optimizer/steps", {1}, {optimizer->steps()});
@@ -86,33 +87,37 @@ void save_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* o
   const fs::path target(path);
   const fs::path folder = target.has_parent_path() ? target.parent_path() : fs::path(".");
   fs::create_directories(folder);
-  // Refuse before writing anything when the file system cannot hold it (the previous checkpoint
-  // stays as it is).
+  const std::string temporary = (folder / ("." + target.filename().string() + ".tmp-" + std::to_string(::getpid()))).string();
+  // The space is reserved before HDF5 writes a byte: an empty HDF5 file, grown with
+  // posix_fallocate to what the checkpoint needs. HDF5 then writes inside blocks the file owns, so
+  // a disk that fills up meanwhile cannot fail the write half-way (HDF5 1.10 could not close such a
+  // file, and crashed at exit); a disk without the space is refused here, the previous checkpoint
+  // unchanged.
   const uintmax_t needed = checkpoint_bytes(model, optimizer);
   std::error_code space_error;
   const fs::space_info space = fs::space(folder, space_error);
-  if (!space_error && space.available < needed)
+  if (!space_error && space.available < needed)  // before HDF5 touches the disk at all
     fail("checkpoint {}: not written: {:.1f} MiB free on the file system of {}, a checkpoint needs about {:.1f} MiB; "
          "the previous checkpoint is unchanged",
          path, double(space.available) / (1 << 20), folder.string(), double(needed) / (1 << 20));
-  const std::string temporary = (folder / ("." + target.filename().string() + ".tmp-" + std::to_string(::getpid()))).string();
-  {
-    Hdf5File file(temporary, Hdf5File::Mode::kCreate);
-    try {
-      write_checkpoint_file(file, model, optimizer, state);
-    } catch (const Error& error) {
-      // A failed write (the disk filled up meanwhile, an I/O error) must not leave the partial
-      // file, nor an HDF5 handle that crashes the process later: emptying the file frees its
-      // space so that HDF5 can flush and close it, then it is removed.
-      std::error_code ignored;
-      fs::resize_file(temporary, 0, ignored);
-      try {
-        file.close();
-      } catch (const Error&) {
-      }
-      fs::remove(temporary, ignored);
-      fail("{}; checkpoint {} not written, the previous one is unchanged", error.what(), path);
-    }
+  Hdf5File(temporary, Hdf5File::Mode::kCreate).close();
+  const int fd = ::open(temporary.c_str(), O_RDWR);
+  const int reserved = fd < 0 ? errno : ::posix_fallocate(fd, 0, off_t(needed));
+  if (fd >= 0) ::close(fd);
+  if (reserved != 0) {
+    std::error_code ignored;
+    fs::remove(temporary, ignored);
+    fail("checkpoint {}: not written: cannot reserve {:.1f} MiB on the file system of {} ({}); the previous checkpoint "
+         "is unchanged",
+         path, double(needed) / (1 << 20), folder.string(), std::strerror(reserved));
+  }
+  try {
+    Hdf5File file(temporary, Hdf5File::Mode::kAppend);
+    write_checkpoint_file(file, model, optimizer, state);
+  } catch (const Error& error) {
+    std::error_code ignored;
+    fs::remove(temporary, ignored);
+    fail("{}; checkpoint {} not written, the previous one is unchanged", error.what(), path);
   }
   fsync_path(temporary, false);
   // Keep the previous checkpoint: a hard link to it survives the rename below.

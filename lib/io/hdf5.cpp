@@ -44,9 +44,11 @@ const QuietErrors quiet_errors;  // HDF5 would print its error stack on stderr; 
 
 Hdf5File::Hdf5File(const std::string& path, Mode mode) : path_(path) {
   try {
-    file_ = std::make_unique<H5::H5File>(path, mode == Mode::kRead ? H5F_ACC_RDONLY : H5F_ACC_TRUNC);
+    const unsigned flags = mode == Mode::kRead ? H5F_ACC_RDONLY : mode == Mode::kAppend ? H5F_ACC_RDWR : H5F_ACC_TRUNC;
+    file_ = std::make_unique<H5::H5File>(path, flags);
   } catch (const H5::Exception& error) {
-    rethrow(path, mode == Mode::kRead ? "cannot open for reading (missing, or not HDF5)" : "cannot create", error);
+    rethrow(path,
+            mode == Mode::kCreate ? "cannot create" : "cannot open (missing, or not HDF5)", error);
   }
 }
 

@@ -17,7 +17,7 @@ namespace magicvo {
 
 class Hdf5File {
  public:
-  enum class Mode { kRead, kCreate };  // kCreate truncates
+  enum class Mode { kRead, kCreate, kAppend };  // kCreate truncates; kAppend opens an HDF5 file to add to it
   Hdf5File(const std::string& path, Mode mode);
   ~Hdf5File();
   Hdf5File(Hdf5File&&) noexcept;

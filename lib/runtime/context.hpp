@@ -14,6 +14,9 @@
 
 namespace magicvo {
 
+// Which GEMM a context uses (lib/blas/gemm.hpp decides what kAuto means).
+enum class GemmBackend { kAuto, kClblast, kHost };
+
 class Context {
  public:
   explicit Context(const DeviceEntry& device);
@@ -43,6 +46,9 @@ class Context {
   // A kernel object for `function` of that program; cached, so its arguments are set before each launch.
   cl::Kernel& kernel(const std::string& program_name, const std::string& function, const std::string& options = "");
 
+  GemmBackend gemm_backend_setting() const { return gemm_backend_; }
+  void set_gemm_backend_setting(GemmBackend backend) { gemm_backend_ = backend; }
+
   // Device memory held by this context's tensors, in bytes. A tensor that would take it past the
   // device's global memory is refused before the allocation, naming the sizes (PoCL aborts the
   // process on an allocation it cannot back).
@@ -61,6 +67,7 @@ class Context {
   cl::CommandQueue queue_;
   std::map<std::pair<std::string, std::string>, cl::Program> programs_;
   std::map<std::string, cl::Kernel> kernels_;
+  GemmBackend gemm_backend_ = GemmBackend::kAuto;
   // Shared with the buffers' release callbacks, which may run after the Context is gone.
   std::shared_ptr<std::atomic<uint64_t>> allocated_ = std::make_shared<std::atomic<uint64_t>>(0);
 };
