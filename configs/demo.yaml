@@ -43,3 +43,6 @@ optimizer:
 clip:
   max_norm: 5.0
   scope: all
+
+gemm:
+  backend: auto                 # the host's OpenBLAS on a CPU device, CLBlast on any other (or: clblast, host)

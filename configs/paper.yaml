@@ -45,3 +45,6 @@ optimizer:
 clip:
   max_norm: 1.0                 # global L2 norm; 0 turns clipping off
   scope: lstm                   # lstm: the Bi-LSTM's gradients (the paper); all: every parameter
+
+gemm:
+  backend: auto                 # the host's OpenBLAS on a CPU device, CLBlast on any other (or: clblast, host)

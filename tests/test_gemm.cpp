@@ -12,6 +12,7 @@
 #include <limits>
 
 #include "blas/gemm.hpp"
+#include "config/config.hpp"
 #include "core/error.hpp"
 #include "test_support.hpp"
 
@@ -176,6 +177,37 @@ TEST(Gemm, BadArgumentsNameTheRoutineAndOperand) {
       testing::error_of([&] { gemm(Transpose::kNo, Transpose::kNo, 5, 4, 4, 1.0f, a, 4, b, 4, 0.0f, c, 4); });
   EXPECT_NE(too_small.find("matrix A"), std::string::npos) << too_small;
   EXPECT_NE(too_small.find("needs 20 elements"), std::string::npos) << too_small;
+}
+
+}  // namespace
+}  // namespace magicvo
+
+namespace magicvo {
+namespace {
+
+// gemm.backend: auto means the host's BLAS on a CPU device and CLBlast elsewhere; a context keeps
+// what it was set to; $MAGICVO_GEMM_BACKEND overrides both; a wrong name is refused.
+TEST(GemmBackend, AutoSettingAndEnvironment) {
+  Context& context = testing::device();
+  const char* env = std::getenv("MAGICVO_GEMM_BACKEND");
+  const std::string saved = env ? env : "";
+  unsetenv("MAGICVO_GEMM_BACKEND");
+  set_gemm_backend(context, GemmBackend::kAuto);
+  EXPECT_EQ(gemm_backend(context), context.info().is_cpu ? GemmBackend::kHost : GemmBackend::kClblast);
+  set_gemm_backend(context, GemmBackend::kClblast);
+  EXPECT_EQ(gemm_backend(context), GemmBackend::kClblast);
+  setenv("MAGICVO_GEMM_BACKEND", "auto", 1);
+  EXPECT_EQ(gemm_backend(context), context.info().is_cpu ? GemmBackend::kHost : GemmBackend::kClblast);
+  if (saved.empty())
+    unsetenv("MAGICVO_GEMM_BACKEND");
+  else
+    setenv("MAGICVO_GEMM_BACKEND", saved.c_str(), 1);
+  set_gemm_backend(context, GemmBackend::kAuto);
+  EXPECT_EQ(parse_config("gemm:\n  backend: clblast\n", "g.yaml").gemm_backend, GemmBackend::kClblast);
+  EXPECT_EQ(parse_config("model:\n  seed: 2\n", "g.yaml").gemm_backend, GemmBackend::kAuto);
+  EXPECT_NE(testing::error_of([] { parse_config("gemm:\n  backend: cublas\n", "g.yaml"); })
+                .find("gemm.backend = 'cublas' is not one of: auto, clblast, host"),
+            std::string::npos);
 }
 
 }  // namespace

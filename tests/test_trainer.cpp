@@ -1,6 +1,7 @@
 // The trainer: exact resume, a save killed half-way, NaN stops, signals, the logs and plot of a
 // run whose loss falls, pretrained FlowNetS weights converted from a PyTorch checkpoint.
 #include <gtest/gtest.h>
+#include <opencv2/imgcodecs.hpp>
 
 #include <signal.h>
 #include <fcntl.h>
@@ -820,6 +821,55 @@ TEST(Resume, TwentyRandomKillsAllResumeToTheSameRun) {
   std::printf("20 kills within %.2f s of training after the first step: %zu resumed from a checkpoint, the others "
               "restarted; largest loss of progress %zu steps (checkpoint_every 2)\n",
               seconds, resumed_from_checkpoint, largest_loss);
+}
+
+
+// Bad input on the command line, each named: a sequence number too large to be one, a negative
+// step limit, a sequence id that is a path, a frame of another size in a sequence to predict,
+// and a trajectory too short for KITTI's segments (n/a, not 0.00 %).
+TEST(CommandLine, BadInputIsNamed) {
+  const fs::path out = scratch("bad-input");
+  train((out / "run").string(), 1);
+  const std::string checkpoint = (out / "run" / "last.h5").string();
+  int status = 0;
+  std::string output = cli(fmt::format("eval --checkpoint {} --data {} --sequences 99999999999", checkpoint, dataset()),
+                           &status);
+  EXPECT_NE(status, 0) << output;
+  EXPECT_NE(output.find("'99999999999' is not a sequence number"), std::string::npos) << output;
+  output = cli(fmt::format("train --config {} --data {} --out {} --max-steps -1", kTinyConfig, dataset(),
+                           (out / "neg").string()), &status);
+  EXPECT_NE(status, 0) << output;
+  EXPECT_NE(output.find("--max-steps"), std::string::npos) << output;
+  output = cli(fmt::format("synth --out {} --sequence ../../escaped --frames 3 --width 32 --height 16",
+                           (out / "synth").string()), &status);
+  EXPECT_NE(status, 0) << output;
+  EXPECT_NE(output.find("sequence id '../../escaped' is not a plain name"), std::string::npos) << output;
+  EXPECT_FALSE(fs::exists(out / "escaped"));
+  // A sequence whose frame 5 has another size: predict refuses it, as data check does.
+  fs::copy(dataset(), out / "odd", fs::copy_options::recursive);
+  for (const auto& entry : fs::directory_iterator(out / "odd"))
+    if (entry.path().filename().string().rfind("magicvo_", 0) == 0) fs::remove(entry.path());
+  cv::imwrite((out / "odd" / "sequences" / "01" / "image_2" / "000005.png").string(),
+              cv::Mat(63, 127, CV_8UC3, cv::Scalar(9, 9, 9)));
+  output = cli(fmt::format("predict --checkpoint {} --sequence {} --out {}", checkpoint,
+                           (out / "odd" / "sequences" / "01").string(), (out / "odd.txt").string()), &status);
+  EXPECT_NE(status, 0) << output;
+  EXPECT_NE(output.find("000005.png: image is 127x63"), std::string::npos) << output;
+  // 40 m of ground truth: no 100 m segment.
+  std::vector<Pose> poses;
+  for (int i = 0; i < 41; ++i) {
+    Pose p = Pose::Identity();
+    p(2, 3) = i;
+    poses.push_back(p);
+  }
+  write_poses_file((out / "short.txt").string(), poses);
+  output = cli(fmt::format("metrics --gt {} --est {}", (out / "short.txt").string(), (out / "short.txt").string()),
+               &status);
+  EXPECT_EQ(status, 0) << output;
+  EXPECT_NE(output.find("t_rel n/a %   r_rel n/a deg/100 m"), std::string::npos) << output;
+  output = cli(fmt::format("metrics --gt {} --est {} --json", (out / "short.txt").string(), (out / "short.txt").string()),
+               &status);
+  EXPECT_NE(output.find("\"t_rel_percent\":null"), std::string::npos) << output;
 }
 
 }  // namespace

@@ -11,6 +11,7 @@
 #include <fstream>
 #include <sstream>
 
+#include "blas/gemm.hpp"
 #include "config/config.hpp"
 #include "datasets/preflight.hpp"
 #include "core/error.hpp"
@@ -152,6 +153,7 @@ TrainResult run_training(const TrainOptions& o) {
   }
 
   Context context = Context::open(o.device);
+  set_gemm_backend(context, config.gemm_backend);
   MagicVO<float> model(context, config.model);
   model.init_default(config.seed);
   if (!tc.pretrained.empty() && o.resume.empty()) load_pretrained_encoder(model, tc.pretrained);

@@ -12,6 +12,7 @@
 #include <set>
 #include <sstream>
 
+#include "blas/gemm.hpp"
 #include "core/error.hpp"
 #include "datasets/kitti.hpp"
 
@@ -156,11 +157,11 @@ Config parse_config(const std::string& text, const std::string& source) {
     fail("config {}:{}:{}: not valid YAML: {}", source, error.mark.line + 1, error.mark.column + 1, error.msg);
   }
   if (!root.IsNull() && !root.IsMap()) fail("config {}: the file must be a mapping of sections (model:, data:, ...)", source);
-  const std::set<std::string> sections = {"model", "data", "train", "loss", "optimizer", "clip"};
+  const std::set<std::string> sections = {"model", "data", "train", "loss", "optimizer", "clip", "gemm"};
   if (root.IsMap())
     for (const auto& [name, node] : keys_of(root, source, ""))
       if (!sections.count(name))
-        fail("config {}: unknown section '{}' (known: clip, data, loss, model, optimizer, train)", where(source, node),
+        fail("config {}: unknown section '{}' (known: clip, data, gemm, loss, model, optimizer, train)", where(source, node),
              name);
 
 Config config;
@@ -238,6 +239,10 @@ Config config;
   config.clip.max_norm = clip.number("max_norm", config.clip.max_norm, 0.0);
   config.clip.scope = clip.text("scope", config.clip.scope, {"lstm", "all"});
   clip.finish();
+
+  Section gemm(root, source, "gemm");
+  config.gemm_backend = parse_gemm_backend(gemm.text("backend", "auto", {"auto", "clblast", "host"}));
+  gemm.finish();
   return config;
 }
 
@@ -297,14 +302,15 @@ std::vector<std::pair<std::string, std::string>> config_values(const Config& c) 
           {"optimizer.adam_eps", number(o.adam_eps)},
           {"optimizer.momentum", number(o.momentum)},
           {"clip.max_norm", number(c.clip.max_norm)},
-          {"clip.scope", c.clip.scope}};
+          {"clip.scope", c.clip.scope},
+          {"gemm.backend", gemm_backend_name(c.gemm_backend)}};
 }
 
 std::string config_to_yaml(const Config& config) {
   static const std::set<std::string> text_keys = {"model.encoder_init", "data.root",     "data.camera",
                                                   "data.train",         "data.validate", "data.test",
                                                   "train.pretrained",   "optimizer.type", "optimizer.schedule",
-                                                  "clip.scope"};
+                                                  "clip.scope",         "gemm.backend"};
   YAML::Emitter out;
   out << YAML::BeginMap;
   std::string section;

@@ -1,6 +1,6 @@
 #pragma once
 // The run configuration, read from a YAML file (configs/*.yaml) with yaml-cpp. Sections: model,
-// data, train, loss, optimizer, clip. Every key is optional (the defaults are the paper's); an
+// data, train, loss, optimizer, clip, gemm. Every key is optional (the defaults are the paper's); an
 // unknown section or key, a key given twice, a value of the wrong type, not exact or out of range
 // is an error naming the file, line and key, so a typo never passes silently. Files written for
 // the earlier OpenCV reader (a first line `%YAML:1.0`, lists as text) read the same.
@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "model/magicvo.hpp"
+#include "runtime/context.hpp"
 #include "model/training_step.hpp"
 #include "optim/optimizer.hpp"
 
@@ -43,6 +44,7 @@ struct TrainConfig {
 };
 
 struct Config {
+  GemmBackend gemm_backend = GemmBackend::kAuto;  // gemm.backend: auto | clblast | host (lib/blas/gemm.hpp)
   ModelConfig model;
   DataConfig data;
   TrainConfig train;
@@ -74,7 +76,7 @@ struct ConfigChange {
 inline const std::vector<std::string> kResumableKeys = {
     "train.epochs",     "train.max_steps",   "train.time_budget_minutes", "train.checkpoint_every",
     "train.validate",   "train.inference_window", "train.pretrained",    "optimizer.learning_rate",
-    "data.root",        "data.prefetch",     "data.cache_frames"};
+    "data.root",        "data.prefetch",     "data.cache_frames", "gemm.backend"};
 std::vector<ConfigChange> config_changes(const Config& before, const Config& after);
 // Parses YAML text; `source` names it in messages.
 Config parse_config(const std::string& text, const std::string& source);

@@ -167,11 +167,15 @@ struct StepBenchOptions {
 // model, next to PyTorch's time for the same step measured in the same run by
 // scripts/torch_magicvo.py (when python3-torch is installed).
 void bench_step(const StepBenchOptions& o) {
-  const Config config = load_config(o.config);
+  Config config = load_config(o.config);
+  // The trainer sets the schedule's length from the epochs; the timing does not depend on the rate.
+  config.optimizer.schedule_steps = config.optimizer.warmup_steps + 1000;
   const ModelConfig& m = config.model;
   double ours = 0;
   {
     Context context = Context::open(o.device);
+    set_gemm_backend(context, config.gemm_backend);
+    fmt::print("GEMM backend: {}\n", gemm_backend_name(gemm_backend(context)));
     MagicVO<float> model(context, m);
     model.init_default(config.seed);
     auto optimizer = make_optimizer<float>(config.optimizer, model.parameters());

@@ -3,6 +3,7 @@
 
 #include <filesystem>
 
+#include "blas/gemm.hpp"
 #include "config/config.hpp"
 #include "datasets/preflight.hpp"
 #include "core/error.hpp"
@@ -31,6 +32,7 @@ LoadedModel load_model(const std::string& checkpoint, const std::string& device)
   loaded.config = parse_config(state.config_text, checkpoint + " (its /config)");
   loaded.stats.mean = state.mean, loaded.stats.std = state.std, loaded.stats.frames = state.stats_frames;
   loaded.context = std::make_unique<Context>(Context::open(device));
+  set_gemm_backend(*loaded.context, loaded.config.gemm_backend);
   loaded.model = std::make_unique<MagicVO<float>>(*loaded.context, loaded.config.model);
   load_checkpoint<float>(checkpoint, *loaded.model, nullptr);
   return loaded;
