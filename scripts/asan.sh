@@ -7,8 +7,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 MAGICVO_SKIP_BUILD=1 scripts/setup.sh
 BUILD_DIR=${MAGICVO_ASAN_BUILD_DIR:-build-asan}
-# -O1 without debug information: a third of the build time of RelWithDebInfo, and ASan still names
-# every function in its reports.
+# -O1 without debug information: the whole tree in 2.6 min on two cores (RelWithDebInfo had built a
+# fifth of it in 6 min), and ASan's reports still name every function.
 cmake -S . -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=Release -DCMAKE_CXX_FLAGS_RELEASE="-O1 -DNDEBUG" \
   -DCMAKE_CXX_FLAGS="-fsanitize=address -fno-omit-frame-pointer" \
   -DCMAKE_EXE_LINKER_FLAGS="-fsanitize=address" -DCMAKE_SHARED_LINKER_FLAGS="-fsanitize=address"
