@@ -5,6 +5,8 @@
 #include <filesystem>
 
 #include "core/error.hpp"
+#include "layers/activation.hpp"
+#include "optim/grad_clip.hpp"
 #include "runtime/elementwise.hpp"
 #include "runtime/kernel_sources.hpp"
 #include "runtime/tensor.hpp"
@@ -224,6 +226,45 @@ TEST(Teardown, AProcessLeavingWorkQueuedExitsCleanlyWithAColdKernelCache) {
         output);
     fs::remove_all(cache);
     ASSERT_EQ(status, 0) << "run " << run << " (-1: ended by a signal):\n" << output;
+  }
+}
+
+}  // namespace
+}  // namespace magicvo
+
+namespace magicvo {
+namespace {
+
+// A device whose work-groups hold at most 64 items (as some GPUs', or PoCL under
+// POCL_MAX_WORK_GROUP_SIZE=64): the reductions take a smaller fixed tree instead of failing with
+// CL_INVALID_WORK_GROUP_SIZE, and still sum exactly what the host sums.
+TEST(Reductions, AdaptToADeviceWithSmallWorkGroups) {
+  DeviceEntry small = device().info();
+  small.max_work_group_size = 64;
+  Context context(small);
+  EXPECT_EQ(context.reduction_group(256), 64u);
+  EXPECT_EQ(context.reduction_group(48), 32u);
+  EXPECT_EQ(device().reduction_group(256), std::min<size_t>(256, [] {
+              size_t g = 1;
+              while (g * 2 <= device().info().max_work_group_size) g *= 2;
+              return g;
+            }()));
+  const auto values = testing::random_values<float>(100003, 4);
+  double host = 0;
+  for (float v : values) host += double(v) * v;
+  const auto tensor = Tensor<float>::from_host(context, {values.size()}, values);
+  EXPECT_NEAR(sum_of_squares(tensor), host, 1e-5 * host);
+  // bias_grad's tree too: (2, 3, 50) summed per channel.
+  const auto dz_values = testing::random_values<float>(300, 5);
+  auto dz = Tensor<float>::from_host(context, {2, 3, 50}, dz_values);
+  Tensor<float> db(context, {3});
+  bias_grad_accumulate<float>(dz, 2, 3, 50, db);
+  const auto got = db.download();
+  for (size_t c = 0; c < 3; ++c) {
+    double want = 0;
+    for (size_t n = 0; n < 2; ++n)
+      for (size_t i = 0; i < 50; ++i) want += dz_values[(n * 3 + c) * 50 + i];
+    EXPECT_NEAR(got[c], want, 1e-5 * (1 + std::abs(want))) << c;
   }
 }
 

@@ -10,20 +10,20 @@
 namespace magicvo {
 
 namespace {
-constexpr size_t kReduceGroup = 256;  // REDUCE_GROUP of kernels/reduce.cl
-constexpr size_t kMaxGroups = 256;    // fixed per size, so the summation order depends only on n
+constexpr size_t kReduceGroup = 256;  // REDUCE_GROUP of kernels/reduce.cl, where the device allows it
+constexpr size_t kMaxGroups = 256;    // fixed per size, so the summation order depends only on n (and the device)
 }  // namespace
 
 template <typename T>
 double sum_of_squares(const Tensor<T>& tensor) {
   const size_t n = tensor.numel();
   if (n == 0) return 0.0;
-  const size_t groups = std::min(kMaxGroups, (n + kReduceGroup - 1) / kReduceGroup);
   Context& context = tensor.context();
+  const size_t group = context.reduction_group(kReduceGroup);
+  const size_t groups = std::min(kMaxGroups, (n + group - 1) / group);
   Tensor<T> partial(context, {groups});
-  launch(context,
-         context.kernel("reduce", "sum_squares", precision_options<T>() + " -DREDUCE_GROUP=" + std::to_string(kReduceGroup)),
-         cl::NDRange(groups * kReduceGroup), cl::NDRange(kReduceGroup), as_int(n), tensor, partial);
+  launch(context, context.kernel("reduce", "sum_squares", precision_options<T>() + " -DREDUCE_GROUP=" + std::to_string(group)),
+         cl::NDRange(groups * group), cl::NDRange(group), as_int(n), tensor, partial);
   double sum = 0;
   for (T value : partial.download()) sum += double(value);
   return sum;

@@ -2,6 +2,7 @@
 
 #include <clblast.h>
 
+#include <algorithm>
 #include <atomic>
 #include <cstdio>
 #include <cstdlib>
@@ -44,6 +45,13 @@ Context::~Context() {
 Context Context::open(const std::string& spec) {
   const auto devices = enumerate_devices();
   return Context(choose_device(devices, device_spec_from(spec)));
+}
+
+size_t Context::reduction_group(size_t preferred) const {
+  const size_t limit = info_.max_work_group_size ? std::min(preferred, info_.max_work_group_size) : preferred;
+  size_t group = 1;
+  while (group * 2 <= limit) group *= 2;
+  return group;
 }
 
 void Context::check_allocation(uint64_t bytes, const std::string& what) const {

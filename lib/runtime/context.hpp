@@ -46,6 +46,11 @@ class Context {
   // A kernel object for `function` of that program; cached, so its arguments are set before each launch.
   cl::Kernel& kernel(const std::string& program_name, const std::string& function, const std::string& options = "");
 
+  // The work-group size of a fixed-shape tree reduction: the largest power of two no larger than
+  // `preferred` nor the device's limit. Fixed per device, so its summation order, and the bits it
+  // gives, are too; a device with small work-groups (64 on some GPUs) gets a smaller tree.
+  size_t reduction_group(size_t preferred) const;
+
   GemmBackend gemm_backend_setting() const { return gemm_backend_; }
   void set_gemm_backend_setting(GemmBackend backend) { gemm_backend_ = backend; }
 

@@ -72,6 +72,7 @@ std::vector<DeviceEntry> enumerate_devices() {
       entry.is_gpu = (type & CL_DEVICE_TYPE_GPU) != 0;
       entry.is_cpu = (type & CL_DEVICE_TYPE_CPU) != 0;
       entry.compute_units = device.getInfo<CL_DEVICE_MAX_COMPUTE_UNITS>();
+      entry.max_work_group_size = device.getInfo<CL_DEVICE_MAX_WORK_GROUP_SIZE>();
       entry.global_memory_bytes = device.getInfo<CL_DEVICE_GLOBAL_MEM_SIZE>();
       entry.max_allocation_bytes = device.getInfo<CL_DEVICE_MAX_MEM_ALLOC_SIZE>();
       entry.fp64 = device.getInfo<CL_DEVICE_EXTENSIONS>().find("cl_khr_fp64") != std::string::npos;

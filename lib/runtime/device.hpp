@@ -19,6 +19,7 @@ struct DeviceEntry {
   bool is_gpu = false;
   bool is_cpu = false;
   uint32_t compute_units = 0;
+  size_t max_work_group_size = 0;  // CL_DEVICE_MAX_WORK_GROUP_SIZE (0 in entries made by hand)
   uint64_t global_memory_bytes = 0;
   uint64_t max_allocation_bytes = 0;
   bool fp64 = false;
