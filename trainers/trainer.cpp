@@ -68,8 +68,10 @@ void compare_with_checkpoint(const Config& config, const TrainingState& state, c
          "(resume with the checkpoint's values, start a new run, or pass --allow-config-change to take "
          "responsibility){}",
          o.resume, refused, allowed.empty() ? "" : "\nallowed changes:" + allowed);
-  fmt::print("resuming {} with a changed configuration:{}{}\n", o.resume, allowed,
-             refused.empty() ? "" : "\naccepted by --allow-config-change:" + refused);
+  const bool new_curve = config.optimizer.schedule == "cosine" && stored.train.epochs != config.train.epochs;
+  fmt::print("resuming {} with a changed configuration:{}{}{}\n", o.resume, allowed,
+             refused.empty() ? "" : "\naccepted by --allow-config-change:" + refused,
+             new_curve ? "\n(the cosine schedule now spans the new number of epochs: its curve changes from here)" : "");
 }
 
 // Nothing is computed before the output folder is known to take files.
@@ -104,7 +106,9 @@ void truncate_log(const std::string& path, size_t column, uint64_t last) {
     kept += line + "\n";
   }
   in.close();
-  std::ofstream(path, std::ios::trunc) << header << "\n" << kept;
+  const std::string temporary = path + ".tmp";  // replaced whole, so a kill here loses nothing
+  std::ofstream(temporary, std::ios::trunc) << header << "\n" << kept;
+  fs::rename(temporary, path);
 }
 
 std::string format_duration(double seconds) {
@@ -127,6 +131,13 @@ TrainResult run_training(const TrainOptions& o) {
   const auto start_time = std::chrono::steady_clock::now();
   auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - start_time).count(); };
 
+  // A resumed run must be the same run: settled before any data is read.
+  TrainingState state;
+  if (!o.resume.empty()) {
+    state = read_checkpoint_state(o.resume);
+    compare_with_checkpoint(config, state, o);
+  }
+
   // Data: every sequence is checked before anything is computed.
   auto train_split = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.train), true, d.camera));
   // Relative-pose statistics of the training split: the head's output standardisation and the
@@ -140,11 +151,6 @@ TrainResult run_training(const TrainOptions& o) {
   preflight_images(train_split->sequences, d.root);
   if (validation_split) preflight_images(validation_split->sequences, d.root);
 
-  TrainingState state;
-  if (!o.resume.empty()) {
-    state = read_checkpoint_state(o.resume);
-    compare_with_checkpoint(config, state, o);
-  }
   NormalizationStats stats;
   if (!o.resume.empty()) {
     stats.mean = state.mean, stats.std = state.std, stats.frames = state.stats_frames;

@@ -188,9 +188,30 @@ void host_gemm(bool ta, bool tb, size_t m, size_t n, size_t k, T alpha, const Te
     return static_cast<T*>(
         queue.enqueueMapBuffer(t.buffer(), CL_TRUE, flags, t.offset() * sizeof(T), extent * sizeof(T)));
   };
-  T* pc = map(c, c_extent, beta == T(0) ? CL_MAP_WRITE : CL_MAP_READ | CL_MAP_WRITE);
-  const T* pa = map(a, a_extent, CL_MAP_READ);
-  const T* pb = map(b, b_extent, CL_MAP_READ);
+  // Unmapped whatever happens, so no later kernel runs on a mapped buffer.
+  struct Mapped {
+    cl::CommandQueue* queue;
+    const cl::Buffer* buffer;
+    T* pointer = nullptr;
+    ~Mapped() {
+      try {
+        if (pointer) queue->enqueueUnmapMemObject(*buffer, pointer);
+      } catch (const cl::Error&) {  // a destructor must not throw; the queue reports the failure at its next use
+      }
+    }
+  };
+  Mapped mc{&queue, &c.buffer()}, ma{&queue, &a.buffer()}, mb{&queue, &b.buffer()};
+  try {
+    mc.pointer = map(c, c_extent, beta == T(0) ? CL_MAP_WRITE : CL_MAP_READ | CL_MAP_WRITE);
+    ma.pointer = map(a, a_extent, CL_MAP_READ);
+    mb.pointer = map(b, b_extent, CL_MAP_READ);
+  } catch (const cl::Error& error) {
+    fail("host GEMM (m={}, n={}, k={}) on '{}': mapping an operand failed: {}", m, n, k, context.info().name,
+         describe(error));
+  }
+  T* pc = mc.pointer;
+  const T* pa = ma.pointer;
+  const T* pb = mb.pointer;
   const auto op_a = ta ? CblasTrans : CblasNoTrans, op_b = tb ? CblasTrans : CblasNoTrans;
   for (size_t i = 0; i < batch; ++i) {
     if constexpr (std::is_same_v<T, float>)
@@ -200,9 +221,6 @@ void host_gemm(bool ta, bool tb, size_t m, size_t n, size_t k, T alpha, const Te
       cblas_dgemm(CblasRowMajor, op_a, op_b, int(m), int(n), int(k), alpha, pa + i * stride_a, int(lda),
                   pb + i * stride_b, int(ldb), beta, pc + i * stride_c, int(ldc));
   }
-  queue.enqueueUnmapMemObject(b.buffer(), const_cast<T*>(pb));
-  queue.enqueueUnmapMemObject(a.buffer(), const_cast<T*>(pa));
-  queue.enqueueUnmapMemObject(c.buffer(), pc);
 }
 
 }  // namespace

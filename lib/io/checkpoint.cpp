@@ -69,15 +69,16 @@ void write_checkpoint_file(Hdf5File& file, MagicVO<T>& model, Optimizer<T>* opti
   file.close();
 }
 
-// The bytes a checkpoint takes, at least: its tensors, plus HDF5's metadata and the small datasets
-// (86 KB for the tiny test model's 84,122 parameters).
+// The bytes a checkpoint takes, at most: its tensors, HDF5's metadata (an object header and a group
+// entry per dataset, well under 2 KiB each: 86 KB in all for the tiny test model's 42 tensors and
+// 20 small datasets), and the configuration's text.
 template <typename T>
-uintmax_t checkpoint_bytes(MagicVO<T>& model, Optimizer<T>* optimizer) {
-  uintmax_t elements = 0;
-  for (const auto* p : model.parameters()) elements += p->value.numel();
+uintmax_t checkpoint_bytes(MagicVO<T>& model, Optimizer<T>* optimizer, const TrainingState& state) {
+  uintmax_t elements = 0, datasets = 20;
+  for (const auto* p : model.parameters()) elements += p->value.numel(), ++datasets;
   if (optimizer)
-    for (const auto& s : optimizer->state()) elements += s.tensor->numel();
-  return elements * sizeof(T) + (uintmax_t(1) << 17);
+    for (const auto& s : optimizer->state()) elements += s.tensor->numel(), ++datasets;
+  return elements * sizeof(T) + datasets * 2048 + state.config_text.size() + (uintmax_t(1) << 16);
 }
 
 }  // namespace
@@ -93,20 +94,28 @@ void save_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* o
   // a disk that fills up meanwhile cannot fail the write half-way (HDF5 1.10 could not close such a
   // file, and crashed at exit); a disk without the space is refused here, the previous checkpoint
   // unchanged.
-  const uintmax_t needed = checkpoint_bytes(model, optimizer);
+  const uintmax_t needed = checkpoint_bytes(model, optimizer, state);
   std::error_code space_error;
   const fs::space_info space = fs::space(folder, space_error);
   if (!space_error && space.available < needed)  // before HDF5 touches the disk at all
     fail("checkpoint {}: not written: {:.1f} MiB free on the file system of {}, a checkpoint needs about {:.1f} MiB; "
          "the previous checkpoint is unchanged",
          path, double(space.available) / (1 << 20), folder.string(), double(needed) / (1 << 20));
-  Hdf5File(temporary, Hdf5File::Mode::kCreate).close();
+  auto discard = [&] {
+    std::error_code ignored;
+    fs::remove(temporary, ignored);
+  };
+  try {
+    Hdf5File(temporary, Hdf5File::Mode::kCreate).close();
+  } catch (...) {
+    discard();
+    throw;
+  }
   const int fd = ::open(temporary.c_str(), O_RDWR);
   const int reserved = fd < 0 ? errno : ::posix_fallocate(fd, 0, off_t(needed));
   if (fd >= 0) ::close(fd);
   if (reserved != 0) {
-    std::error_code ignored;
-    fs::remove(temporary, ignored);
+    discard();
     fail("checkpoint {}: not written: cannot reserve {:.1f} MiB on the file system of {} ({}); the previous checkpoint "
          "is unchanged",
          path, double(needed) / (1 << 20), folder.string(), std::strerror(reserved));
@@ -114,9 +123,8 @@ void save_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* o
   try {
     Hdf5File file(temporary, Hdf5File::Mode::kAppend);
     write_checkpoint_file(file, model, optimizer, state);
-  } catch (const Error& error) {
-    std::error_code ignored;
-    fs::remove(temporary, ignored);
+  } catch (const std::exception& error) {  // an HDF5 or OpenCL failure, or memory: never a partial file
+    discard();
     fail("{}; checkpoint {} not written, the previous one is unchanged", error.what(), path);
   }
   fsync_path(temporary, false);

@@ -28,9 +28,6 @@ const H5::PredType& memory_type<uint8_t>() { return H5::PredType::NATIVE_UINT8; 
 
 struct QuietErrors {
   QuietErrors() {
-    // Every file is closed by its owner. HDF5's own exit handler would flush files that are still
-    // open, and after a failed write (a full disk) that crashed in H5close at exit.
-    H5dont_atexit();
     H5::Exception::dontPrint();
   }
 };
@@ -171,7 +168,8 @@ void Hdf5File::close() {
     file_->close();
   } catch (const H5::Exception& error) {
     // HDF5 1.10 crashes when a file whose close failed is closed again (as H5File's destructor
-    // would): the handle is abandoned instead.
+    // would): the handle is abandoned. HDF5's exit handler still meets it and may crash then, so
+    // checkpoints reserve their space first, and a close does not fail on a full disk.
     (void)file_.release();
     rethrow(path_, "closing", error);
   }

@@ -32,7 +32,9 @@ LoadedModel load_model(const std::string& checkpoint, const std::string& device)
   loaded.config = parse_config(state.config_text, checkpoint + " (its /config)");
   loaded.stats.mean = state.mean, loaded.stats.std = state.std, loaded.stats.frames = state.stats_frames;
   loaded.context = std::make_unique<Context>(Context::open(device));
-  set_gemm_backend(*loaded.context, loaded.config.gemm_backend);
+  // The backend a run trained with is not part of the model: a "host" run evaluates on a GPU too.
+  const bool host_elsewhere = loaded.config.gemm_backend == GemmBackend::kHost && !loaded.context->info().is_cpu;
+  set_gemm_backend(*loaded.context, host_elsewhere ? GemmBackend::kAuto : loaded.config.gemm_backend);
   loaded.model = std::make_unique<MagicVO<float>>(*loaded.context, loaded.config.model);
   load_checkpoint<float>(checkpoint, *loaded.model, nullptr);
   return loaded;
