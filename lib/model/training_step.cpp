@@ -32,14 +32,17 @@ StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tenso
   model.backward(dpose);
   // Each gradient's sum of squares once (a fixed-order reduction): the finiteness check of every
   // tensor and the clipped set's norm, summed in the clipped set's order.
+  const ParameterList<T> parameters = model.parameters();
+  std::vector<const Tensor<T>*> gradients;
+  for (auto* p : parameters) gradients.push_back(&p->grad);
+  const std::vector<double> sums = sums_of_squares(gradients);  // one blocking read for all
   std::map<const Parameter<T>*, double> squares;
-  for (auto* p : model.parameters()) {
-    const double sum = sum_of_squares(p->grad);
-    if (!std::isfinite(sum)) {
-      result.non_finite = p->name + " (gradient)";
+  for (size_t i = 0; i < parameters.size(); ++i) {
+    if (!std::isfinite(sums[i])) {
+      result.non_finite = parameters[i]->name + " (gradient)";
       return result;
     }
-    squares[p] = sum;
+    squares[parameters[i]] = sums[i];
   }
   if (clip.max_norm > 0) {
     const ParameterList<T> clipped = clipped_parameters(model, clip);

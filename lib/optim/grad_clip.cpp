@@ -15,18 +15,35 @@ constexpr size_t kMaxGroups = 256;    // fixed per size, so the summation order 
 }  // namespace
 
 template <typename T>
-double sum_of_squares(const Tensor<T>& tensor) {
-  const size_t n = tensor.numel();
-  if (n == 0) return 0.0;
-  Context& context = tensor.context();
+std::vector<double> sums_of_squares(const std::vector<const Tensor<T>*>& tensors) {
+  std::vector<double> sums(tensors.size(), 0.0);
+  if (tensors.empty()) return sums;
+  Context& context = tensors.front()->context();
   const size_t group = context.reduction_group(kReduceGroup);
-  const size_t groups = std::min(kMaxGroups, (n + group - 1) / group);
-  Tensor<T> partial(context, {groups});
-  launch(context, context.kernel("reduce", "sum_squares", precision_options<T>() + " -DREDUCE_GROUP=" + std::to_string(group)),
-         cl::NDRange(groups * group), cl::NDRange(group), as_int(n), tensor, partial);
-  double sum = 0;
-  for (T value : partial.download()) sum += double(value);
-  return sum;
+  // Each tensor's partial sums go to its own slice of one buffer: the same groups, the same
+  // kernel and the same host order as one tensor at a time, so the same bits.
+  std::vector<size_t> first(tensors.size() + 1, 0);
+  for (size_t i = 0; i < tensors.size(); ++i)
+    first[i + 1] = first[i] + (tensors[i]->numel() == 0 ? 0 : std::min(kMaxGroups, (tensors[i]->numel() + group - 1) / group));
+  if (first.back() == 0) return sums;
+  Tensor<T> partial(context, {first.back()});
+  cl::Kernel& kernel =
+      context.kernel("reduce", "sum_squares", precision_options<T>() + " -DREDUCE_GROUP=" + std::to_string(group));
+  for (size_t i = 0; i < tensors.size(); ++i) {
+    const size_t groups = first[i + 1] - first[i];
+    if (groups == 0) continue;
+    launch(context, kernel, cl::NDRange(groups * group), cl::NDRange(group), as_int(tensors[i]->numel()), *tensors[i],
+           partial.view(first[i], {groups}));
+  }
+  const std::vector<T> values = partial.download();
+  for (size_t i = 0; i < tensors.size(); ++i)
+    for (size_t g = first[i]; g < first[i + 1]; ++g) sums[i] += double(values[g]);
+  return sums;
+}
+
+template <typename T>
+double sum_of_squares(const Tensor<T>& tensor) {
+  return sums_of_squares<T>({&tensor}).front();
 }
 
 template <typename T>
@@ -63,6 +80,7 @@ ParameterList<T> parameters_with_prefix(const ParameterList<T>& parameters, cons
 
 #define MAGICVO_INSTANTIATE(T)                                                                      \
   template double sum_of_squares<T>(const Tensor<T>&);                                             \
+  template std::vector<double> sums_of_squares<T>(const std::vector<const Tensor<T>*>&);           \
   template double global_grad_norm<T>(const ParameterList<T>&);                                    \
   template double clip_grad_norm<T>(const ParameterList<T>&, double);                              \
   template void clip_to_norm<T>(const ParameterList<T>&, double, double);                          \

@@ -4,6 +4,7 @@
 // The norm is reduced in a fixed order (kernels/reduce.cl, then the host in double), so the same
 // gradients give the same bits.
 #include <string>
+#include <vector>
 
 #include "layers/parameter.hpp"
 
@@ -12,6 +13,11 @@ namespace magicvo {
 // sum of squares of one tensor, deterministic.
 template <typename T>
 double sum_of_squares(const Tensor<T>& tensor);
+
+// The sum of squares of each tensor, with the same bits as sum_of_squares gives each, but one
+// blocking read for all of them (a training step measures every gradient: 38 tensors in MagicVO).
+template <typename T>
+std::vector<double> sums_of_squares(const std::vector<const Tensor<T>*>& tensors);
 
 // sqrt of the sum over `parameters` of their gradients' squares.
 template <typename T>
