@@ -573,7 +573,13 @@ TEST(Checkpoint, ADiskThatFillsUpDuringASaveLeavesAWholeCheckpointAndAClearError
   const std::string temporary = ".last.h5.tmp-" + std::to_string(pid);
   bool filled = false;
   if (wait_for([&] { return fs::exists(run / "last.h5"); }, 120) &&
-      wait_for([&] { return fs::exists(run / temporary); }, 120)) {  // the second save, at step 6, has begun
+      // The second save, at step 6, has begun and reserved its space (the temporary file has its
+      // full size: filling the disk between its creation and the reservation would test the
+      // refusal instead, as happened once under load).
+      wait_for([&] {
+        std::error_code ignored;
+        return fs::exists(run / temporary) && fs::file_size(run / temporary, ignored) > 500000;
+      }, 120)) {
     std::ofstream filler(small / "filler", std::ios::binary);  // until the file system is full
     const std::string block(4096, 'x');
     while (filler.write(block.data(), block.size())) {
