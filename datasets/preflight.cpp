@@ -90,7 +90,9 @@ size_t preflight_images(const std::vector<KittiSequence>& sequences, const std::
   for (const auto& s : sequences) {
     if (s.images.empty()) continue;
     const ImageHeader first = read_image_header(s.images.front());
-    for (const auto& path : s.images) {
+    ++read;
+    for (size_t i = 1; i < s.images.size(); ++i) {  // each file read once, the first above
+      const std::string& path = s.images[i];
       const ImageHeader header = read_image_header(path);
       ++read;
       if (!(header == first))

@@ -233,10 +233,14 @@ TrainResult run_training(const TrainOptions& o) {
   };
   auto save = [&](const std::string& path) {
     // Never write a checkpoint that could not be resumed from: every weight must be finite.
-    for (auto* p : model.parameters())
-      if (!std::isfinite(sum_of_squares(p->value)))
-        fail("step {}: parameter {} is not finite (tensor: {}); stopping without overwriting {}", state.step, p->name,
-             p->name, path);
+    const ParameterList<float> parameters = model.parameters();
+    std::vector<const Tensor<float>*> values;
+    for (auto* p : parameters) values.push_back(&p->value);
+    const std::vector<double> sums = sums_of_squares(values);
+    for (size_t i = 0; i < parameters.size(); ++i)
+      if (!std::isfinite(sums[i]))
+        fail("step {}: parameter {} is not finite (tensor: {}); stopping without overwriting {}", state.step,
+             parameters[i]->name, parameters[i]->name, path);
     state.loader_epoch = loader.position().epoch;
     state.loader_window = loader.position().window;
     save_checkpoint(path, model, optimizer.get(), state);

@@ -48,8 +48,10 @@ double sum_of_squares(const Tensor<T>& tensor) {
 
 template <typename T>
 double global_grad_norm(const ParameterList<T>& parameters) {
+  std::vector<const Tensor<T>*> gradients;
+  for (const auto* p : parameters) gradients.push_back(&p->grad);
   double sum = 0;
-  for (const auto* p : parameters) sum += sum_of_squares(p->grad);
+  for (double s : sums_of_squares(gradients)) sum += s;  // the same order, one read
   return std::sqrt(sum);
 }
 
