@@ -8,3 +8,8 @@
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 #endif
 typedef REAL real;
+// Vector types of `real`, for kernels that stream memory with wide loads (vload4, vload16).
+#define MAGICVO_VECTOR_(type, width) type##width
+#define MAGICVO_VECTOR(type, width) MAGICVO_VECTOR_(type, width)
+typedef MAGICVO_VECTOR(REAL, 4) real4;
+typedef MAGICVO_VECTOR(REAL, 16) real16;

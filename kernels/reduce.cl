@@ -1,6 +1,14 @@
-// Deterministic reductions: each work-group of REDUCE_GROUP work-items sums a fixed set of elements
-// (item l of group g takes elements g*REDUCE_GROUP + l, then every group_count*REDUCE_GROUP after)
-// and adds its items' sums in a fixed-shape tree; the host adds the per-group partial sums in order.
+// Deterministic sum of squares: group g of REDUCE_GROUP work-items sums the g-th of get_num_groups(0)
+// equal contiguous blocks of x, read 16 elements at a time; its items' sums meet in a fixed-shape
+// tree, and the host adds the per-group partial sums in order. The order depends only on n, the
+// group count and the device, so the same gradients give the same bits.
+//
+// How an item walks its group's block is the one choice made per device type (-DITEM_CONTIGUOUS
+// on CPU devices): on a GPU neighbouring items read neighbouring vectors (coalesced loads); on a
+// CPU, where one thread runs a group's items one after the other, each item reads its own
+// contiguous run, which streams at the memory's speed (measured by `magicvo bench memory`: 1.1 GB/s
+// for one element per item at a grid stride, 11 for interleaved vectors, 15-23 contiguous, against
+// the host's own 20).
 #ifndef REDUCE_GROUP
 #define REDUCE_GROUP 256
 #endif
@@ -9,13 +17,30 @@ kernel __attribute__((reqd_work_group_size(REDUCE_GROUP, 1, 1))) void sum_square
     const int n, global const real* x, const int x_offset, global real* partial, const int partial_offset) {
   local real scratch[REDUCE_GROUP];
   const int lid = get_local_id(0);
-  const int stride = get_num_groups(0) * REDUCE_GROUP;
-  real sum = 0;
-  for (int i = get_group_id(0) * REDUCE_GROUP + lid; i < n; i += stride) {
-    const real v = x[x_offset + i];
+  const int vectors = n / 16;
+  const int per_group = (vectors + get_num_groups(0) - 1) / get_num_groups(0);
+  const int begin = get_group_id(0) * per_group;
+  const int end = min(vectors, begin + per_group);
+  global const real* base = x + x_offset;
+  real16 sum = 0;
+#ifdef ITEM_CONTIGUOUS
+  const int per_item = (per_group + REDUCE_GROUP - 1) / REDUCE_GROUP;
+  const int item_end = min(end, begin + (lid + 1) * per_item);
+  for (int i = begin + lid * per_item; i < item_end; ++i) {
+    const real16 v = vload16(i, base);
     sum += v * v;
   }
-  scratch[lid] = sum;
+#else
+  for (int i = begin + lid; i < end; i += REDUCE_GROUP) {
+    const real16 v = vload16(i, base);
+    sum += v * v;
+  }
+#endif
+  real s = (((sum.s0 + sum.s1) + (sum.s2 + sum.s3)) + ((sum.s4 + sum.s5) + (sum.s6 + sum.s7))) +
+           (((sum.s8 + sum.s9) + (sum.sa + sum.sb)) + ((sum.sc + sum.sd) + (sum.se + sum.sf)));
+  if (get_group_id(0) == 0)  // the last n % 16 elements
+    for (int i = vectors * 16 + lid; i < n; i += REDUCE_GROUP) s += base[i] * base[i];
+  scratch[lid] = s;
   barrier(CLK_LOCAL_MEM_FENCE);
   for (int width = REDUCE_GROUP / 2; width > 0; width /= 2) {
     if (lid < width) scratch[lid] += scratch[lid + width];

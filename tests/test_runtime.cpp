@@ -268,5 +268,31 @@ TEST(Reductions, AdaptToADeviceWithSmallWorkGroups) {
   }
 }
 
+// sum_squares reads 16 elements at a time, from a block per group, in one of two walks (contiguous
+// runs per item on CPU devices, interleaved vectors elsewhere): every length around the vector and
+// group boundaries, at an offset that is not a multiple of 16, matches the host's double sum in
+// both, and each walk repeats its own bits.
+TEST(Reductions, SumOfSquaresMatchesTheHostAtEveryBoundaryInBothWalks) {
+  for (bool cpu_walk : {true, false}) {
+    DeviceEntry entry = device().info();
+    entry.is_cpu = cpu_walk;
+    Context context(entry);
+    const auto values = testing::random_values<float>(1 << 21, 9);
+    const auto tensor = Tensor<float>::from_host(context, {values.size()}, values);
+    for (size_t n : {size_t(1), size_t(15), size_t(16), size_t(17), size_t(255), size_t(4095), size_t(4097),
+                     size_t(65536 + 5), size_t(1 << 20), size_t((1 << 21) - 3)}) {
+      for (size_t offset : {size_t(0), size_t(3)}) {
+        if (offset + n > values.size()) continue;
+        double host = 0;
+        for (size_t i = offset; i < offset + n; ++i) host += double(values[i]) * values[i];
+        const Tensor<float> part = tensor.view(offset, {n});
+        const double got = sum_of_squares(part);
+        EXPECT_NEAR(got, host, 1e-5 * host) << "n " << n << " offset " << offset << " cpu walk " << cpu_walk;
+        EXPECT_EQ(got, sum_of_squares(part)) << "n " << n;
+      }
+    }
+  }
+}
+
 }  // namespace
 }  // namespace magicvo

@@ -86,12 +86,21 @@ const Tensor<T>& MagicVO<T>::forward(const Tensor<T>& frames, RandomStream& stre
     batch_ = batch;
     steps_ = steps;
   }
-  launch(*context_, context_->kernel("model", "stack_pairs", precision_options<T>()),
-         cl::NDRange(area, 2 * channels, batch * steps), cl::NullRange, as_int(batch), as_int(steps), as_int(channels),
-         as_int(area), frames, pairs_);
-  const Tensor<T>& features = encoder_.forward(pairs_);
-  const Tensor<T>& sequence = lstm_.forward(features.reshaped({batch, steps, feature_size_}), stream, training);
-  head_dropout_.forward(sequence, lstm_dropped_, stream, training);
+  const Tensor<T>* features = nullptr;
+  {
+    ProfiledStage stage(*context_, "encoder forward");
+    launch(*context_, context_->kernel("model", "stack_pairs", precision_options<T>()),
+           cl::NDRange(area, 2 * channels, batch * steps), cl::NullRange, as_int(batch), as_int(steps),
+           as_int(channels), as_int(area), frames, pairs_);
+    features = &encoder_.forward(pairs_);
+  }
+  const Tensor<T>* sequence = nullptr;
+  {
+    ProfiledStage stage(*context_, "lstm forward");
+    sequence = &lstm_.forward(features->reshaped({batch, steps, feature_size_}), stream, training);
+  }
+  ProfiledStage stage(*context_, "head forward");
+  head_dropout_.forward(*sequence, lstm_dropped_, stream, training);
   poses_ = head_.forward(lstm_dropped_.reshaped({batch * steps, lstm_.output_size()})).reshaped({batch, steps, 6});
   return poses_;
 }
@@ -103,10 +112,17 @@ void MagicVO<T>::backward(Tensor<T>& dpose) {
     fail("MagicVO: pose gradient {} does not match the poses ({}, {}, 6)", shape_string(dpose.shape()), batch_, steps_);
   Tensor<T> dhead_input = dlstm_.reshaped({batch_ * steps_, lstm_.output_size()});
   Tensor<T> dhead = dpose.reshaped({batch_ * steps_, 6});
-  head_.backward(dhead, &dhead_input);
-  head_dropout_.backward(dlstm_, dlstm_);
-  lstm_.backward(dlstm_, encoder_frozen_ ? nullptr : &dfeatures_);
+  {
+    ProfiledStage stage(*context_, "head backward");
+    head_.backward(dhead, &dhead_input);
+    head_dropout_.backward(dlstm_, dlstm_);
+  }
+  {
+    ProfiledStage stage(*context_, "lstm backward");
+    lstm_.backward(dlstm_, encoder_frozen_ ? nullptr : &dfeatures_);
+  }
   if (encoder_frozen_) return;
+  ProfiledStage stage(*context_, "encoder backward");
   Tensor<T> dencoder = dfeatures_.reshaped(encoder_.output_shape(pairs_.shape()));
   encoder_.backward(dencoder, nullptr);
 }

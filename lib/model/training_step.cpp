@@ -19,12 +19,19 @@ template <typename T>
 StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tensor<T>& frames, const Tensor<T>& target,
                          RandomStream& stream, const LossConfig& loss, const ClipConfig& clip) {
   StepResult result;
-  model.zero_grad();
+  Context& context = model.context();
+  {
+    ProfiledStage stage(context, "zero gradients");
+    model.zero_grad();
+  }
   const Tensor<T>& pose = model.forward(frames, stream, /*training=*/true);
   if (target.shape() != pose.shape())
     fail("training step: targets have shape {}, the poses {}", shape_string(target.shape()), shape_string(pose.shape()));
   Tensor<T> dpose(pose.context(), pose.shape());
-  result.loss = pose_loss(pose, target, loss.rotation_weight, dpose);
+  {
+    ProfiledStage stage(context, "loss (read)");
+    result.loss = pose_loss(pose, target, loss.rotation_weight, dpose);
+  }
   if (!std::isfinite(result.loss)) {
     result.non_finite = "loss";
     return result;
@@ -35,7 +42,11 @@ StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tenso
   const ParameterList<T> parameters = model.parameters();
   std::vector<const Tensor<T>*> gradients;
   for (auto* p : parameters) gradients.push_back(&p->grad);
-  const std::vector<double> sums = sums_of_squares(gradients);  // one blocking read for all
+  std::vector<double> sums;
+  {
+    ProfiledStage stage(context, "gradient norms (read)");
+    sums = sums_of_squares(gradients);  // one blocking read for all
+  }
   std::map<const Parameter<T>*, double> squares;
   for (size_t i = 0; i < parameters.size(); ++i) {
     if (!std::isfinite(sums[i])) {
@@ -49,8 +60,10 @@ StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tenso
     double sum = 0;
     for (const auto* p : clipped) sum += squares.at(p);
     result.grad_norm = std::sqrt(sum);
+    ProfiledStage stage(context, "clipping");
     clip_to_norm(clipped, result.grad_norm, clip.max_norm);
   }
+  ProfiledStage stage(context, "optimizer");
   optimizer.step();
   return result;
 }

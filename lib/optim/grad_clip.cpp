@@ -12,6 +12,7 @@ namespace magicvo {
 namespace {
 constexpr size_t kReduceGroup = 256;  // REDUCE_GROUP of kernels/reduce.cl, where the device allows it
 constexpr size_t kMaxGroups = 256;    // fixed per size, so the summation order depends only on n (and the device)
+constexpr size_t kVector = 16;        // elements per load in sum_squares
 }  // namespace
 
 template <typename T>
@@ -24,11 +25,12 @@ std::vector<double> sums_of_squares(const std::vector<const Tensor<T>*>& tensors
   // kernel and the same host order as one tensor at a time, so the same bits.
   std::vector<size_t> first(tensors.size() + 1, 0);
   for (size_t i = 0; i < tensors.size(); ++i)
-    first[i + 1] = first[i] + (tensors[i]->numel() == 0 ? 0 : std::min(kMaxGroups, (tensors[i]->numel() + group - 1) / group));
+    first[i + 1] = first[i] + (tensors[i]->numel() == 0 ? 0 : std::min(kMaxGroups, (tensors[i]->numel() + kVector * group - 1) / (kVector * group)));
   if (first.back() == 0) return sums;
   Tensor<T> partial(context, {first.back()});
   cl::Kernel& kernel =
-      context.kernel("reduce", "sum_squares", precision_options<T>() + " -DREDUCE_GROUP=" + std::to_string(group));
+      context.kernel("reduce", "sum_squares", precision_options<T>() + " -DREDUCE_GROUP=" + std::to_string(group) +
+                         (context.info().is_cpu ? " -DITEM_CONTIGUOUS" : ""));
   for (size_t i = 0; i < tensors.size(); ++i) {
     const size_t groups = first[i + 1] - first[i];
     if (groups == 0) continue;

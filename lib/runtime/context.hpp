@@ -11,6 +11,7 @@
 
 #include "runtime/device.hpp"
 #include "runtime/opencl.hpp"
+#include "runtime/profile.hpp"
 
 namespace magicvo {
 
@@ -51,6 +52,9 @@ class Context {
   // gives, are too; a device with small work-groups (64 on some GPUs) gets a smaller tree.
   size_t reduction_group(size_t preferred) const;
 
+  // Per-stage timing (runtime/profile.hpp), off unless a benchmark turns it on.
+  StageProfile& profile() { return profile_; }
+
   GemmBackend gemm_backend_setting() const { return gemm_backend_; }
   void set_gemm_backend_setting(GemmBackend backend) { gemm_backend_ = backend; }
 
@@ -73,6 +77,7 @@ class Context {
   std::map<std::pair<std::string, std::string>, cl::Program> programs_;
   std::map<std::string, cl::Kernel> kernels_;
   GemmBackend gemm_backend_ = GemmBackend::kAuto;
+  StageProfile profile_;
   // Shared with the buffers' release callbacks, which may run after the Context is gone.
   std::shared_ptr<std::atomic<uint64_t>> allocated_ = std::make_shared<std::atomic<uint64_t>>(0);
 };

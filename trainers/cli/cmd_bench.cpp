@@ -3,6 +3,8 @@
 #include <fmt/format.h>
 
 #include <cstdio>
+#include <cstring>
+#include <limits>
 #include <chrono>
 #include <thread>
 
@@ -12,6 +14,8 @@
 #include "datasets/loader.hpp"
 #include "layers/lstm.hpp"
 #include "model/training_step.hpp"
+#include "optim/grad_clip.hpp"
+#include "optim/optimizer.hpp"
 #include "trainers/torch_baseline.hpp"
 #include "model/flownet_encoder.hpp"
 #include "trainers/cli/commands.hpp"
@@ -192,6 +196,26 @@ void bench_step(const StepBenchOptions& o) {
     });
     fmt::print("magicvo-cl ({} {}): step {:.3f} s, {:.3f} s per pair\n", config.optimizer.type,
                config.clip.max_norm > 0 ? "+ clip " + config.clip.scope : "", ours, ours / (o.batch * o.steps));
+    context.profile().set_enabled(true);
+    double profiled = std::numeric_limits<double>::infinity();
+    std::vector<StageProfile::Stage> best;
+    for (int r = 0; r < o.repeats; ++r) {
+      context.profile().clear();
+      const double t = best_time(context, 0, [&] {});
+      (void)t;
+      const auto start = std::chrono::steady_clock::now();
+      training_step(model, *optimizer, frames, target, stream, config.loss, config.clip);
+      context.finish();
+      const double total = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+      if (total < profiled) {
+        profiled = total;
+        best = context.profile().stages();
+      }
+    }
+    context.profile().set_enabled(false);
+    for (const auto& stage : best)
+      fmt::print("  {:<24} {:>9.2f} ms {:>6.1f} %\n", stage.name, stage.seconds * 1e3, 100 * stage.seconds / profiled);
+    fmt::print("  profiled step {:.3f} s\n", profiled);
   }  // the device memory is released before PyTorch runs
   if (o.skip_torch) return;
   std::string output;
@@ -212,6 +236,67 @@ void bench_step(const StepBenchOptions& o) {
   }
   const double theirs = std::stod(output.substr(at + 5));
   fmt::print("ratio magicvo-cl / pytorch: {:.2f} (above 1: slower than PyTorch)\n", ours / theirs);
+}
+
+struct MemoryBenchOptions {
+  std::string device;
+  size_t megabytes = 512;
+  int repeats = 3;
+};
+
+// The memory bandwidth the step's streaming passes can reach: the host's own (a multi-threaded
+// read and a copy, as STREAM measures them; the limit on a CPU device) beside the device's fill,
+// copy, the gradient norm's reduction and the optimizer's update, each in GB/s of bytes moved.
+void bench_memory(const MemoryBenchOptions& o) {
+  Context context = Context::open(o.device);
+  const size_t n = o.megabytes * (size_t(1) << 20) / sizeof(float);
+  const unsigned threads = std::max(1u, std::thread::hardware_concurrency());
+  fmt::print("device: {}; {} MiB float32 arrays; best of {} runs; {} host threads\n", context.info().name,
+             o.megabytes, o.repeats, threads);
+  fmt::print("{:<44} {:>10} {:>9}\n", "pass (bytes moved per element)", "ms", "GB/s");
+  auto row = [&](const std::string& name, double bytes_per_element, double seconds) {
+    fmt::print("{:<44} {:>10.2f} {:>9.1f}\n", name, seconds * 1e3, bytes_per_element * double(n) / seconds / 1e9);
+  };
+  {
+    std::vector<float> a(n, 1.0f), b(n, 0.0f);
+    auto parallel = [&](auto&& body) {
+      std::vector<std::thread> pool;
+      for (unsigned t = 0; t < threads; ++t)
+        pool.emplace_back([&, t] { body(n * t / threads, n * (t + 1) / threads); });
+      for (auto& thread : pool) thread.join();
+    };
+    std::vector<double> sums(threads);
+    auto host_time = [&](auto&& body) {
+      double best = std::numeric_limits<double>::infinity();
+      for (int r = 0; r <= o.repeats; ++r) {
+        const auto start = std::chrono::steady_clock::now();
+        parallel(body);
+        const double t = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+        if (r > 0) best = std::min(best, t);
+      }
+      return best;
+    };
+    row("host read (sum of squares, 4)", 4, host_time([&](size_t begin, size_t end) {
+          float s[16] = {};
+          for (size_t i = begin; i + 16 <= end; i += 16)
+            for (int l = 0; l < 16; ++l) s[l] += a[i + l] * a[i + l];
+          sums[begin * threads / n] = s[0];
+        }));
+    row("host copy (memcpy, 8)", 8, host_time([&](size_t begin, size_t end) {
+          std::memcpy(b.data() + begin, a.data() + begin, (end - begin) * sizeof(float));
+        }));
+  }
+  Tensor<float> x(context, {n}), y(context, {n}), m(context, {n}), v(context, {n});
+  x.fill(0.5f);
+  row("device fill (4)", 4, best_time(context, o.repeats, [&] { y.fill(0.0f); }));
+  row("device copy (8)", 8, best_time(context, o.repeats, [&] { y.copy_from(x); }));
+  row("device gradient norm, sum of squares (4)", 4, best_time(context, o.repeats, [&] { sum_of_squares(x); }));
+  OptimizerConfig adam;
+  adam.type = "adam";
+  Parameter<float> parameter(context, "p", {n});
+  parameter.grad.fill(0.01f);
+  auto optimizer = make_optimizer<float>(adam, {&parameter});
+  row("device adam update (p, g, m, v; 28)", 28, best_time(context, o.repeats, [&] { optimizer->step(); }));
 }
 
 struct DataBenchOptions {
@@ -302,6 +387,13 @@ void add_bench_command(CLI::App& app) {
   step_command->add_option("--torch-script", step_options->torch_script, "scripts/torch_magicvo.py");
   step_command->add_flag("--no-torch", step_options->skip_torch, "do not run the PyTorch baseline");
   step_command->callback([step_options] { bench_step(*step_options); });
+
+  auto* memory_command = bench->add_subcommand("memory", "Memory bandwidth: the host's limit beside the step's streaming passes");
+  auto memory_options = std::make_shared<MemoryBenchOptions>();
+  add_device_option(*memory_command, memory_options->device);
+  memory_command->add_option("--megabytes", memory_options->megabytes, "array size in MiB")->check(CLI::Range(1, 16384));
+  memory_command->add_option("--repeats", memory_options->repeats, "timed runs")->check(CLI::PositiveNumber);
+  memory_command->callback([memory_options] { bench_memory(*memory_options); });
 
   auto* data_command = bench->add_subcommand("data", "The data loader: preparation time and the wait with prefetching");
   auto data_options = std::make_shared<DataBenchOptions>();
