@@ -8,24 +8,29 @@
 
 kernel void im2col(const int channels, const int height, const int width, const int out_height, const int out_width,
                    const int images, global const real* x, const int x_offset, global real* col, const int col_offset) {
-  const int column = get_global_id(0);  // oh*OW + ow
-  const int row = get_global_id(1);     // (c*K + kh)*K + kw
-  const int image = get_global_id(2);
-  const int out_area = out_height * out_width;
-  if (column >= out_area || row >= channels * KSIZE * KSIZE || image >= images) return;
+  // One work-item per col element, dimension 0 along a row of output positions: the divisions
+  // below are per (row, image), the same for a whole vector of items (a vector division per
+  // element made this pass compute-bound on CPU devices).
+  const int ow = get_global_id(0), oh = get_global_id(1);
+  const int rows = channels * KSIZE * KSIZE;
+  const int row = get_global_id(2) % rows;  // (c*K + kh)*K + kw
+  const int image = get_global_id(2) / rows;
+  if (ow >= out_width || oh >= out_height || image >= images) return;
   const int kw = row % KSIZE;
   const int kh = (row / KSIZE) % KSIZE;
   const int c = row / (KSIZE * KSIZE);
-  const int oh = column / out_width, ow = column - (column / out_width) * out_width;
   const int h = oh * STRIDE - PAD + kh, w = ow * STRIDE - PAD + kw;
   real value = 0;
   if (h >= 0 && h < height && w >= 0 && w < width)
     value = x[x_offset + ((image * channels + c) * height + h) * width + w];
-  col[col_offset + row * images * out_area + image * out_area + column] = value;
+  const int out_area = out_height * out_width;
+  col[col_offset + (row * images + image) * out_area + oh * out_width + ow] = value;
 }
 
 // dx[i, c, h, w] = sum of dcol over every (kh, kw, oh, ow) that im2col read x[i, c, h, w] into,
-// gathered in a fixed order: one work-item per input element, no atomics, deterministic.
+// gathered in a fixed order: one work-item per input element, no atomics, deterministic. The
+// tests on kh are the same along a row of w; those on kw differ from one w to the next, so they
+// select a value instead of branching (a branch per element kept CPU devices from vectorising).
 kernel void col2im(const int channels, const int height, const int width, const int out_height, const int out_width,
                    const int images, global const real* col, const int col_offset, global real* dx,
                    const int dx_offset) {
@@ -35,18 +40,19 @@ kernel void col2im(const int channels, const int height, const int width, const 
   if (w >= width || h >= height || image >= images) return;
   const int out_area = out_height * out_width;
   const int row_stride = images * out_area;
+  global const real* dcol = col + col_offset + image * out_area;
   real sum = 0;
   for (int kh = 0; kh < KSIZE; ++kh) {
     const int h_numerator = h + PAD - kh;
-    if (h_numerator < 0 || h_numerator % STRIDE != 0) continue;
+    if (h_numerator < 0 || h_numerator % STRIDE != 0 || h_numerator / STRIDE >= out_height) continue;
     const int oh = h_numerator / STRIDE;
-    if (oh >= out_height) continue;
+#pragma unroll
     for (int kw = 0; kw < KSIZE; ++kw) {
       const int w_numerator = w + PAD - kw;
-      if (w_numerator < 0 || w_numerator % STRIDE != 0) continue;
       const int ow = w_numerator / STRIDE;
-      if (ow >= out_width) continue;
-      sum += col[col_offset + ((c * KSIZE + kh) * KSIZE + kw) * row_stride + image * out_area + oh * out_width + ow];
+      const bool hit = w_numerator >= 0 && w_numerator % STRIDE == 0 && ow < out_width;
+      const real value = dcol[((c * KSIZE + kh) * KSIZE + kw) * row_stride + oh * out_width + (hit ? ow : 0)];
+      sum += hit ? value : (real)0;
     }
   }
   dx[dx_offset + ((image * channels + c) * height + h) * width + w] = sum;

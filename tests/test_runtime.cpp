@@ -294,5 +294,44 @@ TEST(Reductions, SumOfSquaresMatchesTheHostAtEveryBoundaryInBothWalks) {
   }
 }
 
+// Every launch gets an explicit work-group shape within the device's and the kernel's limits:
+// dimension 0 a power of two (its range rounded up to it), the others powers of two that divide
+// their extents; and a kernel launched that way over a ragged range writes exactly its elements.
+TEST(Launch, ChoosesWorkGroupsWithinTheLimitsAndRoundsOnlyDimensionZero) {
+  auto check = [](Context& context, const cl::NDRange& global, std::vector<size_t> want_global,
+                  std::vector<size_t> want_local) {
+    cl::Kernel& kernel = context.kernel("elementwise", "scale", precision_options<float>());
+    const auto [rounded, local] = context.work_shape(kernel, global);
+    ASSERT_EQ(rounded.dimensions(), want_global.size());
+    for (size_t d = 0; d < want_global.size(); ++d) {
+      EXPECT_EQ(rounded[d], want_global[d]) << "dimension " << d;
+      EXPECT_EQ(local[d], want_local[d]) << "dimension " << d;
+    }
+  };
+  DeviceEntry small = device().info();
+  small.max_work_group_size = 32;
+  Context context(small);
+  check(context, cl::NDRange(1000), {1024}, {32});
+  check(context, cl::NDRange(3), {4}, {4});
+  check(context, cl::NDRange(1000, 8), {1024, 8}, {32, 1});
+  check(context, cl::NDRange(10, 8, 4), {16, 8, 4}, {16, 2, 1});
+  check(context, cl::NDRange(3, 5, 7), {4, 5, 7}, {4, 1, 1});
+  const size_t limit = std::min<size_t>(Context::kPreferredGroup, device().info().max_work_group_size);
+  const auto [rounded, local] =
+      device().work_shape(device().kernel("elementwise", "scale", precision_options<float>()), cl::NDRange(100000));
+  EXPECT_LE(local[0], limit);
+  EXPECT_EQ(rounded[0] % local[0], 0u);
+  // A ragged range: the items past the end return, the rest scale their element.
+  const auto values = testing::random_values<float>(1001, 3);
+  auto x = Tensor<float>::from_host(context, {1001}, values);
+  Tensor<float> whole(context, {1100});
+  whole.fill(-1.0f);
+  Tensor<float> y = whole.view(0, {1001});
+  scale(2.0f, x, y);
+  const auto got = whole.download();
+  for (size_t i = 0; i < values.size(); ++i) ASSERT_EQ(got[i], 2.0f * values[i]) << i;
+  for (size_t i = values.size(); i < got.size(); ++i) ASSERT_EQ(got[i], -1.0f) << "written past the end at " << i;
+}
+
 }  // namespace
 }  // namespace magicvo

@@ -25,7 +25,7 @@ void bias_activation_forward(Tensor<T>& y, const Tensor<T>* bias, size_t channel
   Context& context = y.context();
   const Tensor<T>& bias_arg = bias ? *bias : y;  // any valid buffer when there is no bias
   launch(context, context.kernel("activation", "bias_activation_forward", activation_options<T>(context)),
-         cl::NDRange(y.numel()), cl::NullRange, as_int(y.numel()), as_int(channels), as_int(inner), y, bias_arg,
+         cl::NDRange(y.numel()), as_int(y.numel()), as_int(channels), as_int(inner), y, bias_arg,
          bias ? 1 : 0, leaky_relu ? 1 : 0, slope);
 }
 
@@ -36,8 +36,7 @@ void leaky_relu_backward(const Tensor<T>& dy, const Tensor<T>& y, Tensor<T>& dz,
          shape_string(dz.shape()));
   if (y.numel() == 0) return;
   Context& context = y.context();
-  launch(context, context.kernel("activation", "leaky_relu_backward", activation_options<T>(context)), cl::NDRange(y.numel()),
-         cl::NullRange, as_int(y.numel()), dy, y, dz, slope);
+  launch(context, context.kernel("activation", "leaky_relu_backward", activation_options<T>(context)), cl::NDRange(y.numel()), as_int(y.numel()), dy, y, dz, slope);
 }
 
 template <typename T>
@@ -47,7 +46,7 @@ void bias_grad_accumulate(const Tensor<T>& dz, size_t batch, size_t channels, si
   if (db.numel() != channels) fail("bias_grad: bias gradient has {} elements for {} channels", db.numel(), channels);
   if (channels == 0) return;
   Context& context = dz.context();
-  launch(context, context.kernel("activation", "bias_grad", activation_options<T>(context)),
+  launch_in_groups(context, context.kernel("activation", "bias_grad", activation_options<T>(context)),
          cl::NDRange(channels * context.reduction_group(kBiasGradGroup)), cl::NDRange(context.reduction_group(kBiasGradGroup)),
          as_int(batch), as_int(channels),
          as_int(inner), dz, db);

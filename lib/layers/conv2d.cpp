@@ -81,7 +81,7 @@ template <typename T>
 void Conv2d<T>::im2col(const Tensor<T>& images_in, size_t images, size_t height, size_t width, const Shape& out,
                        Tensor<T>& col) {
   launch(*context_, context_->kernel("conv", "im2col", geometry_options()),
-         cl::NDRange(out[2] * out[3], shape_.col_rows(), images), cl::NullRange, as_int(shape_.in_channels),
+         cl::NDRange(out[3], out[2], shape_.col_rows() * images), as_int(shape_.in_channels),
          as_int(height), as_int(width), as_int(out[2]), as_int(out[3]), as_int(images), images_in, col);
 }
 
@@ -111,7 +111,7 @@ void Conv2d<T>::forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace) 
             product, columns);
     Tensor<T> y_chunk = y.view(n0 * channels * out_area, {m * channels * out_area});
     // (O, m, OHW) -> (m, O, OHW)
-    launch(*context_, swap_axes, cl::NDRange(out_area, m, channels), cl::NullRange, as_int(channels), as_int(m),
+    launch(*context_, swap_axes, cl::NDRange(out_area, m, channels), as_int(channels), as_int(m),
            as_int(out_area), product, y_chunk);
   }
   bias_activation_forward<T>(y, &bias_.value, channels, out_area, leaky_relu_);
@@ -137,7 +137,7 @@ void Conv2d<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, 
     Tensor<T> col = workspace.view(0, {rows, columns});
     Tensor<T> dz = workspace.view(rows * columns, {channels, columns});
     // (m, O, OHW) -> (O, m, OHW)
-    launch(*context_, swap_axes, cl::NDRange(out_area, channels, m), cl::NullRange, as_int(m), as_int(channels),
+    launch(*context_, swap_axes, cl::NDRange(out_area, channels, m), as_int(m), as_int(channels),
            as_int(out_area), dy.view(n0 * channels * out_area, {m * channels * out_area}), dz);
     // dW += dz (O × m·OHW) · col^T (m·OHW × CKK); chunks are added in order.
     im2col(x.view(n0 * image, {m * image}), m, height, width, out, col);
@@ -148,7 +148,7 @@ void Conv2d<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, 
     gemm<T>(Transpose::kYes, Transpose::kNo, rows, columns, channels, T(1), weight_.value, rows, dz, columns, T(0), col,
             columns);
     Tensor<T> dx_chunk = dx->view(n0 * image, {m * image});
-    launch(*context_, col2im, cl::NDRange(width, height, shape_.in_channels * m), cl::NullRange,
+    launch(*context_, col2im, cl::NDRange(width, height, shape_.in_channels * m),
            as_int(shape_.in_channels), as_int(height), as_int(width), as_int(out[2]), as_int(out[3]), as_int(m), col,
            dx_chunk);
   }

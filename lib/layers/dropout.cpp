@@ -15,8 +15,7 @@ void Dropout<T>::apply(const Tensor<T>& x, Tensor<T>& y, double probability, uin
     fail("dropout: input {} and output {} differ in size", shape_string(x.shape()), shape_string(y.shape()));
   if (x.numel() == 0) return;
   Context& context = y.context();
-  launch(context, context.kernel("dropout", "dropout_apply", precision_options<T>()), cl::NDRange(x.numel()),
-         cl::NullRange, as_int(x.numel()), x, y, static_cast<T>(probability), static_cast<cl_ulong>(seed),
+  launch(context, context.kernel("dropout", "dropout_apply", precision_options<T>()), cl::NDRange(x.numel()), as_int(x.numel()), x, y, static_cast<T>(probability), static_cast<cl_ulong>(seed),
          static_cast<cl_ulong>(offset));
 }
 

@@ -103,7 +103,7 @@ void Lstm<T>::forward_direction(Layer& layer, Direction& d, size_t column, const
       gemm<T>(Transpose::kNo, Transpose::kYes, b, 4 * h, h, T(1), from(layer.output, size_t(t_prev) * out_stride + column),
               steps * out_stride, d.weight_hh.value, h, T(1), gates_t, steps * 4 * h);
     }
-    launch(*context_, cell, cl::NDRange(h, b), cl::NullRange, as_int(h), as_int(steps), int(t), int(t_prev), d.gates,
+    launch(*context_, cell, cl::NDRange(h, b), as_int(h), as_int(steps), int(t), int(t_prev), d.gates,
            d.bias_ih.value, d.bias_hh.value, d.cell, layer.output, as_int(out_stride), as_int(column));
   }
 }
@@ -141,7 +141,7 @@ void Lstm<T>::backward_direction(Layer& layer, Direction& d, size_t column, cons
     // Steps in the opposite order to forward: the last step the direction computed comes first.
     const long t = reverse ? long(s) : long(steps - 1 - s);
     const long t_prev = reverse ? (t + 1 < long(steps) ? t + 1 : -1) : t - 1;
-    launch(*context_, cell, cl::NDRange(h, b), cl::NullRange, as_int(h), as_int(steps), int(t), int(t_prev), d.gates,
+    launch(*context_, cell, cl::NDRange(h, b), as_int(h), as_int(steps), int(t), int(t_prev), d.gates,
            d.cell, layer.output_grad, as_int(out_stride), as_int(column), dh_rec_, s > 0 ? 1 : 0, dc_carry_, d.dgates);
     if (t_prev >= 0) {
       // The gradient h_{t_prev} receives through the recurrence: dgates[:, t] (B × 4H) · W_hh (4H × H).

@@ -90,7 +90,7 @@ const Tensor<T>& MagicVO<T>::forward(const Tensor<T>& frames, RandomStream& stre
   {
     ProfiledStage stage(*context_, "encoder forward");
     launch(*context_, context_->kernel("model", "stack_pairs", precision_options<T>()),
-           cl::NDRange(area, 2 * channels, batch * steps), cl::NullRange, as_int(batch), as_int(steps),
+           cl::NDRange(area, 2 * channels, batch * steps), as_int(batch), as_int(steps),
            as_int(channels), as_int(area), frames, pairs_);
     features = &encoder_.forward(pairs_);
   }
@@ -135,7 +135,7 @@ double pose_loss(const Tensor<T>& pose, const Tensor<T>& target, double rotation
   const size_t pairs = pose.numel() / 6;
   Context& context = pose.context();
   Tensor<T> terms(context, {pairs});
-  launch(context, context.kernel("model", "pose_loss", precision_options<T>()), cl::NDRange(pairs), cl::NullRange,
+  launch(context, context.kernel("model", "pose_loss", precision_options<T>()), cl::NDRange(pairs),
          as_int(pairs), T(rotation_weight), pose, target, terms, dpose);
   double sum = 0;
   for (T term : terms.download()) sum += double(term);

@@ -42,8 +42,7 @@ void PoseHead<T>::set_output_standardization(const PoseArray& mean, const PoseAr
 template <typename T>
 void PoseHead<T>::apply_output_affine(Tensor<T>& x, bool add_shift) {
   const size_t pairs = x.numel() / kPoseSize;
-  launch(*context_, context_->kernel("model", "pose_affine", precision_options<T>()), cl::NDRange(pairs * kPoseSize),
-         cl::NullRange, as_int(pairs), x, output_scale_, output_shift_, int(add_shift));
+  launch(*context_, context_->kernel("model", "pose_affine", precision_options<T>()), cl::NDRange(pairs * kPoseSize), as_int(pairs), x, output_scale_, output_shift_, int(add_shift));
 }
 
 template <typename T>

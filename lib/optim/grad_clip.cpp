@@ -34,7 +34,7 @@ std::vector<double> sums_of_squares(const std::vector<const Tensor<T>*>& tensors
   for (size_t i = 0; i < tensors.size(); ++i) {
     const size_t groups = first[i + 1] - first[i];
     if (groups == 0) continue;
-    launch(context, kernel, cl::NDRange(groups * group), cl::NDRange(group), as_int(tensors[i]->numel()), *tensors[i],
+    launch_in_groups(context, kernel, cl::NDRange(groups * group), cl::NDRange(group), as_int(tensors[i]->numel()), *tensors[i],
            partial.view(first[i], {groups}));
   }
   const std::vector<T> values = partial.download();

@@ -51,7 +51,7 @@ class Adagrad final : public Optimizer<T> {
     const T lr_t = T(scheduled_learning_rate(config_, this->steps_) / (1.0 + double(this->steps_ - 1) * config_.lr_decay));
     for (size_t i = 0; i < this->parameters_.size(); ++i) {
       Parameter<T>& p = *this->parameters_[i];
-      launch(p.value.context(), optim_kernel(p, "adagrad_step"), cl::NDRange(p.value.numel()), cl::NullRange,
+      launch(p.value.context(), optim_kernel(p, "adagrad_step"), cl::NDRange(p.value.numel()),
              as_int(p.value.numel()), p.value, p.grad, sum_[i], lr_t, T(config_.adagrad_eps), T(config_.weight_decay));
     }
   }
@@ -81,7 +81,7 @@ class Adam final : public Optimizer<T> {
     const T correction2_sqrt = T(std::sqrt(1.0 - std::pow(config_.beta2, t)));
     for (size_t i = 0; i < this->parameters_.size(); ++i) {
       Parameter<T>& p = *this->parameters_[i];
-      launch(p.value.context(), optim_kernel(p, "adam_step"), cl::NDRange(p.value.numel()), cl::NullRange,
+      launch(p.value.context(), optim_kernel(p, "adam_step"), cl::NDRange(p.value.numel()),
              as_int(p.value.numel()), p.value, p.grad, exp_avg_[i], exp_avg_sq_[i], T(config_.beta1), T(config_.beta2),
              step_size, correction2_sqrt, T(config_.adam_eps), T(config_.weight_decay));
     }
@@ -114,7 +114,7 @@ class Sgd final : public Optimizer<T> {
     for (size_t i = 0; i < this->parameters_.size(); ++i) {
       Parameter<T>& p = *this->parameters_[i];
       const Tensor<T>& buffer = buffer_.empty() ? p.grad : buffer_[i];  // unused without momentum
-      launch(p.value.context(), optim_kernel(p, "sgd_step"), cl::NDRange(p.value.numel()), cl::NullRange,
+      launch(p.value.context(), optim_kernel(p, "sgd_step"), cl::NDRange(p.value.numel()),
              as_int(p.value.numel()), p.value, p.grad, buffer, lr, T(config_.momentum),
              T(config_.weight_decay), first);
     }

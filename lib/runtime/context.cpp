@@ -37,6 +37,7 @@ Context::~Context() {
     std::fprintf(stderr, "warning: draining the OpenCL queue of '%s' at teardown: %s\n", info_.name.c_str(),
                  describe(error).c_str());
   }
+  kernel_group_limits_.clear();
   kernels_.clear();
   programs_.clear();
   if (--open_contexts == 0) clblast::ClearCache();
@@ -52,6 +53,31 @@ size_t Context::reduction_group(size_t preferred) const {
   size_t group = 1;
   while (group * 2 <= limit) group *= 2;
   return group;
+}
+
+std::pair<cl::NDRange, cl::NDRange> Context::work_shape(const cl::Kernel& kernel, const cl::NDRange& global) {
+  auto found = kernel_group_limits_.find(kernel());
+  if (found == kernel_group_limits_.end()) {
+    size_t limit = kernel.getWorkGroupInfo<CL_KERNEL_WORK_GROUP_SIZE>(info_.device);
+    if (info_.max_work_group_size) limit = std::min(limit, info_.max_work_group_size);
+    found = kernel_group_limits_.emplace(kernel(), std::max<size_t>(1, limit)).first;
+  }
+  size_t budget = std::min(found->second, kPreferredGroup);
+  const size_t dims = global.dimensions();
+  size_t local[3] = {1, 1, 1}, rounded[3] = {1, 1, 1};
+  for (size_t d = 0; d < dims; ++d) rounded[d] = global[d];
+  // Dimension 0: a power of two no larger than the budget nor than its extent's next power of two.
+  while (local[0] * 2 <= budget && local[0] < rounded[0]) local[0] *= 2;
+  rounded[0] = (rounded[0] + local[0] - 1) / local[0] * local[0];
+  budget /= local[0];
+  // Dimensions 1 and 2 are not rounded (not every kernel checks them), so they take divisors.
+  for (size_t d = 1; d < dims; ++d) {
+    while (local[d] * 2 <= budget && rounded[d] % (local[d] * 2) == 0) local[d] *= 2;
+    budget /= local[d];
+  }
+  if (dims == 1) return {cl::NDRange(rounded[0]), cl::NDRange(local[0])};
+  if (dims == 2) return {cl::NDRange(rounded[0], rounded[1]), cl::NDRange(local[0], local[1])};
+  return {cl::NDRange(rounded[0], rounded[1], rounded[2]), cl::NDRange(local[0], local[1], local[2])};
 }
 
 void Context::check_allocation(uint64_t bytes, const std::string& what) const {

@@ -47,6 +47,15 @@ class Context {
   // A kernel object for `function` of that program; cached, so its arguments are set before each launch.
   cl::Kernel& kernel(const std::string& program_name, const std::string& function, const std::string& options = "");
 
+  // The work-group shape for `kernel` over `global` work-items, and the global range rounded up to
+  // it (every kernel returns early past its dimension-0 extent). Chosen from the device's limit and
+  // the compiled kernel's (CL_KERNEL_WORK_GROUP_SIZE, cached per kernel): dimension 0 takes the
+  // largest power of two up to kPreferredGroup, the kernel's limit and its extent (rounded up to a
+  // power of two); dimensions 1 and 2 take powers of two that divide their extents, up to what is
+  // left. No kernel relies on a size that a device might not offer.
+  static constexpr size_t kPreferredGroup = 256;
+  std::pair<cl::NDRange, cl::NDRange> work_shape(const cl::Kernel& kernel, const cl::NDRange& global);
+
   // The work-group size of a fixed-shape tree reduction: the largest power of two no larger than
   // `preferred` nor the device's limit. Fixed per device, so its summation order, and the bits it
   // gives, are too; a device with small work-groups (64 on some GPUs) gets a smaller tree.
@@ -76,6 +85,7 @@ class Context {
   cl::CommandQueue queue_;
   std::map<std::pair<std::string, std::string>, cl::Program> programs_;
   std::map<std::string, cl::Kernel> kernels_;
+  std::map<cl_kernel, size_t> kernel_group_limits_;
   GemmBackend gemm_backend_ = GemmBackend::kAuto;
   StageProfile profile_;
   // Shared with the buffers' release callbacks, which may run after the Context is gone.

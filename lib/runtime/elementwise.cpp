@@ -17,8 +17,7 @@ void axpby(T alpha, const Tensor<T>& x, T beta, Tensor<T>& y) {
   check_same_count("axpby", x, y);
   if (y.numel() == 0) return;
   Context& context = y.context();
-  launch(context, context.kernel("elementwise", "axpby", precision_options<T>()), cl::NDRange(y.numel()),
-         cl::NullRange, as_int(y.numel()), alpha, x, beta, y);
+  launch(context, context.kernel("elementwise", "axpby", precision_options<T>()), cl::NDRange(y.numel()), as_int(y.numel()), alpha, x, beta, y);
 }
 
 template <typename T>
@@ -26,8 +25,7 @@ void scale(T factor, const Tensor<T>& x, Tensor<T>& y) {
   check_same_count("scale", x, y);
   if (y.numel() == 0) return;
   Context& context = y.context();
-  launch(context, context.kernel("elementwise", "scale", precision_options<T>()), cl::NDRange(y.numel()),
-         cl::NullRange, as_int(y.numel()), factor, x, y);
+  launch(context, context.kernel("elementwise", "scale", precision_options<T>()), cl::NDRange(y.numel()), as_int(y.numel()), factor, x, y);
 }
 
 template void axpby<float>(float, const Tensor<float>&, float, Tensor<float>&);

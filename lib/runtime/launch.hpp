@@ -4,7 +4,9 @@
 // Argument convention shared by every kernel in kernels/: a Tensor argument fills two kernel
 // parameters, its buffer and its element offset (`global real* x, const int x_offset`). Sizes and
 // indices are passed as int; `as_int` refuses values that do not fit.
+#include <algorithm>
 #include <climits>
+#include <tuple>
 #include <type_traits>
 
 #include "core/error.hpp"
@@ -35,17 +37,35 @@ cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, const Tensor<T>& tenso
 }
 }  // namespace detail
 
-// Sets `args` in order and enqueues `kernel` over `global` work-items; `local` may be cl::NullRange.
+// Sets `args` in order and enqueues `kernel` over `global` work-items in work-groups of exactly
+// `local` (a kernel whose result depends on its group's shape: the reductions).
 template <typename... Args>
-void launch(Context& context, cl::Kernel& kernel, const cl::NDRange& global, const cl::NDRange& local,
-            const Args&... args) {
+void launch_in_groups(Context& context, cl::Kernel& kernel, const cl::NDRange& global, const cl::NDRange& local,
+                      const Args&... args) {
   try {
     cl_uint index = 0;
     ((index = detail::set_kernel_arg(kernel, index, args)), ...);
     context.queue().enqueueNDRangeKernel(kernel, cl::NullRange, global, local);
   } catch (const cl::Error& error) {
-    fail("launching OpenCL kernel '{}': {}", kernel.getInfo<CL_KERNEL_FUNCTION_NAME>(), describe(error));
+    fail("launching OpenCL kernel '{}' over {} work-items in groups of {}: {}",
+         kernel.getInfo<CL_KERNEL_FUNCTION_NAME>(), global[0] * std::max<size_t>(1, global[1]) * std::max<size_t>(1, global[2]),
+         local.dimensions() ? local[0] * std::max<size_t>(1, local[1]) * std::max<size_t>(1, local[2]) : 0,
+         describe(error));
   }
+}
+
+// Sets `args` in order and enqueues `kernel` over (at least) `global` work-items, in work-groups
+// chosen by Context::work_shape; the kernel returns early past its dimension-0 extent.
+template <typename... Args>
+void launch(Context& context, cl::Kernel& kernel, const cl::NDRange& global, const Args&... args) {
+  cl::NDRange rounded, local;
+  try {
+    std::tie(rounded, local) = context.work_shape(kernel, global);
+  } catch (const cl::Error& error) {
+    fail("querying the work-group limit of OpenCL kernel '{}': {}", kernel.getInfo<CL_KERNEL_FUNCTION_NAME>(),
+         describe(error));
+  }
+  launch_in_groups(context, kernel, rounded, local, args...);
 }
 
 }  // namespace magicvo
