@@ -293,35 +293,46 @@ TEST(PoseHead, StandardisedOutputIsMeanPlusStdTimesThePlainHead) {
   EXPECT_NE(error_of([&] { standardized.set_output_standardization(mean, bad); }).find("component 4"), std::string::npos);
 }
 
-// Overfitting one fixed batch: 50 Adagrad steps take the loss well below where it started. Dropout
-// is off so that the loss measures the fit, not the masks.
-TEST(MagicVOModel, LossFallsOverFiftyAdagradStepsOnAFixedBatch) {
+// Overfitting one fixed batch: 100 Adagrad steps take the loss below what the best constant
+// prediction (each component's mean) gives, so the model fits each pair, not just the average.
+// Dropout is off so that the loss measures the fit, not the masks.
+TEST(MagicVOModel, LossFallsBelowTheConstantPredictionOnAFixedBatch) {
   Context& context = testing::device();
+  constexpr int kSteps = 100;
   Config config = load_config(kConfigs + "tiny.yaml");
   config.model.lstm_dropout = config.model.head_dropout = 0.0;
-  config.optimizer.schedule_steps = 50;  // the trainer sets it from the epochs; here, the 50 steps below
+  config.optimizer.schedule_steps = kSteps;  // the trainer sets it from the epochs; here, the steps below
   MagicVO<float> model(context, config.model);
   model.init_default(config.seed);
   auto optimizer = make_optimizer<float>(config.optimizer, model.parameters());
   const Shape frames_shape = {2, 4, 3, 64, 128};
   auto frames = Tensor<float>::from_host(context, frames_shape, testing::random_values<float>(element_count(frames_shape), 3));
-  auto target = Tensor<float>::from_host(context, {2, 3, 6}, testing::random_values<float>(36, 4, -0.2f, 0.2f));
+  const auto target_values = testing::random_values<float>(36, 4, -0.2f, 0.2f);
+  auto target = Tensor<float>::from_host(context, {2, 3, 6}, target_values);
+  double constant_prediction = 0;  // equation 5 for the per-component mean of the 6 pairs
+  for (size_t c = 0; c < 6; ++c) {
+    double mean = 0;
+    for (size_t p = 0; p < 6; ++p) mean += target_values[p * 6 + c] / 6.0;
+    for (size_t p = 0; p < 6; ++p)
+      constant_prediction += (c < 3 ? 1.0 : config.loss.rotation_weight) * std::pow(target_values[p * 6 + c] - mean, 2) / 6.0;
+  }
   RandomStream stream{config.seed, 0};
   std::vector<double> losses;
-  for (int step = 0; step < 50; ++step)
+  for (int step = 0; step < kSteps; ++step)
     losses.push_back(training_step(model, *optimizer, frames, target, stream, config.loss, config.clip).loss);
-  std::printf("loss: first %.4f, step 10 %.4f, step 25 %.4f, last %.4f\n", losses[0], losses[10], losses[25],
-              losses.back());
+  std::printf("loss: first %.4f, step 10 %.4f, step 50 %.4f, last %.4f; the constant prediction's %.4f\n", losses[0],
+              losses[10], losses[50], losses.back(), constant_prediction);
   for (size_t i = 0; i < losses.size(); i += 5) std::printf("%.3f ", losses[i]);
   std::printf("\n");
   for (double loss : losses) ASSERT_TRUE(std::isfinite(loss));
-  // Below half the start and still falling. From about step 10 the curve depends on float rounding:
-  // a plateau near 4.5 lasts longer or shorter (the host GEMM backend ends at 2.46, CLBlast at 1.31,
-  // each bitwise repeatable), so the bar is not set at one backend's curve.
-  EXPECT_LT(losses.back(), 0.5 * losses.front());
+  // From about step 10 the curve depends on float rounding: a plateau near the constant
+  // prediction (4.73) lasts longer or shorter. Measured at step 100: 3.54 with the host GEMM on
+  // two threads, 0.45 on one, 0.29 with CLBlast, each bitwise repeatable; so the bar is the
+  // constant prediction, not one backend's curve.
+  EXPECT_LT(losses.back(), 0.9 * constant_prediction);
   double early = 0, late = 0;  // still falling at the end, not just after the first steps
   for (int i = 10; i < 20; ++i) early += losses[i];
-  for (int i = 40; i < 50; ++i) late += losses[i];
+  for (int i = kSteps - 10; i < kSteps; ++i) late += losses[i];
   EXPECT_LT(late, early);
 }
 

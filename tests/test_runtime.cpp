@@ -2,9 +2,12 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <atomic>
 #include <filesystem>
+#include <thread>
 
 #include "core/error.hpp"
+#include "core/worker_pool.hpp"
 #include "layers/activation.hpp"
 #include "optim/grad_clip.hpp"
 #include "runtime/elementwise.hpp"
@@ -331,6 +334,34 @@ TEST(Launch, ChoosesWorkGroupsWithinTheLimitsAndRoundsOnlyDimensionZero) {
   const auto got = whole.download();
   for (size_t i = 0; i < values.size(); ++i) ASSERT_EQ(got[i], 2.0f * values[i]) << i;
   for (size_t i = values.size(); i < got.size(); ++i) ASSERT_EQ(got[i], -1.0f) << "written past the end at " << i;
+}
+
+// The host GEMM's pool: every part runs once on its own thread, over many jobs of any part count,
+// and a part's exception reaches the caller after the other parts have finished.
+TEST(WorkerPool, RunsEachPartOnceOnItsOwnThreadAndRethrows) {
+  WorkerPool pool(3);
+  EXPECT_EQ(pool.threads(), 3u);
+  for (int job = 0; job < 200; ++job) {
+    const size_t parts = 1 + job % 3;
+    std::vector<int> runs(3, 0);
+    std::vector<std::thread::id> ids(3);
+    pool.run(parts, [&](size_t part) {
+      ++runs[part];
+      ids[part] = std::this_thread::get_id();
+    });
+    for (size_t p = 0; p < 3; ++p) ASSERT_EQ(runs[p], p < parts ? 1 : 0) << "job " << job << " part " << p;
+    EXPECT_EQ(ids[0], std::this_thread::get_id());
+    for (size_t p = 1; p < parts; ++p) EXPECT_NE(ids[p], ids[0]);
+  }
+  std::atomic<int> finished{0};
+  EXPECT_THROW(pool.run(3,
+                        [&](size_t part) {
+                          if (part == 1) throw std::runtime_error("part 1 failed");
+                          ++finished;
+                        }),
+               std::runtime_error);
+  EXPECT_EQ(finished.load(), 2);
+  EXPECT_NE(testing::error_of([&] { pool.run(4, [](size_t) {}); }).find("4 parts for 3 threads"), std::string::npos);
 }
 
 }  // namespace

@@ -4,12 +4,14 @@
 #include <clblast.h>
 
 #include <cstdlib>
+#include <memory>
 #include <mutex>
 #include <map>
 #include <vector>
 #include <unordered_map>
 
 #include "core/error.hpp"
+#include "core/worker_pool.hpp"
 
 namespace magicvo {
 
@@ -165,15 +167,76 @@ const char* routine_name(bool batched) {
   return batched ? "CLBlast SgemmStridedBatched" : "CLBlast Sgemm";
 }
 
-// The host BLAS's threads: one per compute unit of the CPU device, fixed, so that OpenBLAS splits
-// every product the same way and the results repeat bit for bit.
-void fix_host_threads(Context& context) {
+// The host GEMM's threads: one per compute unit of the CPU device (or $OPENBLAS_NUM_THREADS), in a
+// pool that sleeps between products. OpenBLAS itself runs single-threaded in each of them: its own
+// threads spin in sched_yield for a while after every call, on the cores the device's kernels need
+// next (measured: a quarter of a demo step's CPU time).
+WorkerPool& host_threads(Context& context) {
   static std::once_flag once;
+  static std::unique_ptr<WorkerPool> pool;
   std::call_once(once, [&] {
     const char* env = std::getenv("OPENBLAS_NUM_THREADS");
     const int threads = env && std::atoi(env) > 0 ? std::atoi(env) : std::max<int>(1, int(context.info().compute_units));
-    openblas_set_num_threads(threads);
+    openblas_set_num_threads(1);
+    pool = std::make_unique<WorkerPool>(size_t(threads));
   });
+  return *pool;
+}
+
+// Below this many multiply-adds a product runs on the calling thread alone (waking the pool costs more).
+constexpr double kHostParallelWork = 1 << 18;
+
+// One row-major product, C (m x n) = alpha op(A) op(B) + beta C, on the host BLAS.
+template <typename T>
+void host_blas(bool ta, bool tb, size_t m, size_t n, size_t k, T alpha, const T* a, size_t lda, const T* b, size_t ldb,
+               T beta, T* c, size_t ldc) {
+  const auto op_a = ta ? CblasTrans : CblasNoTrans, op_b = tb ? CblasTrans : CblasNoTrans;
+  if constexpr (std::is_same_v<T, float>)
+    cblas_sgemm(CblasRowMajor, op_a, op_b, int(m), int(n), int(k), alpha, a, int(lda), b, int(ldb), beta, c, int(ldc));
+  else
+    cblas_dgemm(CblasRowMajor, op_a, op_b, int(m), int(n), int(k), alpha, a, int(lda), b, int(ldb), beta, c, int(ldc));
+}
+
+// The products of a batch split over the pool in a way fixed by the shapes and the thread count, so
+// results repeat bit for bit: whole products per thread when the batch has enough of them, else each
+// product's C cut into bands along its longer side (columns in multiples of 16, rows of 4), each
+// band one single-threaded BLAS call.
+template <typename T>
+void host_products(WorkerPool& pool, bool ta, bool tb, size_t m, size_t n, size_t k, T alpha, const T* a, size_t lda,
+                   size_t stride_a, const T* b, size_t ldb, size_t stride_b, T beta, T* c, size_t ldc, size_t stride_c,
+                   size_t batch) {
+  const size_t threads = pool.threads();
+  if (threads == 1 || double(m) * double(n) * double(k) * double(batch) < kHostParallelWork) {
+    for (size_t i = 0; i < batch; ++i)
+      host_blas(ta, tb, m, n, k, alpha, a + i * stride_a, lda, b + i * stride_b, ldb, beta, c + i * stride_c, ldc);
+    return;
+  }
+  if (batch >= threads) {
+    pool.run(threads, [&](size_t part) {
+      for (size_t i = batch * part / threads; i < batch * (part + 1) / threads; ++i)
+        host_blas(ta, tb, m, n, k, alpha, a + i * stride_a, lda, b + i * stride_b, ldb, beta, c + i * stride_c, ldc);
+    });
+    return;
+  }
+  const bool by_columns = n >= m;
+  const size_t extent = by_columns ? n : m, quantum = by_columns ? 16 : 4;
+  const size_t units = (extent + quantum - 1) / quantum;
+  const size_t parts = std::min(threads, units);
+  for (size_t i = 0; i < batch; ++i) {
+    const T* ai = a + i * stride_a;
+    const T* bi = b + i * stride_b;
+    T* ci = c + i * stride_c;
+    pool.run(parts, [&](size_t part) {
+      const size_t begin = std::min(extent, units * part / parts * quantum);
+      const size_t end = std::min(extent, units * (part + 1) / parts * quantum);
+      if (begin == end) return;
+      if (by_columns)  // columns begin..end of op(B) and C
+        host_blas(ta, tb, m, end - begin, k, alpha, ai, lda, bi + (tb ? begin * ldb : begin), ldb, beta, ci + begin, ldc);
+      else  // rows begin..end of op(A) and C
+        host_blas(ta, tb, end - begin, n, k, alpha, ai + (ta ? begin : begin * lda), lda, bi, ldb, beta,
+                  ci + begin * ldc, ldc);
+    });
+  }
 }
 
 template <typename T>
@@ -181,7 +244,7 @@ void host_gemm(bool ta, bool tb, size_t m, size_t n, size_t k, T alpha, const Te
                size_t a_extent, const Tensor<T>& b, size_t ldb, size_t stride_b, size_t b_extent, T beta, Tensor<T>& c,
                size_t ldc, size_t stride_c, size_t c_extent, size_t batch) {
   Context& context = c.context();
-  fix_host_threads(context);
+  WorkerPool& pool = host_threads(context);
   cl::CommandQueue& queue = context.queue();
   // Blocking maps: the in-order queue's earlier kernels have finished when they return.
   auto map = [&](const Tensor<T>& t, size_t extent, cl_map_flags flags) {
@@ -212,17 +275,8 @@ void host_gemm(bool ta, bool tb, size_t m, size_t n, size_t k, T alpha, const Te
   T* pc = mc.pointer;
   const T* pa = ma.pointer;
   const T* pb = mb.pointer;
-  const auto op_a = ta ? CblasTrans : CblasNoTrans, op_b = tb ? CblasTrans : CblasNoTrans;
-  for (size_t i = 0; i < batch; ++i) {
-    if constexpr (std::is_same_v<T, float>)
-      cblas_sgemm(CblasRowMajor, op_a, op_b, int(m), int(n), int(k), alpha, pa + i * stride_a, int(lda),
-                  pb + i * stride_b, int(ldb), beta, pc + i * stride_c, int(ldc));
-    else
-      cblas_dgemm(CblasRowMajor, op_a, op_b, int(m), int(n), int(k), alpha, pa + i * stride_a, int(lda),
-                  pb + i * stride_b, int(ldb), beta, pc + i * stride_c, int(ldc));
-  }
+  host_products(pool, ta, tb, m, n, k, alpha, pa, lda, stride_a, pb, ldb, stride_b, beta, pc, ldc, stride_c, batch);
 }
-
 }  // namespace
 
 GemmBackend parse_gemm_backend(const std::string& name) {
