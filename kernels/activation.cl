@@ -4,15 +4,18 @@
 // layer's output and no pre-activation copy is kept.
 
 // y = act(y + bias[c]) in place, where act is LeakyReLU(slope) when apply_activation != 0.
-kernel void bias_activation_forward(const int total, const int channels, const int inner, global real* y,
+// Dimension 0 runs along one channel's positions and dimension 1 over the (n, c) rows, so the
+// channel is found once per row (a division per element made this pass compute-bound on CPUs).
+kernel void bias_activation_forward(const int rows, const int channels, const int inner, global real* y,
                                     const int y_offset, global const real* bias, const int bias_offset,
                                     const int has_bias, const int apply_activation, const real slope) {
-  const int i = get_global_id(0);
-  if (i >= total) return;
-  real value = y[y_offset + i];
-  if (has_bias) value += bias[bias_offset + (i / inner) % channels];
+  const int p = get_global_id(0), row = get_global_id(1);
+  if (p >= inner || row >= rows) return;
+  const int i = y_offset + row * inner + p;
+  real value = y[i];
+  if (has_bias) value += bias[bias_offset + row % channels];
   if (apply_activation && value < (real)0) value *= slope;
-  y[y_offset + i] = value;
+  y[i] = value;
 }
 
 // dz = dy * act'(.) judged from the output y; dz may alias dy.
@@ -36,11 +39,17 @@ kernel __attribute__((reqd_work_group_size(BIAS_GRAD_GROUP, 1, 1))) void bias_gr
   local real partial[BIAS_GRAD_GROUP];
   const int c = get_group_id(0);
   const int lid = get_local_id(0);
-  const int per_channel = batch * inner;
   real sum = 0;
-  for (int j = lid; j < per_channel; j += BIAS_GRAD_GROUP) {
-    const int n = j / inner, p = j - n * inner;
-    sum += dz[dz_offset + (n * channels + c) * inner + p];
+  // Item lid takes the positions p = lid, lid + BIAS_GRAD_GROUP, ... of each n in turn, without a
+  // division per element; with one position per channel (fully connected layers) it takes every
+  // BIAS_GRAD_GROUP-th row instead.
+  if (inner == 1) {
+    for (int n = lid; n < batch; n += BIAS_GRAD_GROUP) sum += dz[dz_offset + n * channels + c];
+  } else {
+    for (int n = 0; n < batch; ++n) {
+      global const real* plane = dz + dz_offset + (n * channels + c) * inner;
+      for (int p = lid; p < inner; p += BIAS_GRAD_GROUP) sum += plane[p];
+    }
   }
   partial[lid] = sum;
   barrier(CLK_LOCAL_MEM_FENCE);

@@ -28,15 +28,19 @@ kernel void im2col(const int channels, const int height, const int width, const 
 }
 
 // dx[i, c, h, w] = sum of dcol over every (kh, kw, oh, ow) that im2col read x[i, c, h, w] into,
-// gathered in a fixed order: one work-item per input element, no atomics, deterministic. The
-// tests on kh are the same along a row of w; those on kw differ from one w to the next, so they
-// select a value instead of branching (a branch per element kept CPU devices from vectorising).
+// gathered in a fixed order (kh, then kw): one work-item per input element, no atomics,
+// deterministic. Dimension 0 runs over the w of one phase (w = q*STRIDE + phase; the phase is
+// part of dimension 2): then which kh and kw reach an element is the same for a whole vector of
+// items, and their reads of dcol are contiguous (branching per element, and gathering, kept
+// CPU devices from vectorising this pass).
 kernel void col2im(const int channels, const int height, const int width, const int out_height, const int out_width,
                    const int images, global const real* col, const int col_offset, global real* dx,
                    const int dx_offset) {
-  const int w = get_global_id(0);
+  const int q = get_global_id(0);
   const int h = get_global_id(1);
-  const int c = get_global_id(2) % channels, image = get_global_id(2) / channels;
+  const int phase = get_global_id(2) % STRIDE, plane = get_global_id(2) / STRIDE;
+  const int c = plane % channels, image = plane / channels;
+  const int w = q * STRIDE + phase;
   if (w >= width || h >= height || image >= images) return;
   const int out_area = out_height * out_width;
   const int row_stride = images * out_area;
@@ -48,9 +52,10 @@ kernel void col2im(const int channels, const int height, const int width, const 
     const int oh = h_numerator / STRIDE;
 #pragma unroll
     for (int kw = 0; kw < KSIZE; ++kw) {
-      const int w_numerator = w + PAD - kw;
-      const int ow = w_numerator / STRIDE;
-      const bool hit = w_numerator >= 0 && w_numerator % STRIDE == 0 && ow < out_width;
+      const int w_numerator = phase + PAD - kw;  // + q*STRIDE: divisible by STRIDE or not for every q alike
+      if (w_numerator % STRIDE != 0) continue;
+      const int ow = q + w_numerator / STRIDE;
+      const bool hit = ow >= 0 && ow < out_width;
       const real value = dcol[((c * KSIZE + kh) * KSIZE + kw) * row_stride + oh * out_width + (hit ? ow : 0)];
       sum += hit ? value : (real)0;
     }

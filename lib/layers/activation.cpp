@@ -25,7 +25,7 @@ void bias_activation_forward(Tensor<T>& y, const Tensor<T>* bias, size_t channel
   Context& context = y.context();
   const Tensor<T>& bias_arg = bias ? *bias : y;  // any valid buffer when there is no bias
   launch(context, context.kernel("activation", "bias_activation_forward", activation_options<T>(context)),
-         cl::NDRange(y.numel()), as_int(y.numel()), as_int(channels), as_int(inner), y, bias_arg,
+         cl::NDRange(inner, y.numel() / inner), as_int(y.numel() / inner), as_int(channels), as_int(inner), y, bias_arg,
          bias ? 1 : 0, leaky_relu ? 1 : 0, slope);
 }
 

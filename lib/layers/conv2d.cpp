@@ -148,7 +148,8 @@ void Conv2d<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, 
     gemm<T>(Transpose::kYes, Transpose::kNo, rows, columns, channels, T(1), weight_.value, rows, dz, columns, T(0), col,
             columns);
     Tensor<T> dx_chunk = dx->view(n0 * image, {m * image});
-    launch(*context_, col2im, cl::NDRange(width, height, shape_.in_channels * m),
+    launch(*context_, col2im,
+           cl::NDRange((width + shape_.stride - 1) / shape_.stride, height, shape_.in_channels * m * shape_.stride),
            as_int(shape_.in_channels), as_int(height), as_int(width), as_int(out[2]), as_int(out[3]), as_int(m), col,
            dx_chunk);
   }

@@ -3,6 +3,7 @@
 #include <algorithm>
 
 #include "core/error.hpp"
+#include "runtime/launch.hpp"
 
 namespace magicvo {
 
@@ -72,7 +73,8 @@ std::vector<T> Tensor<T>::download() const {
 template <typename T>
 void Tensor<T>::fill(T value) {
   if (numel() == 0) return;
-  context_->queue().enqueueFillBuffer(buffer_, value, offset_ * sizeof(T), numel() * sizeof(T));
+  launch(*context_, context_->kernel("elementwise", "fill", precision_options<T>()), cl::NDRange(numel()), as_int(numel()),
+         value, *this);
 }
 
 template <typename T>
