@@ -1,7 +1,10 @@
 // The assembled model, its configuration, the loss and the optimizers.
 #include <gtest/gtest.h>
 
+#include <nlohmann/json.hpp>
+
 #include <cmath>
+#include <set>
 #include <filesystem>
 #include <fstream>
 
@@ -373,6 +376,82 @@ TEST(MagicVOModel, ANonFiniteGradientOutsideTheClippedSetStopsTheStepBeforeTheUp
   // A non-finite loss stops the step before backward.
   auto nan_target = Tensor<float>::from_host(context, {2, 3, 6}, std::vector<float>(36, NAN));
   EXPECT_EQ(training_step(model, *optimizer, frames, nan_target, stream, config.loss, config.clip).non_finite, "loss");
+}
+
+// The per-stage profile only waits for the device at each stage's ends: a profiled step computes
+// the same bits as an unprofiled one, and it records every stage of the step once.
+TEST(StepProfile, AProfiledStepComputesTheSameBitsAndNamesEveryStage) {
+  Context& context = testing::device();
+  Config config = load_config(kConfigs + "tiny.yaml");
+  config.optimizer.schedule_steps = 10;
+  const Shape frames_shape = {2, 4, 3, 64, 128};
+  auto frames = Tensor<float>::from_host(context, frames_shape, testing::random_values<float>(element_count(frames_shape), 3));
+  auto target = Tensor<float>::from_host(context, {2, 3, 6}, testing::random_values<float>(36, 4, -0.2f, 0.2f));
+  std::vector<std::vector<float>> weights;
+  std::vector<double> losses;
+  for (bool profiled : {false, true}) {
+    MagicVO<float> model(context, config.model);
+    model.init_default(config.seed);
+    auto optimizer = make_optimizer<float>(config.optimizer, model.parameters());
+    RandomStream stream{config.seed, 0};
+    context.profile().clear();
+    context.profile().set_enabled(profiled);
+    for (int step = 0; step < 2; ++step)
+      losses.push_back(training_step(model, *optimizer, frames, target, stream, config.loss, config.clip).loss);
+    context.profile().set_enabled(false);
+    weights.push_back(model.lstm().parameters().front()->value.download());
+    if (!profiled) {
+      EXPECT_TRUE(context.profile().stages().empty());
+      continue;
+    }
+    std::vector<std::string> names;
+    for (const auto& stage : context.profile().stages()) {
+      names.push_back(stage.name);
+      EXPECT_EQ(stage.calls, 2u) << stage.name;
+      EXPECT_GT(stage.seconds, 0.0) << stage.name;
+    }
+    EXPECT_EQ(names, (std::vector<std::string>{"zero gradients", "encoder forward", "lstm forward", "head forward",
+                                                "loss (read)", "head backward", "lstm backward", "encoder backward",
+                                                "gradient norms (read)", "clipping", "optimizer"}));
+  }
+  EXPECT_EQ(losses[0], losses[2]);
+  EXPECT_EQ(losses[1], losses[3]);
+  EXPECT_EQ(weights[0], weights[1]);
+}
+
+// `bench step --json`: one object whose stages add up to no more than the profiled step, each
+// layer stage with its FLOP rate and each streaming pass with its bandwidth.
+TEST(StepProfile, BenchStepJsonReportsEveryStageConsistently) {
+  std::string output;
+  ASSERT_EQ(testing::run_command(fmt::format("{} bench step --config {}tiny.yaml --batch 2 --steps 3 --repeats 1 "
+                                             "--no-torch --json", MAGICVO_CLI_PATH, kConfigs),
+                                 output),
+            0)
+      << output;
+  const auto json = nlohmann::json::parse(output.substr(output.find('{')));
+  EXPECT_NEAR(json["seconds_per_pair"].get<double>(), json["step_seconds"].get<double>() / 6, 1e-12);
+  EXPECT_GT(json["peak_rss_mib"].get<double>(), 10.0);
+  EXPECT_FALSE(json["pytorch"]["measured"].get<bool>());
+  double staged = 0, shares = 0;
+  std::set<std::string> names;
+  for (const auto& stage : json["stages"]) {
+    names.insert(stage["stage"].get<std::string>());
+    staged += stage["seconds"].get<double>();
+    shares += stage["share"].get<double>();
+  }
+  EXPECT_LE(staged, json["profiled_step_seconds"].get<double>());
+  EXPECT_LE(shares, 1.0 + 1e-9);
+  EXPECT_NEAR(json["host_outside_stages_seconds"].get<double>(), json["profiled_step_seconds"].get<double>() - staged,
+              1e-9);
+  for (const auto& stage : json["stages"]) {
+    const std::string name = stage["stage"];
+    const bool layer = name.find("forward") != std::string::npos || name.find("backward") != std::string::npos;
+    EXPECT_EQ(stage.contains("gflops"), layer) << name;
+    if (layer) EXPECT_GT(stage["gflops"].get<double>(), 0.0) << name;
+  }
+  for (const char* name : {"encoder forward", "encoder backward", "lstm forward", "lstm backward", "optimizer"})
+    EXPECT_TRUE(names.count(name)) << name;
+  EXPECT_GT(json["stages"][json["stages"].size() - 1]["gbytes_per_second"].get<double>(), 0.0);  // the optimizer
 }
 
 }  // namespace

@@ -1,10 +1,13 @@
 // `magicvo bench ...`: speed measurements. Figures that are compared are taken side by side in one
 // run (the machines are shared and noisy) and printed with their ratio.
 #include <fmt/format.h>
+#include <nlohmann/json.hpp>
+#include <sys/resource.h>
 
 #include <cstdio>
 #include <cstring>
 #include <limits>
+#include <map>
 #include <chrono>
 #include <thread>
 
@@ -121,6 +124,31 @@ void bench_encoder(const EncoderBenchOptions& o) {
              (flops_forward + flops_backward) / whole / 1e9, whole * 1e3 / o.batch);
 }
 
+// The host's read bandwidth in bytes per second: a sum of squares over `bytes` of floats on every
+// hardware thread, best of `repeats` (STREAM's way; on a CPU device, the limit of a streaming pass).
+double host_read_bandwidth(size_t bytes, int repeats) {
+  const size_t n = bytes / sizeof(float);
+  const unsigned threads = std::max(1u, std::thread::hardware_concurrency());
+  std::vector<float> a(n, 1.0f);
+  std::vector<float> sums(threads);
+  double best = std::numeric_limits<double>::infinity();
+  for (int r = 0; r <= repeats; ++r) {
+    const auto start = std::chrono::steady_clock::now();
+    std::vector<std::thread> pool;
+    for (unsigned t = 0; t < threads; ++t)
+      pool.emplace_back([&, t] {
+        float s[16] = {};
+        for (size_t i = n * t / threads; i + 16 <= n * (t + 1) / threads; i += 16)
+          for (int l = 0; l < 16; ++l) s[l] += a[i + l] * a[i + l];
+        sums[t] = s[0];
+      });
+    for (auto& thread : pool) thread.join();
+    const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    if (r > 0) best = std::min(best, seconds);  // the first pass also faults the pages in
+  }
+  return double(n * sizeof(float)) / best;
+}
+
 struct LstmBenchOptions {
   std::string device;
   int repeats = 2;
@@ -141,6 +169,7 @@ void bench_lstm(const LstmBenchOptions& o) {
              o.repeats);
   fmt::print("{:>3} {:>12} {:>9} {:>12} {:>9} {:>14}\n", "B", "forward ms", "GF/s", "backward ms", "GF/s",
              "ms per pair");
+  double best_forward = std::numeric_limits<double>::infinity(), best_backward = best_forward;
   for (size_t batch : o.batches) {
     Tensor<float> x(context, {batch, o.steps, o.input}), dx(context, {batch, o.steps, o.input});
     Tensor<float> dy(context, {batch, o.steps, lstm.output_size()});
@@ -156,7 +185,20 @@ void bench_lstm(const LstmBenchOptions& o) {
     const double backward = best_time(context, o.repeats, [&] { lstm.backward(dy, &dx); });
     fmt::print("{:>3} {:>12.1f} {:>9.1f} {:>12.1f} {:>9.1f} {:>14.1f}\n", batch, forward * 1e3, flops / forward / 1e9,
                backward * 1e3, 2 * flops / backward / 1e9, (forward + backward) * 1e3 / (batch * o.steps));
+    best_forward = std::min(best_forward, forward);
+    best_backward = std::min(best_backward, backward);
   }
+  // The bandwidth limit: forward reads every weight once; backward reads them once more (the input
+  // gradient) and reads and writes their gradients (accumulated).
+  double weight_bytes = 0;
+  for (auto* p : lstm.parameters()) weight_bytes += double(p->value.numel() * sizeof(float));
+  const double bandwidth = host_read_bandwidth(size_t(256) << 20, 3);
+  const double limit_forward = weight_bytes / bandwidth, limit_backward = 3 * weight_bytes / bandwidth;
+  fmt::print("weights {:.0f} MB; the host reads {:.1f} GB/s (measured now): limit forward {:.1f} ms, backward {:.1f} ms\n",
+             weight_bytes / 1e6, bandwidth / 1e9, limit_forward * 1e3, limit_backward * 1e3);
+  fmt::print("fastest batch: forward {:.2f}x, backward {:.2f}x, both {:.2f}x the bandwidth limit\n",
+             best_forward / limit_forward, best_backward / limit_backward,
+             (best_forward + best_backward) / (limit_forward + limit_backward));
 }
 
 struct StepBenchOptions {
@@ -164,22 +206,73 @@ struct StepBenchOptions {
   std::string torch_script = std::string(MAGICVO_SOURCE_DIR) + "/scripts/torch_magicvo.py";
   size_t batch = 1, steps = 6;
   int repeats = 2;
-  bool skip_torch = false;
+  bool skip_torch = false, json = false;
 };
+
+// The work of each stage of one training step, for its rate: FLOPs (multiply-adds count two) for
+// the layers, bytes moved for the streaming passes.
+struct StageWork {
+  double flops = 0, bytes = 0;
+};
+
+template <typename T>
+std::map<std::string, StageWork> stage_work(MagicVO<T>& model, const Config& config, size_t batch, size_t steps) {
+  const ModelConfig& m = config.model;
+  std::map<std::string, StageWork> work;
+  Shape shape = {batch * steps, 2 * m.frame_channels, m.input_height, m.input_width};
+  FlowNetEncoder<T>& encoder = model.encoder();
+  for (size_t i = 0; i < encoder.layer_count(); ++i) {
+    Conv2d<T>& layer = encoder.layer(i);
+    const Shape out = layer.output_shape(shape);
+    const double forward = 2.0 * element_count(out) * layer.shape().col_rows();
+    work["encoder forward"].flops += forward;
+    work["encoder backward"].flops += forward * (i == 0 ? 1 : 2);  // conv1 has no input gradient
+    shape = out;
+  }
+  const double h = m.lstm_hidden, rows = double(batch * steps);
+  for (size_t l = 0; l < m.lstm_layers; ++l) {
+    const double in = l == 0 ? model.feature_size() : 2 * h;
+    const double forward = 2 * 2.0 * 4 * h * (rows * in + double(batch * (steps - 1)) * h);
+    work["lstm forward"].flops += forward;
+    work["lstm backward"].flops += 2 * forward;
+  }
+  const double head = 2.0 * rows * (2 * h * m.head_hidden + m.head_hidden * 6);
+  work["head forward"].flops = head;
+  work["head backward"].flops = 2 * head;
+  double parameters = 0, clipped = 0;
+  for (auto* p : model.parameters()) parameters += double(p->value.numel());
+  for (auto* p : clipped_parameters(model, config.clip)) clipped += double(p->value.numel());
+  const double arrays = config.optimizer.type == "adam" ? 7 : config.optimizer.type == "adagrad" ? 5
+                        : config.optimizer.momentum != 0 ? 5 : 3;  // read and written per element
+  work["zero gradients"].bytes = sizeof(T) * parameters;
+  work["gradient norms (read)"].bytes = sizeof(T) * parameters;
+  work["clipping"].bytes = 2 * sizeof(T) * clipped;
+  work["optimizer"].bytes = arrays * sizeof(T) * parameters;
+  return work;
+}
+
+double peak_rss_mib(int who) {
+  rusage usage{};
+  getrusage(who, &usage);
+  return double(usage.ru_maxrss) / 1024.0;  // Linux reports KiB
+}
 
 // One full training step (forward, loss, backward, clipping, the optimizer) of the configured
 // model, next to PyTorch's time for the same step measured in the same run by
-// scripts/torch_magicvo.py (when python3-torch is installed).
+// scripts/torch_magicvo.py (when python3-torch is installed). Then the same step once more with
+// the per-stage profile on (runtime/profile.hpp), whose stages wait for the device at each end.
 void bench_step(const StepBenchOptions& o) {
   Config config = load_config(o.config);
   // The trainer sets the schedule's length from the epochs; the timing does not depend on the rate.
   config.optimizer.schedule_steps = config.optimizer.warmup_steps + 1000;
   const ModelConfig& m = config.model;
-  double ours = 0;
+  nlohmann::json report;
+  double ours = 0, profiled = std::numeric_limits<double>::infinity();
+  std::vector<StageProfile::Stage> stages;
+  std::map<std::string, StageWork> work;
   {
     Context context = Context::open(o.device);
     set_gemm_backend(context, config.gemm_backend);
-    fmt::print("GEMM backend: {}\n", gemm_backend_name(gemm_backend(context)));
     MagicVO<float> model(context, m);
     model.init_default(config.seed);
     auto optimizer = make_optimizer<float>(config.optimizer, model.parameters());
@@ -188,54 +281,104 @@ void bench_step(const StepBenchOptions& o) {
     frames.fill(0.5f);
     target.fill(0.01f);
     RandomStream stream{config.seed, 0};
-    fmt::print("device: {}; GEMM: {}\nconfig {}: {}x{} frames, encoder x{}, Bi-LSTM {}x{}, {} parameters; B={} T={}\n",
-               context.info().name, gemm_tuning_name(gemm_tuning(context)), o.config, m.input_height, m.input_width,
-               m.encoder.width_multiplier, m.lstm_layers, m.lstm_hidden, model.parameter_count(), o.batch, o.steps);
-    ours = best_time(context, o.repeats, [&] {
-      training_step(model, *optimizer, frames, target, stream, config.loss, config.clip);
-    });
-    fmt::print("magicvo-cl ({} {}): step {:.3f} s, {:.3f} s per pair\n", config.optimizer.type,
-               config.clip.max_norm > 0 ? "+ clip " + config.clip.scope : "", ours, ours / (o.batch * o.steps));
+    report["device"] = context.info().name;
+    report["gemm_backend"] = gemm_backend_name(gemm_backend(context));
+    report["config"] = o.config;
+    report["batch"] = o.batch;
+    report["steps"] = o.steps;
+    report["parameters"] = model.parameter_count();
+    if (!o.json)
+      fmt::print("device: {}; GEMM backend: {}\nconfig {}: {}x{} frames, encoder x{}, Bi-LSTM {}x{}, {} parameters; "
+                 "B={} T={}; {} {}\n",
+                 context.info().name, gemm_backend_name(gemm_backend(context)), o.config, m.input_height,
+                 m.input_width, m.encoder.width_multiplier, m.lstm_layers, m.lstm_hidden, model.parameter_count(),
+                 o.batch, o.steps, config.optimizer.type,
+                 config.clip.max_norm > 0 ? "+ clip " + config.clip.scope : "");
+    auto step = [&] { training_step(model, *optimizer, frames, target, stream, config.loss, config.clip); };
+    ours = best_time(context, o.repeats, step);
     context.profile().set_enabled(true);
-    double profiled = std::numeric_limits<double>::infinity();
-    std::vector<StageProfile::Stage> best;
-    for (int r = 0; r < o.repeats; ++r) {
+    for (int r = 0; r < o.repeats; ++r) {  // the fastest profiled step's stages
       context.profile().clear();
-      const double t = best_time(context, 0, [&] {});
-      (void)t;
       const auto start = std::chrono::steady_clock::now();
-      training_step(model, *optimizer, frames, target, stream, config.loss, config.clip);
+      step();
       context.finish();
       const double total = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
       if (total < profiled) {
         profiled = total;
-        best = context.profile().stages();
+        stages = context.profile().stages();
       }
     }
     context.profile().set_enabled(false);
-    for (const auto& stage : best)
-      fmt::print("  {:<24} {:>9.2f} ms {:>6.1f} %\n", stage.name, stage.seconds * 1e3, 100 * stage.seconds / profiled);
-    fmt::print("  profiled step {:.3f} s\n", profiled);
+    work = stage_work(model, config, o.batch, o.steps);
   }  // the device memory is released before PyTorch runs
-  if (o.skip_torch) return;
+  const double pairs = double(o.batch * o.steps);
+  report["step_seconds"] = ours;
+  report["seconds_per_pair"] = ours / pairs;
+  report["peak_rss_mib"] = peak_rss_mib(RUSAGE_SELF);
+  report["profiled_step_seconds"] = profiled;
+  nlohmann::json stage_rows = nlohmann::json::array();
+  if (!o.json) {
+    fmt::print("magicvo-cl: step {:.3f} s, {:.4f} s per pair, peak resident memory {:.0f} MiB\n", ours, ours / pairs,
+               peak_rss_mib(RUSAGE_SELF));
+    fmt::print("per stage (a profiled step: each stage waits for the device at both ends; '(read)' stages hold the "
+               "step's blocking reads)\n{:<24} {:>10} {:>7} {:>12}\n", "stage", "ms", "share", "rate");
+  }
+  double staged = 0;
+  for (const auto& stage : stages) {
+    staged += stage.seconds;
+    const StageWork w = work.count(stage.name) ? work.at(stage.name) : StageWork{};
+    nlohmann::json row = {{"stage", stage.name}, {"seconds", stage.seconds}, {"share", stage.seconds / profiled}};
+    std::string rate;
+    if (w.flops > 0) {
+      row["gflops"] = w.flops / stage.seconds / 1e9;
+      rate = fmt::format("{:.1f} GFLOP/s", w.flops / stage.seconds / 1e9);
+    } else if (w.bytes > 0) {
+      row["gbytes_per_second"] = w.bytes / stage.seconds / 1e9;
+      rate = fmt::format("{:.1f} GB/s", w.bytes / stage.seconds / 1e9);
+    }
+    stage_rows.push_back(row);
+    if (!o.json)
+      fmt::print("{:<24} {:>10.2f} {:>6.1f}% {:>12}\n", stage.name, stage.seconds * 1e3, 100 * stage.seconds / profiled,
+                 rate);
+  }
+  report["stages"] = stage_rows;
+  report["host_outside_stages_seconds"] = profiled - staged;
+  if (!o.json)
+    fmt::print("{:<24} {:>10.2f} {:>6.1f}%\n{:<24} {:>10.2f}\n", "host, between stages", (profiled - staged) * 1e3,
+               100 * (profiled - staged) / profiled, "profiled step", profiled * 1e3);
+  auto finish = [&](const std::string& why) {
+    if (!why.empty()) report["pytorch"] = {{"measured", false}, {"why", why}};
+    if (o.json) fmt::print("{}\n", report.dump(2));
+  };
+  if (o.skip_torch) return finish("--no-torch");
   std::string output;
   if (run_command("/usr/bin/python3 -c 'import torch'", output) != 0) {
-    fmt::print("pytorch: not measured (python3-torch is not installed: apt-get install python3-torch)\n");
-    return;
+    if (!o.json) fmt::print("pytorch: not measured (python3-torch is not installed: apt-get install python3-torch)\n");
+    return finish("python3-torch is not installed");
   }
   const std::string command = fmt::format(
       "/usr/bin/python3 {} bench --threads {} {}", o.torch_script, std::max(1u, std::thread::hardware_concurrency()),
       torch_magicvo_arguments(m, {o.batch, o.steps, config.loss.rotation_weight, config.optimizer.learning_rate,
                                   config.clip.max_norm, config.clip.scope}));
   const int status = run_command(command, output);
-  fmt::print("pytorch (same step, same machine, this run): {}", output);
   const size_t at = output.find("step ");
   if (status != 0 || at == std::string::npos) {
-    fmt::print("pytorch: the script failed (status {})\n", status);
-    return;
+    if (!o.json) fmt::print("pytorch: the script failed (status {}): {}\n", status, output);
+    return finish(fmt::format("the script failed (status {})", status));
   }
   const double theirs = std::stod(output.substr(at + 5));
-  fmt::print("ratio magicvo-cl / pytorch: {:.2f} (above 1: slower than PyTorch)\n", ours / theirs);
+  report["pytorch"] = {{"measured", true},
+                       {"step_seconds", theirs},
+                       {"seconds_per_pair", theirs / pairs},
+                       {"peak_rss_mib", peak_rss_mib(RUSAGE_CHILDREN)},
+                       {"output", output}};
+  report["ratio"] = ours / theirs;
+  if (!o.json) {
+    fmt::print("pytorch (same step, same machine, this run): {}", output);
+    fmt::print("pytorch peak resident memory: {:.0f} MiB\n", peak_rss_mib(RUSAGE_CHILDREN));
+    fmt::print("ratio magicvo-cl / pytorch: {:.2f} (above 1: slower than PyTorch)\n", ours / theirs);
+  }
+  finish("");
 }
 
 struct MemoryBenchOptions {
@@ -265,7 +408,6 @@ void bench_memory(const MemoryBenchOptions& o) {
         pool.emplace_back([&, t] { body(n * t / threads, n * (t + 1) / threads); });
       for (auto& thread : pool) thread.join();
     };
-    std::vector<double> sums(threads);
     auto host_time = [&](auto&& body) {
       double best = std::numeric_limits<double>::infinity();
       for (int r = 0; r <= o.repeats; ++r) {
@@ -276,12 +418,7 @@ void bench_memory(const MemoryBenchOptions& o) {
       }
       return best;
     };
-    row("host read (sum of squares, 4)", 4, host_time([&](size_t begin, size_t end) {
-          float s[16] = {};
-          for (size_t i = begin; i + 16 <= end; i += 16)
-            for (int l = 0; l < 16; ++l) s[l] += a[i + l] * a[i + l];
-          sums[begin * threads / n] = s[0];
-        }));
+    row("host read (sum of squares, 4)", 4, double(n * sizeof(float)) / host_read_bandwidth(n * sizeof(float), o.repeats));
     row("host copy (memcpy, 8)", 8, host_time([&](size_t begin, size_t end) {
           std::memcpy(b.data() + begin, a.data() + begin, (end - begin) * sizeof(float));
         }));
@@ -386,6 +523,7 @@ void add_bench_command(CLI::App& app) {
   step_command->add_option("--repeats", step_options->repeats, "timed runs")->check(CLI::PositiveNumber);
   step_command->add_option("--torch-script", step_options->torch_script, "scripts/torch_magicvo.py");
   step_command->add_flag("--no-torch", step_options->skip_torch, "do not run the PyTorch baseline");
+  step_command->add_flag("--json", step_options->json, "print one JSON object instead of the table");
   step_command->callback([step_options] { bench_step(*step_options); });
 
   auto* memory_command = bench->add_subcommand("memory", "Memory bandwidth: the host's limit beside the step's streaming passes");
