@@ -41,8 +41,8 @@ struct Check {
 
 // Runs one (batched) GEMM on the device and compares every element of C with the reference.
 template <typename T>
-Check run_case(const GemmCase& g, size_t pad, size_t offset, T alpha, T beta, size_t batch, uint32_t seed) {
-  Context& context = testing::device();
+Check run_case(const GemmCase& g, size_t pad, size_t offset, T alpha, T beta, size_t batch, uint32_t seed,
+               Context& context = testing::device()) {
   const size_t a_rows = g.transpose_a ? g.k : g.m, a_cols = g.transpose_a ? g.m : g.k;
   const size_t b_rows = g.transpose_b ? g.n : g.k, b_cols = g.transpose_b ? g.k : g.n;
   const size_t lda = a_cols + pad, ldb = b_cols + pad, ldc = g.n + pad;
@@ -208,6 +208,39 @@ TEST(GemmBackend, AutoSettingAndEnvironment) {
   EXPECT_NE(testing::error_of([] { parse_config("gemm:\n  backend: cublas\n", "g.yaml"); })
                 .find("gemm.backend = 'cublas' is not one of: auto, clblast, host"),
             std::string::npos);
+}
+
+// Few rows against a large transposed B (2^20 elements or more): kernels/skinny.cl, which reads B
+// once. Against the Eigen reference within the dot-product bound, with tails in k (not a multiple
+// of 16), padding and offsets, beta 0 over NaNs in C, in both walks of skinny_nt (a CPU
+// device's contiguous runs and a GPU's interleaved vectors), and the same bits twice.
+TEST(Gemm, SkinnyProductsMatchTheReferenceInBothWalks) {
+  const GemmCase cases[] = {{6, 4000, 300, false, true}, {16, 2000, 525, false, true}, {5, 1030, 1031, false, true},
+                            {1, 1024, 1024, false, true}};
+  for (bool cpu_walk : {true, false}) {
+    DeviceEntry entry = testing::device().info();
+    entry.is_cpu = cpu_walk;
+    Context context(entry);
+    for (const GemmCase& g : cases) {
+      for (const auto& [alpha, beta] : {std::pair{1.0f, 0.0f}, std::pair{-0.75f, 1.0f}, std::pair{2.0f, -0.5f}}) {
+        const Check check = run_case<float>(g, 3, 7, alpha, beta, 1, 11, context);
+        EXPECT_LE(check.max_error_over_bound, 1.0)
+            << g.m << "x" << g.n << "x" << g.k << " tb " << g.transpose_b << " beta " << beta << " cpu walk " << cpu_walk;
+      }
+      // beta = 0: C is written, never read (it may hold NaNs); twice gives the same bits.
+      const size_t b_elements = g.n * g.k;
+      auto a = Tensor<float>::from_host(context, {g.m * g.k}, testing::random_values<float>(g.m * g.k, 3));
+      auto b = Tensor<float>::from_host(context, {b_elements}, testing::random_values<float>(b_elements, 4));
+      Tensor<float> c(context, {g.m * g.n});
+      c.fill(std::numeric_limits<float>::quiet_NaN());
+      const auto tb = g.transpose_b ? Transpose::kYes : Transpose::kNo;
+      gemm<float>(Transpose::kNo, tb, g.m, g.n, g.k, 1.0f, a, g.k, b, g.transpose_b ? g.k : g.n, 0.0f, c, g.n);
+      const auto first = c.download();
+      for (float v : first) ASSERT_TRUE(std::isfinite(v)) << g.m << "x" << g.n << "x" << g.k;
+      gemm<float>(Transpose::kNo, tb, g.m, g.n, g.k, 1.0f, a, g.k, b, g.transpose_b ? g.k : g.n, 0.0f, c, g.n);
+      EXPECT_EQ(c.download(), first);
+    }
+  }
 }
 
 }  // namespace

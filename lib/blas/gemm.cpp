@@ -12,6 +12,7 @@
 
 #include "core/error.hpp"
 #include "core/worker_pool.hpp"
+#include "runtime/launch.hpp"
 
 namespace magicvo {
 
@@ -321,6 +322,29 @@ std::string gemm_tuning_name(GemmTuning tuning) {
   return tuning == GemmTuning::kPinned ? "pinned PoCL-CPU parameters" : "CLBlast database";
 }
 
+// Products with few rows of C against a large transposed B (the Bi-LSTM's input projection and
+// recurrence): kernels/skinny.cl reads B once, where a general GEMM pads the rows to its tiles and
+// packs or re-reads B. MAGICVO_SKINNY_GEMM=0 turns it off, to compare.
+constexpr size_t kSkinnyRows = 16;
+constexpr double kSkinnyMinB = 1 << 20;  // elements of B
+constexpr size_t kSkinnyGroup = 8;       // items per column (1, 8 and 64 measured on PoCL: 8 best)
+
+bool skinny_enabled() {
+  const char* env = std::getenv("MAGICVO_SKINNY_GEMM");
+  return !(env && std::string(env) == "0");
+}
+
+template <typename T>
+void skinny_gemm_nt(size_t m, size_t n, size_t k, T alpha, const Tensor<T>& a, size_t lda, const Tensor<T>& b,
+                    size_t ldb, T beta, Tensor<T>& c, size_t ldc) {
+  Context& context = c.context();
+  const size_t group = context.reduction_group(kSkinnyGroup);
+  const std::string options = precision_options<T>() + " -DROWS=" + std::to_string(m) + " -DSKINNY_GROUP=" +
+                              std::to_string(group) + (context.info().is_cpu ? " -DITEM_CONTIGUOUS" : "");
+  launch_in_groups(context, context.kernel("skinny", "skinny_nt", options), cl::NDRange(n * group), cl::NDRange(group),
+                   as_int(n), as_int(k), alpha, beta, a, as_int(lda), b, as_int(ldb), c, as_int(ldc));
+}
+
 template <typename T>
 void gemm_strided_batched(Transpose transpose_a, Transpose transpose_b, size_t m, size_t n, size_t k, T alpha,
                           const Tensor<T>& a, size_t lda, size_t stride_a, const Tensor<T>& b, size_t ldb,
@@ -334,6 +358,10 @@ void gemm_strided_batched(Transpose transpose_a, Transpose transpose_b, size_t m
   check_operand(routine, "B", b, tb ? n : k, tb ? k : n, ldb, stride_b, batch);
   check_operand(routine, "C", c, m, n, ldc, stride_c, batch);
   Context& context = c.context();
+  if (batch == 1 && !ta && tb && m <= kSkinnyRows && double(n) * double(k) >= kSkinnyMinB && skinny_enabled()) {
+    skinny_gemm_nt(m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+    return;
+  }
   if (gemm_backend(context) == GemmBackend::kHost) {
     host_gemm(ta, tb, m, n, k, alpha, a, lda, stride_a, (batch - 1) * stride_a + matrix_extent(ta ? k : m, ta ? m : k, lda),
               b, ldb, stride_b, (batch - 1) * stride_b + matrix_extent(tb ? n : k, tb ? k : n, ldb), beta, c, ldc,
