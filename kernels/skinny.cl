@@ -10,6 +10,13 @@
 // per item walking down B) was no faster than OpenBLAS there (61 against 63 ms) and slower
 // inside the step, so it was not kept.
 
+#ifndef ROWS  // set by lib/blas/gemm.cpp; these defaults let the file build on its own
+#define ROWS 1
+#endif
+#ifndef SKINNY_GROUP
+#define SKINNY_GROUP 8
+#endif
+
 // C[i, j] = dot(A[i, :], B[j, :]). One work-group of SKINNY_GROUP items per
 // column j; the items split row j of B, read 16 at a time, and a fixed-shape tree adds their sums.
 // How an item walks the row is chosen per device type, as in kernels/reduce.cl: interleaved
