@@ -48,3 +48,42 @@ kernel __attribute__((reqd_work_group_size(REDUCE_GROUP, 1, 1))) void sum_square
   }
   if (lid == 0) partial[partial_offset + get_group_id(0)] = scratch[0];
 }
+
+// A training step's control for the optimizer's kernels (kernels/optim.cl), from the partial sums
+// of squares of every gradient (sum_squares above, one slice after another) and the loss terms,
+// on one work-item in a fixed order:
+//   control[0] = the clipping coefficient max_norm / (norm + 1e-6) when below 1, else 1, with norm
+//                the root of the sum over partial sums clip_first .. clip_end - 1;
+//   control[1] = 1 (the scale of unclipped gradients);
+//   control[2] = 1 when any partial sum or loss term is not finite (the update is skipped), else 0.
+// The sum runs in double where the device has it, in the order the host sums the same partial
+// sums for the step's reported norm (lib/optim/grad_clip.cpp), so both agree bit for bit there.
+#if defined(cl_khr_fp64)
+#pragma OPENCL EXTENSION cl_khr_fp64 : enable
+typedef double control_accumulator;
+#else
+typedef float control_accumulator;
+#endif
+kernel void step_control(const int groups, const int clip_first, const int clip_end, const real max_norm,
+                         const int terms_count, global const real* partial, const int partial_offset,
+                         global const real* terms, const int terms_offset, global real* control,
+                         const int control_offset) {
+  if (get_global_id(0) != 0) return;
+  int finite = 1;
+  control_accumulator sum = 0;
+  for (int g = 0; g < groups; ++g) {
+    const real v = partial[partial_offset + g];
+    if (!isfinite(v)) finite = 0;
+    if (g >= clip_first && g < clip_end) sum += (control_accumulator)v;
+  }
+  for (int t = 0; t < terms_count; ++t)
+    if (!isfinite(terms[terms_offset + t])) finite = 0;
+  real coefficient = 1;
+  if (max_norm > (real)0) {
+    const control_accumulator c = (control_accumulator)max_norm / (sqrt(sum) + (control_accumulator)1e-6);
+    if (c < (control_accumulator)1) coefficient = (real)c;
+  }
+  control[control_offset] = coefficient;
+  control[control_offset + 1] = 1;
+  control[control_offset + 2] = finite ? 0 : 1;
+}

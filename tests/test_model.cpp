@@ -366,16 +366,27 @@ TEST(MagicVOModel, ANonFiniteGradientOutsideTheClippedSetStopsTheStepBeforeTheUp
   auto target = Tensor<float>::from_host(context, {2, 3, 6}, std::vector<float>(36, 0.0f));
   std::vector<std::vector<float>> before;
   for (auto* p : model.parameters()) before.push_back(p->value.download());
+  std::vector<std::vector<float>> state_before;
+  for (const auto& state : optimizer->state()) state_before.push_back(state.tensor->download());
   RandomStream stream{config.seed, 0};
   const StepResult step = training_step(model, *optimizer, frames, target, stream, config.loss, config.clip);
   EXPECT_TRUE(std::isfinite(step.loss)) << step.loss;
   EXPECT_EQ(step.non_finite, "fc.2.weight (gradient)");
-  const auto parameters = model.parameters();
-  for (size_t i = 0; i < parameters.size(); ++i)
-    EXPECT_EQ(parameters[i]->value.download(), before[i]) << parameters[i]->name << " changed: the update was applied";
-  // A non-finite loss stops the step before backward.
+  // The device's step control skipped the update: parameters, optimizer state and step count as before.
+  auto unchanged = [&](const char* when) {
+    const auto parameters = model.parameters();
+    for (size_t i = 0; i < parameters.size(); ++i)
+      EXPECT_EQ(parameters[i]->value.download(), before[i]) << parameters[i]->name << " changed " << when;
+    const auto state = optimizer->state();
+    for (size_t i = 0; i < state.size(); ++i)
+      EXPECT_EQ(state[i].tensor->download(), state_before[i]) << state[i].name << " changed " << when;
+    EXPECT_EQ(optimizer->steps(), 0u) << when;
+  };
+  unchanged("after a non-finite gradient");
+  // A non-finite loss: named, and nothing is updated either.
   auto nan_target = Tensor<float>::from_host(context, {2, 3, 6}, std::vector<float>(36, NAN));
   EXPECT_EQ(training_step(model, *optimizer, frames, nan_target, stream, config.loss, config.clip).non_finite, "loss");
+  unchanged("after a non-finite loss");
 }
 
 // The per-stage profile only waits for the device at each stage's ends: a profiled step computes
@@ -411,8 +422,8 @@ TEST(StepProfile, AProfiledStepComputesTheSameBitsAndNamesEveryStage) {
       EXPECT_GT(stage.seconds, 0.0) << stage.name;
     }
     EXPECT_EQ(names, (std::vector<std::string>{"zero gradients", "encoder forward", "lstm forward", "head forward",
-                                                "loss (read)", "head backward", "lstm backward", "encoder backward",
-                                                "gradient norms (read)", "clipping", "optimizer"}));
+                                                "loss", "head backward", "lstm backward", "encoder backward",
+                                                "gradient norms", "optimizer", "read back"}));
   }
   EXPECT_EQ(losses[0], losses[2]);
   EXPECT_EQ(losses[1], losses[3]);
@@ -451,7 +462,7 @@ TEST(StepProfile, BenchStepJsonReportsEveryStageConsistently) {
   }
   for (const char* name : {"encoder forward", "encoder backward", "lstm forward", "lstm backward", "optimizer"})
     EXPECT_TRUE(names.count(name)) << name;
-  EXPECT_GT(json["stages"][json["stages"].size() - 1]["gbytes_per_second"].get<double>(), 0.0);  // the optimizer
+  EXPECT_GT(json["stages"][json["stages"].size() - 2]["gbytes_per_second"].get<double>(), 0.0);  // the optimizer
 }
 
 }  // namespace

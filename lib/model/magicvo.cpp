@@ -128,22 +128,39 @@ void MagicVO<T>::backward(Tensor<T>& dpose) {
 }
 
 template <typename T>
-double pose_loss(const Tensor<T>& pose, const Tensor<T>& target, double rotation_weight, Tensor<T>& dpose) {
+void pose_loss_terms(const Tensor<T>& pose, const Tensor<T>& target, double rotation_weight, Tensor<T>& dpose,
+                     Tensor<T>& terms) {
   if (pose.numel() % 6 != 0 || target.numel() != pose.numel() || dpose.numel() != pose.numel())
     fail("pose loss: pose {}, target {} and gradient {} must be equal multiples of 6", shape_string(pose.shape()),
          shape_string(target.shape()), shape_string(dpose.shape()));
   const size_t pairs = pose.numel() / 6;
+  if (terms.numel() != pairs) fail("pose loss: {} terms for {} pairs", terms.numel(), pairs);
   Context& context = pose.context();
-  Tensor<T> terms(context, {pairs});
-  launch(context, context.kernel("model", "pose_loss", precision_options<T>()), cl::NDRange(pairs),
-         as_int(pairs), T(rotation_weight), pose, target, terms, dpose);
+  launch(context, context.kernel("model", "pose_loss", precision_options<T>()), cl::NDRange(pairs), as_int(pairs),
+         T(rotation_weight), pose, target, terms, dpose);
+}
+
+template <typename T>
+double pose_loss_from_terms(const std::vector<T>& terms) {
   double sum = 0;
-  for (T term : terms.download()) sum += double(term);
-  return sum / double(pairs);
+  for (T term : terms) sum += double(term);
+  return sum / double(terms.size());
+}
+
+template <typename T>
+double pose_loss(const Tensor<T>& pose, const Tensor<T>& target, double rotation_weight, Tensor<T>& dpose) {
+  Tensor<T> terms(pose.context(), {pose.numel() / 6});
+  pose_loss_terms(pose, target, rotation_weight, dpose, terms);
+  return pose_loss_from_terms(terms.download());
 }
 
 template class MagicVO<float>;
 template class MagicVO<double>;
+template void pose_loss_terms<float>(const Tensor<float>&, const Tensor<float>&, double, Tensor<float>&, Tensor<float>&);
+template void pose_loss_terms<double>(const Tensor<double>&, const Tensor<double>&, double, Tensor<double>&,
+                                      Tensor<double>&);
+template double pose_loss_from_terms<float>(const std::vector<float>&);
+template double pose_loss_from_terms<double>(const std::vector<double>&);
 template double pose_loss<float>(const Tensor<float>&, const Tensor<float>&, double, Tensor<float>&);
 template double pose_loss<double>(const Tensor<double>&, const Tensor<double>&, double, Tensor<double>&);
 

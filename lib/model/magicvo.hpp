@@ -69,6 +69,13 @@ class MagicVO {
 // Writes its gradient into dpose; the sum is taken on the host in a fixed order.
 template <typename T>
 double pose_loss(const Tensor<T>& pose, const Tensor<T>& target, double rotation_weight, Tensor<T>& dpose);
+// The same in two halves, so a training step reads nothing back until it ends: the per-pair terms
+// and dpose enqueued (terms has one element per pair), then the mean of the terms read back.
+template <typename T>
+void pose_loss_terms(const Tensor<T>& pose, const Tensor<T>& target, double rotation_weight, Tensor<T>& dpose,
+                     Tensor<T>& terms);
+template <typename T>
+double pose_loss_from_terms(const std::vector<T>& terms);
 
 extern template class MagicVO<float>;
 extern template class MagicVO<double>;

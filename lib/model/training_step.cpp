@@ -1,10 +1,11 @@
 #include "model/training_step.hpp"
 
 #include <cmath>
-#include <map>
+#include <algorithm>
 
 #include "core/error.hpp"
 #include "optim/grad_clip.hpp"
+#include "runtime/launch.hpp"
 
 namespace magicvo {
 
@@ -27,44 +28,60 @@ StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tenso
   const Tensor<T>& pose = model.forward(frames, stream, /*training=*/true);
   if (target.shape() != pose.shape())
     fail("training step: targets have shape {}, the poses {}", shape_string(target.shape()), shape_string(pose.shape()));
-  Tensor<T> dpose(pose.context(), pose.shape());
+  Tensor<T> dpose(context, pose.shape()), terms(context, {pose.numel() / 6});
   {
-    ProfiledStage stage(context, "loss (read)");
-    result.loss = pose_loss(pose, target, loss.rotation_weight, dpose);
-  }
-  if (!std::isfinite(result.loss)) {
-    result.non_finite = "loss";
-    return result;
+    ProfiledStage stage(context, "loss");
+    pose_loss_terms(pose, target, loss.rotation_weight, dpose, terms);
   }
   model.backward(dpose);
-  // Each gradient's sum of squares once (a fixed-order reduction): the finiteness check of every
-  // tensor and the clipped set's norm, summed in the clipped set's order.
+  // Every gradient's sum of squares, then the step's control on the device (the clipping
+  // coefficient, and whether anything was not finite), which the optimizer's kernels apply: the
+  // update needs no read back, and a non-finite loss or gradient leaves every tensor as it was.
   const ParameterList<T> parameters = model.parameters();
   std::vector<const Tensor<T>*> gradients;
   for (auto* p : parameters) gradients.push_back(&p->grad);
-  std::vector<double> sums;
+  SquareSums<T> squares;
+  Tensor<T> control(context, {3});
+  ParameterList<T> clipped;
+  size_t clip_begin = 0, clip_end = 0;
   {
-    ProfiledStage stage(context, "gradient norms (read)");
-    sums = sums_of_squares(gradients);  // one blocking read for all
-  }
-  std::map<const Parameter<T>*, double> squares;
-  for (size_t i = 0; i < parameters.size(); ++i) {
-    if (!std::isfinite(sums[i])) {
-      result.non_finite = parameters[i]->name + " (gradient)";
-      return result;
+    ProfiledStage stage(context, "gradient norms");
+    squares = enqueue_sums_of_squares(gradients);
+    if (clip.max_norm > 0) {
+      clipped = clipped_parameters(model, clip);
+      // The clipped set is a run of consecutive parameters (all of them, or the Bi-LSTM's).
+      const auto at = std::find(parameters.begin(), parameters.end(), clipped.front());
+      clip_begin = size_t(at - parameters.begin());
+      clip_end = clip_begin + clipped.size();
+      if (clip_end > parameters.size() || !std::equal(clipped.begin(), clipped.end(), at))
+        fail("training step: clip.scope '{}' is not a run of consecutive parameters", clip.scope);
     }
-    squares[parameters[i]] = sums[i];
+    launch(context, context.kernel("reduce", "step_control", precision_options<T>()), cl::NDRange(1),
+           as_int(squares.first.back()), as_int(squares.first[clip_begin]), as_int(squares.first[clip_end]),
+           T(clip.max_norm), as_int(terms.numel()), squares.partial.empty() ? control : squares.partial, terms, control);
   }
-  if (clip.max_norm > 0) {
-    const ParameterList<T> clipped = clipped_parameters(model, clip);
-    double sum = 0;
-    for (const auto* p : clipped) sum += squares.at(p);
-    result.grad_norm = std::sqrt(sum);
-    ProfiledStage stage(context, "clipping");
-    clip_to_norm(clipped, result.grad_norm, clip.max_norm);
+  {
+    ProfiledStage stage(context, "optimizer");
+    optimizer.step(control, clipped);
   }
-  ProfiledStage stage(context, "optimizer");
-  optimizer.step();
+  // The step's one wait: the loss terms and the partial sums, read when the update is done.
+  std::vector<T> term_values(terms.numel()), partial;
+  {
+    ProfiledStage stage(context, "read back");
+    context.queue().enqueueReadBuffer(terms.buffer(), CL_FALSE, terms.offset() * sizeof(T),
+                                      term_values.size() * sizeof(T), term_values.data());
+    if (!squares.partial.empty()) partial = squares.partial.download();  // blocking, after the read above
+  }
+  result.loss = pose_loss_from_terms(term_values);
+  const std::vector<double> sums = tensor_sums(squares, partial);
+  if (!std::isfinite(result.loss)) result.non_finite = "loss";
+  for (size_t i = 0; i < parameters.size() && result.non_finite.empty(); ++i)
+    if (!std::isfinite(sums[i])) result.non_finite = parameters[i]->name + " (gradient)";
+  if (!result.non_finite.empty()) {
+    optimizer.discard_last_step();  // the device skipped it
+    return result;
+  }
+  if (clip.max_norm > 0) result.grad_norm = std::sqrt(range_sum(squares, partial, clip_begin, clip_end));
   return result;
 }
 

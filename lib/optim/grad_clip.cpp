@@ -16,31 +16,49 @@ constexpr size_t kVector = 16;        // elements per load in sum_squares
 }  // namespace
 
 template <typename T>
-std::vector<double> sums_of_squares(const std::vector<const Tensor<T>*>& tensors) {
-  std::vector<double> sums(tensors.size(), 0.0);
+SquareSums<T> enqueue_sums_of_squares(const std::vector<const Tensor<T>*>& tensors) {
+  SquareSums<T> sums;
+  sums.first.assign(tensors.size() + 1, 0);
   if (tensors.empty()) return sums;
   Context& context = tensors.front()->context();
   const size_t group = context.reduction_group(kReduceGroup);
   // Each tensor's partial sums go to its own slice of one buffer: the same groups, the same
   // kernel and the same host order as one tensor at a time, so the same bits.
-  std::vector<size_t> first(tensors.size() + 1, 0);
   for (size_t i = 0; i < tensors.size(); ++i)
-    first[i + 1] = first[i] + (tensors[i]->numel() == 0 ? 0 : std::min(kMaxGroups, (tensors[i]->numel() + kVector * group - 1) / (kVector * group)));
-  if (first.back() == 0) return sums;
-  Tensor<T> partial(context, {first.back()});
+    sums.first[i + 1] = sums.first[i] + (tensors[i]->numel() == 0 ? 0 : std::min(kMaxGroups, (tensors[i]->numel() + kVector * group - 1) / (kVector * group)));
+  if (sums.first.back() == 0) return sums;
+  sums.partial = Tensor<T>(context, {sums.first.back()});
   cl::Kernel& kernel =
       context.kernel("reduce", "sum_squares", precision_options<T>() + " -DREDUCE_GROUP=" + std::to_string(group) +
                          (context.info().is_cpu ? " -DITEM_CONTIGUOUS" : ""));
   for (size_t i = 0; i < tensors.size(); ++i) {
-    const size_t groups = first[i + 1] - first[i];
+    const size_t groups = sums.first[i + 1] - sums.first[i];
     if (groups == 0) continue;
-    launch_in_groups(context, kernel, cl::NDRange(groups * group), cl::NDRange(group), as_int(tensors[i]->numel()), *tensors[i],
-           partial.view(first[i], {groups}));
+    launch_in_groups(context, kernel, cl::NDRange(groups * group), cl::NDRange(group), as_int(tensors[i]->numel()),
+                     *tensors[i], sums.partial.view(sums.first[i], {groups}));
   }
-  const std::vector<T> values = partial.download();
-  for (size_t i = 0; i < tensors.size(); ++i)
-    for (size_t g = first[i]; g < first[i + 1]; ++g) sums[i] += double(values[g]);
   return sums;
+}
+
+template <typename T>
+std::vector<double> tensor_sums(const SquareSums<T>& sums, const std::vector<T>& partial) {
+  std::vector<double> out(sums.first.size() - 1, 0.0);
+  for (size_t i = 0; i + 1 < sums.first.size(); ++i)
+    for (size_t g = sums.first[i]; g < sums.first[i + 1]; ++g) out[i] += double(partial[g]);
+  return out;
+}
+
+template <typename T>
+double range_sum(const SquareSums<T>& sums, const std::vector<T>& partial, size_t begin, size_t end) {
+  double sum = 0;
+  for (size_t g = sums.first[begin]; g < sums.first[end]; ++g) sum += double(partial[g]);
+  return sum;
+}
+
+template <typename T>
+std::vector<double> sums_of_squares(const std::vector<const Tensor<T>*>& tensors) {
+  const SquareSums<T> sums = enqueue_sums_of_squares(tensors);
+  return tensor_sums(sums, sums.partial.empty() ? std::vector<T>() : sums.partial.download());
 }
 
 template <typename T>
@@ -52,9 +70,9 @@ template <typename T>
 double global_grad_norm(const ParameterList<T>& parameters) {
   std::vector<const Tensor<T>*> gradients;
   for (const auto* p : parameters) gradients.push_back(&p->grad);
-  double sum = 0;
-  for (double s : sums_of_squares(gradients)) sum += s;  // the same order, one read
-  return std::sqrt(sum);
+  const SquareSums<T> sums = enqueue_sums_of_squares(gradients);
+  if (sums.partial.empty()) return 0.0;
+  return std::sqrt(range_sum(sums, sums.partial.download(), 0, gradients.size()));  // training_step's order
 }
 
 template <typename T>
@@ -83,6 +101,10 @@ ParameterList<T> parameters_with_prefix(const ParameterList<T>& parameters, cons
 }
 
 #define MAGICVO_INSTANTIATE(T)                                                                      \
+  template struct SquareSums<T>;                                                                   \
+  template SquareSums<T> enqueue_sums_of_squares<T>(const std::vector<const Tensor<T>*>&);         \
+  template std::vector<double> tensor_sums<T>(const SquareSums<T>&, const std::vector<T>&);        \
+  template double range_sum<T>(const SquareSums<T>&, const std::vector<T>&, size_t, size_t);       \
   template double sum_of_squares<T>(const Tensor<T>&);                                             \
   template std::vector<double> sums_of_squares<T>(const std::vector<const Tensor<T>*>&);           \
   template double global_grad_norm<T>(const ParameterList<T>&);                                    \

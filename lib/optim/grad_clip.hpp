@@ -10,6 +10,23 @@
 
 namespace magicvo {
 
+// The partial sums of squares of several tensors, enqueued and not yet read: tensor i's are
+// partial[first[i] .. first[i + 1] - 1], one per work-group of kernels/reduce.cl's sum_squares.
+template <typename T>
+struct SquareSums {
+  Tensor<T> partial;
+  std::vector<size_t> first;
+};
+template <typename T>
+SquareSums<T> enqueue_sums_of_squares(const std::vector<const Tensor<T>*>& tensors);
+// From the partial sums read back: each tensor's sum, in double, in group order.
+template <typename T>
+std::vector<double> tensor_sums(const SquareSums<T>& sums, const std::vector<T>& partial);
+// The sum over tensors begin .. end - 1, group after group in one double accumulator: the order of
+// the device's step_control (kernels/reduce.cl), so the two agree bit for bit.
+template <typename T>
+double range_sum(const SquareSums<T>& sums, const std::vector<T>& partial, size_t begin, size_t end);
+
 // sum of squares of one tensor, deterministic.
 template <typename T>
 double sum_of_squares(const Tensor<T>& tensor);

@@ -1,5 +1,6 @@
 #include "optim/optimizer.hpp"
 
+#include <algorithm>
 #include <cmath>
 
 #include "core/error.hpp"
@@ -41,18 +42,51 @@ cl::Kernel& optim_kernel(const Parameter<T>& p, const char* name) {
   return p.value.context().kernel("optim", name, precision_options<T>());
 }
 
+}  // namespace
+
+template <typename T>
+Optimizer<T>::Optimizer(std::string type, ParameterList<T> parameters)
+    : type_(std::move(type)), parameters_(std::move(parameters)) {
+  if (!parameters_.empty())
+    unit_control_ = Tensor<T>::from_host(parameters_.front()->value.context(), {3}, {T(1), T(1), T(0)});
+}
+
+template <typename T>
+void Optimizer<T>::step() {
+  if (parameters_.empty()) return void(++steps_);
+  ++steps_;
+  update(unit_control_, std::vector<int>(parameters_.size(), 1));
+}
+
+template <typename T>
+void Optimizer<T>::step(const Tensor<T>& control, const ParameterList<T>& clipped) {
+  if (control.numel() != 3) fail("optimizer: the step's control has {} elements, not 3", control.numel());
+  ++steps_;
+  std::vector<int> scale_index;
+  for (auto* p : parameters_) scale_index.push_back(std::find(clipped.begin(), clipped.end(), p) != clipped.end() ? 0 : 1);
+  update(control, scale_index);
+}
+
+template <typename T>
+void Optimizer<T>::discard_last_step() {
+  if (steps_ == 0) fail("optimizer: no step to discard");
+  --steps_;
+}
+
+namespace {
+
 template <typename T>
 class Adagrad final : public Optimizer<T> {
  public:
   Adagrad(const OptimizerConfig& c, ParameterList<T> parameters)
       : Optimizer<T>("adagrad", std::move(parameters)), config_(c), sum_(state_like(this->parameters_, T(c.initial_accumulator))) {}
-  void step() override {
-    ++this->steps_;
+  void update(const Tensor<T>& control, const std::vector<int>& scale_index) override {
     const T lr_t = T(scheduled_learning_rate(config_, this->steps_) / (1.0 + double(this->steps_ - 1) * config_.lr_decay));
     for (size_t i = 0; i < this->parameters_.size(); ++i) {
       Parameter<T>& p = *this->parameters_[i];
       launch(p.value.context(), optim_kernel(p, "adagrad_step"), cl::NDRange(p.value.numel()),
-             as_int(p.value.numel()), p.value, p.grad, sum_[i], lr_t, T(config_.adagrad_eps), T(config_.weight_decay));
+             as_int(p.value.numel()), p.value, p.grad, sum_[i], lr_t, T(config_.adagrad_eps), T(config_.weight_decay),
+             control, scale_index[i]);
     }
   }
   std::vector<OptimizerState<T>> state() override {
@@ -74,8 +108,7 @@ class Adam final : public Optimizer<T> {
         config_(c),
         exp_avg_(state_like(this->parameters_, T(0))),
         exp_avg_sq_(state_like(this->parameters_, T(0))) {}
-  void step() override {
-    ++this->steps_;
+  void update(const Tensor<T>& control, const std::vector<int>& scale_index) override {
     const double t = double(this->steps_);
     const T step_size = T(scheduled_learning_rate(config_, this->steps_) / (1.0 - std::pow(config_.beta1, t)));
     const T correction2_sqrt = T(std::sqrt(1.0 - std::pow(config_.beta2, t)));
@@ -83,7 +116,7 @@ class Adam final : public Optimizer<T> {
       Parameter<T>& p = *this->parameters_[i];
       launch(p.value.context(), optim_kernel(p, "adam_step"), cl::NDRange(p.value.numel()),
              as_int(p.value.numel()), p.value, p.grad, exp_avg_[i], exp_avg_sq_[i], T(config_.beta1), T(config_.beta2),
-             step_size, correction2_sqrt, T(config_.adam_eps), T(config_.weight_decay));
+             step_size, correction2_sqrt, T(config_.adam_eps), T(config_.weight_decay), control, scale_index[i]);
     }
   }
   std::vector<OptimizerState<T>> state() override {
@@ -107,16 +140,15 @@ class Sgd final : public Optimizer<T> {
       : Optimizer<T>("sgd", std::move(parameters)), config_(c) {
     if (c.momentum != 0) buffer_ = state_like(this->parameters_, T(0));
   }
-  void step() override {
-    const int first = this->steps_ == 0 ? 1 : 0;
-    ++this->steps_;
+  void update(const Tensor<T>& control, const std::vector<int>& scale_index) override {
+    const int first = this->steps_ == 1 ? 1 : 0;
     const T lr = T(scheduled_learning_rate(config_, this->steps_));
     for (size_t i = 0; i < this->parameters_.size(); ++i) {
       Parameter<T>& p = *this->parameters_[i];
       const Tensor<T>& buffer = buffer_.empty() ? p.grad : buffer_[i];  // unused without momentum
       launch(p.value.context(), optim_kernel(p, "sgd_step"), cl::NDRange(p.value.numel()),
              as_int(p.value.numel()), p.value, p.grad, buffer, lr, T(config_.momentum),
-             T(config_.weight_decay), first);
+             T(config_.weight_decay), first, control, scale_index[i]);
     }
   }
   std::vector<OptimizerState<T>> state() override {
@@ -144,6 +176,8 @@ std::unique_ptr<Optimizer<T>> make_optimizer(const OptimizerConfig& config, Para
   fail("optimizer: unknown type '{}' (adagrad, adam or sgd)", config.type);
 }
 
+template class Optimizer<float>;
+template class Optimizer<double>;
 template std::unique_ptr<Optimizer<float>> make_optimizer<float>(const OptimizerConfig&, ParameterList<float>);
 template std::unique_ptr<Optimizer<double>> make_optimizer<double>(const OptimizerConfig&, ParameterList<double>);
 

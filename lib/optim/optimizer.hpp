@@ -47,7 +47,13 @@ class Optimizer {
  public:
   virtual ~Optimizer() = default;
   // One update of every parameter from its gradient.
-  virtual void step() = 0;
+  void step();
+  // The same under a step's device-side control (3 elements, see kernels/optim.cl): a gradient is
+  // scaled by control[0] where its parameter is in `clipped`, by control[1] elsewhere, and nothing
+  // is updated when control[2] != 0. Nothing is read back.
+  void step(const Tensor<T>& control, const ParameterList<T>& clipped);
+  // The device skipped the last step (its control said so): the step count goes back with it.
+  void discard_last_step();
   const std::string& type() const { return type_; }
   uint64_t steps() const { return steps_; }
   void set_steps(uint64_t steps) { steps_ = steps; }
@@ -55,10 +61,13 @@ class Optimizer {
   virtual std::vector<OptimizerState<T>> state() = 0;
 
  protected:
-  Optimizer(std::string type, ParameterList<T> parameters) : type_(std::move(type)), parameters_(std::move(parameters)) {}
+  Optimizer(std::string type, ParameterList<T> parameters);
+  // Enqueues step steps_ (already counted) of parameter i with `control` and its scale index.
+  virtual void update(const Tensor<T>& control, const std::vector<int>& scale_index) = 0;
   std::string type_;
   ParameterList<T> parameters_;
   uint64_t steps_ = 0;
+  Tensor<T> unit_control_;  // {1, 1, 0}: unscaled, applied
 };
 
 template <typename T>

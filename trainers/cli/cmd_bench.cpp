@@ -239,15 +239,13 @@ std::map<std::string, StageWork> stage_work(MagicVO<T>& model, const Config& con
   const double head = 2.0 * rows * (2 * h * m.head_hidden + m.head_hidden * 6);
   work["head forward"].flops = head;
   work["head backward"].flops = 2 * head;
-  double parameters = 0, clipped = 0;
+  double parameters = 0;
   for (auto* p : model.parameters()) parameters += double(p->value.numel());
-  for (auto* p : clipped_parameters(model, config.clip)) clipped += double(p->value.numel());
   const double arrays = config.optimizer.type == "adam" ? 7 : config.optimizer.type == "adagrad" ? 5
                         : config.optimizer.momentum != 0 ? 5 : 3;  // read and written per element
   work["zero gradients"].bytes = sizeof(T) * parameters;
-  work["gradient norms (read)"].bytes = sizeof(T) * parameters;
-  work["clipping"].bytes = 2 * sizeof(T) * clipped;
-  work["optimizer"].bytes = arrays * sizeof(T) * parameters;
+  work["gradient norms"].bytes = sizeof(T) * parameters;
+  work["optimizer"].bytes = arrays * sizeof(T) * parameters;  // the clipping coefficient applied on the way
   return work;
 }
 
@@ -320,8 +318,8 @@ void bench_step(const StepBenchOptions& o) {
   if (!o.json) {
     fmt::print("magicvo-cl: step {:.3f} s, {:.4f} s per pair, peak resident memory {:.0f} MiB\n", ours, ours / pairs,
                peak_rss_mib(RUSAGE_SELF));
-    fmt::print("per stage (a profiled step: each stage waits for the device at both ends; '(read)' stages hold the "
-               "step's blocking reads)\n{:<24} {:>10} {:>7} {:>12}\n", "stage", "ms", "share", "rate");
+    fmt::print("per stage (a profiled step: each stage waits for the device at both ends; 'read back' is the step's "
+               "one blocking read)\n{:<24} {:>10} {:>7} {:>12}\n", "stage", "ms", "share", "rate");
   }
   double staged = 0;
   for (const auto& stage : stages) {
