@@ -432,6 +432,9 @@ void bench_memory(const MemoryBenchOptions& o) {
   parameter.grad.fill(0.01f);
   auto optimizer = make_optimizer<float>(adam, {&parameter});
   row("device adam update (p, g, m, v; 28)", 28, best_time(context, o.repeats, [&] { optimizer->step(); }));
+  OptimizerConfig adagrad;
+  auto adagrad_optimizer = make_optimizer<float>(adagrad, {&parameter});
+  row("device adagrad update (p, g, sum; 20)", 20, best_time(context, o.repeats, [&] { adagrad_optimizer->step(); }));
 }
 
 struct DataBenchOptions {
