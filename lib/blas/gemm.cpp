@@ -327,6 +327,9 @@ std::string gemm_tuning_name(GemmTuning tuning) {
 // packs or re-reads B. MAGICVO_SKINNY_GEMM=0 turns it off, to compare.
 constexpr size_t kSkinnyRows = 16;
 constexpr double kSkinnyMinB = 1 << 20;  // elements of B
+// Every column re-reads A, so A must stay in a core's cache: measured on PoCL, conv1's weight
+// gradient at the demo's size (A = 16 x 61,440, 3.9 MB) took 18 ms here against OpenBLAS's 8.
+constexpr double kSkinnyMaxABytes = 1 << 20;
 constexpr size_t kSkinnyGroup = 8;       // items per column (1, 8 and 64 measured on PoCL: 8 best)
 
 bool skinny_enabled() {
@@ -358,7 +361,8 @@ void gemm_strided_batched(Transpose transpose_a, Transpose transpose_b, size_t m
   check_operand(routine, "B", b, tb ? n : k, tb ? k : n, ldb, stride_b, batch);
   check_operand(routine, "C", c, m, n, ldc, stride_c, batch);
   Context& context = c.context();
-  if (batch == 1 && !ta && tb && m <= kSkinnyRows && double(n) * double(k) >= kSkinnyMinB && skinny_enabled()) {
+  if (batch == 1 && !ta && tb && m <= kSkinnyRows && double(n) * double(k) >= kSkinnyMinB &&
+      double(m) * double(k) * sizeof(T) <= kSkinnyMaxABytes && skinny_enabled()) {
     skinny_gemm_nt(m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
     return;
   }
