@@ -267,5 +267,33 @@ TEST(FlowNetEncoder, FloatRunsAreBitwiseRepeatable) {
   EXPECT_EQ(run(), run());
 }
 
+// The encoder keeps each layer's column matrix from forward for backward (within a budget), and
+// backward consumes it: a second backward after one forward rebuilds them, and both give the same
+// bits (the rebuilt path is the one the convolution tests check against the host reference).
+TEST(FlowNetEncoder, KeptColumnsGiveTheSameGradientsAsRebuiltOnes) {
+  Context& context = testing::device();
+  EncoderConfig config;
+  config.width_multiplier = 0.125;
+  FlowNetEncoder<float> encoder(context, config);
+  HostRandom random(5);
+  encoder.init_default(random);
+  const Shape input = {3, 6, 64, 96};
+  auto x = Tensor<float>::from_host(context, input, testing::random_values<float>(element_count(input), 6));
+  const auto dy_values = testing::random_values<float>(element_count(encoder.output_shape(input)), 7);
+  auto backward = [&] {
+    for (auto* p : encoder.parameters()) p->grad.fill(0.0f);
+    auto dy = Tensor<float>::from_host(context, encoder.output_shape(input), dy_values);
+    Tensor<float> dx(context, input);
+    encoder.backward(dy, &dx);
+    std::vector<std::vector<float>> all = {dx.download()};
+    for (auto* p : encoder.parameters()) all.push_back(p->grad.download());
+    return all;
+  };
+  encoder.forward(x);
+  const auto kept = backward();
+  const auto rebuilt = backward();
+  EXPECT_EQ(kept, rebuilt);
+}
+
 }  // namespace
 }  // namespace magicvo

@@ -95,17 +95,38 @@ void expect_shape(const std::string& layer, const char* what, const Tensor<T>& t
 }  // namespace
 
 template <typename T>
-void Conv2d<T>::forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace) {
+size_t Conv2d<T>::col_elements(const Shape& x) const {
+  const Shape out = output_shape(x);
+  return shape_.col_rows() * out[0] * out[2] * out[3];
+}
+
+// Images per GEMM: the whole batch when its column matrix is kept outside the workspace (which
+// then holds only the channel-major product), else as many as the workspace holds.
+template <typename T>
+size_t Conv2d<T>::chunk_for(const Tensor<T>& workspace, const Tensor<T>* kept_col, const Shape& x) const {
+  if (!kept_col) return images_per_chunk(workspace, x[2], x[3]);
+  const Shape out = output_shape(x);
+  if (kept_col->numel() != col_elements(x))
+    fail("convolution '{}': kept column matrix has {} elements, the batch needs {}", name_, kept_col->numel(),
+         col_elements(x));
+  if (workspace.numel() < shape_.out_channels * out[0] * out[2] * out[3])
+    fail("convolution '{}': workspace has {} elements, the batch's product needs {}", name_, workspace.numel(),
+         shape_.out_channels * out[0] * out[2] * out[3]);
+  return out[0];
+}
+
+template <typename T>
+void Conv2d<T>::forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace, Tensor<T>* kept_col) {
   const Shape out = output_shape(x.shape());
   expect_shape(name_, "output", y, out);
   const size_t batch = out[0], height = x.dim(2), width = x.dim(3), out_area = out[2] * out[3];
   const size_t rows = shape_.col_rows(), channels = shape_.out_channels, image = shape_.in_channels * height * width;
-  const size_t chunk = images_per_chunk(workspace, height, width);
+  const size_t chunk = chunk_for(workspace, kept_col, x.shape());
   cl::Kernel& swap_axes = context_->kernel("conv", "swap_leading_axes", geometry_options());
   for (size_t n0 = 0; n0 < batch; n0 += chunk) {
     const size_t m = std::min(chunk, batch - n0), columns = m * out_area;
-    Tensor<T> col = workspace.view(0, {rows, columns});
-    Tensor<T> product = workspace.view(rows * columns, {channels, columns});
+    Tensor<T> col = kept_col ? kept_col->view(0, {rows, columns}) : workspace.view(0, {rows, columns});
+    Tensor<T> product = workspace.view(kept_col ? 0 : rows * columns, {channels, columns});
     im2col(x.view(n0 * image, {m * image}), m, height, width, out, col);
     gemm<T>(Transpose::kNo, Transpose::kNo, channels, columns, rows, T(1), weight_.value, rows, col, columns, T(0),
             product, columns);
@@ -118,14 +139,15 @@ void Conv2d<T>::forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace) 
 }
 
 template <typename T>
-void Conv2d<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, Tensor<T>* dx, Tensor<T>& workspace) {
+void Conv2d<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, Tensor<T>* dx, Tensor<T>& workspace,
+                         Tensor<T>* kept_col) {
   const Shape out = output_shape(x.shape());
   expect_shape(name_, "output", y, out);
   expect_shape(name_, "output gradient", dy, out);
   if (dx) expect_shape(name_, "input gradient", *dx, x.shape());
   const size_t batch = out[0], height = x.dim(2), width = x.dim(3), out_area = out[2] * out[3];
   const size_t rows = shape_.col_rows(), channels = shape_.out_channels, image = shape_.in_channels * height * width;
-  const size_t chunk = images_per_chunk(workspace, height, width);
+  const size_t chunk = chunk_for(workspace, kept_col, x.shape());
 
   if (leaky_relu_) leaky_relu_backward<T>(dy, y, dy);  // dy now holds dz, the pre-activation gradient
   bias_grad_accumulate<T>(dy, batch, channels, out_area, bias_.grad);
@@ -134,13 +156,13 @@ void Conv2d<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, 
   cl::Kernel& col2im = context_->kernel("conv", "col2im", geometry_options());
   for (size_t n0 = 0; n0 < batch; n0 += chunk) {
     const size_t m = std::min(chunk, batch - n0), columns = m * out_area;
-    Tensor<T> col = workspace.view(0, {rows, columns});
-    Tensor<T> dz = workspace.view(rows * columns, {channels, columns});
+    Tensor<T> col = kept_col ? kept_col->view(0, {rows, columns}) : workspace.view(0, {rows, columns});
+    Tensor<T> dz = workspace.view(kept_col ? 0 : rows * columns, {channels, columns});
     // (m, O, OHW) -> (O, m, OHW)
     launch(*context_, swap_axes, cl::NDRange(out_area, channels, m), as_int(m), as_int(channels),
            as_int(out_area), dy.view(n0 * channels * out_area, {m * channels * out_area}), dz);
     // dW += dz (O × m·OHW) · col^T (m·OHW × CKK); chunks are added in order.
-    im2col(x.view(n0 * image, {m * image}), m, height, width, out, col);
+    if (!kept_col) im2col(x.view(n0 * image, {m * image}), m, height, width, out, col);
     gemm<T>(Transpose::kNo, Transpose::kYes, channels, rows, columns, T(1), dz, columns, col, columns, T(1),
             weight_.grad, rows);
     if (!dx) continue;

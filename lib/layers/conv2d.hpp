@@ -47,17 +47,25 @@ class Conv2d {
   size_t workspace_elements(size_t batch, size_t height, size_t width, size_t limit = kDefaultWorkspaceLimit) const;
 
   // y = act(conv(x) + b). x (N, C, H, W); y must have output_shape(x).
-  void forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace);
+  // With `kept_col` (col_elements(x) elements), the whole batch's column matrix is built there in
+  // one piece and kept for backward, which then does not build it again (a memory-for-time trade
+  // the encoder makes within a budget).
+  void forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace, Tensor<T>* kept_col = nullptr);
 
   // From the forward pass's x and y and the output gradient dy: adds to weight().grad and
   // bias().grad, and writes dx when it is non-null. dy is consumed: it is overwritten with the
-  // gradient before the activation.
-  void backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, Tensor<T>* dx, Tensor<T>& workspace);
+  // gradient before the activation. `kept_col`, when given, is the column matrix forward kept for
+  // this x; it is consumed too (it holds the input gradient's columns afterwards).
+  void backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, Tensor<T>* dx, Tensor<T>& workspace,
+                Tensor<T>* kept_col = nullptr);
+  // Elements of the whole batch's column matrix for input shape x.
+  size_t col_elements(const Shape& x) const;
 
  private:
   std::string geometry_options() const;
   // Workspace elements per image: the column matrix and the channel-major GEMM output.
   size_t workspace_per_image(size_t height, size_t width) const;
+  size_t chunk_for(const Tensor<T>& workspace, const Tensor<T>* kept_col, const Shape& x) const;
   // Images per GEMM that `workspace` holds; fails naming the layer when not even one.
   size_t images_per_chunk(const Tensor<T>& workspace, size_t height, size_t width) const;
   // col (C*K*K, images*OH*OW) from `images` images (images, C, H, W).

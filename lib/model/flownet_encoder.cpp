@@ -75,11 +75,21 @@ void FlowNetEncoder<T>::allocate(const Shape& input) {
   if (input == input_shape_) return;
   outputs_.clear();
   gradients_.clear();
+  kept_cols_.clear();
+  kept_cols_valid_ = false;
   Shape shape = input;
-  size_t workspace = 0;
+  size_t workspace = 0, kept_bytes = 0;
+  bool keeping = true;
   for (const auto& layer : layers_) {
     workspace = std::max(workspace, layer->workspace_elements(shape[0], shape[2], shape[3]));
-    shape = layer->output_shape(shape);
+    const size_t col_bytes = layer->col_elements(shape) * sizeof(T);
+    const Shape out = layer->output_shape(shape);
+    // A kept column matrix needs the whole batch's product in the workspace.
+    keeping = keeping && kept_bytes + col_bytes <= kKeptColumnBytes &&
+              layer->shape().out_channels * out[0] * out[2] * out[3] <= workspace;
+    kept_cols_.push_back(keeping ? Tensor<T>(*context_, {layer->col_elements(shape)}) : Tensor<T>());
+    if (keeping) kept_bytes += col_bytes;
+    shape = out;
     outputs_.emplace_back(*context_, shape);
     gradients_.emplace_back(*context_, shape);
   }
@@ -91,7 +101,10 @@ template <typename T>
 const Tensor<T>& FlowNetEncoder<T>::forward(const Tensor<T>& x) {
   allocate(x.shape());
   input_ = x;
-  for (size_t i = 0; i < layers_.size(); ++i) layers_[i]->forward(i == 0 ? x : outputs_[i - 1], outputs_[i], workspace_);
+  for (size_t i = 0; i < layers_.size(); ++i)
+    layers_[i]->forward(i == 0 ? x : outputs_[i - 1], outputs_[i], workspace_,
+                        kept_cols_[i].empty() ? nullptr : &kept_cols_[i]);
+  kept_cols_valid_ = true;
   return outputs_.back();
 }
 
@@ -105,8 +118,10 @@ void FlowNetEncoder<T>::backward(Tensor<T>& dy, Tensor<T>* dx) {
     Tensor<T>& upstream = i + 1 == layers_.size() ? dy : gradients_[i];
     const Tensor<T>& layer_input = i == 0 ? input_ : outputs_[i - 1];
     Tensor<T>* input_grad = i == 0 ? dx : &gradients_[i - 1];
-    layers_[i]->backward(layer_input, outputs_[i], upstream, input_grad, workspace_);
+    Tensor<T>* kept = kept_cols_valid_ && !kept_cols_[i].empty() ? &kept_cols_[i] : nullptr;
+    layers_[i]->backward(layer_input, outputs_[i], upstream, input_grad, workspace_, kept);
   }
+  kept_cols_valid_ = false;  // backward consumed them
 }
 
 template class FlowNetEncoder<float>;

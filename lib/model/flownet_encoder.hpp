@@ -57,6 +57,12 @@ class FlowNetEncoder {
   Tensor<T> input_;  // the last forward's input (shares the caller's buffer)
   std::vector<Tensor<T>> outputs_, gradients_;
   Tensor<T> workspace_;
+  // Column matrices that forward keeps for backward, layer by layer from conv1 while they fit
+  // kKeptColumnBytes (an empty tensor: rebuilt in backward); valid from a forward to the next
+  // backward, which consumes them.
+  static constexpr size_t kKeptColumnBytes = size_t(256) << 20;
+  std::vector<Tensor<T>> kept_cols_;
+  bool kept_cols_valid_ = false;
 };
 
 extern template class FlowNetEncoder<float>;
