@@ -1,6 +1,9 @@
 #pragma once
-// One training step: zero the gradients, forward, the pose loss, backward, the finiteness of every
-// gradient, gradient clipping, the optimizer's update. Shared by the trainer, the PyTorch parity test and `magicvo bench step`.
+// One training step: zero the gradients, forward, the pose loss, backward, the finiteness of the
+// loss and of every gradient, gradient clipping, the optimizer's update. Everything is enqueued on
+// the device, the clipping coefficient and the finiteness check included (the optimizer's kernels
+// apply them); the step reads back once, at its end. Shared by the trainer, the PyTorch parity
+// test and `magicvo bench step`.
 #include <string>
 
 #include "model/magicvo.hpp"
@@ -22,7 +25,7 @@ struct StepResult {
   double grad_norm = 0;  // of the clipped set, before clipping (0 when clipping is off)
   // Empty, or the first tensor that held a NaN or an infinity: "loss", or a parameter's name with
   // " (gradient)". Every gradient is looked at, whatever clip.scope says; when one is not finite
-  // the step stops there and the optimizer's update is not applied.
+  // the optimizer's update is not applied (parameters, optimizer state and step count unchanged).
   std::string non_finite;
 };
 
