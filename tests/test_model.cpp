@@ -465,5 +465,24 @@ TEST(StepProfile, BenchStepJsonReportsEveryStageConsistently) {
   EXPECT_GT(json["stages"][json["stages"].size() - 2]["gbytes_per_second"].get<double>(), 0.0);  // the optimizer
 }
 
+// After its first step, a training step allocates no device buffer: the model, its layers and the
+// step keep theirs (counted by the context, every tensor's allocation included).
+TEST(MagicVOModel, AStepAfterTheFirstAllocatesNothing) {
+  Context& context = testing::device();
+  Config config = load_config(kConfigs + "tiny.yaml");
+  config.optimizer.schedule_steps = 10;
+  MagicVO<float> model(context, config.model);
+  model.init_default(config.seed);
+  auto optimizer = make_optimizer<float>(config.optimizer, model.parameters());
+  const Shape frames_shape = {2, 4, 3, 64, 128};
+  auto frames = Tensor<float>::from_host(context, frames_shape, testing::random_values<float>(element_count(frames_shape), 3));
+  auto target = Tensor<float>::from_host(context, {2, 3, 6}, testing::random_values<float>(36, 4, -0.2f, 0.2f));
+  RandomStream stream{config.seed, 0};
+  training_step(model, *optimizer, frames, target, stream, config.loss, config.clip);
+  const uint64_t after_first = context.allocation_count();
+  for (int step = 0; step < 3; ++step) training_step(model, *optimizer, frames, target, stream, config.loss, config.clip);
+  EXPECT_EQ(context.allocation_count(), after_first);
+}
+
 }  // namespace
 }  // namespace magicvo

@@ -46,6 +46,13 @@ class MagicVO {
   // A frozen encoder keeps its weights: backward stops at its output (and saves its cost).
   void set_encoder_frozen(bool frozen) { encoder_frozen_ = frozen; }
 
+  // A training step's own buffers, kept with the model so that a step allocates nothing after the
+  // first (lib/model/training_step.cpp sizes them).
+  struct StepBuffers {
+    Tensor<T> dpose, loss_terms, control, square_sums;
+  };
+  StepBuffers& step_buffers() { return step_buffers_; }
+
   // frames (B, T+1, C, H, W) -> poses (B, T, 6), valid until the next forward.
   const Tensor<T>& forward(const Tensor<T>& frames, RandomStream& stream, bool training);
   // From d loss / d pose (consumed): adds every parameter's gradient.
@@ -63,6 +70,7 @@ class MagicVO {
   bool encoder_frozen_ = false;
   Tensor<T> pairs_, lstm_dropped_, dfeatures_, dlstm_;
   Tensor<T> poses_;  // the head's output viewed as (B, T, 6)
+  StepBuffers step_buffers_;
 };
 
 // The loss of the paper's equation 5: mean over batch and time of |t_hat - t|^2 + w |phi_hat - phi|^2.

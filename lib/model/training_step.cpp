@@ -28,7 +28,15 @@ StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tenso
   const Tensor<T>& pose = model.forward(frames, stream, /*training=*/true);
   if (target.shape() != pose.shape())
     fail("training step: targets have shape {}, the poses {}", shape_string(target.shape()), shape_string(pose.shape()));
-  Tensor<T> dpose(context, pose.shape()), terms(context, {pose.numel() / 6});
+  auto& buffers = model.step_buffers();
+  if (buffers.dpose.empty() || buffers.dpose.shape() != pose.shape()) {
+    buffers.dpose = Tensor<T>(context, pose.shape());
+    buffers.loss_terms = Tensor<T>(context, {pose.numel() / 6});
+  }
+  if (buffers.control.empty()) buffers.control = Tensor<T>(context, {3});
+  Tensor<T>& dpose = buffers.dpose;
+  Tensor<T>& terms = buffers.loss_terms;
+  Tensor<T>& control = buffers.control;
   {
     ProfiledStage stage(context, "loss");
     pose_loss_terms(pose, target, loss.rotation_weight, dpose, terms);
@@ -41,12 +49,12 @@ StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tenso
   std::vector<const Tensor<T>*> gradients;
   for (auto* p : parameters) gradients.push_back(&p->grad);
   SquareSums<T> squares;
-  Tensor<T> control(context, {3});
   ParameterList<T> clipped;
   size_t clip_begin = 0, clip_end = 0;
   {
     ProfiledStage stage(context, "gradient norms");
-    squares = enqueue_sums_of_squares(gradients);
+    squares = enqueue_sums_of_squares(gradients, buffers.square_sums.empty() ? nullptr : &buffers.square_sums);
+    buffers.square_sums = squares.partial;
     if (clip.max_norm > 0) {
       clipped = clipped_parameters(model, clip);
       // The clipped set is a run of consecutive parameters (all of them, or the Bi-LSTM's).

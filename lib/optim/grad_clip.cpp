@@ -16,7 +16,7 @@ constexpr size_t kVector = 16;        // elements per load in sum_squares
 }  // namespace
 
 template <typename T>
-SquareSums<T> enqueue_sums_of_squares(const std::vector<const Tensor<T>*>& tensors) {
+SquareSums<T> enqueue_sums_of_squares(const std::vector<const Tensor<T>*>& tensors, const Tensor<T>* reuse) {
   SquareSums<T> sums;
   sums.first.assign(tensors.size() + 1, 0);
   if (tensors.empty()) return sums;
@@ -27,7 +27,7 @@ SquareSums<T> enqueue_sums_of_squares(const std::vector<const Tensor<T>*>& tenso
   for (size_t i = 0; i < tensors.size(); ++i)
     sums.first[i + 1] = sums.first[i] + (tensors[i]->numel() == 0 ? 0 : std::min(kMaxGroups, (tensors[i]->numel() + kVector * group - 1) / (kVector * group)));
   if (sums.first.back() == 0) return sums;
-  sums.partial = Tensor<T>(context, {sums.first.back()});
+  sums.partial = reuse && reuse->numel() == sums.first.back() ? *reuse : Tensor<T>(context, {sums.first.back()});
   cl::Kernel& kernel =
       context.kernel("reduce", "sum_squares", precision_options<T>() + " -DREDUCE_GROUP=" + std::to_string(group) +
                          (context.info().is_cpu ? " -DITEM_CONTIGUOUS" : ""));
@@ -102,7 +102,7 @@ ParameterList<T> parameters_with_prefix(const ParameterList<T>& parameters, cons
 
 #define MAGICVO_INSTANTIATE(T)                                                                      \
   template struct SquareSums<T>;                                                                   \
-  template SquareSums<T> enqueue_sums_of_squares<T>(const std::vector<const Tensor<T>*>&);         \
+  template SquareSums<T> enqueue_sums_of_squares<T>(const std::vector<const Tensor<T>*>&, const Tensor<T>*); \
   template std::vector<double> tensor_sums<T>(const SquareSums<T>&, const std::vector<T>&);        \
   template double range_sum<T>(const SquareSums<T>&, const std::vector<T>&, size_t, size_t);       \
   template double sum_of_squares<T>(const Tensor<T>&);                                             \

@@ -17,8 +17,9 @@ struct SquareSums {
   Tensor<T> partial;
   std::vector<size_t> first;
 };
+// `reuse`, when it has the right size, holds the partial sums instead of a new buffer.
 template <typename T>
-SquareSums<T> enqueue_sums_of_squares(const std::vector<const Tensor<T>*>& tensors);
+SquareSums<T> enqueue_sums_of_squares(const std::vector<const Tensor<T>*>& tensors, const Tensor<T>* reuse = nullptr);
 // From the partial sums read back: each tensor's sum, in double, in group order.
 template <typename T>
 std::vector<double> tensor_sums(const SquareSums<T>& sums, const std::vector<T>& partial);

@@ -101,6 +101,7 @@ extern "C" void CL_CALLBACK count_release(cl_mem, void* data) {
 }  // namespace
 
 void Context::account_allocation(const cl::Buffer& buffer, uint64_t bytes) {
+  ++allocation_count_;
   auto* released = new ReleasedBytes{allocated_, bytes};
   if (clSetMemObjectDestructorCallback(buffer(), count_release, released) != CL_SUCCESS) {
     delete released;

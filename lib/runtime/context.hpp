@@ -71,6 +71,8 @@ class Context {
   // device's global memory is refused before the allocation, naming the sizes (PoCL aborts the
   // process on an allocation it cannot back).
   uint64_t allocated_bytes() const { return *allocated_; }
+  // Buffers this context has allocated so far (a training step after the first allocates none).
+  uint64_t allocation_count() const { return allocation_count_; }
   // Counts `bytes` against the device's memory until `buffer` is released.
   void account_allocation(const cl::Buffer& buffer, uint64_t bytes);
   // Throws when `bytes` more would not fit; `what` names the allocation.
@@ -88,6 +90,7 @@ class Context {
   std::map<cl_kernel, size_t> kernel_group_limits_;
   GemmBackend gemm_backend_ = GemmBackend::kAuto;
   StageProfile profile_;
+  uint64_t allocation_count_ = 0;
   // Shared with the buffers' release callbacks, which may run after the Context is gone.
   std::shared_ptr<std::atomic<uint64_t>> allocated_ = std::make_shared<std::atomic<uint64_t>>(0);
 };
