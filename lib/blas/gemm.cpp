@@ -381,9 +381,17 @@ void gemm_strided_batched(Transpose transpose_a, Transpose transpose_b, size_t m
                                             stride_a, b.buffer()(), b.offset(), ldb, stride_b, beta, c.buffer()(),
                                             c.offset(), ldc, stride_c, batch, &queue, nullptr);
   } else {
-    status = clblast::Gemm<T>(clblast::Layout::kRowMajor, to_clblast(transpose_a), to_clblast(transpose_b), m, n, k,
-                              alpha, a.buffer()(), a.offset(), lda, b.buffer()(), b.offset(), ldb, beta, c.buffer()(),
-                              c.offset(), ldc, &queue, nullptr);
+    // CLBlast's temporary (padded and transposed operands) in the context's scratch buffer, not a
+    // buffer of its own per call.
+    size_t temp_bytes = 0;
+    status = clblast::GemmTempBufferSize<T>(clblast::Layout::kRowMajor, to_clblast(transpose_a),
+                                            to_clblast(transpose_b), m, n, k, a.offset(), lda, b.offset(), ldb,
+                                            c.offset(), ldc, &queue, temp_bytes);
+    if (status == clblast::StatusCode::kSuccess)
+      status = clblast::Gemm<T>(clblast::Layout::kRowMajor, to_clblast(transpose_a), to_clblast(transpose_b), m, n, k,
+                                alpha, a.buffer()(), a.offset(), lda, b.buffer()(), b.offset(), ldb, beta,
+                                c.buffer()(), c.offset(), ldc, &queue, nullptr,
+                                temp_bytes > 0 ? context.scratch(temp_bytes)() : nullptr);
   }
   if (status != clblast::StatusCode::kSuccess)
     fail("{} (m={}, n={}, k={}, transA={}, transB={}, batch={}) on '{}' failed: {} ({})", routine, m, n, k, ta, tb,

@@ -38,6 +38,7 @@ Context::~Context() {
                  describe(error).c_str());
   }
   kernel_group_limits_.clear();
+  scratch_ = cl::Buffer();
   kernels_.clear();
   programs_.clear();
   if (--open_contexts == 0) clblast::ClearCache();
@@ -78,6 +79,20 @@ std::pair<cl::NDRange, cl::NDRange> Context::work_shape(const cl::Kernel& kernel
   if (dims == 1) return {cl::NDRange(rounded[0]), cl::NDRange(local[0])};
   if (dims == 2) return {cl::NDRange(rounded[0], rounded[1]), cl::NDRange(local[0], local[1])};
   return {cl::NDRange(rounded[0], rounded[1], rounded[2]), cl::NDRange(local[0], local[1], local[2])};
+}
+
+const cl::Buffer& Context::scratch(size_t bytes) {
+  if (bytes <= scratch_bytes_ && scratch_() != nullptr) return scratch_;
+  const size_t size = std::max<size_t>(bytes, 1);
+  check_allocation(size, fmt::format("the GEMM scratch buffer ({} bytes)", size));
+  try {
+    scratch_ = cl::Buffer(context_, CL_MEM_READ_WRITE, size);
+  } catch (const cl::Error& error) {
+    fail("allocating the GEMM scratch buffer ({} bytes) on '{}': {}", size, info_.name, describe(error));
+  }
+  account_allocation(scratch_, size);
+  scratch_bytes_ = size;
+  return scratch_;
 }
 
 void Context::check_allocation(uint64_t bytes, const std::string& what) const {

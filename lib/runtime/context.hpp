@@ -71,6 +71,11 @@ class Context {
   // device's global memory is refused before the allocation, naming the sizes (PoCL aborts the
   // process on an allocation it cannot back).
   uint64_t allocated_bytes() const { return *allocated_; }
+  // A device buffer of at least `bytes`, kept and grown only when a larger one is asked for: the
+  // temporary of CLBlast's GEMM, sized by GemmTempBufferSize, so that GEMMs allocate nothing once
+  // the largest has run. One user at a time (the in-order queue orders its uses).
+  const cl::Buffer& scratch(size_t bytes);
+
   // Buffers this context has allocated so far (a training step after the first allocates none).
   uint64_t allocation_count() const { return allocation_count_; }
   // Counts `bytes` against the device's memory until `buffer` is released.
@@ -91,6 +96,8 @@ class Context {
   GemmBackend gemm_backend_ = GemmBackend::kAuto;
   StageProfile profile_;
   uint64_t allocation_count_ = 0;
+  cl::Buffer scratch_;
+  size_t scratch_bytes_ = 0;
   // Shared with the buffers' release callbacks, which may run after the Context is gone.
   std::shared_ptr<std::atomic<uint64_t>> allocated_ = std::make_shared<std::atomic<uint64_t>>(0);
 };
