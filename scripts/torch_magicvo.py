@@ -92,6 +92,7 @@ def arguments():
     p.add_argument("--clip-scope", choices=["lstm", "all"], default="lstm")
     p.add_argument("--double", type=int, default=1, help="parity: compute in float64")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--repeats", type=int, default=2, help="bench: timed steps after the warm-up (the best is kept)")
     p.add_argument("--seed", type=int, default=0)
     return p.parse_args()
 
@@ -145,13 +146,17 @@ def bench(a):
 
     step()  # warm-up
     times = []
-    for _ in range(2):
+    for _ in range(a.repeats):
         start = time.perf_counter()
         step()
         times.append(time.perf_counter() - start)
     best = min(times)
+    # This process's own peak (VmHWM starts again at exec; getrusage's maxrss would include the
+    # forking parent's pages).
+    with open("/proc/self/status") as status:
+        peak_kib = next(int(line.split()[1]) for line in status if line.startswith("VmHWM:"))
     print(f"torch {torch.__version__} threads {torch.get_num_threads()} B={a.batch} T={a.steps}: "
-          f"step {best:.3f} s, {best / (a.batch * a.steps):.3f} s per pair")
+          f"step {best:.3f} s, {best / (a.batch * a.steps):.3f} s per pair, peak resident {peak_kib / 1024:.0f} MiB")
 
 
 if __name__ == "__main__":

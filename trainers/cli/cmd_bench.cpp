@@ -355,7 +355,8 @@ void bench_step(const StepBenchOptions& o) {
     return finish("python3-torch is not installed");
   }
   const std::string command = fmt::format(
-      "/usr/bin/python3 {} bench --threads {} {}", o.torch_script, std::max(1u, std::thread::hardware_concurrency()),
+      "/usr/bin/python3 {} bench --threads {} --repeats {} {}", o.torch_script,
+      std::max(1u, std::thread::hardware_concurrency()), o.repeats,
       torch_magicvo_arguments(m, {o.batch, o.steps, config.loss.rotation_weight, config.optimizer.learning_rate,
                                   config.clip.max_norm, config.clip.scope}));
   const int status = run_command(command, output);
@@ -365,15 +366,18 @@ void bench_step(const StepBenchOptions& o) {
     return finish(fmt::format("the script failed (status {})", status));
   }
   const double theirs = std::stod(output.substr(at + 5));
+  // The script reports its own peak (its VmHWM): the children's getrusage peak would count the
+  // pages the child shared with this process between fork and exec.
+  const size_t peak_at = output.find("peak resident ");
+  const double their_peak = peak_at == std::string::npos ? 0.0 : std::stod(output.substr(peak_at + 14));
   report["pytorch"] = {{"measured", true},
                        {"step_seconds", theirs},
                        {"seconds_per_pair", theirs / pairs},
-                       {"peak_rss_mib", peak_rss_mib(RUSAGE_CHILDREN)},
+                       {"peak_rss_mib", their_peak},
                        {"output", output}};
   report["ratio"] = ours / theirs;
   if (!o.json) {
     fmt::print("pytorch (same step, same machine, this run): {}", output);
-    fmt::print("pytorch peak resident memory: {:.0f} MiB\n", peak_rss_mib(RUSAGE_CHILDREN));
     fmt::print("ratio magicvo-cl / pytorch: {:.2f} (above 1: slower than PyTorch)\n", ours / theirs);
   }
   finish("");
