@@ -90,6 +90,8 @@ def arguments():
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--max-norm", type=float, default=1.0)
     p.add_argument("--clip-scope", choices=["lstm", "all"], default="lstm")
+    p.add_argument("--optimizer", choices=["adagrad", "adam", "sgd"], default="adagrad",
+                   help="bench: the update to time (parity always uses Adagrad)")
     p.add_argument("--double", type=int, default=1, help="parity: compute in float64")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--repeats", type=int, default=2, help="bench: timed steps after the warm-up (the best is kept)")
@@ -132,7 +134,8 @@ def bench(a):
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
     model = MagicVO(a)
-    optimizer = torch.optim.Adagrad(model.parameters(), lr=a.lr)
+    optimizers = {"adagrad": torch.optim.Adagrad, "adam": torch.optim.Adam, "sgd": torch.optim.SGD}
+    optimizer = optimizers[a.optimizer](model.parameters(), lr=a.lr)
     frames = torch.randn(a.batch, a.steps + 1, a.frame_channels, a.height, a.width)
     target = torch.randn(a.batch, a.steps, 6) * 0.1
 
@@ -155,7 +158,7 @@ def bench(a):
     # forking parent's pages).
     with open("/proc/self/status") as status:
         peak_kib = next(int(line.split()[1]) for line in status if line.startswith("VmHWM:"))
-    print(f"torch {torch.__version__} threads {torch.get_num_threads()} B={a.batch} T={a.steps}: "
+    print(f"torch {torch.__version__} threads {torch.get_num_threads()} B={a.batch} T={a.steps} {a.optimizer}: "
           f"step {best:.3f} s, {best / (a.batch * a.steps):.3f} s per pair, peak resident {peak_kib / 1024:.0f} MiB")
 
 

@@ -358,7 +358,7 @@ void bench_step(const StepBenchOptions& o) {
       "/usr/bin/python3 {} bench --threads {} --repeats {} {}", o.torch_script,
       std::max(1u, std::thread::hardware_concurrency()), o.repeats,
       torch_magicvo_arguments(m, {o.batch, o.steps, config.loss.rotation_weight, config.optimizer.learning_rate,
-                                  config.clip.max_norm, config.clip.scope}));
+                                  config.clip.max_norm, config.clip.scope, config.optimizer.type}));
   const int status = run_command(command, output);
   const size_t at = output.find("step ");
   if (status != 0 || at == std::string::npos) {
