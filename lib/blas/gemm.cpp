@@ -343,7 +343,7 @@ void skinny_gemm_nt(size_t m, size_t n, size_t k, T alpha, const Tensor<T>& a, s
   Context& context = c.context();
   const size_t group = context.reduction_group(kSkinnyGroup);
   const std::string options = precision_options<T>() + " -DROWS=" + std::to_string(m) + " -DSKINNY_GROUP=" +
-                              std::to_string(group) + (context.info().is_cpu ? " -DITEM_CONTIGUOUS" : "");
+                              std::to_string(group) + context.item_walk_option();
   launch_in_groups(context, context.kernel("skinny", "skinny_nt", options), cl::NDRange(n * group), cl::NDRange(group),
                    as_int(n), as_int(k), alpha, beta, a, as_int(lda), b, as_int(ldb), c, as_int(ldc));
 }

@@ -30,7 +30,7 @@ SquareSums<T> enqueue_sums_of_squares(const std::vector<const Tensor<T>*>& tenso
   sums.partial = reuse && reuse->numel() == sums.first.back() ? *reuse : Tensor<T>(context, {sums.first.back()});
   cl::Kernel& kernel =
       context.kernel("reduce", "sum_squares", precision_options<T>() + " -DREDUCE_GROUP=" + std::to_string(group) +
-                         (context.info().is_cpu ? " -DITEM_CONTIGUOUS" : ""));
+                         context.item_walk_option());
   for (size_t i = 0; i < tensors.size(); ++i) {
     const size_t groups = sums.first[i + 1] - sums.first[i];
     if (groups == 0) continue;

@@ -56,6 +56,12 @@ class Context {
   static constexpr size_t kPreferredGroup = 256;
   std::pair<cl::NDRange, cl::NDRange> work_shape(const cl::Kernel& kernel, const cl::NDRange& global);
 
+  // The build option that picks how a streaming kernel's items walk their share of a long vector
+  // (kernels/reduce.cl, kernels/skinny.cl): " -DITEM_CONTIGUOUS" on a CPU device, where one thread
+  // runs a group's items one after another and contiguous runs stream at the memory's speed;
+  // nothing elsewhere, where neighbouring items read neighbouring vectors (coalesced loads).
+  const char* item_walk_option() const { return info_.is_cpu ? " -DITEM_CONTIGUOUS" : ""; }
+
   // The work-group size of a fixed-shape tree reduction: the largest power of two no larger than
   // `preferred` nor the device's limit. Fixed per device, so its summation order, and the bits it
   // gives, are too; a device with small work-groups (64 on some GPUs) gets a smaller tree.

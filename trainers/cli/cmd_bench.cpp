@@ -124,29 +124,36 @@ void bench_encoder(const EncoderBenchOptions& o) {
              (flops_forward + flops_backward) / whole / 1e9, whole * 1e3 / o.batch);
 }
 
-// The host's read bandwidth in bytes per second: a sum of squares over `bytes` of floats on every
-// hardware thread, best of `repeats` (STREAM's way; on a CPU device, the limit of a streaming pass).
-double host_read_bandwidth(size_t bytes, int repeats) {
-  const size_t n = bytes / sizeof(float);
+// The best time of `repeats` runs (after one that also faults the pages in) of body(begin, end)
+// over 0 .. n, split into equal parts, one per hardware thread.
+template <typename Body>
+double best_host_time(size_t n, int repeats, Body&& body) {
   const unsigned threads = std::max(1u, std::thread::hardware_concurrency());
-  std::vector<float> a(n, 1.0f);
-  std::vector<float> sums(threads);
   double best = std::numeric_limits<double>::infinity();
   for (int r = 0; r <= repeats; ++r) {
     const auto start = std::chrono::steady_clock::now();
     std::vector<std::thread> pool;
-    for (unsigned t = 0; t < threads; ++t)
-      pool.emplace_back([&, t] {
-        float s[16] = {};
-        for (size_t i = n * t / threads; i + 16 <= n * (t + 1) / threads; i += 16)
-          for (int l = 0; l < 16; ++l) s[l] += a[i + l] * a[i + l];
-        sums[t] = s[0];
-      });
+    for (unsigned t = 0; t < threads; ++t) pool.emplace_back([&, t] { body(n * t / threads, n * (t + 1) / threads); });
     for (auto& thread : pool) thread.join();
     const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-    if (r > 0) best = std::min(best, seconds);  // the first pass also faults the pages in
+    if (r > 0) best = std::min(best, seconds);
   }
-  return double(n * sizeof(float)) / best;
+  return best;
+}
+
+// The host's read bandwidth in bytes per second: a sum of squares over `bytes` of floats on every
+// hardware thread (STREAM's way; on a CPU device, the limit of a streaming pass).
+double host_read_bandwidth(size_t bytes, int repeats) {
+  const size_t n = bytes / sizeof(float);
+  std::vector<float> a(n, 1.0f);
+  std::vector<float> sums(std::max(1u, std::thread::hardware_concurrency()));
+  const double seconds = best_host_time(n, repeats, [&](size_t begin, size_t end) {
+    float s[16] = {};
+    for (size_t i = begin; i + 16 <= end; i += 16)
+      for (int l = 0; l < 16; ++l) s[l] += a[i + l] * a[i + l];
+    sums[begin * sums.size() / n] = s[0];  // kept, so the loop is not optimised away
+  });
+  return double(n * sizeof(float)) / seconds;
 }
 
 struct LstmBenchOptions {
@@ -402,30 +409,14 @@ void bench_memory(const MemoryBenchOptions& o) {
   auto row = [&](const std::string& name, double bytes_per_element, double seconds) {
     fmt::print("{:<44} {:>10.2f} {:>9.1f}\n", name, seconds * 1e3, bytes_per_element * double(n) / seconds / 1e9);
   };
+  row("host read (sum of squares, 4)", 4, double(n * sizeof(float)) / host_read_bandwidth(n * sizeof(float), o.repeats));
   {
     std::vector<float> a(n, 1.0f), b(n, 0.0f);
-    auto parallel = [&](auto&& body) {
-      std::vector<std::thread> pool;
-      for (unsigned t = 0; t < threads; ++t)
-        pool.emplace_back([&, t] { body(n * t / threads, n * (t + 1) / threads); });
-      for (auto& thread : pool) thread.join();
-    };
-    auto host_time = [&](auto&& body) {
-      double best = std::numeric_limits<double>::infinity();
-      for (int r = 0; r <= o.repeats; ++r) {
-        const auto start = std::chrono::steady_clock::now();
-        parallel(body);
-        const double t = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-        if (r > 0) best = std::min(best, t);
-      }
-      return best;
-    };
-    row("host read (sum of squares, 4)", 4, double(n * sizeof(float)) / host_read_bandwidth(n * sizeof(float), o.repeats));
-    row("host copy (memcpy, 8)", 8, host_time([&](size_t begin, size_t end) {
+    row("host copy (memcpy, 8)", 8, best_host_time(n, o.repeats, [&](size_t begin, size_t end) {
           std::memcpy(b.data() + begin, a.data() + begin, (end - begin) * sizeof(float));
         }));
   }
-  Tensor<float> x(context, {n}), y(context, {n}), m(context, {n}), v(context, {n});
+  Tensor<float> x(context, {n}), y(context, {n});
   x.fill(0.5f);
   row("device fill (4)", 4, best_time(context, o.repeats, [&] { y.fill(0.0f); }));
   row("device copy (8)", 8, best_time(context, o.repeats, [&] { y.copy_from(x); }));
