@@ -53,9 +53,8 @@ Optimizer<T>::Optimizer(std::string type, ParameterList<T> parameters)
 
 template <typename T>
 void Optimizer<T>::step() {
-  if (parameters_.empty()) return void(++steps_);
   ++steps_;
-  update(unit_control_, std::vector<int>(parameters_.size(), 1));
+  if (!parameters_.empty()) update(unit_control_, std::vector<int>(parameters_.size(), 1));
 }
 
 template <typename T>
