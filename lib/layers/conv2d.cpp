@@ -100,19 +100,24 @@ size_t Conv2d<T>::col_elements(const Shape& x) const {
   return shape_.col_rows() * out[0] * out[2] * out[3];
 }
 
+template <typename T>
+size_t Conv2d<T>::product_elements(const Shape& x) const {
+  const Shape out = output_shape(x);
+  return shape_.out_channels * out[0] * out[2] * out[3];
+}
+
 // Images per GEMM: the whole batch when its column matrix is kept outside the workspace (which
 // then holds only the channel-major product), else as many as the workspace holds.
 template <typename T>
 size_t Conv2d<T>::chunk_for(const Tensor<T>& workspace, const Tensor<T>* kept_col, const Shape& x) const {
   if (!kept_col) return images_per_chunk(workspace, x[2], x[3]);
-  const Shape out = output_shape(x);
   if (kept_col->numel() != col_elements(x))
     fail("convolution '{}': kept column matrix has {} elements, the batch needs {}", name_, kept_col->numel(),
          col_elements(x));
-  if (workspace.numel() < shape_.out_channels * out[0] * out[2] * out[3])
+  if (workspace.numel() < product_elements(x))
     fail("convolution '{}': workspace has {} elements, the batch's product needs {}", name_, workspace.numel(),
-         shape_.out_channels * out[0] * out[2] * out[3]);
-  return out[0];
+         product_elements(x));
+  return x[0];
 }
 
 template <typename T>

@@ -58,8 +58,9 @@ class Conv2d {
   // this x; it is consumed too (it holds the input gradient's columns afterwards).
   void backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, Tensor<T>* dx, Tensor<T>& workspace,
                 Tensor<T>* kept_col = nullptr);
-  // Elements of the whole batch's column matrix for input shape x.
+  // Elements of the whole batch's column matrix, and of its channel-major product, for input shape x.
   size_t col_elements(const Shape& x) const;
+  size_t product_elements(const Shape& x) const;
 
  private:
   std::string geometry_options() const;

@@ -82,14 +82,13 @@ void FlowNetEncoder<T>::allocate(const Shape& input) {
   bool keeping = true;
   for (const auto& layer : layers_) {
     workspace = std::max(workspace, layer->workspace_elements(shape[0], shape[2], shape[3]));
-    const size_t col_bytes = layer->col_elements(shape) * sizeof(T);
-    const Shape out = layer->output_shape(shape);
+    const size_t col_elements = layer->col_elements(shape);
     // A kept column matrix needs the whole batch's product in the workspace.
-    keeping = keeping && kept_bytes + col_bytes <= kKeptColumnBytes &&
-              layer->shape().out_channels * out[0] * out[2] * out[3] <= workspace;
-    kept_cols_.push_back(keeping ? Tensor<T>(*context_, {layer->col_elements(shape)}) : Tensor<T>());
-    if (keeping) kept_bytes += col_bytes;
-    shape = out;
+    keeping = keeping && kept_bytes + col_elements * sizeof(T) <= kKeptColumnBytes &&
+              layer->product_elements(shape) <= workspace;
+    kept_cols_.push_back(keeping ? Tensor<T>(*context_, {col_elements}) : Tensor<T>());
+    if (keeping) kept_bytes += col_elements * sizeof(T);
+    shape = layer->output_shape(shape);
     outputs_.emplace_back(*context_, shape);
     gradients_.emplace_back(*context_, shape);
   }
