@@ -10,4 +10,7 @@ target_compile_definitions(magicvo_tests PRIVATE MAGICVO_CLI_PATH="$<TARGET_FILE
                            MAGICVO_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared")
 add_dependencies(magicvo_tests magicvo)
 # One process per test keeps a failing case from hiding the rest; the device is opened per process.
-gtest_discover_tests(magicvo_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900)
+# A user's `magicvo tune` file does not reach the tests: they run with the devices' defaults
+# (the tuning tests write files of their own).
+gtest_discover_tests(magicvo_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900
+                     ENVIRONMENT "MAGICVO_GEMM_TUNING_FILE=${CMAKE_CURRENT_BINARY_DIR}/no-gemm-tuning.json")

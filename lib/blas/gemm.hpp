@@ -39,12 +39,15 @@ std::string clblast_status_name(int status);
 
 // Which Xgemm kernel parameters CLBlast uses on a device. CLBlast's database has no entry for PoCL's
 // CPU device and its fallback is slow there, so on that device the project pins parameters of its
-// own (kPinned); elsewhere the database is used. Chosen once per device on its first GEMM, from
-// this rule, unless MAGICVO_GEMM_DEFAULTS=1 asks for the database everywhere. `magicvo bench gemm`
-// switches between the two to compare them side by side.
-enum class GemmTuning { kDatabase, kPinned };
+// own (kPinned); elsewhere the database is used. Where `magicvo tune` has stored parameters for the
+// device (gemm_tuning.hpp), each float32 product runs its shape class's set (kTuned), and the rule
+// above for the rest. Chosen once per device on its first GEMM, unless MAGICVO_GEMM_DEFAULTS=1 asks
+// for the database everywhere. `magicvo bench gemm` switches between them to compare side by side.
+enum class GemmTuning { kDatabase, kPinned, kTuned };
 void set_gemm_tuning(Context& context, GemmTuning tuning);
 GemmTuning gemm_tuning(Context& context);
+// What the device runs without a tuning file: kPinned on PoCL's CPU device, else kDatabase.
+GemmTuning default_gemm_tuning(Context& context);
 std::string gemm_tuning_name(GemmTuning tuning);
 
 }  // namespace magicvo

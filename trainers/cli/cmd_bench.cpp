@@ -22,6 +22,7 @@
 #include "trainers/torch_baseline.hpp"
 #include "model/flownet_encoder.hpp"
 #include "trainers/cli/commands.hpp"
+#include "trainers/cli/synthetic_step.hpp"
 #include "trainers/cli/timing.hpp"
 
 namespace magicvo::cli {
@@ -43,25 +44,32 @@ const GemmBenchShape kGemmShapes[] = {
 
 void bench_gemm(const std::string& device_spec, int repeats) {
   Context context = Context::open(device_spec);
-  fmt::print("device: {}\nGEMM, row-major C = A·B, float32; best of {} runs after a warm-up\n", context.info().name,
+  set_gemm_backend(context, GemmBackend::kClblast);
+  const GemmTuning in_force = gemm_tuning(context);
+  std::vector<GemmTuning> tunings = {GemmTuning::kDatabase, GemmTuning::kPinned};
+  if (in_force == GemmTuning::kTuned) tunings.push_back(GemmTuning::kTuned);  // `magicvo tune` has run here
+  fmt::print("device: {}\nCLBlast GEMM, row-major C = A·B, float32; best of {} runs after a warm-up\n", context.info().name,
              repeats);
-  fmt::print("{:<30} {:>16} {:>16} {:>8}\n", "shape (MxNxK)", "database GF/s", "pinned GF/s", "ratio");
+  fmt::print("{:<30} {:>16} {:>16}{} {:>8}\n", "shape (MxNxK)", "database GF/s", "pinned GF/s",
+             tunings.size() > 2 ? fmt::format(" {:>16}", "tuned GF/s") : "", "ratio");
   for (const auto& shape : kGemmShapes) {
     Tensor<float> a(context, {shape.m, shape.k}), b(context, {shape.k, shape.n}), c(context, {shape.m, shape.n});
     a.fill(0.5f);
     b.fill(0.25f);
     const double flops = 2.0 * shape.m * shape.n * shape.k;
-    double seconds[2];
-    for (GemmTuning tuning : {GemmTuning::kDatabase, GemmTuning::kPinned}) {
+    std::vector<double> seconds;
+    for (GemmTuning tuning : tunings) {
       set_gemm_tuning(context, tuning);
-      seconds[static_cast<int>(tuning)] = best_time(context, repeats, [&] {
+      seconds.push_back(best_time(context, repeats, [&] {
         gemm(Transpose::kNo, Transpose::kNo, shape.m, shape.n, shape.k, 1.0f, a, shape.k, b, shape.n, 0.0f, c, shape.n);
-      });
+      }));
     }
-    fmt::print("{:<30} {:>16.1f} {:>16.1f} {:>7.2f}x\n", shape.name, flops / seconds[0] / 1e9, flops / seconds[1] / 1e9,
-               seconds[0] / seconds[1]);
+    std::string row = fmt::format("{:<30}", shape.name);
+    for (double s : seconds) row += fmt::format(" {:>16.1f}", flops / s / 1e9);
+    fmt::print("{} {:>7.2f}x\n", row, seconds[0] / seconds.back());
   }
-  set_gemm_tuning(context, GemmTuning::kPinned);
+  fmt::print("ratio: database time over {} time\n", gemm_tuning_name(tunings.back()));
+  set_gemm_tuning(context, in_force);
 }
 
 struct EncoderBenchOptions {
@@ -267,9 +275,7 @@ double peak_rss_mib(int who) {
 // scripts/torch_magicvo.py (when python3-torch is installed). Then the same step once more with
 // the per-stage profile on (runtime/profile.hpp), whose stages wait for the device at each end.
 void bench_step(const StepBenchOptions& o) {
-  Config config = load_config(o.config);
-  // The trainer sets the schedule's length from the epochs; the timing does not depend on the rate.
-  config.optimizer.schedule_steps = config.optimizer.warmup_steps + 1000;
+  const Config config = load_config(o.config);
   const ModelConfig& m = config.model;
   nlohmann::json report;
   double ours = 0, profiled = std::numeric_limits<double>::infinity();
@@ -278,14 +284,8 @@ void bench_step(const StepBenchOptions& o) {
   {
     Context context = Context::open(o.device);
     set_gemm_backend(context, config.gemm_backend);
-    MagicVO<float> model(context, m);
-    model.init_default(config.seed);
-    auto optimizer = make_optimizer<float>(config.optimizer, model.parameters());
-    const Shape frames_shape = {o.batch, o.steps + 1, m.frame_channels, m.input_height, m.input_width};
-    Tensor<float> frames(context, frames_shape), target(context, {o.batch, o.steps, 6});
-    frames.fill(0.5f);
-    target.fill(0.01f);
-    RandomStream stream{config.seed, 0};
+    SyntheticStep synthetic(context, config, o.batch, o.steps);
+    MagicVO<float>& model = synthetic.model;
     report["device"] = context.info().name;
     report["gemm_backend"] = gemm_backend_name(gemm_backend(context));
     report["config"] = o.config;
@@ -299,7 +299,7 @@ void bench_step(const StepBenchOptions& o) {
                  m.input_width, m.encoder.width_multiplier, m.lstm_layers, m.lstm_hidden, model.parameter_count(),
                  o.batch, o.steps, config.optimizer.type,
                  config.clip.max_norm > 0 ? "+ clip " + config.clip.scope : "");
-    auto step = [&] { training_step(model, *optimizer, frames, target, stream, config.loss, config.clip); };
+    auto step = [&] { synthetic.run(); };
     ours = best_time(context, o.repeats, step);
     context.profile().set_enabled(true);
     for (int r = 0; r < o.repeats; ++r) {  // the fastest profiled step's stages
@@ -476,7 +476,8 @@ void bench_data(const DataBenchOptions& o) {
 void add_bench_command(CLI::App& app) {
   auto* bench = app.add_subcommand("bench", "Measure speed (side by side, with ratios)");
   bench->require_subcommand(1);
-  auto* gemm_command = bench->add_subcommand("gemm", "CLBlast SGEMM on the model's shapes: database vs pinned parameters");
+  auto* gemm_command =
+      bench->add_subcommand("gemm", "CLBlast SGEMM on the model's shapes: database, pinned and (after `tune`) tuned parameters");
   struct Options {
     std::string device;
     int repeats = 3;

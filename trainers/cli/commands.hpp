@@ -10,6 +10,7 @@ void add_gradcheck_command(CLI::App& app);
 void add_data_commands(CLI::App& app);
 void add_metrics_command(CLI::App& app);
 void add_train_commands(CLI::App& app);
+void add_tune_command(CLI::App& app);
 
 // Adds the --device option every device-using command shares; see choose_device for its forms.
 CLI::Option* add_device_option(CLI::App& command, std::string& spec);

@@ -15,6 +15,7 @@ int main(int argc, char** argv) {
   magicvo::cli::add_data_commands(app);
   magicvo::cli::add_metrics_command(app);
   magicvo::cli::add_train_commands(app);
+  magicvo::cli::add_tune_command(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& error) {

@@ -1,0 +1,37 @@
+#pragma once
+// One training step of a configured model on constant frames and targets: what `bench step` times
+// and `tune` records the GEMM shapes of. The optimizer's schedule is lengthened, as the trainer
+// would from the epochs; the work of a step does not depend on the rate.
+#include <memory>
+
+#include "config/config.hpp"
+#include "model/magicvo.hpp"
+#include "model/training_step.hpp"
+#include "optim/optimizer.hpp"
+
+namespace magicvo::cli {
+
+struct SyntheticStep {
+  SyntheticStep(Context& context, const Config& config_, size_t batch, size_t steps)
+      : config(config_),
+        model(context, config.model),
+        frames(context, {batch, steps + 1, config.model.frame_channels, config.model.input_height, config.model.input_width}),
+        target(context, {batch, steps, PoseHead<float>::kPoseSize}),
+        stream{config.seed, 0} {
+    config.optimizer.schedule_steps = config.optimizer.warmup_steps + 1000;
+    model.init_default(config.seed);
+    optimizer = make_optimizer<float>(config.optimizer, model.parameters());
+    frames.fill(0.5f);
+    target.fill(0.01f);
+  }
+
+  void run() { training_step(model, *optimizer, frames, target, stream, config.loss, config.clip); }
+
+  Config config;
+  MagicVO<float> model;
+  std::unique_ptr<Optimizer<float>> optimizer;
+  Tensor<float> frames, target;
+  RandomStream stream;
+};
+
+}  // namespace magicvo::cli
