@@ -1,6 +1,7 @@
 // The trainer: exact resume, a save killed half-way, NaN stops, signals, the logs and plot of a
 // run whose loss falls, pretrained FlowNetS weights converted from a PyTorch checkpoint.
 #include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 
 #include <signal.h>
@@ -764,6 +765,58 @@ TEST(Evaluation, PredictAndEvalMatchManualPerWindowForwardPasses) {
                            dataset(), (out / "x.txt").string()), &status);
   EXPECT_NE(status, 0) << output;
   EXPECT_NE(output.find("--window"), std::string::npos) << output;
+}
+
+// The mean-motion baseline comes from the checkpoint (the training split's motion, stored by the
+// trainer), so eval needs only the sequences it evaluates; a checkpoint written before that still
+// evaluates where its training sequences are, and elsewhere says what it needs.
+TEST(Evaluation, NeedsOnlyTheSequencesItEvaluates) {
+  const fs::path out = scratch("eval-alone");
+  train((out / "run").string(), 2);
+  const std::string checkpoint = (out / "run" / "last.h5").string();
+  const TrainingState state = read_checkpoint_state(checkpoint);
+  ASSERT_TRUE(state.motion_mean && state.motion_std);
+  const auto motions = relative_vectors(*open_sequence(dataset(), "00", true).poses);
+  for (size_t k = 0; k < 6; ++k) {
+    double sum = 0;
+    for (const auto& v : motions) sum += v[k];
+    EXPECT_NEAR((*state.motion_mean)[k], sum / double(motions.size()), 1e-12) << "component " << k;
+  }
+  const fs::path alone = out / "alone";  // sequence 01 only
+  fs::create_directories(alone / "sequences");
+  fs::create_directories(alone / "poses");
+  fs::copy(fs::path(dataset()) / "sequences" / "01", alone / "sequences" / "01", fs::copy_options::recursive);
+  fs::copy_file(fs::path(dataset()) / "poses" / "01.txt", alone / "poses" / "01.txt");
+  auto eval = [&](const std::string& ckpt, const fs::path& data, const std::string& name, int* status) {
+    cli(fmt::format("eval --checkpoint {} --data {} --sequences 01 --out {}", ckpt, data.string(), (out / name).string()),
+        status);
+    std::ifstream in(out / name / "results.json");
+    return std::string(std::istreambuf_iterator<char>(in), {});
+  };
+  int status = 0;
+  const std::string beside_training = eval(checkpoint, dataset(), "with-00", &status);
+  ASSERT_EQ(status, 0);
+  const std::string on_its_own = eval(checkpoint, alone, "alone", &status);
+  ASSERT_EQ(status, 0);
+  EXPECT_EQ(on_its_own, beside_training);
+  const auto results = nlohmann::json::parse(on_its_own);
+  EXPECT_NE(results["mean"]["mean_motion"]["ate_m"], results["mean"]["zero_motion"]["ate_m"]);
+
+  // The same checkpoint as an older version wrote it: without /motion.
+  std::string output;
+  MAGICVO_REQUIRE(testing::run_command("/usr/bin/python3 -c 'import h5py'", output) == 0, "needs h5py");
+  const std::string old = (out / "old.h5").string();
+  fs::copy_file(checkpoint, old);
+  ASSERT_EQ(testing::run_command(fmt::format("/usr/bin/python3 -c \"import h5py; f = h5py.File('{}', 'a'); del f['motion']\"",
+                                             old), output), 0) << output;
+  EXPECT_FALSE(read_checkpoint_state(old).motion_mean);
+  EXPECT_EQ(eval(old, dataset(), "old-with-00", &status), beside_training);
+  EXPECT_EQ(status, 0);
+  output = cli(fmt::format("eval --checkpoint {} --data {} --sequences 01 --out {}", old, alone.string(),
+                           (out / "old-alone").string()), &status);
+  EXPECT_NE(status, 0);
+  EXPECT_NE(output.find("before checkpoints kept the training split's motion (/motion/mean)"), std::string::npos) << output;
+  EXPECT_NE(output.find("its training sequences (00) in " + alone.string()), std::string::npos) << output;
 }
 
 // kill -9 at 20 seeded random moments of a run that saves every 2 steps (saves, validations and

@@ -186,6 +186,7 @@ TrainResult run_training(const TrainOptions& o) {
     state.mean = stats.mean, state.std = stats.std, state.stats_frames = stats.frames;
   }
   state.config_text = config_to_yaml(config);  // every key, with the command line's overrides
+  state.motion_mean = motion.mean, state.motion_std = motion.std;  // so eval needs no training data
 
   const PoseVector& mean = motion.mean;  // the mean-motion baseline of validation
 

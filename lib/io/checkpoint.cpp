@@ -65,6 +65,10 @@ void write_checkpoint_file(Hdf5File& file, MagicVO<T>& model, Optimizer<T>* opti
   const auto& pose_std = model.head().output_std();
   file.write<double>("/normalization/pose_mean", {6}, {pose_mean.begin(), pose_mean.end()});
   file.write<double>("/normalization/pose_std", {6}, {pose_std.begin(), pose_std.end()});
+  if (state.motion_mean && state.motion_std) {
+    file.write<double>("/motion/mean", {6}, {state.motion_mean->begin(), state.motion_mean->end()});
+    file.write<double>("/motion/std", {6}, {state.motion_std->begin(), state.motion_std->end()});
+  }
   file.write_string("/config", state.config_text);
   file.close();
 }
@@ -162,6 +166,18 @@ TrainingState read_checkpoint_state(const std::string& path) {
     state.mean[c] = mean[c], state.std[c] = deviation[c];
   }
   state.stats_frames = scalar<uint64_t>(file, "/normalization/frames");
+  if (file.exists("/motion/mean")) {
+    const auto motion_mean = file.read_exactly<double>("/motion/mean", {6});
+    const auto motion_std = file.read_exactly<double>("/motion/std", {6});
+    for (size_t k = 0; k < 6; ++k)
+      if (!std::isfinite(motion_mean[k]) || !std::isfinite(motion_std[k]) || motion_std[k] < 0)
+        fail("checkpoint {}: /motion/mean, /motion/std of component {} are {} and {}: they must be finite, the "
+             "deviation not negative",
+             path, k, motion_mean[k], motion_std[k]);
+    state.motion_mean.emplace(), state.motion_std.emplace();
+    std::copy(motion_mean.begin(), motion_mean.end(), state.motion_mean->begin());
+    std::copy(motion_std.begin(), motion_std.end(), state.motion_std->begin());
+  }
   state.config_text = file.read_string("/config");
   return state;
 }

@@ -9,12 +9,15 @@
 //   /normalization/mean, /std, /frames   the input statistics the model was trained with
 //   /normalization/pose_mean, /pose_std  the head's output standardisation (PoseHead; 6 each; absent
 //                                        in checkpoints written before it, which load as 0 and 1)
+//   /motion/mean, /motion/std            the training split's relative motion (6 each: the mean-motion
+//                                        baseline of eval; absent in checkpoints written before it)
 //   /config                              the configuration's text
 // Written atomically: a temporary file in the same folder, flushed, fsync'ed and renamed over the
 // target; the previous checkpoint is kept beside it as <name>.prev.h5. Loading checks the version,
 // every name and shape, and says exactly what does not match.
 #include <array>
 #include <limits>
+#include <optional>
 #include <string>
 
 #include "core/philox.hpp"
@@ -33,6 +36,8 @@ struct TrainingState {
   double best_score = std::numeric_limits<double>::infinity();
   std::array<double, 3> mean{0, 0, 0}, std{1, 1, 1};
   uint64_t stats_frames = 0;
+  // The training split's relative motion, as PoseVector (tx, ty, tz, rx, ry, rz).
+  std::optional<std::array<double, 6>> motion_mean, motion_std;
   std::string config_text;
 };
 

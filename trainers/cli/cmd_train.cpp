@@ -22,6 +22,7 @@ namespace {
 struct LoadedModel {
   Config config;
   NormalizationStats stats;
+  std::optional<PoseVector> motion_mean;  // the training split's, when the checkpoint has it
   std::unique_ptr<Context> context;
   std::unique_ptr<MagicVO<float>> model;
 };
@@ -31,6 +32,7 @@ LoadedModel load_model(const std::string& checkpoint, const std::string& device)
   const TrainingState state = read_checkpoint_state(checkpoint);
   loaded.config = parse_config(state.config_text, checkpoint + " (its /config)");
   loaded.stats.mean = state.mean, loaded.stats.std = state.std, loaded.stats.frames = state.stats_frames;
+  loaded.motion_mean = state.motion_mean;
   loaded.context = std::make_unique<Context>(Context::open(device));
   // The backend a run trained with is not part of the model: a "host" run evaluates on a GPU too.
   const bool host_elsewhere = loaded.config.gemm_backend == GemmBackend::kHost && !loaded.context->info().is_cpu;
@@ -80,13 +82,26 @@ void add_train_commands(CLI::App& app) {
     if (!e->data.empty()) d.root = e->data;
     const Split split = open_split(d.root, parse_sequence_list(e->sequences), true, d.camera);
     preflight_images(split.sequences, d.root);
-    const Split train = open_split(d.root, parse_sequence_list(d.train), true, d.camera);
+    // The mean-motion baseline: the training split's motion, from the checkpoint (older ones: from
+    // the training sequences, which must then be in the data folder too).
+    PoseVector baseline{};
+    if (loaded.motion_mean) {
+      baseline = *loaded.motion_mean;
+    } else {
+      try {
+        baseline = mean_motion(open_split(d.root, parse_sequence_list(d.train), true, d.camera));
+      } catch (const Error& error) {
+        fail("{} was written before checkpoints kept the training split's motion (/motion/mean), so the mean-motion "
+             "baseline needs its training sequences ({}) in {}: {}",
+             e->checkpoint, d.train, d.root, error.what());
+      }
+    }
     const size_t window = e->window >= 0 ? size_t(e->window)
                           : loaded.config.train.inference_window ? loaded.config.train.inference_window
                                                                  : d.steps;
     const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
     const Evaluation evaluation = evaluate_split(*loaded.model, split, size, loaded.stats, window, d.batch,
-                                                 mean_motion(train), loaded.config.loss.rotation_weight);
+                                                 baseline, loaded.config.loss.rotation_weight);
     const std::string out = e->out.empty() ? (fs::path(e->checkpoint).parent_path() / "eval").string() : e->out;
     write_evaluation(evaluation, out);
     fmt::print("{} on {} (inference window {}):\n{}", e->checkpoint, d.root,
