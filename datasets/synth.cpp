@@ -181,15 +181,184 @@ struct Hit {
   Eigen::Vector3d colour{0, 0, 0};
 };
 
+// The ground under the street. The road's height follows the trajectory: the camera's height plus
+// KITTI's 1.65 m, fitted by a local line over 10 m of road (a bounce is the car's, not the
+// road's). A trajectory whose road stays within 5 cm of level keeps the plane through its start
+// (generated ones do, and render as before). Otherwise each 300 m stretch of road has a height
+// field of its own (a 2 m grid, each cell at the height of the nearest road of the stretch and
+// the 150 m either side of it), so a road that passes the same place twice at two heights is
+// right both times; and each frame sees its stretch's field moved to meet the road exactly under
+// its camera (KITTI's ground truth drifts in height where a car stands or a loop closes).
+class Terrain {
+ public:
+  explicit Terrain(double level) : level_(level) {}
+  // The field of samples [first, last) of the road (xz positions, heights).
+  Terrain(const std::vector<Eigen::Vector2d>& xz, const std::vector<double>& road, size_t first, size_t last)
+      : flat_(false) {
+    Eigen::Vector2d lo = xz[first], hi = xz[first];
+    for (size_t i = first; i < last; ++i) lo = lo.cwiseMin(xz[i]), hi = hi.cwiseMax(xz[i]);
+    origin_ = lo - Eigen::Vector2d(kMargin, kMargin);
+    nx_ = size_t((hi.x() - lo.x() + 2 * kMargin) / kCell) + 2;
+    nz_ = size_t((hi.y() - lo.y() + 2 * kMargin) / kCell) + 2;
+    height_.assign(nx_ * nz_, 0.0f);
+    std::vector<char> seen(nx_ * nz_, 0);
+    std::vector<size_t> queue;
+    auto seed_cell = [&](const Eigen::Vector2d& p, double h) {
+      const long ix = std::lround((p.x() - origin_.x()) / kCell), iz = std::lround((p.y() - origin_.y()) / kCell);
+      const size_t c = size_t(iz) * nx_ + size_t(ix);
+      if (seen[c]) return;
+      seen[c] = 1;
+      height_[c] = float(h);
+      queue.push_back(c);
+    };
+    seed_cell(xz[first], road[first]);
+    for (size_t i = first + 1; i < last; ++i) {  // every cell the road passes through, at 0.5 m steps
+      const double length = (xz[i] - xz[i - 1]).norm();
+      const int steps = std::max(1, int(std::ceil(length / 0.5)));
+      for (int k = 1; k <= steps; ++k) {
+        const double f = double(k) / steps;
+        seed_cell(xz[i - 1] + f * (xz[i] - xz[i - 1]), road[i - 1] + f * (road[i] - road[i - 1]));
+      }
+    }
+    for (size_t head = 0; head < queue.size(); ++head) {  // outwards: each cell takes its nearest road cell's height
+      const size_t c = queue[head], cx = c % nx_, cz = c / nx_;
+      for (int dz = -1; dz <= 1; ++dz)
+        for (int dx = -1; dx <= 1; ++dx) {
+          const long x = long(cx) + dx, z = long(cz) + dz;
+          if (x < 0 || z < 0 || x >= long(nx_) || z >= long(nz_)) continue;
+          const size_t n = size_t(z) * nx_ + size_t(x);
+          if (seen[n]) continue;
+          seen[n] = 1;
+          height_[n] = height_[c];
+          queue.push_back(n);
+        }
+    }
+    // The road's steepest grade bounds how fast a ray closes on the ground (where two stretches of
+    // road meet at different heights the field has a step, which the march finds by its sign).
+    double steepest = 0;
+    for (size_t i = first + 1; i < last; ++i) {
+      const double run = (xz[i] - xz[i - 1]).norm();
+      if (run > 0.5) steepest = std::max(steepest, std::abs(road[i] - road[i - 1]) / run);
+    }
+    slope_ = clamp(1.5 * steepest, 0.01, 0.3);
+  }
+
+  // The ground's y (down) at (x, z).
+  double height(double x, double z) const {
+    if (flat_) return level_;
+    const double fx = clamp((x - origin_.x()) / kCell, 0.0, double(nx_ - 1) - 1e-9);
+    const double fz = clamp((z - origin_.y()) / kCell, 0.0, double(nz_ - 1) - 1e-9);
+    const size_t ix = size_t(fx), iz = size_t(fz);
+    const double u = fx - double(ix), v = fz - double(iz);
+    const float* row = &height_[iz * nx_ + ix];
+    return (1 - v) * ((1 - u) * row[0] + u * row[1]) + v * ((1 - u) * row[nx_] + u * row[nx_ + 1]);
+  }
+
+  // The distance along a ray (unit direction) to the ground raised by `offset`, if below `limit`;
+  // else INFINITY.
+  double intersect(const Eigen::Vector3d& origin, const Eigen::Vector3d& direction, double limit,
+                   double offset) const {
+    if (flat_) {
+      if (direction.y() <= 1e-6) return INFINITY;
+      const double t = (level_ + offset - origin.y()) / direction.y();
+      return t > 0 && t < limit ? t : INFINITY;
+    }
+    // March: the gap above the ground shrinks at most at `rate` per metre of ray, so a step of
+    // gap / rate cannot cross it; the crossing is then placed by linear interpolation.
+    const double rate = direction.y() + slope_ * std::hypot(direction.x(), direction.z());
+    if (rate <= 1e-9) return INFINITY;  // a ray rising faster than any slope
+    double t = 0, gap = height(origin.x(), origin.z()) + offset - origin.y();
+    if (gap <= 0) return INFINITY;  // under the ground: nothing to see of it
+    const double far = std::min(limit, kFar);
+    for (int step = 0; step < 200 && t < far; ++step) {
+      const double dt = std::max(gap / rate, 0.05 + 0.02 * t);
+      const Eigen::Vector3d p = origin + (t + dt) * direction;
+      const double next = height(p.x(), p.z()) + offset - p.y();
+      if (next <= 0) {
+        const double hit = t + dt * gap / (gap - next);
+        return hit < limit ? hit : INFINITY;
+      }
+      t += dt;
+      gap = next;
+    }
+    return INFINITY;
+  }
+
+ private:
+  static constexpr double kCell = 2.0, kMargin = 150.0, kFar = 300.0;
+  bool flat_ = true;
+  double level_ = kCameraHeight, slope_ = 0.01;
+  Eigen::Vector2d origin_{0, 0};
+  size_t nx_ = 0, nz_ = 0;
+  std::vector<float> height_;
+};
+
+class Ground {
+ public:
+  explicit Ground(const std::vector<Pose>& poses) {
+    std::vector<Eigen::Vector2d> xz;
+    std::vector<double> y, s;
+    for (const auto& pose : poses) {
+      const Eigen::Vector2d p(pose(0, 3), pose(2, 3));
+      s.push_back(xz.empty() ? 0.0 : s.back() + (p - xz.back()).norm());
+      xz.push_back(p);
+      y.push_back(pose(1, 3) + kCameraHeight);
+    }
+    std::vector<double> road(y.size());
+    for (size_t i = 0, lo = 0, hi = 0; i < y.size(); ++i) {  // a line fitted to +-5 m of road, at the sample
+      while (s[i] - s[lo] > kFit) ++lo;
+      while (hi + 1 < y.size() && s[hi + 1] - s[i] <= kFit) ++hi;
+      double n = 0, ms = 0, my = 0, sss = 0, ssy = 0;
+      for (size_t j = lo; j <= hi; ++j) n += 1, ms += s[j], my += y[j];
+      ms /= n, my /= n;
+      for (size_t j = lo; j <= hi; ++j) sss += (s[j] - ms) * (s[j] - ms), ssy += (s[j] - ms) * (y[j] - my);
+      road[i] = sss > 1e-9 ? my + ssy / sss * (s[i] - ms) : my;
+    }
+    const auto [low, high] = std::minmax_element(road.begin(), road.end());
+    frame_stretch_.assign(poses.size(), 0);
+    if (*high - *low < kLevel) {
+      stretches_.emplace_back(y.front());
+      return;
+    }
+    const size_t count = size_t(s.back() / kStretch) + 1;
+    for (size_t k = 0; k < count; ++k) {
+      const double from = double(k) * kStretch - kOverlap, to = double(k + 1) * kStretch + kOverlap;
+      const size_t first = size_t(std::lower_bound(s.begin(), s.end(), from) - s.begin());
+      const size_t last = std::max(first + 1, size_t(std::upper_bound(s.begin(), s.end(), to) - s.begin()));
+      stretches_.emplace_back(xz, road, first, last);
+    }
+    offset_.resize(poses.size());
+    for (size_t i = 0; i < poses.size(); ++i) {
+      frame_stretch_[i] = std::min(count - 1, size_t(s[i] / kStretch));
+      offset_[i] = y[i] - stretches_[frame_stretch_[i]].height(xz[i].x(), xz[i].y());
+    }
+  }
+
+  // The ground frame i sees (and the boxes placed from its stretch of road stand on).
+  double height(size_t frame, double x, double z) const { return stretch(frame).height(x, z) + offset(frame); }
+  double intersect(size_t frame, const Eigen::Vector3d& origin, const Eigen::Vector3d& direction, double limit) const {
+    return stretch(frame).intersect(origin, direction, limit, offset(frame));
+  }
+
+ private:
+  static constexpr double kFit = 5.0, kLevel = 0.05, kStretch = 300.0, kOverlap = 150.0;
+  const Terrain& stretch(size_t frame) const { return stretches_[frame_stretch_[std::min(frame, frame_stretch_.size() - 1)]]; }
+  double offset(size_t frame) const { return offset_.empty() ? 0.0 : offset_[std::min(frame, offset_.size() - 1)]; }
+  std::vector<Terrain> stretches_;
+  std::vector<size_t> frame_stretch_;
+  std::vector<double> offset_;  // per frame: the road under the camera minus the field's height there
+};
+
 class Street {
  public:
-  Street(const std::vector<Pose>& poses, uint64_t seed) : seed_(seed) {
+  Street(const std::vector<Pose>& poses, uint64_t seed) : seed_(seed), ground_(poses) {
     HostRandom random(seed * 0xD1B54A32D192ED03ull + 5);
     // Path samples every ~2 m, for clearance checks.
     std::vector<Eigen::Vector2d> path;
-    for (const auto& pose : poses) {
-      const Eigen::Vector2d p(pose(0, 3), pose(2, 3));
-      if (path.empty() || (p - path.back()).norm() > 2.0) path.push_back(p);
+    std::vector<size_t> path_frames;  // the pose each path sample comes from
+    for (size_t f = 0; f < poses.size(); ++f) {
+      const Eigen::Vector2d p(poses[f](0, 3), poses[f](2, 3));
+      if (path.empty() || (p - path.back()).norm() > 2.0) path.push_back(p), path_frames.push_back(f);
     }
     // Extend the path a little before the start and after the end, so the first and last frames
     // also look down a built street.
@@ -204,6 +373,9 @@ class Street {
     std::vector<Eigen::Vector2d> all(before.rbegin(), before.rend());
     all.insert(all.end(), path.begin(), path.end());
     all.insert(all.end(), after.begin(), after.end());
+    std::vector<size_t> frames(before.size(), 0);
+    frames.insert(frames.end(), path_frames.begin(), path_frames.end());
+    frames.insert(frames.end(), after.size(), poses.size() - 1);
     clearance_points_ = all;
     build_grid();
     // Objects every ~10 m of path on both sides.
@@ -215,12 +387,13 @@ class Street {
       const Eigen::Vector2d along = (all[i] - all[i - 1]).normalized();
       const Eigen::Vector2d across(along.y(), -along.x());  // to the right when looking along
       const double yaw = std::atan2(along.x(), along.y());
+      const size_t frame = frames[i];
       for (double side : {-1.0, 1.0}) {
         if (random.uniform() < 0.85) {  // a building, sometimes a gap
           Box b;
           const double depth = random.uniform(6, 12), length = random.uniform(7, 14), height = random.uniform(5, 18);
           const double offset = random.uniform(7.5, 15) + depth / 2;
-          place(b, all[i] + side * offset * across, yaw, depth / 2, height / 2, length / 2);
+          place(b, ground_.height(frame, all[i].x(), all[i].y()), all[i] + side * offset * across, yaw, depth / 2, height / 2, length / 2);
           b.colour = Eigen::Vector3d(random.uniform(0.35, 0.9), random.uniform(0.3, 0.8), random.uniform(0.25, 0.75));
           b.material = Material::kFacade;
           b.texture_seed = random.next();
@@ -230,14 +403,14 @@ class Street {
         }
         if (random.uniform() < 0.5) {  // a pole by the road
           Box p;
-          place(p, all[i] + side * random.uniform(5.0, 6.5) * across, yaw, 0.12, random.uniform(2.5, 4.0), 0.12);
+          place(p, ground_.height(frame, all[i].x(), all[i].y()), all[i] + side * random.uniform(5.0, 6.5) * across, yaw, 0.12, random.uniform(2.5, 4.0), 0.12);
           p.colour = Eigen::Vector3d(0.75, 0.75, 0.7) * random.uniform(0.5, 1.0);
           p.material = Material::kPole;
           add_if_clear(p, 3.5);
         }
         if (random.uniform() < 0.3) {  // a parked car
           Box c;
-          place(c, all[i] + side * random.uniform(3.6, 4.4) * across + random.uniform(-3, 3) * along, yaw, 0.9, 0.75,
+          place(c, ground_.height(frame, all[i].x(), all[i].y()), all[i] + side * random.uniform(3.6, 4.4) * across + random.uniform(-3, 3) * along, yaw, 0.9, 0.75,
                 2.1);
           c.colour = Eigen::Vector3d(random.uniform(0.05, 0.9), random.uniform(0.05, 0.9), random.uniform(0.05, 0.9));
           c.material = Material::kCar;
@@ -248,28 +421,25 @@ class Street {
     }
   }
 
-  // The colour seen along a ray (origin and unit direction in world coordinates).
-  Eigen::Vector3d trace(const Eigen::Vector3d& origin, const Eigen::Vector3d& direction,
+  // The colour seen from frame `frame` along a ray (origin and unit direction in world coordinates).
+  Eigen::Vector3d trace(size_t frame, const Eigen::Vector3d& origin, const Eigen::Vector3d& direction,
                         const std::vector<const Box*>& nearby) const {
     Hit hit;
-    // The road: the plane y = kCameraHeight (y points down).
-    if (direction.y() > 1e-6) {
-      const double t = (kCameraHeight - origin.y()) / direction.y();
-      if (t > 0 && t < hit.distance) {
-        hit.distance = t;
-        const Eigen::Vector3d p = origin + t * direction;
-        const double grain = fractal_noise(p.x() * 1.3, p.z() * 1.3, seed_ + 11);
-        const double patches = value_noise(p.x() * 0.15, p.z() * 0.15, seed_ + 12);
-        const double speckle = lattice(int64_t(std::floor(p.x() * 6)), int64_t(std::floor(p.z() * 6)), seed_ + 13);
-        double grey = 0.22 + 0.22 * grain + 0.12 * patches + (speckle > 0.985 ? 0.35 : 0.0);
-        // Painted dashes: sparse bright strips on a coarse lattice.
-        const double cell_u = p.x() / 3.0, cell_v = p.z() / 6.0;
-        const int64_t cu = int64_t(std::floor(cell_u)), cv = int64_t(std::floor(cell_v));
-        if (lattice(cu, cv, seed_ + 14) > 0.93 && std::abs(cell_u - cu - 0.5) < 0.05 && cell_v - cv < 0.5) grey = 0.85;
-        hit.colour = Eigen::Vector3d(grey, grey, grey * 0.97);
-      }
-    }
     for (const Box* box : nearby) intersect(*box, origin, direction, hit);
+    // The road, in front of whatever box the ray meets.
+    if (const double t = ground_.intersect(frame, origin, direction, hit.distance); t < hit.distance) {
+      hit.distance = t;
+      const Eigen::Vector3d p = origin + t * direction;
+      const double grain = fractal_noise(p.x() * 1.3, p.z() * 1.3, seed_ + 11);
+      const double patches = value_noise(p.x() * 0.15, p.z() * 0.15, seed_ + 12);
+      const double speckle = lattice(int64_t(std::floor(p.x() * 6)), int64_t(std::floor(p.z() * 6)), seed_ + 13);
+      double grey = 0.22 + 0.22 * grain + 0.12 * patches + (speckle > 0.985 ? 0.35 : 0.0);
+      // Painted dashes: sparse bright strips on a coarse lattice.
+      const double cell_u = p.x() / 3.0, cell_v = p.z() / 6.0;
+      const int64_t cu = int64_t(std::floor(cell_u)), cv = int64_t(std::floor(cell_v));
+      if (lattice(cu, cv, seed_ + 14) > 0.93 && std::abs(cell_u - cu - 0.5) < 0.05 && cell_v - cv < 0.5) grey = 0.85;
+      hit.colour = Eigen::Vector3d(grey, grey, grey * 0.97);
+    }
     // Sky: a gradient with soft clouds; distance haze for everything else.
     const Eigen::Vector3d sky = sky_colour(direction);
     if (!std::isfinite(hit.distance)) return sky;
@@ -300,9 +470,10 @@ class Street {
   }
 
  private:
-  static void place(Box& b, const Eigen::Vector2d& ground, double yaw, double half_across, double half_height,
-                    double half_along) {
-    b.center = Eigen::Vector3d(ground.x(), kCameraHeight - half_height, ground.y());
+  // Stands a box at `ground` (x, z) on the road's height `base` (y) there.
+  static void place(Box& b, double base, const Eigen::Vector2d& ground, double yaw, double half_across,
+                    double half_height, double half_along) {
+    b.center = Eigen::Vector3d(ground.x(), base - half_height, ground.y());
     b.half = Eigen::Vector3d(half_across, half_height, half_along);
     b.yaw = yaw;
     b.cos_yaw = std::cos(yaw);
@@ -394,6 +565,7 @@ class Street {
 
   static constexpr double kCell = 20.0;
   uint64_t seed_;
+  Ground ground_;
   std::vector<Box> boxes_;
   std::vector<Eigen::Vector2d> clearance_points_;
   std::unordered_map<int64_t, std::vector<size_t>> grid_;
@@ -489,7 +661,7 @@ void render_sequence(const std::string& root, const std::string& id, const std::
               for (int b = 0; b < ss; ++b) {
                 const double pu = u + (a + 0.5) / ss, pv = v + (b + 0.5) / ss;
                 const Eigen::Vector3d direction = (r * Eigen::Vector3d((pu - cx) / fx, (pv - cy) / fy, 1.0)).normalized();
-                sum += street.trace(origin, direction, candidates);
+                sum += street.trace(i, origin, direction, candidates);
               }
             sum /= double(ss * ss);
             auto to_byte = [](double c) { return cv::saturate_cast<uint8_t>(std::lround(clamp(c, 0, 1) * 255)); };
@@ -524,6 +696,14 @@ void render_sequence(const std::string& root, const std::string& id, const std::
   calib += "Tr: 1 0 0 0 0 1 0 0 0 0 1 0\n";
   write_text(sequence / "calib.txt", calib);
   write_poses_file((fs::path(root) / "poses" / (id + ".txt")).string(), poses);
+}
+
+std::vector<double> camera_heights_above_road(const std::vector<Pose>& poses) {
+  const Ground ground(poses);
+  std::vector<double> heights;
+  for (size_t i = 0; i < poses.size(); ++i)
+    heights.push_back(ground.intersect(i, poses[i].topRightCorner<3, 1>(), Eigen::Vector3d(0, 1, 0), INFINITY));
+  return heights;
 }
 
 }  // namespace magicvo

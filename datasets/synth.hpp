@@ -3,7 +3,7 @@
 //
 // A trajectory generator with a car's motion at 10 Hz (speeds, stops, curves and turns in KITTI's
 // ranges, small pitch and roll), and a ray caster that renders a street along any trajectory:
-// textured asphalt, building facades with windows at varying distances from the road, poles,
+// textured asphalt on ground that follows the trajectory's rises and falls, building facades with windows at varying distances from the road, poles,
 // parked cars, and sky, seen through a pinhole camera with KITTI's P2 intrinsics (scaled to the
 // chosen image size). Everything is a pure function of the seed.
 #include <cstdint>
@@ -41,6 +41,11 @@ struct RenderOptions {
 
 // KITTI 00's P2 (left colour camera), scaled from 1241x376 to the rendered size.
 Eigen::Matrix<double, 3, 4> kitti_projection(int width, int height);
+
+// The distance straight down from each camera to the rendered road (1.65 m, KITTI's camera height,
+// where the ground follows the trajectory): the ground is the road's height along the trajectory,
+// spread sideways to the nearest point of the road; buildings, poles and cars stand on it.
+std::vector<double> camera_heights_above_road(const std::vector<Pose>& poses);
 
 // Renders `poses` as sequence `id` under `root` in the KITTI layout: sequences/<id>/image_2/*.png,
 // times.txt, calib.txt, and poses/<id>.txt. Overwrites what is there.

@@ -328,6 +328,55 @@ TEST(Synth, RenderingIsDeterministicFromTheSeed) {
   fs::remove_all(b);
 }
 
+// Bottom-tenth pixels of the sky's colour (bright and blue-tinged: the horizon's (199, 214, 230),
+// whiter under clouds) in a rendered frame; asphalt, paint and speckle are grey with blue < red.
+size_t sky_pixels_in_bottom_tenth(const fs::path& png) {
+  const cv::Mat image = cv::imread(png.string(), cv::IMREAD_COLOR);
+  size_t count = 0;
+  for (int v = image.rows - image.rows / 10; v < image.rows; ++v)
+    for (int u = 0; u < image.cols; ++u) {
+      const cv::Vec3b bgr = image.at<cv::Vec3b>(v, u);
+      count += bgr[2] >= 185 && bgr[1] >= 200 && bgr[0] >= 220 && bgr[0] > bgr[2];
+    }
+  return count;
+}
+
+// Along the real KITTI trajectories (KITTI 03 climbs 43 m, 09 varies by 38 m) the camera stays at
+// KITTI's 1.65 m above the rendered road, and at the demo's size no frame of each sequence's
+// steepest 60 frames shows sky where the road should be.
+TEST(Synth, TheRoadFollowsEveryKittiTrajectoryUpAndDown) {
+  const fs::path folder = fs::path(MAGICVO_SHARED_DIR) / "kitti" / "poses";
+  MAGICVO_REQUIRE(fs::exists(folder / "00.txt"), "needs ../shared/kitti/poses (the real KITTI trajectories)");
+  const fs::path out = fs::temp_directory_path() / ("magicvo-synth-kitti-" + std::to_string(::getpid()));
+  for (int s = 0; s <= 10; ++s) {
+    const std::string id = fmt::format("{:02d}", s);
+    const auto poses = read_poses_file((folder / (id + ".txt")).string());
+    const auto heights = camera_heights_above_road(poses);
+    double worst = 0;
+    for (double h : heights) worst = std::max(worst, std::abs(h - 1.65));
+    EXPECT_LE(worst, 0.2) << "KITTI " << id << ": the camera's height above the road is off by " << worst << " m";
+    // The 60 frames where the road rises or falls fastest.
+    constexpr size_t kWindow = 60;
+    size_t steepest = 0;
+    double most = -1;
+    for (size_t i = 0; i + kWindow < poses.size(); i += 10) {
+      const double rise = std::abs(poses[i + kWindow](1, 3) - poses[i](1, 3));
+      if (rise > most) most = rise, steepest = i;
+    }
+    const std::vector<Pose> window(poses.begin() + steepest, poses.begin() + steepest + kWindow);
+    render_sequence(out.string(), id, window, {192, 64, 1, 0, 0});
+    size_t frames_with_sky = 0;
+    for (size_t i = 0; i < kWindow; ++i)
+      frames_with_sky += sky_pixels_in_bottom_tenth(out / "sequences" / id / "image_2" / fmt::format("{:06d}.png", i)) > 0;
+    EXPECT_EQ(frames_with_sky, 0u) << "KITTI " << id << ", frames " << steepest << "+" << kWindow << " (the road "
+                                   << (poses[steepest + kWindow](1, 3) < poses[steepest](1, 3) ? "climbs " : "falls ")
+                                   << most << " m)";
+  }
+  // A generated (level) trajectory renders on the plane through its start, as before.
+  for (double h : camera_heights_above_road(generate_car_trajectory({300, 4, 10.0}))) EXPECT_NEAR(h, 1.65, 0.05);
+  fs::remove_all(out);
+}
+
 TEST(Config, DataSectionReadsAndChecks) {
   const Config config = parse_config("data:\n  root: /tmp/k\n  steps: 5\n  train: \"00 01\"\n", "d.yaml");
   EXPECT_EQ(config.data.root, "/tmp/k");

@@ -39,6 +39,9 @@ void synth(const SynthOptions& o) {
              "|yaw rate| mean {:.1f}, p95 {:.1f} deg/s\n",
              stats.length_m, stats.mean_speed, stats.p95_speed, stats.max_speed, 100 * stats.stopped_fraction,
              stats.mean_abs_yaw_rate, stats.p95_abs_yaw_rate);
+  const auto heights = camera_heights_above_road(poses);
+  const auto [low, high] = std::minmax_element(heights.begin(), heights.end());
+  fmt::print("camera height above the rendered road: {:.3f} to {:.3f} m\n", *low, *high);
 }
 
 void data_check(const std::string& root, const std::string& sequences, bool decode) {
