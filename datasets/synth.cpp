@@ -32,14 +32,39 @@ double clamp(double v, double lo, double hi) { return std::min(std::max(v, lo), 
 
 // --- trajectory --------------------------------------------------------------------------------
 
+namespace {
+
+// How a road is driven: KITTI's sequences are urban (00, 05, 07: stops, right-angle turns at
+// intersections), residential (09, 10: faster, fewer stops) and highway (01: 20-25 m/s, hardly any
+// turning). Each generated trajectory drives one of them, chosen by its seed.
+struct RoadProfile {
+  double cruise_low, cruise_high;  // m/s
+  double slow_low, slow_high;      // the slower stretches
+  double stop_chance;              // per speed decision
+  double gentle_curvature;         // the largest curvature of a bend (1/m)
+  double turn_chance;              // per steering decision: a right-angle turn at an intersection
+  double bumpiness;                // scale of the pitch and roll of the road and the suspension
+};
+
+const RoadProfile kUrban{8.5, 13, 5, 8.5, 0.16, 0.015, 0.22, 1.6};
+const RoadProfile kResidential{9, 15, 5, 9, 0.05, 0.012, 0.12, 1.3};
+const RoadProfile kHighway{20, 26, 14, 20, 0.0, 0.0025, 0.0, 1.0};
+
+}  // namespace
+
 std::vector<Pose> generate_car_trajectory(const TrajectoryOptions& o) {
   if (o.frames < 2) fail("trajectory: at least 2 frames are needed, got {}", o.frames);
   HostRandom random(o.seed * 0x9E3779B97F4A7C15ull + 17);
+  const double draw = random.uniform();
+  const RoadProfile& road = draw < 0.45 ? kUrban : draw < 0.8 ? kResidential : kHighway;
+  const double surface = random.uniform(0.6, 1.5);  // how rough this road is: KITTI's pitch rates vary 2.5x
   const double dt = 1.0 / o.hz;
-  double x = 0, z = 0, heading = 0, speed = random.uniform(4, 9);
+  double x = 0, z = 0, heading = 0, speed = random.uniform(road.slow_low, road.cruise_high);
   double target_speed = speed, curvature = 0, target_curvature = 0;
   double pitch = 0, roll = 0, bump = 0;
   int speed_timer = 0, curve_timer = 0, stop_timer = 0;
+  // A turn at an intersection: brake to the turn's speed, then an arc of a right angle.
+  double turn_left = 0, turn_sign = 0, turn_radius = 0, turn_speed = 0;
   std::vector<Pose> poses;
   poses.reserve(o.frames);
   for (size_t i = 0; i < o.frames; ++i) {
@@ -50,32 +75,48 @@ std::vector<Pose> generate_car_trajectory(const TrajectoryOptions& o) {
     poses.push_back(pose);
 
     // Speed: segments of cruising, slow driving and stops, with bounded acceleration.
-    if (stop_timer > 0) {
+    if (turn_left > 0) {
+      target_speed = turn_speed;
+    } else if (stop_timer > 0) {
       --stop_timer;
       target_speed = 0;
-      if (stop_timer == 0) target_speed = random.uniform(5, 12);
+      if (stop_timer == 0) target_speed = random.uniform(road.slow_low, road.cruise_high);
     } else if (--speed_timer <= 0) {
       const double choice = random.uniform();
-      if (choice < 0.12 && speed > 2) {
+      if (choice < road.stop_chance && speed > 2) {
         target_speed = 0;
-        stop_timer = int(random.uniform(20, 60));  // 2-6 s stop
+        stop_timer = int(random.uniform(20, 60));  // 2-6 s at a light or a junction
       } else {
-        target_speed = choice < 0.4 ? random.uniform(3, 7) : random.uniform(7, 14);
+        target_speed = choice < 0.35 ? random.uniform(road.slow_low, road.slow_high)
+                                     : random.uniform(road.cruise_low, road.cruise_high);
       }
       speed_timer = int(random.uniform(50, 150));
     }
     const double acceleration = clamp(target_speed - speed, -3.0 * dt, 2.0 * dt);
     speed = std::max(0.0, speed + acceleration);
-    // Steering: straight stretches, gentle curves and intersection turns; yaw rate within
-    // ~35 deg/s and lateral acceleration within ~3.5 m/s^2, curvature changing smoothly.
-    if (--curve_timer <= 0) {
+    // Steering: straight stretches, bends, and right-angle turns; yaw rate within ~35 deg/s and
+    // lateral acceleration within ~3.5 m/s^2, curvature changing smoothly.
+    if (turn_left > 0) {
+      // Braking first; the arc starts near the turn's speed, and ends early by the angle the
+      // curvature's ramp back to straight still adds.
+      const bool arc = speed <= turn_speed + 0.7 || turn_left < kPi / 2 - 1e-9;
+      target_curvature = arc ? turn_sign / turn_radius : 0;
+      const double ramp_down = curvature * curvature * speed * dt / 0.04;
+      if (arc) turn_left -= std::abs(curvature) * speed * dt;
+      if (arc && turn_left <= ramp_down) turn_left = 0, target_curvature = 0, curve_timer = int(random.uniform(30, 80));
+    } else if (--curve_timer <= 0) {
       const double choice = random.uniform();
-      if (choice < 0.45)
+      if (choice < road.turn_chance && speed > 3) {
+        turn_left = kPi / 2;
+        turn_sign = random.uniform() < 0.5 ? -1 : 1;
+        turn_radius = random.uniform(9, 16);
+        turn_speed = random.uniform(3.5, 6.5);
         target_curvature = 0;
-      else if (choice < 0.88)
-        target_curvature = random.uniform(-1, 1) * 0.015;  // radius >= 67 m
-      else
-        target_curvature = (random.uniform() < 0.5 ? -1 : 1) * random.uniform(0.05, 0.11);  // a turn
+      } else if (choice < road.turn_chance + 0.45) {
+        target_curvature = 0;
+      } else {
+        target_curvature = random.uniform(-1, 1) * road.gentle_curvature;
+      }
       curve_timer = int(random.uniform(20, 80));
     }
     const double limit = std::min(0.6 / std::max(speed, 0.5), 3.5 / std::max(speed * speed, 0.25));
@@ -86,9 +127,10 @@ std::vector<Pose> generate_car_trajectory(const TrajectoryOptions& o) {
     if (heading <= -kPi) heading += 2 * kPi;
     x += speed * dt * std::sin(heading);
     z += speed * dt * std::cos(heading);
-    // Small pitch and roll from the road and the suspension (AR(1) processes), a little bounce.
-    pitch = 0.97 * pitch + random.uniform(-1, 1) * 0.0012;
-    roll = 0.97 * roll + random.uniform(-1, 1) * 0.0008 + 0.02 * curvature * speed * speed * dt;
+    // Pitch and roll from the road and the suspension (AR(1) processes), a little bounce.
+    pitch = 0.97 * pitch + random.uniform(-1, 1) * 0.0028 * surface * road.bumpiness * (0.4 + 0.06 * speed);
+    roll = 0.97 * roll + random.uniform(-1, 1) * 0.0019 * surface * road.bumpiness * (0.5 + 0.05 * speed) +
+           0.02 * curvature * speed * speed * dt;
     bump = 0.9 * bump + random.uniform(-1, 1) * 0.003;
   }
   return poses;

@@ -1,10 +1,12 @@
 #pragma once
 // Rendered sequences in the KITTI layout: the project's embedded default data.
 //
-// A trajectory generator with a car's motion at 10 Hz (speeds, stops, curves and turns in KITTI's
-// ranges, small pitch and roll), and a ray caster that renders a street along any trajectory:
-// textured asphalt on ground that follows the trajectory's rises and falls, building facades with windows at varying distances from the road, poles,
-// parked cars, and sky, seen through a pinhole camera with KITTI's P2 intrinsics (scaled to the
+// A trajectory generator with a car's motion at 10 Hz on an urban, residential or highway road
+// (speeds, stops, bends and right-angle turns at intersections in KITTI's ranges, pitch and roll
+// from the road), and a ray caster that renders a street along any trajectory: textured asphalt
+// on ground that follows the trajectory's rises and falls, building facades with windows at
+// varying distances from the road, poles, parked cars, and sky, seen through a pinhole camera
+// with KITTI's P2 intrinsics (scaled to the
 // chosen image size). Everything is a pure function of the seed.
 #include <cstdint>
 #include <string>

@@ -129,5 +129,42 @@ TEST(Trajectory, GeneratedMotionIsInKittisRanges) {
   }
 }
 
+// Generated motion spans KITTI's: for each figure, the range of twelve generated 2,000-frame
+// trajectories (urban, residential and highway roads) overlaps at least half of the range of the
+// eleven KITTI sequences (the generator before road profiles covered 14 % of KITTI's mean speeds).
+TEST(Trajectory, GeneratedMotionCoversKittisSpread) {
+  const std::filesystem::path folder = std::filesystem::path(MAGICVO_SHARED_DIR) / "kitti" / "poses";
+  MAGICVO_REQUIRE(std::filesystem::is_directory(folder), folder << " is not there (shared/ is absent)");
+  using Figure = double (*)(const TrajectoryStatistics&);
+  const std::vector<std::pair<const char*, Figure>> figures = {
+      {"speed mean", [](const TrajectoryStatistics& s) { return s.mean_speed; }},
+      {"speed p95", [](const TrajectoryStatistics& s) { return s.p95_speed; }},
+      {"stopped share", [](const TrajectoryStatistics& s) { return s.stopped_fraction; }},
+      {"|yaw rate| mean", [](const TrajectoryStatistics& s) { return s.mean_abs_yaw_rate; }},
+      {"|yaw rate| p95", [](const TrajectoryStatistics& s) { return s.p95_abs_yaw_rate; }},
+      {"pitch rate sd", [](const TrajectoryStatistics& s) { return s.pitch_rate_std; }},
+      {"roll rate sd", [](const TrajectoryStatistics& s) { return s.roll_rate_std; }},
+  };
+  std::vector<TrajectoryStatistics> kitti, generated;
+  for (int sequence = 0; sequence <= 10; ++sequence)
+    kitti.push_back(trajectory_statistics(read_poses_file((folder / fmt::format("{:02d}.txt", sequence)).string())));
+  for (uint64_t seed = 1; seed <= 12; ++seed)
+    generated.push_back(trajectory_statistics(generate_car_trajectory({2000, seed, 10.0})));
+  for (const auto& [name, figure] : figures) {
+    auto range = [&, f = figure](const std::vector<TrajectoryStatistics>& all) {
+      double lo = 1e300, hi = -1e300;
+      for (const auto& s : all) lo = std::min(lo, f(s)), hi = std::max(hi, f(s));
+      return std::pair<double, double>{lo, hi};
+    };
+    const auto [k_lo, k_hi] = range(kitti);
+    const auto [g_lo, g_hi] = range(generated);
+    const double overlap = std::max(0.0, std::min(k_hi, g_hi) - std::max(k_lo, g_lo));
+    std::printf("%-16s KITTI %.3f-%.3f, generated %.3f-%.3f: %.0f %% covered\n", name, k_lo, k_hi, g_lo, g_hi,
+                100 * overlap / (k_hi - k_lo));
+    EXPECT_GE(overlap, 0.5 * (k_hi - k_lo)) << name << ": KITTI " << k_lo << "-" << k_hi << ", generated " << g_lo
+                                            << "-" << g_hi;
+  }
+}
+
 }  // namespace
 }  // namespace magicvo
