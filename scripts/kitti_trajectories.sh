@@ -28,7 +28,7 @@ if [ "$(cat "$DATA/.rendered" 2>/dev/null)" != "$RECIPE" ]; then
   rm -rf "$DATA"
   for i in $(seq 0 10); do
     id=$(printf %02d "$i")
-    "$MAGICVO" synth --out "$DATA" --sequence "$id" --poses "$POSES_DIR/$id.txt" --frames 1000000 \
+    "$MAGICVO" synth --out "$DATA" --sequence "$id" --poses "$POSES_DIR/$id.txt" --frames 100000 \
       --seed $((i + 101)) --width "$WIDTH" --height "$HEIGHT"
   done
   echo "$RECIPE" > "$DATA/.rendered"
