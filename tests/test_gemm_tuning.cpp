@@ -106,11 +106,6 @@ GemmKernelChoice small_direct() {
                           {"PADB", 1}, {"VWMD", 2}, {"VWND", 2}, {"WGD", 16}}};
 }
 
-const GemmKernelChoice* first_of(const std::vector<GemmKernelChoice>& candidates, const std::string& kernel) {
-  for (const auto& c : candidates)
-    if (c.kernel == kernel) return &c;
-  return nullptr;
-}
 
 TEST_F(GemmTuningTest, TheSearchSpaceHonoursTheTilingRulesAndTheDeviceLimits) {
   const GemmLimits small{64, 16384};
@@ -186,8 +181,7 @@ TEST_F(GemmTuningTest, AStepPaysOneOverrideForEachKernelItsSwitchesChange) {
   // Small products: each runs XgemmDirect by default (m·n·k below any database threshold's cube).
   const GemmShape a{false, false, 16, 8, 4, 1, false}, b{false, true, 4, 4, 4, 1, false};
   ASSERT_FALSE(shape_class(a) == shape_class(b));
-  const auto candidates = gemm_candidates(gemm_limits(*context_), 1);
-  const GemmKernelChoice direct = *first_of(candidates, "XgemmDirect"), indirect = *first_of(candidates, "Xgemm");
+  const GemmKernelChoice direct = small_direct(), indirect = small_indirect();  // counted, never run
   EXPECT_EQ(gemm_overrides_per_step(*context_, {a, b, a, b}, {}), 0u);
   // a's direct set and b's default direct set take turns in one kernel: one override each.
   EXPECT_EQ(gemm_overrides_per_step(*context_, {a, b, a, b}, {{shape_class(a), direct}}), 4u);
@@ -200,8 +194,14 @@ TEST_F(GemmTuningTest, AStepPaysOneOverrideForEachKernelItsSwitchesChange) {
 }
 
 TEST_F(GemmTuningTest, ALoadedFileRunsEachClassWithItsSetWithinTheReferenceBound) {
-  const GemmKernelChoice indirect = small_indirect(), direct = small_direct();
-  ASSERT_EQ(gemm_choice_problem(indirect, gemm_limits(*context_)), "");
+  const GemmKernelChoice direct = small_direct();
+  // On a device whose work-groups are smaller than the indirect kernel's helpers need (PoCL
+  // limited to 64 in CI), the large class gets the direct set too.
+  const bool indirect_runs = gemm_choice_problem(small_indirect(), gemm_limits(*context_)).empty();
+  const GemmKernelChoice indirect = indirect_runs ? small_indirect() : direct;
+  if (!indirect_runs)
+    EXPECT_NE(gemm_choice_problem(small_indirect(), gemm_limits(*context_)).find("indirect kernel's helpers"),
+              std::string::npos);
   ASSERT_EQ(gemm_choice_problem(direct, gemm_limits(*context_)), "");
   const GemmShape large{false, false, 129, 65, 257, 1, false}, small{false, true, 31, 30, 45, 1, false},
       other{true, true, 7, 9, 11, 1, false};
@@ -222,8 +222,9 @@ TEST_F(GemmTuningTest, ALoadedFileRunsEachClassWithItsSetWithinTheReferenceBound
   ASSERT_EQ(gemm_tuning(*context_), GemmTuning::kTuned);
 
   EXPECT_LE(error_over_bound(*context_, large, 2), 1.0);
-  EXPECT_EQ(retrieve(*context_, "Xgemm"), unordered(indirect.parameters));
-  EXPECT_EQ(retrieve(*context_, "GemmRoutine").at("XGEMM_MIN_INDIRECT_SIZE"), 0u) << "the indirect kernel, forced";
+  EXPECT_EQ(retrieve(*context_, indirect.kernel), unordered(indirect.parameters));
+  if (indirect_runs)
+    EXPECT_EQ(retrieve(*context_, "GemmRoutine").at("XGEMM_MIN_INDIRECT_SIZE"), 0u) << "the indirect kernel, forced";
   EXPECT_LE(error_over_bound(*context_, small, 3), 1.0);
   EXPECT_EQ(retrieve(*context_, "XgemmDirect"), unordered(direct.parameters));
   EXPECT_LE(error_over_bound(*context_, other, 4), 1.0);

@@ -13,6 +13,7 @@
 #include <limits>
 #include <random>
 #include <tuple>
+#include <unordered_map>
 
 #include "blas/gemm.hpp"
 #include "core/error.hpp"
@@ -84,7 +85,22 @@ std::string GemmKernelChoice::to_string() const {
 }
 
 GemmLimits gemm_limits(Context& context) {
-  return {context.info().max_work_group_size, size_t(context.device().getInfo<CL_DEVICE_LOCAL_MEM_SIZE>())};
+  GemmLimits limits{context.info().max_work_group_size, size_t(context.device().getInfo<CL_DEVICE_LOCAL_MEM_SIZE>()), 0};
+  // Each helper's work-group: the product of its local-size parameters.
+  const std::pair<const char*, std::vector<const char*>> helpers[] = {{"Copy", {"COPY_DIMX", "COPY_DIMY"}},
+                                                                       {"Pad", {"PAD_DIMX", "PAD_DIMY"}},
+                                                                       {"Transpose", {"TRA_DIM", "TRA_DIM"}},
+                                                                       {"Padtranspose", {"PADTRA_TILE", "PADTRA_TILE"}}};
+  for (const auto& [kernel, dimensions] : helpers) {
+    std::unordered_map<std::string, size_t> parameters;
+    if (clblast::RetrieveParameters(context.device()(), kernel, clblast::Precision::kSingle, parameters) !=
+        clblast::StatusCode::kSuccess)
+      continue;
+    size_t threads = 1;
+    for (const char* d : dimensions) threads *= parameters.count(d) ? parameters.at(d) : 1;
+    limits.indirect_helper_work_group = std::max(limits.indirect_helper_work_group, threads);
+  }
+  return limits;
 }
 
 std::string gemm_choice_problem(const GemmKernelChoice& choice, const GemmLimits& limits) {
@@ -112,6 +128,9 @@ std::string gemm_choice_problem(const GemmKernelChoice& choice, const GemmLimits
         {multiple_of_ratio(p("KWG"), p("MDIMC"), p("NDIMC"), p("NDIMB")), "KWG must be a multiple of MDIMC·NDIMC/NDIMB"},
         {threads <= limits.max_work_group_size,
          fmt::format("MDIMC·NDIMC = {} exceeds the device's work-group size {}", threads, limits.max_work_group_size)},
+        {limits.indirect_helper_work_group <= limits.max_work_group_size,
+         fmt::format("the indirect kernel's helpers run work-groups of {} (CLBlast's database), the device offers {}",
+                     limits.indirect_helper_work_group, limits.max_work_group_size)},
         {local <= limits.local_memory_bytes,
          fmt::format("local memory (SA·KWG·MWG + SB·KWG·NWG floats) = {} bytes exceeds the device's {}", local,
                      limits.local_memory_bytes)},
@@ -242,7 +261,7 @@ DeviceGemmTuning from_json(const nlohmann::json& j, const std::string& where) {
   if (!classes.is_array()) fail("{}: key 'classes' must be a list", where);
   // Limits are not known here (the device may not be this machine's): only completeness and the
   // tiling constraints are checked; a set too large for the device fails at its first GEMM.
-  const GemmLimits unlimited{std::numeric_limits<size_t>::max(), std::numeric_limits<size_t>::max()};
+  const GemmLimits unlimited{std::numeric_limits<size_t>::max(), std::numeric_limits<size_t>::max(), 0};
   for (size_t i = 0; i < classes.size(); ++i) {
     const std::string at = fmt::format("{}, classes[{}]", where, i);
     TunedGemmClass c;

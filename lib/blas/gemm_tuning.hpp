@@ -59,6 +59,9 @@ struct GemmKernelChoice {
 struct GemmLimits {
   size_t max_work_group_size = 0;
   size_t local_memory_bytes = 0;
+  // The work-group the indirect kernel's helpers (Copy, Pad, Transpose, Padtranspose) run with,
+  // from CLBlast's database: a device with smaller groups cannot run the indirect kernel at all.
+  size_t indirect_helper_work_group = 0;
 };
 GemmLimits gemm_limits(Context& context);
 
