@@ -19,6 +19,13 @@ find_package(yaml-cpp REQUIRED)
 # The host GEMM backend for CPU devices: Debian's OpenBLAS (its cblas.h is in a per-variant folder).
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(OPENBLAS REQUIRED IMPORTED_TARGET openblas)
+# Data-parallel training across processes (lib/dist): Debian's Open MPI. Without it the build is
+# the same, and training is single-process.
+find_package(MPI COMPONENTS C)
+option(MAGICVO_WITH_MPI "Data-parallel training over MPI (needs libopenmpi-dev)" ${MPI_C_FOUND})
+if(MAGICVO_WITH_MPI AND NOT MPI_C_FOUND)
+  message(FATAL_ERROR "MAGICVO_WITH_MPI is ON but no MPI was found: apt-get install libopenmpi-dev openmpi-bin")
+endif()
 
 # --- OpenCL kernels: every kernels/*.cl is embedded into the library, so the program runs from any
 # directory. The generated file is rebuilt whenever a .cl file changes.
@@ -44,6 +51,11 @@ target_compile_definitions(magicvo_core PUBLIC CL_HPP_TARGET_OPENCL_VERSION=120 
 target_include_directories(magicvo_core PRIVATE ${HDF5_INCLUDE_DIRS})
 target_link_libraries(magicvo_core PUBLIC OpenCL::OpenCL clblast Eigen3::Eigen fmt::fmt ${OpenCV_LIBS}
                       PRIVATE ${HDF5_LIBRARIES} yaml-cpp PkgConfig::OPENBLAS)
+if(MAGICVO_WITH_MPI)
+  target_compile_definitions(magicvo_core PRIVATE MAGICVO_WITH_MPI)
+  target_link_libraries(magicvo_core PRIVATE MPI::MPI_C)
+endif()
+message(STATUS "MagicVO: data-parallel training over MPI: ${MAGICVO_WITH_MPI}")
 
 # --- The command-line program.
 file(GLOB MAGICVO_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/trainers/cli/*.cpp)

@@ -3,6 +3,7 @@
 #include <chrono>
 
 #include "core/error.hpp"
+#include "dist/communicator.hpp"
 
 namespace magicvo {
 
@@ -44,6 +45,8 @@ WindowLoader::WindowLoader(std::shared_ptr<const Split> split, FrameSize size, N
       sampler_(frame_counts(*split_), options.steps, options.stride, options.seed, options.shuffle, sequence_ids(*split_)),
       position_(start) {
   if (options_.batch == 0) fail("loader: the batch size must be at least 1");
+  if (options_.shards < 1 || options_.shard < 0 || options_.shard >= options_.shards)
+    fail("loader: share {} of {} does not exist", options_.shard, options_.shards);
   if (start.window >= sampler_.windows_per_epoch())
     fail("loader: position {} of epoch {} is past the epoch's {} windows (a checkpoint of another split?)",
          start.window, start.epoch, sampler_.windows_per_epoch());
@@ -95,7 +98,10 @@ Batch WindowLoader::prepare(LoaderPosition at) const {
   batch.epoch = at.epoch;
   batch.steps = options_.steps;
   const size_t end = std::min(order.size(), size_t(at.window + options_.batch));
-  batch.windows.assign(order.begin() + at.window, order.begin() + end);
+  batch.global_batch = end - at.window;
+  const BatchShare share = batch_share(batch.global_batch, options_.shard, options_.shards);
+  batch.first_in_batch = share.first;
+  batch.windows.assign(order.begin() + at.window + share.first, order.begin() + at.window + share.first + share.count);
   batch.batch = batch.windows.size();
   batch.last_in_epoch = end == order.size();
   batch.after = advance(at, options_.batch, order.size());

@@ -26,7 +26,10 @@ Split open_split(const std::string& root, const std::vector<std::string>& ids, b
                  const std::string& camera = "image_2");
 
 struct Batch {
-  size_t batch = 0, steps = 0;     // B windows of T pairs
+  size_t batch = 0, steps = 0;     // B windows of T pairs (this process's share of the global batch)
+  // Where this share sits in the global batch (data-parallel training): windows first ..
+  // first + batch - 1 of global_batch. One process: 0 and batch.
+  size_t first_in_batch = 0, global_batch = 0;
   std::vector<float> frames;       // (B, T+1, 3, H, W), normalised
   std::vector<float> targets;      // (B, T, 6) relative poses (empty when the split has no poses)
   std::vector<WindowRef> windows;
@@ -43,6 +46,9 @@ struct LoaderOptions {
   bool shuffle = true;
   size_t prefetch = 4;        // batches prepared ahead
   bool cache_frames = false;  // keep every preprocessed frame in memory after its first use
+  // Data-parallel training: every process walks the same global batches of `batch` windows and
+  // loads only its share of each (batch_share in lib/dist/communicator.hpp).
+  int shard = 0, shards = 1;
 };
 
 class WindowLoader {

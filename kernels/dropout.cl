@@ -16,20 +16,21 @@ inline uint4 philox4x32_10(uint4 counter, uint2 key) {
   return counter;
 }
 
-inline float philox_uniform(const ulong seed, const ulong offset, const int index) {
-  const ulong block = offset + (ulong)(index / 4);
+inline float philox_uniform(const ulong seed, const ulong offset, const ulong index) {
+  const ulong block = offset + index / 4;
   const uint4 words = philox4x32_10((uint4)((uint)block, (uint)(block >> 32), 0u, 0u), (uint2)((uint)seed, (uint)(seed >> 32)));
-  const int lane = index % 4;
+  const int lane = (int)(index % 4);
   const uint word = lane == 0 ? words.x : lane == 1 ? words.y : lane == 2 ? words.z : words.w;
   return (float)(word >> 8) * (1.0f / 16777216.0f);
 }
 
-// y = mask * x / (1 - p); also the backward pass, with dy in place of x (the same mask).
+// y = mask * x / (1 - p); also the backward pass, with dy in place of x (the same mask). Element i
+// takes the draw's number first + i (first: where this process's windows start in the global batch).
 kernel void dropout_apply(const int n, global const real* x, const int x_offset, global real* y, const int y_offset,
-                          const real p, const ulong seed, const ulong offset) {
+                          const real p, const ulong seed, const ulong offset, const ulong first) {
   const int i = get_global_id(0);
   if (i >= n) return;
   const real scale = (real)1 / ((real)1 - p);
   // The keep decision compares in float, so float and double builds keep the same elements.
-  y[y_offset + i] = philox_uniform(seed, offset, i) >= (float)p ? x[x_offset + i] * scale : (real)0;
+  y[y_offset + i] = philox_uniform(seed, offset, first + (ulong)i) >= (float)p ? x[x_offset + i] * scale : (real)0;
 }

@@ -16,8 +16,9 @@ kernel void stack_pairs(const int batch, const int steps, const int channels, co
 }
 
 // Per pair n: loss_terms[n] = |t_hat - t|^2 + w |phi_hat - phi|^2 (pose = x, y, z, then 3 angles),
-// and dpose = d(mean over pairs)/d pose = 2 (pose - target) * (1 or w) / pairs.
-kernel void pose_loss(const int pairs, const real rotation_weight, global const real* pose, const int pose_offset,
+// and dpose = d(mean over pairs)/d pose = 2 (pose - target) * (1 or w) / mean_pairs (the pairs of the
+// global batch: in data-parallel training a process holds some of them).
+kernel void pose_loss(const int pairs, const int mean_pairs, const real rotation_weight, global const real* pose, const int pose_offset,
                       global const real* target, const int target_offset, global real* loss_terms,
                       const int loss_offset, global real* dpose, const int dpose_offset) {
   const int n = get_global_id(0);
@@ -30,7 +31,7 @@ kernel void pose_loss(const int pairs, const real rotation_weight, global const 
       translation += difference * difference;
     else
       rotation += difference * difference;
-    dpose[dpose_offset + n * 6 + k] = (real)2 * difference * weight / (real)pairs;
+    dpose[dpose_offset + n * 6 + k] = (real)2 * difference * weight / (real)mean_pairs;
   }
   loss_terms[loss_offset + n] = translation + rotation_weight * rotation;
 }

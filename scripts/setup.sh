@@ -9,6 +9,7 @@ PACKAGES=(
   pocl-opencl-icd ocl-icd-opencl-dev opencl-headers opencl-clhpp-headers clinfo
   libclblast-dev libeigen3-dev libopencv-dev libhdf5-dev
   googletest libgtest-dev libcli11-dev libfmt-dev nlohmann-json3-dev libyaml-cpp-dev libopenblas-dev
+  openmpi-bin libopenmpi-dev   # data-parallel training (mpirun -np N magicvo train)
   python3-torch python3-h5py python3-numpy   # the PyTorch parity test and `magicvo bench step`'s baseline
 )
 

@@ -9,6 +9,7 @@ BUILD_DIR=${MAGICVO_BUILD_DIR:-build}
 ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" "$@"
 selected=$("$BUILD_DIR"/magicvo devices | grep '^selected:' | awk '{print $2}')
 if "$BUILD_DIR"/magicvo devices | grep -q "^$selected  *CPU "; then
-  echo "test.sh: again with MAGICVO_GEMM_BACKEND=clblast"
-  MAGICVO_GEMM_BACKEND=clblast ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" "$@"
+  # The data-parallel tests exchange host copies of the gradients, whichever backend made them: once is enough.
+  echo "test.sh: again with MAGICVO_GEMM_BACKEND=clblast (without Distributed.*)"
+  MAGICVO_GEMM_BACKEND=clblast ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" -E '^Distributed\.' "$@"
 fi

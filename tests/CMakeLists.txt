@@ -7,7 +7,8 @@ target_link_libraries(magicvo_tests PRIVATE magicvo_core GTest::gtest GTest::gte
 # Tests that run the command-line program find it here; shared/ (beside the project) is optional.
 target_compile_definitions(magicvo_tests PRIVATE MAGICVO_CLI_PATH="$<TARGET_FILE:magicvo>"
                            MAGICVO_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
-                           MAGICVO_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared")
+                           MAGICVO_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared"
+                           MAGICVO_MPIEXEC="$<$<BOOL:${MAGICVO_WITH_MPI}>:${MPIEXEC_EXECUTABLE}>")
 add_dependencies(magicvo_tests magicvo)
 # One process per test keeps a failing case from hiding the rest; the device is opened per process.
 # A user's `magicvo tune` file does not reach the tests: they run with the devices' defaults

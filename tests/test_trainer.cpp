@@ -28,60 +28,12 @@
 #include "io/parameter_io.hpp"
 #include "trainers/trainer.hpp"
 #include "test_support.hpp"
+#include "trainer_support.hpp"
 
 namespace magicvo {
 namespace {
 
 namespace fs = std::filesystem;
-
-const std::string kTinyConfig = std::string(MAGICVO_SOURCE_DIR) + "/configs/tiny.yaml";
-
-fs::path scratch(const std::string& name) {
-  const fs::path path = fs::temp_directory_path() / ("magicvo-trainer-" + name + "-" + std::to_string(::getpid()));
-  fs::remove_all(path);
-  fs::create_directories(path);
-  return path;
-}
-
-// Training sequence 00 (60 frames) and validation sequence 01 (40 frames) at the tiny size.
-const std::string& dataset() {
-  static const std::string root = [] {
-    const fs::path r = scratch("data");
-    render_sequence(r.string(), "00", generate_car_trajectory({60, 1, 10.0}), {128, 64, 1, 1, 0});
-    render_sequence(r.string(), "01", generate_car_trajectory({40, 2, 10.0}), {128, 64, 2, 1, 0});
-    return r.string();
-  }();
-  return root;
-}
-
-// The tiny config with `keys` ("train.checkpoint_every" -> "2") set, written into `folder`.
-std::string config_with(const fs::path& folder, const std::string& name,
-                        const std::vector<std::pair<std::string, std::string>>& keys) {
-  std::ifstream base(kTinyConfig);
-  std::string text(std::istreambuf_iterator<char>(base), {});
-  for (const auto& [dotted, value] : keys) {
-    const std::string section = dotted.substr(0, dotted.find('.')), key = dotted.substr(dotted.find('.') + 1);
-    size_t at = text.find("\n" + section + ":\n");
-    if (at == std::string::npos) {
-      text += "\n" + section + ":\n  " + key + ": " + value + "\n";
-      continue;
-    }
-    at += section.size() + 3;
-    size_t end = text.find("\n", at);
-    for (size_t line = at; line < text.size() && text.compare(line, 2, "  ") == 0; line = end + 1) {
-      end = text.find("\n", line);
-      if (text.compare(line, key.size() + 3, "  " + key + ":") == 0) {
-        text.replace(line, end - line, "  " + key + ": " + value);
-        at = std::string::npos;
-        break;
-      }
-    }
-    if (at != std::string::npos) text.insert(at, "  " + key + ": " + value + "\n");
-  }
-  const fs::path path = folder / (name + ".yaml");
-  std::ofstream(path) << text;
-  return path.string();
-}
 
 TrainResult train(const std::string& out, size_t max_steps, const std::string& resume = "",
                   const std::string& config = kTinyConfig) {
@@ -93,27 +45,6 @@ TrainResult train(const std::string& out, size_t max_steps, const std::string& r
   options.resume = resume;
   options.quiet = true;
   return run_training(options);
-}
-
-// Every dataset of /model and /optimizer, and the stream and loader state.
-std::map<std::string, std::vector<double>> contents(const std::string& checkpoint) {
-  const Hdf5File file(checkpoint, Hdf5File::Mode::kRead);
-  std::map<std::string, std::vector<double>> out;
-  std::function<void(const std::string&)> walk = [&](const std::string& group) {
-    for (const auto& name : file.list(group)) {
-      const std::string path = group + "/" + name;
-      if (path == "/config" || path == "/optimizer/type") continue;
-      bool is_group = true;
-      try {
-        out[path] = file.read<double>(path);
-        is_group = false;
-      } catch (const Error&) {
-      }
-      if (is_group) walk(path);
-    }
-  };
-  for (const char* group : {"/model", "/optimizer", "/rng", "/loader", "/train"}) walk(group);
-  return out;
 }
 
 TEST(Trainer, ResumingGivesBitwiseTheSameRun) {
@@ -193,39 +124,6 @@ TEST(Trainer, ARunLogsItsStepsAndItsLossFalls) {
               improvements[improvements.size() - 2]);
   else
     EXPECT_FALSE(fs::exists(out / "best.prev.h5"));
-}
-
-// Runs `magicvo <arguments>` in a child process with extra environment; returns its pid.
-pid_t spawn(const std::vector<std::string>& arguments, const std::vector<std::string>& environment,
-            const std::string& output_file) {
-  const pid_t pid = fork();
-  if (pid == 0) {
-    for (const auto& e : environment) putenv(const_cast<char*>(e.c_str()));
-    const int fd = ::open(output_file.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-    dup2(fd, 1);
-    dup2(fd, 2);
-    std::vector<char*> argv = {const_cast<char*>(MAGICVO_CLI_PATH)};
-    for (const auto& a : arguments) argv.push_back(const_cast<char*>(a.c_str()));
-    argv.push_back(nullptr);
-    execv(MAGICVO_CLI_PATH, argv.data());
-    _exit(127);
-  }
-  return pid;
-}
-
-std::string read_file(const fs::path& path) {
-  std::ifstream file(path);
-  return std::string(std::istreambuf_iterator<char>(file), {});
-}
-
-template <typename Condition>
-bool wait_for(Condition condition, double seconds) {
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
-  while (std::chrono::steady_clock::now() < deadline) {
-    if (condition()) return true;
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));
-  }
-  return false;
 }
 
 TEST(Trainer, AProcessKilledDuringASaveLeavesThePreviousCheckpointLoadable) {

@@ -1,5 +1,7 @@
 #include "trainers/evaluation.hpp"
 
+#include <cstring>
+
 #include <nlohmann/json.hpp>
 
 #include <cmath>
@@ -62,18 +64,48 @@ MotionStatistics motion_statistics(const Split& split) {
 
 Evaluation evaluate_split(MagicVO<float>& model, const Split& split, const FrameSize& size,
                           const NormalizationStats& stats, size_t window, size_t batch, const PoseVector& mean,
-                          double rotation_weight) {
+                          double rotation_weight, Communicator* world) {
   Evaluation out;
   out.window = window;
+  for (const auto& s : split.sequences)
+    if (!s.poses) fail("evaluate: sequence {} has no ground truth (use `magicvo predict`)", s.id);
+  // The predictions first: this rank's share of the sequences, then every rank's gathered.
+  const size_t ranks = world ? size_t(world->size()) : 1, rank = world ? size_t(world->rank()) : 0;
+  std::vector<SequencePrediction> predictions(split.sequences.size());
+  std::vector<double> mine;
+  for (size_t i = rank; i < split.sequences.size(); i += ranks) {
+    predictions[i] = predict_sequence(model, split.sequences[i], size, stats, window, batch);
+    for (const auto& v : predictions[i].relatives) mine.insert(mine.end(), v.begin(), v.end());
+  }
+  if (ranks > 1) {
+    const auto all = world->gather_all(mine.data(), mine.size() * sizeof(double), "gathering the validation");
+    std::vector<size_t> read(ranks, 0);
+    for (size_t i = 0; i < split.sequences.size(); ++i) {
+      const size_t owner = i % ranks;
+      if (owner == rank) continue;
+      const KittiSequence& s = split.sequences[i];
+      SequencePrediction& p = predictions[i];
+      p.id = s.id;
+      p.relatives.resize(s.frames() - 1);
+      for (auto& v : p.relatives)
+        for (double& x : v) {
+          if (read[owner] + sizeof(double) > all[owner].size())
+            fail("gathering the validation: rank {} sent too few predictions", owner);
+          std::memcpy(&x, all[owner].data() + read[owner], sizeof(double));
+          read[owner] += sizeof(double);
+        }
+      p.poses = compose_trajectory(p.relatives, s.poses ? s.poses->front() : Pose::Identity());
+    }
+  }
   std::vector<OdometryErrors> model_errors, zero_errors, mean_errors;
   double loss_sum = 0;
   size_t pair_count = 0;
-  for (const auto& s : split.sequences) {
-    if (!s.poses) fail("evaluate: sequence {} has no ground truth (use `magicvo predict`)", s.id);
+  for (size_t i = 0; i < split.sequences.size(); ++i) {
+    const KittiSequence& s = split.sequences[i];
     SequenceEvaluation e;
     e.id = s.id;
     e.ground_truth = *s.poses;
-    e.prediction = predict_sequence(model, s, size, stats, window, batch);
+    e.prediction = std::move(predictions[i]);
     const size_t pairs = s.frames() - 1;
     e.model = evaluate_odometry(e.ground_truth, e.prediction.poses);
     e.zero_motion = evaluate_odometry(e.ground_truth, std::vector<Pose>(s.frames(), e.ground_truth.front()));

@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "datasets/loader.hpp"
+#include "dist/communicator.hpp"
 #include "metrics/kitti_metrics.hpp"
 #include "model/magicvo.hpp"
 
@@ -46,9 +47,11 @@ struct Evaluation {
   size_t window = 0;
 };
 
+// With a distributed `world`, rank r predicts sequences r, r + N, ... and the predictions are
+// gathered: every rank returns the same evaluation.
 Evaluation evaluate_split(MagicVO<float>& model, const Split& split, const FrameSize& size,
                           const NormalizationStats& stats, size_t window, size_t batch, const PoseVector& mean,
-                          double rotation_weight);
+                          double rotation_weight, Communicator* world = nullptr);
 
 // The paper's Table 2 layout: per sequence t_rel (%) and r_rel (deg/100 m), then the mean, for the
 // model and the two baselines.

@@ -6,6 +6,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <csignal>
 #include <filesystem>
 #include <fstream>
@@ -15,6 +16,8 @@
 #include "config/config.hpp"
 #include "datasets/preflight.hpp"
 #include "core/error.hpp"
+#include "dist/communicator.hpp"
+#include "dist/gradient_exchange.hpp"
 #include "io/checkpoint.hpp"
 #include "io/parameter_io.hpp"
 #include "optim/grad_clip.hpp"
@@ -111,6 +114,34 @@ void truncate_log(const std::string& path, size_t column, uint64_t last) {
   fs::rename(temporary, path);
 }
 
+// The root's statistics on every rank (read from the root's cache file or computed, they must be
+// the same bits everywhere).
+NormalizationStats shared_stats(Communicator& world, NormalizationStats stats) {
+  const auto all = world.gather_all(&stats, world.is_root() ? sizeof stats : 0, "sharing the normalisation");
+  if (all[0].size() != sizeof stats) fail("sharing the normalisation: rank 0 sent {} bytes", all[0].size());
+  std::memcpy(&stats, all[0].data(), sizeof stats);
+  return stats;
+}
+
+// The parameters' sums of squares on every rank, compared bit for bit with rank 0's: the ranks
+// apply the same updates to the same values, so any difference is a fault (a device computing
+// wrongly, memory corrupted), and the run stops naming it.
+void check_ranks_agree(Communicator& world, MagicVO<float>& model, uint64_t step) {
+  const ParameterList<float> parameters = model.parameters();
+  std::vector<const Tensor<float>*> values;
+  for (auto* p : parameters) values.push_back(&p->value);
+  const std::vector<double> sums = sums_of_squares(values);
+  const auto all = world.gather_all(sums.data(), sums.size() * sizeof(double), "comparing the ranks' parameters");
+  for (size_t r = 1; r < all.size(); ++r)
+    for (size_t i = 0; i < parameters.size(); ++i)
+      if (all[r].size() != all[0].size() ||
+          std::memcmp(all[r].data() + i * sizeof(double), all[0].data() + i * sizeof(double), sizeof(double)) != 0)
+        fail("step {}: rank {}'s parameters differ from rank 0's ({}: sum of squares {} against {}); the ranks have "
+             "diverged, stopping",
+             step, r, parameters[i]->name, all[r].size() == all[0].size() ? reinterpret_cast<const double*>(all[r].data())[i] : NAN,
+             sums.size() > i ? reinterpret_cast<const double*>(all[0].data())[i] : NAN);
+}
+
 std::string format_duration(double seconds) {
   if (!std::isfinite(seconds) || seconds < 0) return "?";
   const long s = long(seconds);
@@ -119,13 +150,32 @@ std::string format_duration(double seconds) {
 
 }  // namespace
 
+// The device of this rank: the local rank's entry of a comma-separated list (--device or
+// $MAGICVO_DEVICE), else the local rank's GPU among those of the machine, else the first device.
+std::string device_of_rank(const Communicator& world, const std::string& option) {
+  const std::string spec = device_spec_from(option);
+  if (!world.distributed()) return spec;
+  std::vector<std::string> listed;
+  std::stringstream items(spec);
+  for (std::string item; std::getline(items, item, ',');)
+    if (!item.empty()) listed.push_back(item);
+  if (!listed.empty()) return listed[size_t(world.local_rank()) % listed.size()];
+  std::vector<std::string> gpus;
+  for (const auto& entry : enumerate_devices())
+    if (entry.is_gpu) gpus.push_back(entry.index_label());
+  return gpus.empty() ? enumerate_devices().at(0).index_label() : gpus[size_t(world.local_rank()) % gpus.size()];
+}
+
 TrainResult run_training(const TrainOptions& o) {
+  Communicator& world = Communicator::world();
+  const bool root = world.is_root();  // the one rank that writes checkpoints, logs and plots, and prints
   Config config = load_config(o.config);
+  world.set_timeout(config.distributed.timeout_seconds);
   if (!o.data.empty()) config.data.root = o.data;
   if (!o.pretrained.empty()) config.train.pretrained = o.pretrained;
   if (o.freeze_encoder) config.train.freeze_encoder = true;
   if (o.max_steps) config.train.max_steps = o.max_steps;
-  check_writable(o.out);
+  if (root) check_writable(o.out);
   const DataConfig& d = config.data;
   const TrainConfig& tc = config.train;
   const auto start_time = std::chrono::steady_clock::now();
@@ -148,17 +198,22 @@ TrainResult run_training(const TrainOptions& o) {
     validation_split = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.validate), true, d.camera));
   const FrameSize size{config.model.input_width, config.model.input_height};
   // Every image header, before step 1 (a fingerprint beside the data makes the second run quick).
-  preflight_images(train_split->sequences, d.root);
-  if (validation_split) preflight_images(validation_split->sequences, d.root);
-
+  // The root goes first, so that the other ranks find its fingerprint and statistics cache.
   NormalizationStats stats;
-  if (!o.resume.empty()) {
-    stats.mean = state.mean, stats.std = state.std, stats.frames = state.stats_frames;
-  } else {
-    stats = cached_stats(d.root, train_split->sequences, size, d.stats_every);
+  for (int turn = 0; turn < 2; ++turn) {
+    if ((turn == 0) == root) {
+      preflight_images(train_split->sequences, d.root);
+      if (validation_split) preflight_images(validation_split->sequences, d.root);
+      if (!o.resume.empty())
+        stats.mean = state.mean, stats.std = state.std, stats.frames = state.stats_frames;
+      else if (root)
+        stats = cached_stats(d.root, train_split->sequences, size, d.stats_every);
+    }
+    if (world.distributed()) world.barrier("checking the data");
   }
+  if (world.distributed() && o.resume.empty()) stats = shared_stats(world, stats);
 
-  Context context = Context::open(o.device);
+  Context context = Context::open(device_of_rank(world, o.device));
   set_gemm_backend(context, config.gemm_backend);
   MagicVO<float> model(context, config.model);
   model.init_default(config.seed);
@@ -169,7 +224,8 @@ TrainResult run_training(const TrainOptions& o) {
     trained = model.lstm().parameters();
     for (auto* p : model.head().parameters()) trained.push_back(p);
   }
-  LoaderOptions loader_options{d.batch, d.steps, d.stride, config.seed, d.shuffle, d.prefetch, d.cache_frames};
+  LoaderOptions loader_options{d.batch,       d.steps,      d.stride,    config.seed, d.shuffle,
+                               d.prefetch,    d.cache_frames, world.rank(), world.size()};
   WindowLoader loader(train_split, size, stats, loader_options, LoaderPosition{state.loader_epoch, state.loader_window});
   // A schedule spans the configured epochs (not --max-steps), so a resumed run follows the same curve.
   config.optimizer.schedule_steps = tc.epochs * loader.batches_per_epoch();
@@ -187,6 +243,15 @@ TrainResult run_training(const TrainOptions& o) {
   }
   state.config_text = config_to_yaml(config);  // every key, with the command line's overrides
   state.motion_mean = motion.mean, state.motion_std = motion.std;  // so eval needs no training data
+  // Data-parallel: each rank's gradients of its share, summed over the ranks in a fixed order.
+  std::unique_ptr<GradientExchange<float>> exchange;
+  if (world.distributed()) {
+    if (d.batch < size_t(world.size()))
+      fmt::print(stderr, "warning: data.batch = {} is smaller than the {} ranks: some ranks compute nothing\n", d.batch,
+                 world.size());
+    exchange = std::make_unique<GradientExchange<float>>(
+        world, trained, ExchangeOptions{size_t(config.distributed.bucket_mb * 1048576.0), config.distributed.overlap});
+  }
 
   const PoseVector& mean = motion.mean;  // the mean-motion baseline of validation
 
@@ -196,19 +261,24 @@ TrainResult run_training(const TrainOptions& o) {
   const std::string log_path = (fs::path(o.out) / "train_log.csv").string();
   const std::string validation_path = (fs::path(o.out) / "validation_log.csv").string();
   const bool fresh_logs = o.resume.empty() || !fs::exists(log_path);
-  if (!fresh_logs) {
+  if (!fresh_logs && root) {
     truncate_log(log_path, 0, state.step);
     truncate_log(validation_path, 0, state.epoch);
   }
-  std::ofstream log(log_path, fresh_logs ? std::ios::trunc : std::ios::app);
-  std::ofstream validation_log(validation_path, fresh_logs ? std::ios::trunc : std::ios::app);
-  if (!log || !validation_log) fail("{}: cannot write the logs", o.out);
-  if (fresh_logs) {
+  // The other ranks' logs go nowhere.
+  std::ofstream log, validation_log;
+  if (root) {
+    log.open(log_path, fresh_logs ? std::ios::trunc : std::ios::app);
+    validation_log.open(validation_path, fresh_logs ? std::ios::trunc : std::ios::app);
+    if (!log || !validation_log) fail("{}: cannot write the logs", o.out);
+  }
+  if (fresh_logs && root) {
     log << "step,epoch,loss,grad_norm,pairs_per_second,seconds,learning_rate\n";
     validation_log << "epoch,step,loss,t_rel_percent,r_rel_deg_per_100m,ate_m\n";
   }
   // The loss curve is drawn from the logs, so a resumed run's plot shows the whole run.
   auto draw_curves = [&] {
+    if (!root) return;
     log.flush();
     validation_log.flush();
     Series train{"training loss (step)", {}, {}, {200, 100, 40}}, valid{"validation loss (epoch end)", {}, {}, {40, 40, 200}, true};
@@ -233,6 +303,7 @@ TrainResult run_training(const TrainOptions& o) {
     write_plot((fs::path(o.out) / "loss.png").string(), {train, valid}, plot);
   };
   auto save = [&](const std::string& path) {
+    if (!root) return;
     // Never write a checkpoint that could not be resumed from: every weight must be finite.
     const ParameterList<float> parameters = model.parameters();
     std::vector<const Tensor<float>*> values;
@@ -248,23 +319,43 @@ TrainResult run_training(const TrainOptions& o) {
   };
 
   const size_t per_epoch = loader.batches_per_epoch();
-  const bool terminal = !o.quiet && ::isatty(STDERR_FILENO);
-  fmt::print("training {} ({} parameters) on {}: {} windows of T={} in {} sequences, {} steps per epoch, epochs {}..{}\n",
-             o.config, model.parameter_count(), context.info().name, loader.windows_per_epoch(), d.steps,
-             train_split->sequences.size(), per_epoch, state.epoch + 1, tc.epochs);
+  const bool terminal = root && !o.quiet && ::isatty(STDERR_FILENO);
+  const bool quiet = o.quiet || !root;
+  if (world.distributed())
+    fmt::print("rank {} of {} (local {}): {}\n", world.rank(), world.size(), world.local_rank(), context.info().name);
+  if (root)
+    fmt::print("training {} ({} parameters) on {}{}: {} windows of T={} in {} sequences, {} steps per epoch, epochs "
+               "{}..{}\n",
+               o.config, model.parameter_count(), context.info().name,
+               world.distributed()
+                   ? fmt::format(" and {} more ranks (batch {} split over {}, gradients summed in {} buckets{})",
+                                 world.size() - 1, d.batch, world.size(), exchange->bucket_count(),
+                                 config.distributed.overlap ? " during backward" : " after backward")
+                   : std::string(),
+               loader.windows_per_epoch(), d.steps, train_split->sequences.size(), per_epoch, state.epoch + 1,
+               tc.epochs);
+  std::fflush(stdout);
   StopOnSignal signals;
   double recent_rate = 0;
   const uint64_t first_step = state.step;
-  if (state.epoch >= tc.epochs)
+  if (state.epoch >= tc.epochs && root)
     fmt::print("nothing to train: {} has completed {} of train.epochs = {}\n", o.resume, state.epoch, tc.epochs);
   while (state.epoch < tc.epochs) {
     const auto step_start = std::chrono::steady_clock::now();
     const Batch batch = loader.next();
-    const auto frames = Tensor<float>::from_host(
-        context, {batch.batch, d.steps + 1, config.model.frame_channels, size.height, size.width}, batch.frames);
-    const auto targets = Tensor<float>::from_host(context, {batch.batch, d.steps, 6}, batch.targets);
+    // A rank whose share of this batch is empty (a last batch smaller than the ranks) adds zeros.
+    const Tensor<float> frames =
+        batch.batch ? Tensor<float>::from_host(
+                          context, {batch.batch, d.steps + 1, config.model.frame_channels, size.height, size.width},
+                          batch.frames)
+                    : Tensor<float>();
+    const Tensor<float> targets =
+        batch.batch ? Tensor<float>::from_host(context, {batch.batch, d.steps, 6}, batch.targets) : Tensor<float>();
     RandomStream stream = state.rng;
-    const StepResult step = training_step(model, *optimizer, frames, targets, stream, config.loss, config.clip);
+    if (exchange) stream.batch_first = batch.first_in_batch, stream.batch_total = batch.global_batch;
+    const StepResult step =
+        training_step(model, *optimizer, frames, targets, stream, config.loss, config.clip, exchange.get());
+    stream.batch_first = stream.batch_total = 0;
     auto last_good = [&] {
       return fs::exists(result.last_checkpoint) ? result.last_checkpoint : std::string("(none written yet)");
     };
@@ -275,11 +366,12 @@ TrainResult run_training(const TrainOptions& o) {
     state.rng = stream;
     ++state.step;
     const double step_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - step_start).count();
-    const double rate = double(batch.batch * d.steps) / step_seconds;
+    const double rate = double(batch.global_batch * d.steps) / step_seconds;
     recent_rate = recent_rate == 0 ? rate : 0.9 * recent_rate + 0.1 * rate;
-    log << fmt::format("{},{},{:.6g},{:.6g},{:.3f},{:.3f},{:.6g}\n", state.step, batch.epoch + 1, step.loss,
+    if (root)
+      log << fmt::format("{},{},{:.6g},{:.6g},{:.3f},{:.3f},{:.6g}\n", state.step, batch.epoch + 1, step.loss,
                        step.grad_norm, rate, elapsed(), scheduled_learning_rate(config.optimizer, state.step));
-    log.flush();  // a killed run's log shows every step it finished
+    if (root) log.flush();  // a killed run's log shows every step it finished
     const size_t in_epoch = batch.last_in_epoch ? per_epoch : size_t(batch.after.window / d.batch);
     const double steps_left = double(per_epoch - in_epoch) + double(tc.epochs - batch.epoch - 1) * per_epoch;
     const std::string progress =
@@ -287,7 +379,7 @@ TrainResult run_training(const TrainOptions& o) {
                     in_epoch, per_epoch, step.loss, recent_rate, format_duration(steps_left * d.batch * d.steps / recent_rate));
     if (terminal)
       fmt::print(stderr, "\r{:<100}", progress);
-    else if (!o.quiet && (state.step % 50 == 0 || batch.last_in_epoch)) {
+    else if (!quiet && (state.step % 50 == 0 || batch.last_in_epoch)) {
       fmt::print("{}\n", progress);
       std::fflush(stdout);  // lines reach a log file as they happen
     }
@@ -299,8 +391,9 @@ TrainResult run_training(const TrainOptions& o) {
       if (validation_split) {
         const size_t window = tc.inference_window ? tc.inference_window : d.steps;
         const Evaluation e = evaluate_split(model, *validation_split, size, stats, window, d.batch, mean,
-                                            config.loss.rotation_weight);
-        validation_log << fmt::format("{},{},{:.6g},{:.6g},{:.6g},{:.6g}\n", state.epoch, state.step, e.loss,
+                                            config.loss.rotation_weight, &world);
+        if (root)
+          validation_log << fmt::format("{},{},{:.6g},{:.6g},{:.6g},{:.6g}\n", state.epoch, state.step, e.loss,
                                       e.model.t_rel_percent, e.model.r_rel_deg_per_100m, e.model.ate_m);
         // The KITTI t_rel when the sequences are long enough for 100 m segments, else the loss.
         const double score = e.model.segments > 0 ? e.model.t_rel_percent : e.loss;
@@ -308,8 +401,9 @@ TrainResult run_training(const TrainOptions& o) {
                                       ? fmt::format("t_rel {:.2f} %, r_rel {:.2f} deg/100 m ({} segments)",
                                                     e.model.t_rel_percent, e.model.r_rel_deg_per_100m, e.model.segments)
                                       : std::string("t_rel n/a (sequences shorter than 100 m)");
-        fmt::print("epoch {} validation: loss {:.4f}, {}{}\n", state.epoch, e.loss, kitti,
-                   score < state.best_score ? " - best so far" : "");
+        if (root)
+          fmt::print("epoch {} validation: loss {:.4f}, {}{}\n", state.epoch, e.loss, kitti,
+                     score < state.best_score ? " - best so far" : "");
         std::fflush(stdout);
         if (score < state.best_score) {
           state.best_score = score;
@@ -323,17 +417,31 @@ TrainResult run_training(const TrainOptions& o) {
       save(result.last_checkpoint);
       wrote = true;
     }
+    if (world.distributed() && config.distributed.check_every && state.step % config.distributed.check_every == 0)
+      check_ranks_agree(world, model, state.step);
     const bool step_limit = tc.max_steps && state.step - first_step >= tc.max_steps;
-    const bool out_of_time = tc.time_budget_minutes > 0 && elapsed() > 60 * tc.time_budget_minutes;
-    if (stop_signal || step_limit || out_of_time) {
+    // Every rank decides on the root's clock, and stops after the same step when any rank got a signal.
+    bool out_of_time = tc.time_budget_minutes > 0 && elapsed() > 60 * tc.time_budget_minutes;
+    int signal_seen = stop_signal, signal_rank = world.rank();
+    if (world.distributed()) {
+      const int mine[2] = {stop_signal, out_of_time ? 1 : 0};
+      const auto all = world.gather_all(mine, sizeof mine, "agreeing whether to stop");
+      out_of_time = reinterpret_cast<const int*>(all[0].data())[1] != 0;
+      signal_seen = 0;
+      for (size_t r = 0; r < all.size() && !signal_seen; ++r)
+        if (const int s = reinterpret_cast<const int*>(all[r].data())[0]) signal_seen = s, signal_rank = int(r);
+    }
+    if (signal_seen || step_limit || out_of_time) {
       if (!wrote) save(result.last_checkpoint);
       draw_curves();
       if (terminal) fmt::print(stderr, "\n");
-      const std::string why = stop_signal ? fmt::format("signal {}", int(stop_signal))
+      const std::string why = signal_seen ? fmt::format("signal {}{}", signal_seen,
+                                                        world.distributed() ? fmt::format(" to rank {}", signal_rank) : "")
                               : step_limit ? fmt::format("the step limit ({} steps)", tc.max_steps)
                                            : fmt::format("the time budget ({} min)", tc.time_budget_minutes);
-      fmt::print("stopped by {} after step {}: checkpoint written to {} (resume with --resume {})\n", why, state.step,
-                 result.last_checkpoint, result.last_checkpoint);
+      if (root)
+        fmt::print("stopped by {} after step {}: checkpoint written to {} (resume with --resume {})\n", why, state.step,
+                   result.last_checkpoint, result.last_checkpoint);
       result.interrupted = true;
       break;
     }
@@ -342,7 +450,7 @@ TrainResult run_training(const TrainOptions& o) {
   result.epochs = state.epoch;
   result.best_score = state.best_score;
   result.seconds = elapsed();
-  if (!result.interrupted && state.step > first_step)
+  if (!result.interrupted && state.step > first_step && root)
     fmt::print("finished {} epochs, {} steps in {}: {} (best: {})\n", state.epoch, state.step,
                format_duration(result.seconds), result.last_checkpoint,
                fs::exists(result.best_checkpoint) ? result.best_checkpoint : "-");

@@ -157,11 +157,11 @@ Config parse_config(const std::string& text, const std::string& source) {
     fail("config {}:{}:{}: not valid YAML: {}", source, error.mark.line + 1, error.mark.column + 1, error.msg);
   }
   if (!root.IsNull() && !root.IsMap()) fail("config {}: the file must be a mapping of sections (model:, data:, ...)", source);
-  const std::set<std::string> sections = {"model", "data", "train", "loss", "optimizer", "clip", "gemm"};
+  const std::set<std::string> sections = {"model", "data", "train", "loss", "optimizer", "clip", "gemm", "distributed"};
   if (root.IsMap())
     for (const auto& [name, node] : keys_of(root, source, ""))
       if (!sections.count(name))
-        fail("config {}: unknown section '{}' (known: clip, data, gemm, loss, model, optimizer, train)", where(source, node),
+        fail("config {}: unknown section '{}' (known: clip, data, distributed, gemm, loss, model, optimizer, train)", where(source, node),
              name);
 
 Config config;
@@ -243,6 +243,14 @@ Config config;
   Section gemm(root, source, "gemm");
   config.gemm_backend = parse_gemm_backend(gemm.text("backend", "auto", {"auto", "clblast", "host"}));
   gemm.finish();
+
+  Section distributed(root, source, "distributed");
+  DistributedConfig& dc = config.distributed;
+  dc.bucket_mb = distributed.number("bucket_mb", dc.bucket_mb, 0.001, 1 << 20);
+  dc.overlap = distributed.flag("overlap", dc.overlap);
+  dc.check_every = distributed.count("check_every", dc.check_every, 0);
+  dc.timeout_seconds = distributed.number("timeout_seconds", dc.timeout_seconds, 1.0);
+  distributed.finish();
   return config;
 }
 
@@ -303,7 +311,11 @@ std::vector<std::pair<std::string, std::string>> config_values(const Config& c) 
           {"optimizer.momentum", number(o.momentum)},
           {"clip.max_norm", number(c.clip.max_norm)},
           {"clip.scope", c.clip.scope},
-          {"gemm.backend", gemm_backend_name(c.gemm_backend)}};
+          {"gemm.backend", gemm_backend_name(c.gemm_backend)},
+          {"distributed.bucket_mb", number(c.distributed.bucket_mb)},
+          {"distributed.overlap", flag(c.distributed.overlap)},
+          {"distributed.check_every", std::to_string(c.distributed.check_every)},
+          {"distributed.timeout_seconds", number(c.distributed.timeout_seconds)}};
 }
 
 std::string config_to_yaml(const Config& config) {

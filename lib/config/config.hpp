@@ -1,6 +1,6 @@
 #pragma once
 // The run configuration, read from a YAML file (configs/*.yaml) with yaml-cpp. Sections: model,
-// data, train, loss, optimizer, clip, gemm. Every key is optional (the defaults are the paper's); an
+// data, train, loss, optimizer, clip, gemm, distributed. Every key is optional (the defaults are the paper's); an
 // unknown section or key, a key given twice, a value of the wrong type, not exact or out of range
 // is an error naming the file, line and key, so a typo never passes silently. Files written for
 // the earlier OpenCV reader (a first line `%YAML:1.0`, lists as text) read the same.
@@ -43,6 +43,15 @@ struct TrainConfig {
   bool freeze_encoder = false;      // keep the encoder's weights fixed
 };
 
+// Data-parallel training over MPI (lib/dist, trainers/trainer): how the ranks exchange gradients
+// and watch each other. Nothing here changes what a run computes.
+struct DistributedConfig {
+  double bucket_mb = 25;        // gradients per exchange, as PyTorch DDP's bucket_cap_mb
+  bool overlap = true;          // exchange a bucket while backward computes the layers below it
+  size_t check_every = 100;     // steps between comparisons of the ranks' parameters (0: never)
+  double timeout_seconds = 300; // a rank silent this long is named and the job stopped
+};
+
 struct Config {
   GemmBackend gemm_backend = GemmBackend::kAuto;  // gemm.backend: auto | clblast | host (lib/blas/gemm.hpp)
   ModelConfig model;
@@ -52,6 +61,7 @@ struct Config {
   LossConfig loss;
   OptimizerConfig optimizer;
   ClipConfig clip;
+  DistributedConfig distributed;
   std::string source;  // the file's path, for messages
   std::string text;    // the file's text, stored with checkpoints
 };
@@ -76,7 +86,8 @@ struct ConfigChange {
 inline const std::vector<std::string> kResumableKeys = {
     "train.epochs",     "train.max_steps",   "train.time_budget_minutes", "train.checkpoint_every",
     "train.validate",   "train.inference_window", "train.pretrained",    "optimizer.learning_rate",
-    "data.root",        "data.prefetch",     "data.cache_frames", "gemm.backend"};
+    "data.root",        "data.prefetch",     "data.cache_frames", "gemm.backend",
+    "distributed.bucket_mb", "distributed.overlap", "distributed.check_every", "distributed.timeout_seconds"};
 std::vector<ConfigChange> config_changes(const Config& before, const Config& after);
 // Parses YAML text; `source` names it in messages.
 Config parse_config(const std::string& text, const std::string& source);

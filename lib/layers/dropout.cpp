@@ -10,13 +10,14 @@ Dropout<T>::Dropout(double probability) : probability_(probability) {
 }
 
 template <typename T>
-void Dropout<T>::apply(const Tensor<T>& x, Tensor<T>& y, double probability, uint64_t seed, uint64_t offset) {
+void Dropout<T>::apply(const Tensor<T>& x, Tensor<T>& y, double probability, uint64_t seed, uint64_t offset,
+                       uint64_t first) {
   if (x.numel() != y.numel())
     fail("dropout: input {} and output {} differ in size", shape_string(x.shape()), shape_string(y.shape()));
   if (x.numel() == 0) return;
   Context& context = y.context();
   launch(context, context.kernel("dropout", "dropout_apply", precision_options<T>()), cl::NDRange(x.numel()), as_int(x.numel()), x, y, static_cast<T>(probability), static_cast<cl_ulong>(seed),
-         static_cast<cl_ulong>(offset));
+         static_cast<cl_ulong>(offset), static_cast<cl_ulong>(first));
 }
 
 template <typename T>
@@ -27,8 +28,13 @@ void Dropout<T>::forward(const Tensor<T>& x, Tensor<T>& y, RandomStream& stream,
     return;
   }
   seed_ = stream.seed;
-  offset_ = stream.reserve(x.numel());
-  apply(x, y, probability_, seed_, offset_);
+  const uint64_t windows = x.shape().at(0), per_window = x.numel() / windows;
+  const uint64_t total = stream.batch_total ? stream.batch_total : windows;
+  if (stream.batch_first + windows > total)
+    fail("dropout: windows {}..{} of a batch of {}", stream.batch_first, stream.batch_first + windows - 1, total);
+  offset_ = stream.reserve(total * per_window);
+  first_ = stream.batch_first * per_window;
+  apply(x, y, probability_, seed_, offset_, first_);
 }
 
 template <typename T>
@@ -37,7 +43,7 @@ void Dropout<T>::backward(const Tensor<T>& dy, Tensor<T>& dx) const {
     if (&dy != &dx) dx.copy_from(dy);
     return;
   }
-  apply(dy, dx, probability_, seed_, offset_);
+  apply(dy, dx, probability_, seed_, offset_, first_);
 }
 
 template class Dropout<float>;

@@ -1,6 +1,7 @@
 #pragma once
 // A trainable tensor with its gradient, named as PyTorch names it (`conv1.0.weight`,
 // `lstm.weight_ih_l0`), so weights move between this library and PyTorch by name.
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -36,5 +37,10 @@ struct Parameter {
 
 template <typename T>
 using ParameterList = std::vector<Parameter<T>*>;
+
+// Told by a backward pass each time it has enqueued the last addition to some parameters'
+// gradients, so that data-parallel training can start summing them while backward goes on.
+template <typename T>
+using GradientsReady = std::function<void(const ParameterList<T>&)>;
 
 }  // namespace magicvo

@@ -108,7 +108,7 @@ const Tensor<T>& FlowNetEncoder<T>::forward(const Tensor<T>& x) {
 }
 
 template <typename T>
-void FlowNetEncoder<T>::backward(Tensor<T>& dy, Tensor<T>* dx) {
+void FlowNetEncoder<T>::backward(Tensor<T>& dy, Tensor<T>* dx, const GradientsReady<T>& ready) {
   if (input_.empty()) fail("encoder: backward called before forward");
   if (dy.shape() != outputs_.back().shape())
     fail("encoder: output gradient has shape {}, the output {}", shape_string(dy.shape()),
@@ -119,6 +119,7 @@ void FlowNetEncoder<T>::backward(Tensor<T>& dy, Tensor<T>* dx) {
     Tensor<T>* input_grad = i == 0 ? dx : &gradients_[i - 1];
     Tensor<T>* kept = kept_cols_valid_ && !kept_cols_[i].empty() ? &kept_cols_[i] : nullptr;
     layers_[i]->backward(layer_input, outputs_[i], upstream, input_grad, workspace_, kept);
+    if (ready) ready(layers_[i]->parameters());
   }
   kept_cols_valid_ = false;  // backward consumed them
 }

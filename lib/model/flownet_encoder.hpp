@@ -41,7 +41,7 @@ class FlowNetEncoder {
   const Tensor<T>& forward(const Tensor<T>& x);
   // From the gradient of the last output (consumed): adds every parameter's gradient, and writes
   // dx when non-null (the data's gradient is rarely wanted: conv1 then skips its col2im).
-  void backward(Tensor<T>& dy, Tensor<T>* dx = nullptr);
+  void backward(Tensor<T>& dy, Tensor<T>* dx = nullptr, const GradientsReady<T>& ready = {});
 
   // The outputs of the last forward pass, layer by layer (for kink detection and inspection).
   const std::vector<Tensor<T>>& activations() const { return outputs_; }

@@ -106,7 +106,7 @@ const Tensor<T>& MagicVO<T>::forward(const Tensor<T>& frames, RandomStream& stre
 }
 
 template <typename T>
-void MagicVO<T>::backward(Tensor<T>& dpose) {
+void MagicVO<T>::backward(Tensor<T>& dpose, const GradientsReady<T>& ready) {
   if (batch_ == 0) fail("MagicVO: backward called before forward");
   if (dpose.numel() != batch_ * steps_ * 6)
     fail("MagicVO: pose gradient {} does not match the poses ({}, {}, 6)", shape_string(dpose.shape()), batch_, steps_);
@@ -115,29 +115,33 @@ void MagicVO<T>::backward(Tensor<T>& dpose) {
   {
     ProfiledStage stage(*context_, "head backward");
     head_.backward(dhead, &dhead_input);
+    if (ready) ready(head_.parameters());
     head_dropout_.backward(dlstm_, dlstm_);
   }
   {
     ProfiledStage stage(*context_, "lstm backward");
     lstm_.backward(dlstm_, encoder_frozen_ ? nullptr : &dfeatures_);
+    if (ready) ready(lstm_.parameters());
   }
   if (encoder_frozen_) return;
   ProfiledStage stage(*context_, "encoder backward");
   Tensor<T> dencoder = dfeatures_.reshaped(encoder_.output_shape(pairs_.shape()));
-  encoder_.backward(dencoder, nullptr);
+  encoder_.backward(dencoder, nullptr, ready);
 }
 
 template <typename T>
 void pose_loss_terms(const Tensor<T>& pose, const Tensor<T>& target, double rotation_weight, Tensor<T>& dpose,
-                     Tensor<T>& terms) {
+                     Tensor<T>& terms, size_t mean_pairs) {
   if (pose.numel() % 6 != 0 || target.numel() != pose.numel() || dpose.numel() != pose.numel())
     fail("pose loss: pose {}, target {} and gradient {} must be equal multiples of 6", shape_string(pose.shape()),
          shape_string(target.shape()), shape_string(dpose.shape()));
   const size_t pairs = pose.numel() / 6;
   if (terms.numel() != pairs) fail("pose loss: {} terms for {} pairs", terms.numel(), pairs);
   Context& context = pose.context();
+  if (mean_pairs == 0) mean_pairs = pairs;
+  if (mean_pairs < pairs) fail("pose loss: a mean over {} pairs of which this process holds {}", mean_pairs, pairs);
   launch(context, context.kernel("model", "pose_loss", precision_options<T>()), cl::NDRange(pairs), as_int(pairs),
-         T(rotation_weight), pose, target, terms, dpose);
+         as_int(mean_pairs), T(rotation_weight), pose, target, terms, dpose);
 }
 
 template <typename T>
@@ -156,9 +160,10 @@ double pose_loss(const Tensor<T>& pose, const Tensor<T>& target, double rotation
 
 template class MagicVO<float>;
 template class MagicVO<double>;
-template void pose_loss_terms<float>(const Tensor<float>&, const Tensor<float>&, double, Tensor<float>&, Tensor<float>&);
+template void pose_loss_terms<float>(const Tensor<float>&, const Tensor<float>&, double, Tensor<float>&, Tensor<float>&,
+                                     size_t);
 template void pose_loss_terms<double>(const Tensor<double>&, const Tensor<double>&, double, Tensor<double>&,
-                                      Tensor<double>&);
+                                      Tensor<double>&, size_t);
 template double pose_loss_from_terms<float>(const std::vector<float>&);
 template double pose_loss_from_terms<double>(const std::vector<double>&);
 template double pose_loss<float>(const Tensor<float>&, const Tensor<float>&, double, Tensor<float>&);

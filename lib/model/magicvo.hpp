@@ -55,8 +55,9 @@ class MagicVO {
 
   // frames (B, T+1, C, H, W) -> poses (B, T, 6), valid until the next forward.
   const Tensor<T>& forward(const Tensor<T>& frames, RandomStream& stream, bool training);
-  // From d loss / d pose (consumed): adds every parameter's gradient.
-  void backward(Tensor<T>& dpose);
+  // From d loss / d pose (consumed): adds every parameter's gradient, telling `ready` module by
+  // module (the head, the Bi-LSTM, the encoder's layers from the last) as their gradients are enqueued.
+  void backward(Tensor<T>& dpose, const GradientsReady<T>& ready = {});
 
  private:
   Context* context_;
@@ -79,9 +80,11 @@ template <typename T>
 double pose_loss(const Tensor<T>& pose, const Tensor<T>& target, double rotation_weight, Tensor<T>& dpose);
 // The same in two halves, so a training step reads nothing back until it ends: the per-pair terms
 // and dpose enqueued (terms has one element per pair), then the mean of the terms read back.
+// dpose is the gradient of the mean over `mean_pairs` pairs (0: these), so that in data-parallel
+// training the ranks' gradients add up to the global batch's.
 template <typename T>
 void pose_loss_terms(const Tensor<T>& pose, const Tensor<T>& target, double rotation_weight, Tensor<T>& dpose,
-                     Tensor<T>& terms);
+                     Tensor<T>& terms, size_t mean_pairs = 0);
 template <typename T>
 double pose_loss_from_terms(const std::vector<T>& terms);
 

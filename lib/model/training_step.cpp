@@ -18,30 +18,45 @@ ParameterList<T> clipped_parameters(MagicVO<T>& model, const ClipConfig& clip) {
 
 template <typename T>
 StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tensor<T>& frames, const Tensor<T>& target,
-                         RandomStream& stream, const LossConfig& loss, const ClipConfig& clip) {
+                         RandomStream& stream, const LossConfig& loss, const ClipConfig& clip,
+                         GradientExchange<T>* exchange) {
   StepResult result;
   Context& context = model.context();
   {
     ProfiledStage stage(context, "zero gradients");
     model.zero_grad();
   }
-  const Tensor<T>& pose = model.forward(frames, stream, /*training=*/true);
-  if (target.shape() != pose.shape())
-    fail("training step: targets have shape {}, the poses {}", shape_string(target.shape()), shape_string(pose.shape()));
   auto& buffers = model.step_buffers();
-  if (buffers.dpose.empty() || buffers.dpose.shape() != pose.shape()) {
-    buffers.dpose = Tensor<T>(context, pose.shape());
-    buffers.loss_terms = Tensor<T>(context, {pose.numel() / 6});
-  }
   if (buffers.control.empty()) buffers.control = Tensor<T>(context, {3});
   Tensor<T>& dpose = buffers.dpose;
-  Tensor<T>& terms = buffers.loss_terms;
   Tensor<T>& control = buffers.control;
-  {
-    ProfiledStage stage(context, "loss");
-    pose_loss_terms(pose, target, loss.rotation_weight, dpose, terms);
+  const Tensor<T>* terms = &buffers.loss_terms;
+  std::vector<T> term_values;
+  if (frames.empty() && !exchange) fail("training step: no frames");
+  if (!frames.empty()) {
+    const Tensor<T>& pose = model.forward(frames, stream, /*training=*/true);
+    if (target.shape() != pose.shape())
+      fail("training step: targets have shape {}, the poses {}", shape_string(target.shape()),
+           shape_string(pose.shape()));
+    if (dpose.empty() || dpose.shape() != pose.shape()) {
+      dpose = Tensor<T>(context, pose.shape());
+      buffers.loss_terms = Tensor<T>(context, {pose.numel() / 6});
+    }
+    {
+      ProfiledStage stage(context, "loss");
+      const size_t steps = pose.shape()[1];
+      pose_loss_terms(pose, target, loss.rotation_weight, dpose, buffers.loss_terms,
+                      stream.batch_total ? stream.batch_total * steps : 0);
+    }
+    model.backward(dpose, exchange ? exchange->ready_callback() : GradientsReady<T>{});
+  } else {
+    exchange->ready(model.parameters());  // a rank without a window adds zeros
   }
-  model.backward(dpose);
+  if (exchange) {
+    ProfiledStage stage(context, "gradient exchange");
+    exchange->finish();
+    terms = &exchange->gather_loss_terms(frames.empty() ? Tensor<T>() : buffers.loss_terms, stream, term_values);
+  }
   // Every gradient's sum of squares, then the step's control on the device (the clipping
   // coefficient, and whether anything was not finite), which the optimizer's kernels apply: the
   // update needs no read back, and a non-finite loss or gradient leaves every tensor as it was.
@@ -66,18 +81,23 @@ StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tenso
     }
     launch(context, context.kernel("reduce", "step_control", precision_options<T>()), cl::NDRange(1),
            as_int(squares.first.back()), as_int(squares.first[clip_begin]), as_int(squares.first[clip_end]),
-           T(clip.max_norm), as_int(terms.numel()), squares.partial.empty() ? control : squares.partial, terms, control);
+           T(clip.max_norm), as_int(terms->numel()), squares.partial.empty() ? control : squares.partial, *terms,
+           control);
   }
   {
     ProfiledStage stage(context, "optimizer");
     optimizer.step(control, clipped);
   }
-  // The step's one wait: the loss terms and the partial sums, read when the update is done.
-  std::vector<T> term_values(terms.numel()), partial;
+  // The step's one wait: the loss terms (already on the host after an exchange) and the partial
+  // sums, read when the update is done.
+  std::vector<T> partial;
   {
     ProfiledStage stage(context, "read back");
-    context.queue().enqueueReadBuffer(terms.buffer(), CL_FALSE, terms.offset() * sizeof(T),
-                                      term_values.size() * sizeof(T), term_values.data());
+    if (!exchange) {
+      term_values.resize(terms->numel());
+      context.queue().enqueueReadBuffer(terms->buffer(), CL_FALSE, terms->offset() * sizeof(T),
+                                        term_values.size() * sizeof(T), term_values.data());
+    }
     if (!squares.partial.empty()) partial = squares.partial.download();  // blocking, after the read above
   }
   result.loss = pose_loss_from_terms(term_values);
@@ -94,9 +114,10 @@ StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tenso
 }
 
 template StepResult training_step<float>(MagicVO<float>&, Optimizer<float>&, const Tensor<float>&, const Tensor<float>&,
-                                         RandomStream&, const LossConfig&, const ClipConfig&);
+                                         RandomStream&, const LossConfig&, const ClipConfig&, GradientExchange<float>*);
 template StepResult training_step<double>(MagicVO<double>&, Optimizer<double>&, const Tensor<double>&,
-                                          const Tensor<double>&, RandomStream&, const LossConfig&, const ClipConfig&);
+                                          const Tensor<double>&, RandomStream&, const LossConfig&, const ClipConfig&,
+                                          GradientExchange<double>*);
 template ParameterList<float> clipped_parameters<float>(MagicVO<float>&, const ClipConfig&);
 template ParameterList<double> clipped_parameters<double>(MagicVO<double>&, const ClipConfig&);
 

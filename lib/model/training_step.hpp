@@ -6,6 +6,7 @@
 // test and `magicvo bench step`.
 #include <string>
 
+#include "dist/gradient_exchange.hpp"
 #include "model/magicvo.hpp"
 #include "optim/optimizer.hpp"
 
@@ -29,9 +30,14 @@ struct StepResult {
   std::string non_finite;
 };
 
+// Data-parallel training: `exchange` is given, frames and target hold this rank's share of the
+// global batch (empty tensors when it has no window), and stream.batch_first / batch_total say
+// where the share sits. The loss is the global batch's mean, every rank gets the global batch's
+// gradient, and so the same update (see lib/dist/gradient_exchange.hpp).
 template <typename T>
 StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tensor<T>& frames, const Tensor<T>& target,
-                         RandomStream& stream, const LossConfig& loss, const ClipConfig& clip);
+                         RandomStream& stream, const LossConfig& loss, const ClipConfig& clip,
+                         GradientExchange<T>* exchange = nullptr);
 
 // The parameters `clip` applies to.
 template <typename T>

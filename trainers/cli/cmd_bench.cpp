@@ -19,7 +19,11 @@
 #include "model/training_step.hpp"
 #include "optim/grad_clip.hpp"
 #include "optim/optimizer.hpp"
+#include "core/error.hpp"
+#include "dist/communicator.hpp"
+#include "dist/gradient_exchange.hpp"
 #include "trainers/torch_baseline.hpp"
+#include "trainers/trainer.hpp"
 #include "model/flownet_encoder.hpp"
 #include "trainers/cli/commands.hpp"
 #include "trainers/cli/synthetic_step.hpp"
@@ -473,6 +477,105 @@ void bench_data(const DataBenchOptions& o) {
 
 }  // namespace
 
+
+struct RanksBenchOptions {
+  std::string device, config = std::string(MAGICVO_SOURCE_DIR) + "/configs/demo.yaml";
+  size_t batch = 0, steps = 0;  // 0: the config's data.batch and data.steps
+  int repeats = 5;
+  bool json = false;
+};
+
+// A data-parallel training step as `mpirun -np N magicvo train` runs it: each rank its share of
+// the global batch, the gradients summed over the ranks in buckets, with the exchange overlapped
+// with backward and after it, alternately, so the two are timed side by side. Without mpirun: the
+// single-process step, for the comparison (scripts/bench_ranks.sh runs both).
+void bench_ranks(const RanksBenchOptions& o) {
+  Communicator& world = Communicator::world();
+  const Config config = load_config(o.config);
+  world.set_timeout(config.distributed.timeout_seconds);
+  const size_t global = o.batch ? o.batch : config.data.batch, steps = o.steps ? o.steps : config.data.steps;
+  if (global < size_t(world.size()))
+    fail("bench ranks: a global batch of {} windows leaves some of the {} ranks without one", global, world.size());
+  const BatchShare share = batch_share(global, world.rank(), world.size());
+  Context context = Context::open(device_of_rank(world, o.device));
+  set_gemm_backend(context, config.gemm_backend);
+  SyntheticStep synthetic(context, config, share.count, steps);
+  if (world.distributed()) synthetic.stream.batch_first = share.first, synthetic.stream.batch_total = global;
+  const ParameterList<float> parameters = synthetic.model.parameters();
+  const size_t bucket_bytes = size_t(config.distributed.bucket_mb * 1048576.0);
+  std::unique_ptr<GradientExchange<float>> overlapped, after;
+  if (world.distributed()) {
+    overlapped = std::make_unique<GradientExchange<float>>(world, parameters, ExchangeOptions{bucket_bytes, true});
+    after = std::make_unique<GradientExchange<float>>(world, parameters, ExchangeOptions{bucket_bytes, false});
+  }
+  struct Mode {
+    const char* name;
+    GradientExchange<float>* exchange;
+    std::vector<double> seconds;
+    double exchanged = 0, exposed = 0;
+  };
+  std::vector<Mode> modes;
+  if (world.distributed())
+    modes = {{"overlap on", overlapped.get(), {}}, {"overlap off", after.get(), {}}};
+  else
+    modes = {{"one process", nullptr, {}}};
+  for (auto& mode : modes) synthetic.run(mode.exchange), context.finish();  // warm-up: kernels, buffers
+  for (auto& mode : modes)
+    if (mode.exchange) mode.exchanged = -mode.exchange->exchange_seconds(), mode.exposed = -mode.exchange->exposed_seconds();
+  for (int r = 0; r < o.repeats; ++r)
+    for (auto& mode : modes) {
+      world.barrier("starting a timed step");
+      const auto start = std::chrono::steady_clock::now();
+      synthetic.run(mode.exchange);
+      context.finish();
+      mode.seconds.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
+    }
+  for (auto& mode : modes)
+    if (mode.exchange)
+      mode.exchanged = (mode.exchanged + mode.exchange->exchange_seconds()) / o.repeats,
+      mode.exposed = (mode.exposed + mode.exchange->exposed_seconds()) / o.repeats;
+  if (!world.is_root()) return;
+  auto median = [](std::vector<double> v) {
+    std::sort(v.begin(), v.end());
+    return v.size() % 2 ? v[v.size() / 2] : 0.5 * (v[v.size() / 2 - 1] + v[v.size() / 2]);
+  };
+  size_t gradients = 0;
+  for (auto* p : parameters) gradients += p->grad.numel();
+  nlohmann::json report;
+  report["config"] = o.config;
+  report["device"] = context.info().name;
+  report["ranks"] = world.size();
+  report["global_batch"] = global;
+  report["steps"] = steps;
+  report["gradients"] = gradients;
+  report["buckets"] = overlapped ? overlapped->bucket_count() : 0;
+  for (auto& mode : modes) {
+    nlohmann::json m;
+    m["step_seconds"] = median(mode.seconds);
+    m["exchange_seconds"] = mode.exchanged;
+    m["exposed_seconds"] = mode.exposed;
+    m["pairs_per_second"] = double(global * steps) / median(mode.seconds);
+    report["modes"][mode.name] = m;
+  }
+  if (o.json) {
+    fmt::print("{}\n", report.dump());
+    return;
+  }
+  fmt::print("{}: global batch {} (T={}) over {} rank{} on {}; {} gradients ({:.1f} MB){}\n", o.config, global, steps,
+             world.size(), world.size() > 1 ? "s" : "", context.info().name, gradients, gradients * 4e-6,
+             overlapped ? fmt::format(" in {} buckets", overlapped->bucket_count()) : std::string());
+  fmt::print("{:<12} {:>10} {:>10} {:>12} {:>14} {:>10}\n", "", "step (s)", "pairs/s", "summing (s)", "not hidden (s)",
+             "share");
+  for (auto& mode : modes) {
+    const double step = median(mode.seconds);
+    fmt::print("{:<12} {:>10.4f} {:>10.1f} {:>12.4f} {:>14.4f} {:>9.1f}%\n", mode.name, step,
+               double(global * steps) / step, mode.exchanged, mode.exposed, 100 * mode.exposed / step);
+  }
+  if (modes.size() == 2)
+    fmt::print("overlap: step time {:.3f}x of exchanging after backward (median of {} steps each, interleaved)\n",
+               median(modes[0].seconds) / median(modes[1].seconds), o.repeats);
+}
+
 void add_bench_command(CLI::App& app) {
   auto* bench = app.add_subcommand("bench", "Measure speed (side by side, with ratios)");
   bench->require_subcommand(1);
@@ -522,6 +625,18 @@ void add_bench_command(CLI::App& app) {
   step_command->add_flag("--no-torch", step_options->skip_torch, "do not run the PyTorch baseline");
   step_command->add_flag("--json", step_options->json, "print one JSON object instead of the table");
   step_command->callback([step_options] { bench_step(*step_options); });
+
+  auto* ranks_command = bench->add_subcommand(
+      "ranks", "A data-parallel step (run with mpirun -np N): time, communication share, the overlap's gain");
+  auto ranks_options = std::make_shared<RanksBenchOptions>();
+  add_device_option(*ranks_command, ranks_options->device);
+  ranks_command->add_option("--config,-c", ranks_options->config, "configuration (default: configs/demo.yaml)")
+      ->check(CLI::ExistingFile);
+  ranks_command->add_option("--batch", ranks_options->batch, "global batch (default: data.batch)");
+  ranks_command->add_option("--steps", ranks_options->steps, "frame pairs per window (default: data.steps)");
+  ranks_command->add_option("--repeats", ranks_options->repeats, "timed steps per mode")->check(CLI::PositiveNumber);
+  ranks_command->add_flag("--json", ranks_options->json, "print one JSON object instead of the table");
+  ranks_command->callback([ranks_options] { bench_ranks(*ranks_options); });
 
   auto* memory_command = bench->add_subcommand("memory", "Memory bandwidth: the host's limit beside the step's streaming passes");
   auto memory_options = std::make_shared<MemoryBenchOptions>();

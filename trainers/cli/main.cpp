@@ -3,6 +3,7 @@
 #include <cstdio>
 
 #include "core/error.hpp"
+#include "dist/communicator.hpp"
 #include "runtime/opencl.hpp"
 #include "trainers/cli/commands.hpp"
 
@@ -21,9 +22,12 @@ int main(int argc, char** argv) {
   } catch (const CLI::ParseError& error) {
     return app.exit(error);
   } catch (const cl::Error& error) {
-    std::fprintf(stderr, "error: OpenCL: %s\n", magicvo::describe(error).c_str());
+    const std::string message = "OpenCL: " + magicvo::describe(error);
+    magicvo::Communicator::abort_job_if_distributed(message);  // the other ranks stop too
+    std::fprintf(stderr, "error: %s\n", message.c_str());
     return 1;
   } catch (const std::exception& error) {
+    magicvo::Communicator::abort_job_if_distributed(error.what());
     std::fprintf(stderr, "error: %s\n", error.what());
     return 1;
   }

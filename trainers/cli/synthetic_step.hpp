@@ -25,7 +25,10 @@ struct SyntheticStep {
     target.fill(0.01f);
   }
 
-  void run() { training_step(model, *optimizer, frames, target, stream, config.loss, config.clip); }
+  // With an exchange: this rank's share of a global batch (set stream.batch_first and batch_total).
+  void run(GradientExchange<float>* exchange = nullptr) {
+    training_step(model, *optimizer, frames, target, stream, config.loss, config.clip, exchange);
+  }
 
   Config config;
   MagicVO<float> model;
