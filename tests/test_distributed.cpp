@@ -33,12 +33,14 @@ bool mpi_available() {
   return false;
 }
 
-// The tiny configuration with the settings: Adam, clipping of every gradient, dropout on
-// (tiny.yaml's 0.2 in and after the Bi-LSTM), a global batch of 4 windows.
+// The tiny configuration with the settings: Adam, clipping (of the Bi-LSTM's gradients, as the
+// paper: clipping everything would hide a wrong gradient scale, as Adam does), dropout on
+// (tiny.yaml's 0.2 in and after the Bi-LSTM), a global batch of 4 windows; the ranks' parameters
+// compared every 2 steps (a run whose ranks diverge fails).
 std::string distributed_config(const fs::path& folder, const std::vector<std::pair<std::string, std::string>>& more = {}) {
   std::vector<std::pair<std::string, std::string>> keys = {
       {"data.batch", "4"}, {"optimizer.type", "adam"}, {"optimizer.learning_rate", "0.001"},
-      {"clip.max_norm", "1.0"}, {"clip.scope", "all"}};
+      {"clip.max_norm", "1.0"}, {"clip.scope", "lstm"}, {"distributed.check_every", "2"}};
   keys.insert(keys.end(), more.begin(), more.end());
   return config_with(folder, "distributed", keys);
 }

@@ -139,8 +139,12 @@ void wait_for(std::vector<MPI_Request>& requests, const std::vector<int>& peers,
     if (open == 0) break;
     if (std::chrono::steady_clock::now() > deadline) {
       std::string owed;
-      for (size_t i = 0; i < requests.size(); ++i)
-        if (requests[i] != MPI_REQUEST_NULL) owed += fmt::format("{}rank {} ({})", owed.empty() ? "" : ", ", peers[i], roles[i]);
+      for (size_t i = 0; i < requests.size(); ++i) {
+        if (requests[i] == MPI_REQUEST_NULL) continue;
+        const bool named = i > 0 && requests[i - 1] != MPI_REQUEST_NULL && peers[i - 1] == peers[i];
+        owed += named ? fmt::format(", {}", roles[i]) : fmt::format("{}rank {} ({}", owed.empty() ? "" : "), ", peers[i], roles[i]);
+      }
+      owed += ")";
       world.abort_job(fmt::format("rank {}: {}: nothing from {} within {} s (a rank died, hangs or was stopped); "
                                   "stopping every rank",
                                   rank, what, owed, timeout_seconds),
