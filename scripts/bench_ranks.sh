@@ -2,17 +2,19 @@
 # Data-parallel training on this machine, side by side: one process, then N ranks under mpirun
 # (`magicvo bench ranks`), each step of the same global batch. Prints each run's table and the
 # ranks' throughput against one process.
-#   scripts/bench_ranks.sh [CONFIG] [RANKS] [REPEATS]    (defaults: configs/demo.yaml 2 5)
+#   scripts/bench_ranks.sh [CONFIG] [RANKS] [REPEATS] [magicvo bench ranks options...]
+#   (defaults: configs/demo.yaml 2 5; e.g. --bucket-mb 1 --batch 2)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 CONFIG=${1:-configs/demo.yaml}
 RANKS=${2:-2}
 REPEATS=${3:-5}
+shift $(( $# < 3 ? $# : 3 ))
 BUILD_DIR=${MAGICVO_BUILD_DIR:-build}
 MPIRUN=(mpirun -np "$RANKS" --oversubscribe)
 [ "$(id -u)" -eq 0 ] && export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
-one=$("$BUILD_DIR"/magicvo bench ranks --config "$CONFIG" --repeats "$REPEATS" --json)
-many=$("${MPIRUN[@]}" "$BUILD_DIR"/magicvo bench ranks --config "$CONFIG" --repeats "$REPEATS" --json | grep '^{')
+one=$("$BUILD_DIR"/magicvo bench ranks --config "$CONFIG" --repeats "$REPEATS" --json "$@")
+many=$("${MPIRUN[@]}" "$BUILD_DIR"/magicvo bench ranks --config "$CONFIG" --repeats "$REPEATS" --json "$@" | grep '^{')
 python3 - "$one" "$many" <<'PY'
 import json, sys
 one, many = json.loads(sys.argv[1]), json.loads(sys.argv[2])

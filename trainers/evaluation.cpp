@@ -78,7 +78,10 @@ Evaluation evaluate_split(MagicVO<float>& model, const Split& split, const Frame
     for (const auto& v : predictions[i].relatives) mine.insert(mine.end(), v.begin(), v.end());
   }
   if (ranks > 1) {
-    const auto all = world->gather_all(mine.data(), mine.size() * sizeof(double), "gathering the validation");
+    // The ranks' shares of sequences differ in length: a day's deadline, not the step's (a rank
+    // that dies meanwhile is still reported by mpirun at once).
+    const auto all = world->gather_all(mine.data(), mine.size() * sizeof(double), "gathering the validation",
+                                       std::max(world->timeout(), 86400.0));
     std::vector<size_t> read(ranks, 0);
     for (size_t i = 0; i < split.sequences.size(); ++i) {
       const size_t owner = i % ranks;

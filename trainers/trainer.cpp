@@ -209,7 +209,8 @@ TrainResult run_training(const TrainOptions& o) {
       else if (root)
         stats = cached_stats(d.root, train_split->sequences, size, d.stats_every);
     }
-    if (world.distributed()) world.barrier("checking the data");
+    // The root's turn may take long (every image's header, the statistics): a day's deadline.
+    if (world.distributed()) world.barrier("checking the data", std::max(world.timeout(), 86400.0));
   }
   if (world.distributed() && o.resume.empty()) stats = shared_stats(world, stats);
 

@@ -61,12 +61,12 @@ Communicator::Communicator() {
 Communicator::~Communicator() = default;
 template <typename T>
 void Communicator::sum_in_rank_order(T*, size_t, const std::string&) {}
-std::vector<std::vector<uint8_t>> Communicator::gather_all(const void* data, size_t bytes, const std::string&) {
+std::vector<std::vector<uint8_t>> Communicator::gather_all(const void* data, size_t bytes, const std::string&, double) {
   const auto* begin = static_cast<const uint8_t*>(data);
   return {std::vector<uint8_t>(begin, begin + bytes)};
 }
 bool Communicator::any(bool flag, const std::string&) { return flag; }
-void Communicator::barrier(const std::string&) {}
+void Communicator::barrier(const std::string&, double) {}
 void Communicator::abort_job(const std::string&, int) {}
 
 #else
@@ -215,7 +215,9 @@ void Communicator::sum_in_rank_order(T* values, size_t count, const std::string&
   wait_for(requests, peers, roles, timeout_seconds_, rank_, what, *this);
 }
 
-std::vector<std::vector<uint8_t>> Communicator::gather_all(const void* data, size_t bytes, const std::string& what) {
+std::vector<std::vector<uint8_t>> Communicator::gather_all(const void* data, size_t bytes, const std::string& what,
+                                                           double timeout_seconds) {
+  const double timeout = timeout_seconds > 0 ? timeout_seconds : timeout_seconds_;
   const auto* begin = static_cast<const uint8_t*>(data);
   std::vector<std::vector<uint8_t>> all(static_cast<size_t>(size_));
   all[size_t(rank_)].assign(begin, begin + bytes);
@@ -238,7 +240,7 @@ std::vector<std::vector<uint8_t>> Communicator::gather_all(const void* data, siz
     check(MPI_Isend(&own, 1, MPI_UINT64_T, q, tag, MPI_COMM_WORLD, &requests.back()), "MPI_Isend");
     peers.push_back(q), roles.push_back("taking my size");
   }
-  wait_for(requests, peers, roles, timeout_seconds_, rank_, what, *this);
+  wait_for(requests, peers, roles, timeout, rank_, what, *this);
   requests.clear(), peers.clear(), roles.clear();
   for (int q = 0; q < size_; ++q) {
     if (q == rank_) continue;
@@ -252,7 +254,7 @@ std::vector<std::vector<uint8_t>> Communicator::gather_all(const void* data, siz
     check(MPI_Isend(begin, int(bytes), MPI_BYTE, q, tag + 1, MPI_COMM_WORLD, &requests.back()), "MPI_Isend");
     peers.push_back(q), roles.push_back("taking my data");
   }
-  wait_for(requests, peers, roles, timeout_seconds_, rank_, what, *this);
+  wait_for(requests, peers, roles, timeout, rank_, what, *this);
   return all;
 }
 
@@ -263,7 +265,9 @@ bool Communicator::any(bool flag, const std::string& what) {
   return false;
 }
 
-void Communicator::barrier(const std::string& what) { gather_all(nullptr, 0, what); }
+void Communicator::barrier(const std::string& what, double timeout_seconds) {
+  gather_all(nullptr, 0, what, timeout_seconds);
+}
 
 void Communicator::abort_job(const std::string& message, int code) {
   if (size_ == 1) return;

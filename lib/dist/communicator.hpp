@@ -40,12 +40,14 @@ class Communicator {
   template <typename T>
   void sum_in_rank_order(T* values, size_t count, const std::string& what);
 
-  // Every rank's bytes, in rank order (sizes may differ).
-  std::vector<std::vector<uint8_t>> gather_all(const void* data, size_t bytes, const std::string& what);
+  // Every rank's bytes, in rank order (sizes may differ). `timeout_seconds` (0: timeout()) is for
+  // exchanges that follow long local work of unequal length, such as a validation pass.
+  std::vector<std::vector<uint8_t>> gather_all(const void* data, size_t bytes, const std::string& what,
+                                               double timeout_seconds = 0);
   // Whether `flag` is set on any rank.
   bool any(bool flag, const std::string& what);
   // Waits until every rank has arrived.
-  void barrier(const std::string& what);
+  void barrier(const std::string& what, double timeout_seconds = 0);
 
   // Ends the whole job (every rank) after printing `message` on this rank. In a world of one it
   // returns, and the caller reports the error as usual.

@@ -481,6 +481,7 @@ void bench_data(const DataBenchOptions& o) {
 struct RanksBenchOptions {
   std::string device, config = std::string(MAGICVO_SOURCE_DIR) + "/configs/demo.yaml";
   size_t batch = 0, steps = 0;  // 0: the config's data.batch and data.steps
+  double bucket_mb = 0;         // 0: the config's distributed.bucket_mb
   int repeats = 5;
   bool json = false;
 };
@@ -502,7 +503,7 @@ void bench_ranks(const RanksBenchOptions& o) {
   SyntheticStep synthetic(context, config, share.count, steps);
   if (world.distributed()) synthetic.stream.batch_first = share.first, synthetic.stream.batch_total = global;
   const ParameterList<float> parameters = synthetic.model.parameters();
-  const size_t bucket_bytes = size_t(config.distributed.bucket_mb * 1048576.0);
+  const size_t bucket_bytes = size_t((o.bucket_mb > 0 ? o.bucket_mb : config.distributed.bucket_mb) * 1048576.0);
   std::unique_ptr<GradientExchange<float>> overlapped, after;
   if (world.distributed()) {
     overlapped = std::make_unique<GradientExchange<float>>(world, parameters, ExchangeOptions{bucket_bytes, true});
@@ -634,6 +635,8 @@ void add_bench_command(CLI::App& app) {
       ->check(CLI::ExistingFile);
   ranks_command->add_option("--batch", ranks_options->batch, "global batch (default: data.batch)");
   ranks_command->add_option("--steps", ranks_options->steps, "frame pairs per window (default: data.steps)");
+  ranks_command->add_option("--bucket-mb", ranks_options->bucket_mb, "gradients per exchange (default: distributed.bucket_mb)")
+      ->check(CLI::PositiveNumber);
   ranks_command->add_option("--repeats", ranks_options->repeats, "timed steps per mode")->check(CLI::PositiveNumber);
   ranks_command->add_flag("--json", ranks_options->json, "print one JSON object instead of the table");
   ranks_command->callback([ranks_options] { bench_ranks(*ranks_options); });
