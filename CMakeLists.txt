@@ -7,6 +7,9 @@ if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
 endif()
 add_compile_options(-Wall -Wextra)
+# The core is linked into the shared library of the public API too.
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+include(GNUInstallDirs)
 
 find_package(OpenCL REQUIRED)
 find_package(CLBlast REQUIRED)
@@ -14,7 +17,7 @@ find_package(Eigen3 REQUIRED NO_MODULE)
 find_package(CLI11 REQUIRED)
 find_package(fmt REQUIRED)
 find_package(HDF5 REQUIRED COMPONENTS C CXX)
-find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
+find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs videoio)
 find_package(yaml-cpp REQUIRED)
 # The host GEMM backend for CPU devices: Debian's OpenBLAS (its cblas.h is in a per-variant folder).
 find_package(PkgConfig REQUIRED)
@@ -42,6 +45,7 @@ add_custom_command(
 # --- The library: runtime, tensors, GEMM, layers (lib/), data (datasets/), training and evaluation (trainers/).
 file(GLOB_RECURSE MAGICVO_LIB_SOURCES CONFIGURE_DEPENDS
      ${CMAKE_CURRENT_SOURCE_DIR}/lib/*.cpp ${CMAKE_CURRENT_SOURCE_DIR}/datasets/*.cpp)
+list(FILTER MAGICVO_LIB_SOURCES EXCLUDE REGEX "/lib/api/")
 file(GLOB MAGICVO_TRAINER_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/trainers/*.cpp)
 list(APPEND MAGICVO_LIB_SOURCES ${MAGICVO_TRAINER_SOURCES})
 add_library(magicvo_core ${MAGICVO_LIB_SOURCES} ${MAGICVO_EMBEDDED_KERNELS})
@@ -57,12 +61,52 @@ if(MAGICVO_WITH_MPI)
 endif()
 message(STATUS "MagicVO: data-parallel training over MPI: ${MAGICVO_WITH_MPI}")
 
+# Its symbols stay inside the shared library below: only the public API is exported.
+set_target_properties(magicvo_core PROPERTIES CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
+
+# --- The installable library: the public API (include/magicvo/magicvo.hpp) over the core, as
+# libmagicvo.so, exported as MagicVO::magicvo.
+file(GLOB MAGICVO_API_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/lib/api/*.cpp)
+add_library(magicvo_api SHARED ${MAGICVO_API_SOURCES})
+set_target_properties(magicvo_api PROPERTIES OUTPUT_NAME magicvo EXPORT_NAME magicvo VERSION ${PROJECT_VERSION}
+                      SOVERSION ${PROJECT_VERSION_MAJOR}.${PROJECT_VERSION_MINOR}
+                      CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
+target_compile_definitions(magicvo_api PRIVATE MAGICVO_VERSION="${PROJECT_VERSION}")
+target_include_directories(magicvo_api PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+                           $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+target_compile_features(magicvo_api PUBLIC cxx_std_17)
+target_link_libraries(magicvo_api PRIVATE magicvo_core)
+target_link_options(magicvo_api PRIVATE "LINKER:--version-script=${CMAKE_CURRENT_SOURCE_DIR}/cmake/magicvo_api.map")
+set_property(TARGET magicvo_api APPEND PROPERTY LINK_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cmake/magicvo_api.map)
+
 # --- The command-line program.
 file(GLOB MAGICVO_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/trainers/cli/*.cpp)
 add_executable(magicvo ${MAGICVO_CLI_SOURCES})
 target_link_libraries(magicvo PRIVATE magicvo_core CLI11::CLI11)
 # Defaults that point into the source tree (configs, the PyTorch baseline script); each has an option.
 target_compile_definitions(magicvo PRIVATE MAGICVO_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+
+# --- Install: cmake --install build --prefix P puts the command in P/bin, the library and its
+# CMake package (find_package(MagicVO)) and pkg-config file in P/lib, the header in
+# P/include/magicvo and the configurations in P/share/magicvo/configs.
+install(TARGETS magicvo RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+install(TARGETS magicvo_api EXPORT MagicVOTargets LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
+install(FILES include/magicvo/magicvo.hpp DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/magicvo)
+install(DIRECTORY configs/ DESTINATION ${CMAKE_INSTALL_DATADIR}/magicvo/configs)
+set(MAGICVO_PACKAGE_DIR ${CMAKE_INSTALL_LIBDIR}/cmake/MagicVO)
+install(EXPORT MagicVOTargets NAMESPACE MagicVO:: DESTINATION ${MAGICVO_PACKAGE_DIR})
+include(CMakePackageConfigHelpers)
+configure_package_config_file(cmake/MagicVOConfig.cmake.in ${CMAKE_CURRENT_BINARY_DIR}/MagicVOConfig.cmake
+                              INSTALL_DESTINATION ${MAGICVO_PACKAGE_DIR})
+# 0.x: a minor version is a different API.
+write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/MagicVOConfigVersion.cmake
+                                 COMPATIBILITY SameMinorVersion)
+install(FILES ${CMAKE_CURRENT_BINARY_DIR}/MagicVOConfig.cmake ${CMAKE_CURRENT_BINARY_DIR}/MagicVOConfigVersion.cmake
+        DESTINATION ${MAGICVO_PACKAGE_DIR})
+# The pkg-config file finds the prefix from its own place, so the install can be moved.
+file(RELATIVE_PATH MAGICVO_PC_TO_PREFIX "/${CMAKE_INSTALL_LIBDIR}/pkgconfig" "/")
+configure_file(cmake/magicvo.pc.in ${CMAKE_CURRENT_BINARY_DIR}/magicvo.pc @ONLY)
+install(FILES ${CMAKE_CURRENT_BINARY_DIR}/magicvo.pc DESTINATION ${CMAKE_INSTALL_LIBDIR}/pkgconfig)
 
 option(MAGICVO_BUILD_TESTS "Build the GoogleTest suites" ON)
 if(MAGICVO_BUILD_TESTS)

@@ -8,7 +8,13 @@ target_link_libraries(magicvo_tests PRIVATE magicvo_core GTest::gtest GTest::gte
 target_compile_definitions(magicvo_tests PRIVATE MAGICVO_CLI_PATH="$<TARGET_FILE:magicvo>"
                            MAGICVO_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
                            MAGICVO_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared"
-                           MAGICVO_MPIEXEC="$<$<BOOL:${MAGICVO_WITH_MPI}>:${MPIEXEC_EXECUTABLE}>")
+                           MAGICVO_MPIEXEC="$<$<BOOL:${MAGICVO_WITH_MPI}>:${MPIEXEC_EXECUTABLE}>"
+                           # The install test: cmake --install this build, and build a program against it.
+                           MAGICVO_CMAKE="${CMAKE_COMMAND}" MAGICVO_BUILD_DIR="${CMAKE_BINARY_DIR}"
+                           MAGICVO_CXX_COMPILER="${CMAKE_CXX_COMPILER}" MAGICVO_CXX_FLAGS="${CMAKE_CXX_FLAGS}"
+                           MAGICVO_EXE_LINKER_FLAGS="${CMAKE_EXE_LINKER_FLAGS}")
+# The install test installs the shared library of the API too.
+add_dependencies(magicvo_tests magicvo_api)
 add_dependencies(magicvo_tests magicvo)
 # One process per test keeps a failing case from hiding the rest; the device is opened per process.
 # A user's `magicvo tune` file does not reach the tests: they run with the devices' defaults

@@ -20,13 +20,12 @@
 #include "io/hdf5.hpp"
 
 namespace magicvo {
-namespace {
 
 namespace fs = std::filesystem;
 
-const std::string kTinyConfig = std::string(MAGICVO_SOURCE_DIR) + "/configs/tiny.yaml";
+inline const std::string kTinyConfig = std::string(MAGICVO_SOURCE_DIR) + "/configs/tiny.yaml";
 
-fs::path scratch(const std::string& name) {
+inline fs::path scratch(const std::string& name) {
   const fs::path path = fs::temp_directory_path() / ("magicvo-trainer-" + name + "-" + std::to_string(::getpid()));
   fs::remove_all(path);
   fs::create_directories(path);
@@ -34,7 +33,7 @@ fs::path scratch(const std::string& name) {
 }
 
 // Training sequence 00 (60 frames) and validation sequence 01 (40 frames) at the tiny size.
-const std::string& dataset() {
+inline const std::string& dataset() {
   static const std::string root = [] {
     const fs::path r = scratch("data");
     render_sequence(r.string(), "00", generate_car_trajectory({60, 1, 10.0}), {128, 64, 1, 1, 0});
@@ -45,7 +44,7 @@ const std::string& dataset() {
 }
 
 // The tiny config with `keys` ("train.checkpoint_every" -> "2") set, written into `folder`.
-std::string config_with(const fs::path& folder, const std::string& name,
+inline std::string config_with(const fs::path& folder, const std::string& name,
                         const std::vector<std::pair<std::string, std::string>>& keys) {
   std::ifstream base(kTinyConfig);
   std::string text(std::istreambuf_iterator<char>(base), {});
@@ -75,7 +74,7 @@ std::string config_with(const fs::path& folder, const std::string& name,
 
 
 // Every dataset of /model and /optimizer, and the stream and loader state.
-std::map<std::string, std::vector<double>> contents(const std::string& checkpoint) {
+inline std::map<std::string, std::vector<double>> contents(const std::string& checkpoint) {
   const Hdf5File file(checkpoint, Hdf5File::Mode::kRead);
   std::map<std::string, std::vector<double>> out;
   std::function<void(const std::string&)> walk = [&](const std::string& group) {
@@ -97,7 +96,7 @@ std::map<std::string, std::vector<double>> contents(const std::string& checkpoin
 
 // Runs `program` (argv[0], a path) in a child process with extra environment, its stdout and
 // stderr into `output_file`; returns its pid.
-pid_t spawn_program(const std::vector<std::string>& program, const std::vector<std::string>& environment,
+inline pid_t spawn_program(const std::vector<std::string>& program, const std::vector<std::string>& environment,
                     const std::string& output_file) {
   const pid_t pid = fork();
   if (pid == 0) {
@@ -115,20 +114,20 @@ pid_t spawn_program(const std::vector<std::string>& program, const std::vector<s
 }
 
 // Runs `magicvo <arguments>` in a child process with extra environment; returns its pid.
-pid_t spawn(const std::vector<std::string>& arguments, const std::vector<std::string>& environment,
+inline pid_t spawn(const std::vector<std::string>& arguments, const std::vector<std::string>& environment,
             const std::string& output_file) {
   std::vector<std::string> program = {MAGICVO_CLI_PATH};
   program.insert(program.end(), arguments.begin(), arguments.end());
   return spawn_program(program, environment, output_file);
 }
 
-std::string read_file(const fs::path& path) {
+inline std::string read_file(const fs::path& path) {
   std::ifstream file(path);
   return std::string(std::istreambuf_iterator<char>(file), {});
 }
 
 template <typename Condition>
-bool wait_for(Condition condition, double seconds) {
+inline bool wait_for(Condition condition, double seconds) {
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
   while (std::chrono::steady_clock::now() < deadline) {
     if (condition()) return true;
@@ -137,5 +136,4 @@ bool wait_for(Condition condition, double seconds) {
   return false;
 }
 
-}  // namespace
 }  // namespace magicvo

@@ -8,12 +8,29 @@
 #include <filesystem>
 #include <fstream>
 
+#include "blas/gemm.hpp"
 #include "core/error.hpp"
+#include "io/checkpoint.hpp"
 #include "trainers/plot.hpp"
 
 namespace magicvo {
 
 namespace fs = std::filesystem;
+
+LoadedModel load_trained_model(const std::string& checkpoint, const std::string& device) {
+  LoadedModel loaded;
+  const TrainingState state = read_checkpoint_state(checkpoint);
+  loaded.config = parse_config(state.config_text, checkpoint + " (its /config)");
+  loaded.stats.mean = state.mean, loaded.stats.std = state.std, loaded.stats.frames = state.stats_frames;
+  loaded.motion_mean = state.motion_mean;
+  loaded.context = std::make_unique<Context>(Context::open(device));
+  // The backend a run trained with is not part of the model: a "host" run evaluates on a GPU too.
+  const bool host_elsewhere = loaded.config.gemm_backend == GemmBackend::kHost && !loaded.context->info().is_cpu;
+  set_gemm_backend(*loaded.context, host_elsewhere ? GemmBackend::kAuto : loaded.config.gemm_backend);
+  loaded.model = std::make_unique<MagicVO<float>>(*loaded.context, loaded.config.model);
+  load_checkpoint<float>(checkpoint, *loaded.model, nullptr);
+  return loaded;
+}
 
 SequencePrediction predict_sequence(MagicVO<float>& model, const KittiSequence& sequence, const FrameSize& size,
                                     const NormalizationStats& stats, size_t window, size_t batch) {
@@ -172,6 +189,18 @@ std::string evaluation_json(const Evaluation& e) {
                                {"loss", e.loss},
                                {"inference_window", e.window}};
   return json.dump(2);
+}
+
+void write_trajectory_plot(const std::string& path, const std::vector<Pose>& poses, const std::string& title) {
+  Series predicted{"MagicVO", {}, {}, {40, 60, 220}};
+  for (const auto& p : poses) predicted.x.push_back(p(0, 3)), predicted.y.push_back(p(2, 3));
+  PlotOptions trajectory;
+  trajectory.title = title;
+  trajectory.x_label = "x (m)";
+  trajectory.y_label = "z (m)";
+  trajectory.equal_axes = true;
+  trajectory.mark_start = true;
+  write_plot(path, {predicted}, trajectory);
 }
 
 void write_evaluation(const Evaluation& e, const std::string& folder) {

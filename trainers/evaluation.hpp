@@ -5,6 +5,10 @@
 #include <string>
 #include <vector>
 
+#include <memory>
+#include <optional>
+
+#include "config/config.hpp"
 #include "datasets/loader.hpp"
 #include "dist/communicator.hpp"
 #include "metrics/kitti_metrics.hpp"
@@ -46,6 +50,24 @@ struct Evaluation {
   double loss = 0;                                 // mean over all pairs
   size_t window = 0;
 };
+
+// A trajectory's x-z plot (equal axes, start marked), as eval draws it but without ground truth.
+void write_trajectory_plot(const std::string& path, const std::vector<Pose>& poses, const std::string& title);
+
+// The model a checkpoint holds, on a device, with its configuration and input statistics: what
+// eval, predict and the public API run.
+struct LoadedModel {
+  Config config;
+  NormalizationStats stats;
+  std::optional<PoseVector> motion_mean;  // the training split's, when the checkpoint has it
+  std::unique_ptr<Context> context;
+  std::unique_ptr<MagicVO<float>> model;
+  // Pairs per forward pass when none is asked for: train.inference_window, else data.steps.
+  size_t default_window() const {
+    return config.train.inference_window ? config.train.inference_window : config.data.steps;
+  }
+};
+LoadedModel load_trained_model(const std::string& checkpoint, const std::string& device);
 
 // With a distributed `world`, rank r predicts sequences r, r + N, ... and the predictions are
 // gathered: every rank returns the same evaluation.

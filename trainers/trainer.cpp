@@ -150,11 +150,11 @@ std::string format_duration(double seconds) {
 
 }  // namespace
 
-// The device of this rank: the local rank's entry of a comma-separated list (--device or
-// $MAGICVO_DEVICE), else the local rank's GPU among those of the machine, else the first device.
-std::string device_of_rank(const Communicator& world, const std::string& option) {
-  const std::string spec = device_spec_from(option);
+// The device of this rank: see trainer.hpp.
+std::string device_of_rank(const Communicator& world, const std::string& option, const std::string& configured) {
+  std::string spec = device_spec_from(option);
   if (!world.distributed()) return spec;
+  if (spec.empty()) spec = configured;
   std::vector<std::string> listed;
   std::stringstream items(spec);
   for (std::string item; std::getline(items, item, ',');)
@@ -214,7 +214,7 @@ TrainResult run_training(const TrainOptions& o) {
   }
   if (world.distributed() && o.resume.empty()) stats = shared_stats(world, stats);
 
-  Context context = Context::open(device_of_rank(world, o.device));
+  Context context = Context::open(device_of_rank(world, o.device, config.distributed.devices));
   set_gemm_backend(context, config.gemm_backend);
   MagicVO<float> model(context, config.model);
   model.init_default(config.seed);

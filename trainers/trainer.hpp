@@ -35,10 +35,10 @@ struct TrainResult {
 };
 
 class Communicator;
-// The device of this rank: the local rank's entry of a comma-separated list (--device or
-// $MAGICVO_DEVICE), else the local rank's GPU among those of the machine, else the first device.
-// In a world of one: the specification as given.
-std::string device_of_rank(const Communicator& world, const std::string& option);
+// The device of this rank: the local rank's entry of a comma-separated list (--device, else
+// $MAGICVO_DEVICE, else `configured`: distributed.devices), else the local rank's GPU among those
+// of the machine, else the first device. In a world of one: --device or $MAGICVO_DEVICE as given.
+std::string device_of_rank(const Communicator& world, const std::string& option, const std::string& configured = "");
 
 // Throws Error for bad input and for non-finite values (after saying which step and tensor).
 TrainResult run_training(const TrainOptions& options);

@@ -250,6 +250,7 @@ Config config;
   dc.overlap = distributed.flag("overlap", dc.overlap);
   dc.check_every = distributed.count("check_every", dc.check_every, 0);
   dc.timeout_seconds = distributed.number("timeout_seconds", dc.timeout_seconds, 1.0);
+  dc.devices = distributed.text("devices", dc.devices);
   distributed.finish();
   return config;
 }
@@ -315,14 +316,15 @@ std::vector<std::pair<std::string, std::string>> config_values(const Config& c) 
           {"distributed.bucket_mb", number(c.distributed.bucket_mb)},
           {"distributed.overlap", flag(c.distributed.overlap)},
           {"distributed.check_every", std::to_string(c.distributed.check_every)},
-          {"distributed.timeout_seconds", number(c.distributed.timeout_seconds)}};
+          {"distributed.timeout_seconds", number(c.distributed.timeout_seconds)},
+          {"distributed.devices", c.distributed.devices}};
 }
 
 std::string config_to_yaml(const Config& config) {
   static const std::set<std::string> text_keys = {"model.encoder_init", "data.root",     "data.camera",
                                                   "data.train",         "data.validate", "data.test",
                                                   "train.pretrained",   "optimizer.type", "optimizer.schedule",
-                                                  "clip.scope",         "gemm.backend"};
+                                                  "clip.scope",         "gemm.backend",   "distributed.devices"};
   YAML::Emitter out;
   out << YAML::BeginMap;
   std::string section;

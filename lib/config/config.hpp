@@ -50,6 +50,9 @@ struct DistributedConfig {
   bool overlap = true;          // exchange a bucket while backward computes the layers below it
   size_t check_every = 100;     // steps between comparisons of the ranks' parameters (0: never)
   double timeout_seconds = 300; // a rank silent this long is named and the job stopped
+  // Devices of the ranks on one machine, one per local rank ("0:0,0:1" or parts of names);
+  // --device or $MAGICVO_DEVICE take precedence. Empty: the local rank's GPU.
+  std::string devices;
 };
 
 struct Config {
@@ -87,7 +90,8 @@ inline const std::vector<std::string> kResumableKeys = {
     "train.epochs",     "train.max_steps",   "train.time_budget_minutes", "train.checkpoint_every",
     "train.validate",   "train.inference_window", "train.pretrained",    "optimizer.learning_rate",
     "data.root",        "data.prefetch",     "data.cache_frames", "gemm.backend",
-    "distributed.bucket_mb", "distributed.overlap", "distributed.check_every", "distributed.timeout_seconds"};
+    "distributed.bucket_mb", "distributed.overlap", "distributed.check_every", "distributed.timeout_seconds",
+    "distributed.devices"};
 std::vector<ConfigChange> config_changes(const Config& before, const Config& after);
 // Parses YAML text; `source` names it in messages.
 Config parse_config(const std::string& text, const std::string& source);

@@ -36,6 +36,12 @@ namespace {
 Communicator* constructed_world = nullptr;
 }
 
+int Communicator::launched_size() {
+  for (const char* variable : {"OMPI_COMM_WORLD_SIZE", "PMI_SIZE"})
+    if (const char* value = std::getenv(variable)) return std::max(1, std::atoi(value));
+  return 1;
+}
+
 Communicator& Communicator::world() {
   static Communicator world;
   constructed_world = &world;

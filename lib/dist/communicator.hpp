@@ -21,6 +21,9 @@ class Communicator {
   static Communicator& world();
   // Whether the build has MPI (MAGICVO_WITH_MPI): without it every process is a world of one.
   static bool built_with_mpi();
+  // The number of processes the launcher started (mpirun's or PMI's variables; 1 without one),
+  // known before MPI is initialised.
+  static int launched_size();
 
   int rank() const { return rank_; }
   int size() const { return size_; }

@@ -498,7 +498,7 @@ void bench_ranks(const RanksBenchOptions& o) {
   if (global < size_t(world.size()))
     fail("bench ranks: a global batch of {} windows leaves some of the {} ranks without one", global, world.size());
   const BatchShare share = batch_share(global, world.rank(), world.size());
-  Context context = Context::open(device_of_rank(world, o.device));
+  Context context = Context::open(device_of_rank(world, o.device, config.distributed.devices));
   set_gemm_backend(context, config.gemm_backend);
   SyntheticStep synthetic(context, config, share.count, steps);
   if (world.distributed()) synthetic.stream.batch_first = share.first, synthetic.stream.batch_total = global;

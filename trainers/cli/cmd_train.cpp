@@ -1,10 +1,14 @@
 // `magicvo train`, `magicvo eval` and `magicvo predict`.
 #include <fmt/format.h>
 
+#include <unistd.h>
+
 #include <filesystem>
+#include <optional>
 
 #include "blas/gemm.hpp"
 #include "config/config.hpp"
+#include "datasets/footage.hpp"
 #include "datasets/preflight.hpp"
 #include "core/error.hpp"
 #include "io/checkpoint.hpp"
@@ -15,34 +19,6 @@
 namespace magicvo::cli {
 
 namespace fs = std::filesystem;
-
-namespace {
-
-// The model a checkpoint holds, with its configuration and input statistics.
-struct LoadedModel {
-  Config config;
-  NormalizationStats stats;
-  std::optional<PoseVector> motion_mean;  // the training split's, when the checkpoint has it
-  std::unique_ptr<Context> context;
-  std::unique_ptr<MagicVO<float>> model;
-};
-
-LoadedModel load_model(const std::string& checkpoint, const std::string& device) {
-  LoadedModel loaded;
-  const TrainingState state = read_checkpoint_state(checkpoint);
-  loaded.config = parse_config(state.config_text, checkpoint + " (its /config)");
-  loaded.stats.mean = state.mean, loaded.stats.std = state.std, loaded.stats.frames = state.stats_frames;
-  loaded.motion_mean = state.motion_mean;
-  loaded.context = std::make_unique<Context>(Context::open(device));
-  // The backend a run trained with is not part of the model: a "host" run evaluates on a GPU too.
-  const bool host_elsewhere = loaded.config.gemm_backend == GemmBackend::kHost && !loaded.context->info().is_cpu;
-  set_gemm_backend(*loaded.context, host_elsewhere ? GemmBackend::kAuto : loaded.config.gemm_backend);
-  loaded.model = std::make_unique<MagicVO<float>>(*loaded.context, loaded.config.model);
-  load_checkpoint<float>(checkpoint, *loaded.model, nullptr);
-  return loaded;
-}
-
-}  // namespace
 
 void add_train_commands(CLI::App& app) {
   auto* train = app.add_subcommand("train", "Train MagicVO on a KITTI-layout dataset");
@@ -77,7 +53,7 @@ void add_train_commands(CLI::App& app) {
       ->check(CLI::NonNegativeNumber);
   add_device_option(*eval, e->device);
   eval->callback([e] {
-    LoadedModel loaded = load_model(e->checkpoint, e->device);
+    LoadedModel loaded = load_trained_model(e->checkpoint, e->device);
     DataConfig& d = loaded.config.data;
     if (!e->data.empty()) d.root = e->data;
     const Split split = open_split(d.root, parse_sequence_list(e->sequences), true, d.camera);
@@ -96,9 +72,7 @@ void add_train_commands(CLI::App& app) {
              e->checkpoint, d.train, d.root, error.what());
       }
     }
-    const size_t window = e->window >= 0 ? size_t(e->window)
-                          : loaded.config.train.inference_window ? loaded.config.train.inference_window
-                                                                 : d.steps;
+    const size_t window = e->window >= 0 ? size_t(e->window) : loaded.default_window();
     const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
     const Evaluation evaluation = evaluate_split(*loaded.model, split, size, loaded.stats, window, d.batch,
                                                  baseline, loaded.config.loss.rotation_weight);
@@ -109,34 +83,79 @@ void add_train_commands(CLI::App& app) {
     fmt::print("trajectories, plots and results.json in {}\n", out);
   });
 
-  auto* predict = app.add_subcommand("predict", "Poses for a sequence without ground truth (KITTI format)");
+  auto* predict = app.add_subcommand(
+      "predict", "Poses of frames without ground truth: a KITTI sequence, a folder of images or a video (KITTI format)");
   struct PredictOptions {
-    std::string checkpoint, sequence, out, device;
+    std::string checkpoint, sequence, images, video, crop, out, plot, device;
+    double fps = 10;
     int window = -1;
   };
   auto p = std::make_shared<PredictOptions>();
   predict->add_option("--checkpoint", p->checkpoint, "a checkpoint")->required()->check(CLI::ExistingFile);
-  predict->add_option("--sequence", p->sequence, "a sequence folder: <root>/sequences/XX")->required();
+  auto* sequence_option = predict->add_option("--sequence", p->sequence, "a sequence folder: <root>/sequences/XX");
+  auto* images_option =
+      predict->add_option("--images", p->images, "a folder of frames in any naming (natural order: 2 before 10)");
+  auto* video_option = predict->add_option("--video", p->video, "a video file (what OpenCV's FFmpeg backend reads)");
+  sequence_option->excludes(images_option)->excludes(video_option);
+  images_option->excludes(video_option);
+  predict->add_option("--fps", p->fps, "video: frames per second to take (KITTI's rate, 10, by default; 0: every frame)")
+      ->check(CLI::NonNegativeNumber);
+  predict->add_option("--crop", p->crop, "x,y,width,height: the part of each frame the model sees (images, video)");
   predict->add_option("--out,-o", p->out, "the poses file to write")->required();
+  predict->add_option("--plot", p->plot, "the x-z plot (default: beside --out, <name>_trajectory.png)");
   predict->add_option("--window", p->window, "pairs per forward pass; 0: the whole sequence")
       ->check(CLI::NonNegativeNumber);
   add_device_option(*predict, p->device);
   predict->callback([p] {
-    LoadedModel loaded = load_model(p->checkpoint, p->device);
-    const fs::path folder = fs::absolute(p->sequence).lexically_normal();
-    const std::string id = (folder.has_filename() ? folder : folder.parent_path()).filename().string();
-    const fs::path root = (folder.has_filename() ? folder : folder.parent_path()).parent_path().parent_path();
-    const KittiSequence sequence = open_sequence(root.string(), id, false, loaded.config.data.camera);
-    preflight_images({sequence}, root.string());
+    if (p->sequence.empty() + p->images.empty() + p->video.empty() != 2)
+      fail("predict: give one of --sequence, --images and --video");
+    if (!p->sequence.empty() && !p->crop.empty()) fail("predict: --crop is for --images and --video");
+    LoadedModel loaded = load_trained_model(p->checkpoint, p->device);
+    KittiSequence sequence;
+    std::string what, cache_folder;
+    // Frames decoded from a video, or cropped, go to a folder of their own for the run.
+    const fs::path frames_folder = fs::temp_directory_path() / fmt::format("magicvo-predict-{}", ::getpid());
+    struct RemoveFolder {
+      fs::path path;
+      ~RemoveFolder() {
+        std::error_code ignored;
+        fs::remove_all(path, ignored);
+      }
+    } remove_frames{frames_folder};
+    const std::optional<Crop> crop = p->crop.empty() ? std::nullopt : std::optional<Crop>(parse_crop(p->crop));
+    if (!p->sequence.empty()) {
+      const fs::path folder = fs::absolute(p->sequence).lexically_normal();
+      const std::string id = (folder.has_filename() ? folder : folder.parent_path()).filename().string();
+      const fs::path root = (folder.has_filename() ? folder : folder.parent_path()).parent_path().parent_path();
+      sequence = open_sequence(root.string(), id, false, loaded.config.data.camera);
+      preflight_images({sequence}, root.string());
+      what = "sequence " + id;
+    } else if (!p->images.empty()) {
+      const Footage footage = crop_images(image_files_in(p->images), frames_folder.string(), crop);
+      sequence.id = fs::path(p->images).filename().string();
+      sequence.images = footage.images;
+      what = fmt::format("{} images of {}", footage.images.size(), p->images);
+    } else {
+      const Footage footage = extract_video(p->video, frames_folder.string(), p->fps, crop);
+      sequence.id = fs::path(p->video).stem().string();
+      sequence.images = footage.images;
+      what = fmt::format("{} ({} of its {} frames at {:.3g} fps, taken at {})", p->video, footage.images.size(),
+                         footage.decoded, footage.source_fps,
+                         p->fps > 0 ? fmt::format("{:g} fps", p->fps) : std::string("every frame"));
+    }
     const DataConfig& d = loaded.config.data;
-    const size_t window = p->window >= 0 ? size_t(p->window)
-                          : loaded.config.train.inference_window ? loaded.config.train.inference_window
-                                                                 : d.steps;
+    const size_t window = p->window >= 0 ? size_t(p->window) : loaded.default_window();
     const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
     const auto prediction = predict_sequence(*loaded.model, sequence, size, loaded.stats, window, d.batch);
     write_poses_file(p->out, prediction.poses);
-    fmt::print("{} poses of sequence {} written to {} ({:.1f} m)\n", prediction.poses.size(), id, p->out,
-               trajectory_length(prediction.poses));
+    const std::string plot =
+        !p->plot.empty() ? p->plot
+                         : (fs::path(p->out).parent_path() / (fs::path(p->out).stem().string() + "_trajectory.png")).string();
+    write_trajectory_plot(plot, prediction.poses, fmt::format("{}: predicted by {}", sequence.id, p->checkpoint));
+    fmt::print("{} poses of {} written to {} ({:.1f} m), the x-z plot to {}\n", prediction.poses.size(), what, p->out,
+               trajectory_length(prediction.poses), plot);
+    fmt::print("A monocular model's scale is the scale of its training data ({}): on footage from another camera, "
+               "height or frame rate the metres are only as right as that resemblance.\n", d.root);
   });
 }
 

@@ -17,6 +17,14 @@ int main(int argc, char** argv) {
   magicvo::cli::add_metrics_command(app);
   magicvo::cli::add_train_commands(app);
   magicvo::cli::add_tune_command(app);
+  // Under mpirun, `train` and `bench ranks` share the work; any other command would run once per
+  // rank, over the same files.
+  const std::string command = argc > 1 ? argv[1] : "", sub = argc > 2 ? argv[2] : "";
+  if (magicvo::Communicator::launched_size() > 1 && command != "train" && !(command == "bench" && sub == "ranks")) {
+    std::fprintf(stderr, "error: `magicvo %s` runs in one process; of the commands only `train` and `bench ranks` "
+                         "run on several ranks (mpirun -np 1, or no mpirun)\n", command.c_str());
+    return 2;
+  }
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& error) {

@@ -1,0 +1,130 @@
+#include "datasets/footage.hpp"
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/videoio.hpp>
+
+#include <algorithm>
+#include <cctype>
+#include <cmath>
+#include <filesystem>
+#include <set>
+#include <sstream>
+
+#include "core/error.hpp"
+
+namespace magicvo {
+
+namespace fs = std::filesystem;
+
+Crop parse_crop(const std::string& text) {
+  Crop crop;
+  char c1 = 0, c2 = 0, c3 = 0;
+  std::istringstream in(text);
+  in >> crop.x >> c1 >> crop.y >> c2 >> crop.width >> c3 >> crop.height;
+  if (!in || c1 != ',' || c2 != ',' || c3 != ',' || !(in >> std::ws).eof() || crop.x < 0 || crop.y < 0 ||
+      crop.width < 8 || crop.height < 8)
+    fail("--crop '{}': expected x,y,width,height in pixels (x, y >= 0; width, height >= 8)", text);
+  return crop;
+}
+
+namespace {
+
+// Natural order: runs of digits compare by value, the rest character by character.
+bool natural_less(const std::string& a, const std::string& b) {
+  size_t i = 0, j = 0;
+  while (i < a.size() && j < b.size()) {
+    if (std::isdigit(static_cast<unsigned char>(a[i])) && std::isdigit(static_cast<unsigned char>(b[j]))) {
+      size_t ei = i, ej = j;
+      while (ei < a.size() && std::isdigit(static_cast<unsigned char>(a[ei]))) ++ei;
+      while (ej < b.size() && std::isdigit(static_cast<unsigned char>(b[ej]))) ++ej;
+      const std::string da = a.substr(i, ei - i), db = b.substr(j, ej - j);
+      const size_t za = da.find_first_not_of('0'), zb = db.find_first_not_of('0');
+      const std::string va = za == std::string::npos ? "" : da.substr(za), vb = zb == std::string::npos ? "" : db.substr(zb);
+      if (va.size() != vb.size()) return va.size() < vb.size();
+      if (va != vb) return va < vb;
+      if (da.size() != db.size()) return da.size() < db.size();  // "01" before "001": a fixed order
+      i = ei, j = ej;
+      continue;
+    }
+    if (a[i] != b[j]) return a[i] < b[j];
+    ++i, ++j;
+  }
+  return a.size() - i < b.size() - j;
+}
+
+cv::Mat cropped(const cv::Mat& frame, const std::optional<Crop>& crop, const std::string& source) {
+  if (!crop) return frame;
+  if (crop->x + crop->width > frame.cols || crop->y + crop->height > frame.rows)
+    fail("{}: --crop {},{},{},{} reaches outside its {}x{} frames", source, crop->x, crop->y, crop->width,
+         crop->height, frame.cols, frame.rows);
+  return frame(cv::Rect(crop->x, crop->y, crop->width, crop->height)).clone();
+}
+
+std::string write_frame(const cv::Mat& frame, const std::string& folder, size_t index) {
+  const std::string path = (fs::path(folder) / fmt::format("{:06d}.png", index)).string();
+  if (!cv::imwrite(path, frame)) fail("{}: cannot write the frame", path);
+  return path;
+}
+
+}  // namespace
+
+std::vector<std::string> image_files_in(const std::string& folder) {
+  static const std::set<std::string> extensions = {".png", ".jpg", ".jpeg", ".bmp", ".ppm",
+                                                   ".pgm", ".tif", ".tiff", ".webp"};
+  std::error_code error;
+  if (!fs::is_directory(folder, error)) fail("--images {}: not a folder", folder);
+  std::vector<std::string> names;
+  for (const auto& entry : fs::directory_iterator(folder)) {
+    if (!entry.is_regular_file()) continue;
+    std::string extension = entry.path().extension().string();
+    std::transform(extension.begin(), extension.end(), extension.begin(), [](unsigned char c) { return std::tolower(c); });
+    if (extensions.count(extension)) names.push_back(entry.path().filename().string());
+  }
+  if (names.size() < 2) fail("--images {}: {} image file(s); a sequence needs at least two", folder, names.size());
+  std::sort(names.begin(), names.end(), natural_less);
+  std::vector<std::string> paths;
+  for (const auto& name : names) paths.push_back((fs::path(folder) / name).string());
+  return paths;
+}
+
+Footage extract_video(const std::string& video, const std::string& folder, double fps, const std::optional<Crop>& crop) {
+  if (!fs::is_regular_file(video)) fail("--video {}: no such file", video);
+  cv::VideoCapture capture(video, cv::CAP_FFMPEG);
+  if (!capture.isOpened()) fail("--video {}: OpenCV's FFmpeg backend cannot open it", video);
+  Footage footage;
+  footage.source_fps = capture.get(cv::CAP_PROP_FPS);
+  fs::create_directories(folder);
+  const double interval = fps > 0 ? 1.0 / fps : 0;
+  double next = 0;  // the time of the next frame to take, in seconds
+  for (cv::Mat frame; capture.read(frame);) {
+    const size_t index = footage.decoded++;
+    // Timestamps from the frame's position (the container's, when it gives one, else index / rate).
+    double seconds = capture.get(cv::CAP_PROP_POS_MSEC) / 1000.0;
+    if (!(seconds >= 0) && footage.source_fps > 0) seconds = double(index) / footage.source_fps;
+    if (interval > 0 && seconds + 1e-6 < next) continue;
+    next = (interval > 0 ? std::floor((seconds + 1e-6) / interval) + 1 : 0) * interval;
+    footage.images.push_back(write_frame(cropped(frame, crop, video), folder, footage.images.size()));
+  }
+  if (footage.images.size() < 2)
+    fail("--video {}: {} frame(s) decoded, {} taken at {} fps; a sequence needs at least two", video, footage.decoded,
+         footage.images.size(), fps);
+  return footage;
+}
+
+Footage crop_images(const std::vector<std::string>& images, const std::string& folder, const std::optional<Crop>& crop) {
+  Footage footage;
+  footage.decoded = images.size();
+  if (!crop) {
+    footage.images = images;
+    return footage;
+  }
+  fs::create_directories(folder);
+  for (const auto& path : images) {
+    const cv::Mat frame = cv::imread(path, cv::IMREAD_COLOR);
+    if (frame.empty()) fail("{}: cannot decode the image", path);
+    footage.images.push_back(write_frame(cropped(frame, crop, path), folder, footage.images.size()));
+  }
+  return footage;
+}
+
+}  // namespace magicvo
