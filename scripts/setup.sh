@@ -10,7 +10,7 @@ PACKAGES=(
   libclblast-dev libeigen3-dev libopencv-dev libhdf5-dev
   googletest libgtest-dev libcli11-dev libfmt-dev nlohmann-json3-dev libyaml-cpp-dev libopenblas-dev
   openmpi-bin libopenmpi-dev   # data-parallel training (mpirun -np N magicvo train)
-  python3-torch python3-h5py python3-numpy   # the PyTorch parity test and `magicvo bench step`'s baseline
+  python3-torch python3-h5py python3-numpy python3-yaml python3-venv  # PyTorch parity, export, `bench step`'s baseline
 )
 
 missing=()
@@ -26,6 +26,17 @@ if [ ${#missing[@]} -gt 0 ]; then
   fi
   $SUDO apt-get update
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y --no-install-recommends "${missing[@]}"
+fi
+
+# ONNX Runtime (PyPI; not in Debian), for the ONNX export's test: a virtual environment beside the
+# tree that sees Debian's PyTorch. Without it that test says so (and fails where a full run is required).
+VENV=.venv-onnx
+if [ ! -x "$VENV/bin/python" ] || ! "$VENV/bin/python" -c 'import onnxruntime' 2>/dev/null; then
+  if /usr/bin/python3 -m venv --system-site-packages "$VENV" && "$VENV/bin/pip" install -q 'onnxruntime>=1.16'; then
+    echo "setup: onnxruntime installed in $VENV"
+  else
+    echo "setup: could not install onnxruntime from PyPI into $VENV (the ONNX test needs it)" >&2
+  fi
 fi
 
 [ "${MAGICVO_SKIP_BUILD:-0}" = 1 ] && exit 0  # packages only (scripts/asan.sh builds its own tree)

@@ -61,6 +61,59 @@ class MagicVO(nn.Module):
         return self.fc(self.head_dropout(out))
 
 
+class DeployedMagicVO(MagicVO):
+    """MagicVO with what a checkpoint adds to the parameters, as buffers of the state_dict: the input
+    normalisation (per channel, /normalization/mean and std) and the output standardisation
+    (pose = pose_mean + pose_std * network output, /normalization/pose_mean and pose_std). Its
+    forward takes raw frames in [0, 1], RGB, already at the model's size."""
+
+    def __init__(self, a):
+        super().__init__(a)
+        self.register_buffer("input_mean", torch.full((3,), 0.5))
+        self.register_buffer("input_std", torch.full((3,), 0.25))
+        self.register_buffer("pose_mean", torch.zeros(6))
+        self.register_buffer("pose_std", torch.ones(6))
+
+    def forward(self, frames):  # (B, T+1, 3, H, W) in [0, 1] -> (B, T, 6) relative poses
+        x = (frames - self.input_mean.view(1, 1, 3, 1, 1)) / self.input_std.view(1, 1, 3, 1, 1)
+        return super().forward(x) * self.pose_std + self.pose_mean
+
+
+def arguments_from_config(config):
+    """The architecture options of a MagicVO-CL configuration (a checkpoint's /config, parsed)."""
+    m = config["model"]
+    return argparse.Namespace(
+        frame_channels=int(m["frame_channels"]), height=int(m["input_height"]), width=int(m["input_width"]),
+        encoder_width=float(m["encoder_width"]), conv6_1=bool(m["encoder_conv6_1"]),
+        final_activation=bool(m["encoder_final_activation"]), hidden=int(m["lstm_hidden"]), layers=int(m["lstm_layers"]),
+        head_hidden=int(m["head_hidden"]), lstm_dropout=float(m["lstm_dropout"]), head_dropout=float(m["head_dropout"]))
+
+
+def windows(pairs, steps):
+    """The windows `magicvo predict` runs: back to back, and one more ending at the last pair when
+    the sequence does not divide; each pair is taken from the first window that holds it."""
+    steps = min(steps, pairs) if steps > 0 else pairs
+    starts = list(range(0, pairs - steps + 1, steps))
+    if starts[-1] + steps < pairs:
+        starts.append(pairs - steps)
+    return starts, steps
+
+
+def predict_sequence(model, frames, steps):
+    """Relative poses of consecutive frames (N, 3, H, W) in [0, 1], windows as `magicvo predict`."""
+    pairs = frames.shape[0] - 1
+    starts, steps = windows(pairs, steps)
+    out = torch.zeros(pairs, 6, dtype=frames.dtype)
+    done = torch.zeros(pairs, dtype=torch.bool)
+    with torch.no_grad():
+        for start in starts:
+            pose = model(frames[start:start + steps + 1].unsqueeze(0))[0]
+            for t in range(steps):
+                if not done[start + t]:
+                    out[start + t], done[start + t] = pose[t], True
+    return out
+
+
 def pose_loss(pose, target, w):  # the paper's equation 5: mean over batch and time
     return (((pose[..., :3] - target[..., :3]) ** 2).sum(-1) + w * ((pose[..., 3:] - target[..., 3:]) ** 2).sum(-1)).mean()
 

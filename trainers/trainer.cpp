@@ -51,10 +51,19 @@ class StopOnSignal {
   void (*previous_term_)(int);
 };
 
-void load_pretrained_encoder(MagicVO<float>& model, const std::string& path) {
+// FlowNetPytorch's names sit at the top level of a converted file (scripts/convert_flownet.py);
+// decoder keys are ignored. A file of a whole model (scripts/import_torch.py: the Bi-LSTM's and the
+// head's parameters too) starts the whole model from it, for fine-tuning a model trained elsewhere.
+void load_pretrained(MagicVO<float>& model, const std::string& path, bool say) {
   const Hdf5File file(path, Hdf5File::Mode::kRead);
-  // FlowNetPytorch's names sit at the top level of the converted file; decoder keys are ignored.
   load_parameters(file, "", model.encoder().parameters(), /*strict=*/false);
+  const bool whole = file.exists("/" + model.lstm().parameters().front()->name) ||
+                     file.exists("/" + model.head().parameters().front()->name);
+  if (whole) {
+    load_parameters(file, "", model.lstm().parameters(), /*strict=*/false);
+    load_parameters(file, "", model.head().parameters(), /*strict=*/false);
+  }
+  if (say) fmt::print("{}: {} loaded\n", path, whole ? "every parameter (the encoder, the Bi-LSTM, the head)" : "the encoder");
 }
 
 // A resumed run is the same run: its configuration is compared with the checkpoint's, key by key.
@@ -218,7 +227,7 @@ TrainResult run_training(const TrainOptions& o) {
   set_gemm_backend(context, config.gemm_backend);
   MagicVO<float> model(context, config.model);
   model.init_default(config.seed);
-  if (!tc.pretrained.empty() && o.resume.empty()) load_pretrained_encoder(model, tc.pretrained);
+  if (!tc.pretrained.empty() && o.resume.empty()) load_pretrained(model, tc.pretrained, root);
   ParameterList<float> trained = model.parameters();
   if (tc.freeze_encoder) {
     model.set_encoder_frozen(true);
