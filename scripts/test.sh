@@ -9,7 +9,9 @@ BUILD_DIR=${MAGICVO_BUILD_DIR:-build}
 ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" "$@"
 selected=$("$BUILD_DIR"/magicvo devices | grep '^selected:' | awk '{print $2}')
 if "$BUILD_DIR"/magicvo devices | grep -q "^$selected  *CPU "; then
-  # The data-parallel tests exchange host copies of the gradients, whichever backend made them: once is enough.
-  echo "test.sh: again with MAGICVO_GEMM_BACKEND=clblast (without Distributed.*)"
-  MAGICVO_GEMM_BACKEND=clblast ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" -E '^Distributed\.' "$@"
+  # The tests of what surrounds the model (MPI ranks, the install, export, video) compare runs of one
+  # backend with each other, whichever it is: once is enough.
+  echo "test.sh: again with MAGICVO_GEMM_BACKEND=clblast (without Distributed, Install, Export, Footage)"
+  MAGICVO_GEMM_BACKEND=clblast ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" \
+    -E '^(Distributed|Install|Export|Footage)\.' "$@"
 fi

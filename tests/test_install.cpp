@@ -87,6 +87,53 @@ TEST(Install, AProgramBuiltAgainstTheInstallPredictsAsMagicvoPredictDoes) {
                   output), 0)
       << output;
 
+  // The rest of the API, through a program of its own built the same way: the devices, an untrained
+  // model of a configuration, the metrics and the poses files.
+  const fs::path api_program = work / "api_calls.cpp";
+  std::ofstream(api_program) << R"(#include <magicvo/magicvo.hpp>
+#include <algorithm>
+#include <cstdio>
+#include <filesystem>
+#include <vector>
+int main(int, char** argv) {
+  const auto devices = magicvo::api::list_devices();
+  std::printf("devices %zu first %s\n", devices.size(), devices.at(0).id.c_str());
+  auto model = magicvo::api::Predictor::from_config(argv[1]);
+  std::printf("untrained %dx%d window %zu\n", model.input_width(), model.input_height(), model.default_window());
+  std::vector<std::string> frames;
+  for (const auto& e : std::filesystem::directory_iterator(argv[2])) frames.push_back(e.path());
+  std::sort(frames.begin(), frames.end());
+  std::printf("pairs %zu\n", model.predict(frames).size());
+  const auto truth = magicvo::api::read_poses(argv[3]);
+  magicvo::api::write_poses(argv[4], truth);
+  const auto score = magicvo::api::score(truth, magicvo::api::read_poses(argv[4]));
+  std::printf("self score t %.3f r %.3f ate %.3f\n", score.t_rel_percent, score.r_rel_deg_per_100m, score.ate_m);
+  try {
+    magicvo::api::Predictor::load(argv[5]);
+  } catch (const magicvo::api::Error& error) {
+    std::printf("error %s\n", error.what());
+  }
+}
+)";
+  const fs::path api_binary = work / "api_calls";
+  ASSERT_EQ(shell(fmt::format("'{}' {} '{}' {} {} -o '{}'", MAGICVO_CXX_COMPILER, MAGICVO_CXX_FLAGS, api_program.string(),
+                              flags, MAGICVO_EXE_LINKER_FLAGS, api_binary.string()),
+                  output), 0)
+      << output;
+  ASSERT_EQ(shell(fmt::format("'{}' '{}' '{}' '{}' '{}' '{}'", api_binary.string(), kTinyConfig,
+                              (fs::path(dataset()) / "sequences/01/image_2").string(),
+                              (fs::path(dataset()) / "poses/01.txt").string(), (work / "copy.txt").string(),
+                              (work / "missing.h5").string()),
+                  output), 0)
+      << output;
+  EXPECT_TRUE(std::regex_search(output, std::regex("devices [1-9]\\d* first \\d+:\\d+"))) << output;
+  EXPECT_NE(output.find("untrained 128x64 window 3"), std::string::npos) << output;
+  EXPECT_NE(output.find("pairs 39"), std::string::npos) << output;
+  EXPECT_NE(output.find("self score t 0.000 r 0.000 ate 0.000"), std::string::npos) << output;
+  EXPECT_NE(output.find("error "), std::string::npos) << output;
+  EXPECT_NE(output.find("missing.h5"), std::string::npos) << output;
+  EXPECT_EQ(read_file(work / "copy.txt"), read_file(fs::path(dataset()) / "poses/01.txt"));
+
   // A checkpoint of a few steps of the tiny configuration, and sequence 01 predicted three ways.
   TrainOptions train;
   train.config = kTinyConfig;

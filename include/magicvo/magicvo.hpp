@@ -48,6 +48,10 @@ class MAGICVO_API Predictor {
   // A checkpoint written by `magicvo train` (best.h5 or last.h5) on `device`: "P:D", part of its
   // name, or empty (the first GPU, else the first device).
   static Predictor load(const std::string& checkpoint, const std::string& device = "");
+  // An untrained model of a configuration (configs/*.yaml), its parameters initialised from
+  // model.seed as training starts them, with the default normalisation: to check a configuration's
+  // shapes, memory and speed on a device before training it.
+  static Predictor from_config(const std::string& config, const std::string& device = "");
   ~Predictor();
   Predictor(Predictor&&) noexcept;
   Predictor& operator=(Predictor&&) noexcept;

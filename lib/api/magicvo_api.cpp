@@ -6,6 +6,8 @@
 
 #include <utility>
 
+#include "blas/gemm.hpp"
+#include "config/config.hpp"
 #include "core/error.hpp"
 #include "datasets/kitti.hpp"
 #include "geometry/pose_geometry.hpp"
@@ -81,6 +83,19 @@ Predictor Predictor::load(const std::string& checkpoint, const std::string& devi
   return guarded([&] {
     auto impl = std::make_unique<Impl>();
     impl->loaded = load_trained_model(checkpoint, device);
+    return Predictor(std::move(impl));
+  });
+}
+
+Predictor Predictor::from_config(const std::string& config, const std::string& device) {
+  return guarded([&] {
+    auto impl = std::make_unique<Impl>();
+    LoadedModel& loaded = impl->loaded;
+    loaded.config = load_config(config);
+    loaded.context = std::make_unique<Context>(Context::open(device));
+    set_gemm_backend(*loaded.context, loaded.config.gemm_backend);
+    loaded.model = std::make_unique<MagicVO<float>>(*loaded.context, loaded.config.model);
+    loaded.model->init_default(loaded.config.seed);
     return Predictor(std::move(impl));
   });
 }
