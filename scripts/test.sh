@@ -6,12 +6,14 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
 BUILD_DIR=${MAGICVO_BUILD_DIR:-build}
+# Tests that run in the first pass only (and under ASan, scripts/asan.sh), not again per backend.
+export MAGICVO_ONCE_ONLY='^(Distributed|Install|Export|Footage)\.|^Resume\.TwentyRandomKills'
 ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" "$@"
 selected=$("$BUILD_DIR"/magicvo devices | grep '^selected:' | awk '{print $2}')
 if "$BUILD_DIR"/magicvo devices | grep -q "^$selected  *CPU "; then
-  # The tests of what surrounds the model (MPI ranks, the install, export, video) compare runs of one
-  # backend with each other, whichever it is: once is enough.
-  echo "test.sh: again with MAGICVO_GEMM_BACKEND=clblast (without Distributed, Install, Export, Footage)"
-  MAGICVO_GEMM_BACKEND=clblast ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" \
-    -E '^(Distributed|Install|Export|Footage)\.' "$@"
+  # The tests of what surrounds the model (MPI ranks, the install, export, video, the 20 kills of
+  # a run) compare runs of one backend with each other, whichever it is: once is enough. Bitwise
+  # resume under this backend is Trainer.ResumingGivesBitwiseTheSameRun's.
+  echo "test.sh: again with MAGICVO_GEMM_BACKEND=clblast (without $MAGICVO_ONCE_ONLY)"
+  MAGICVO_GEMM_BACKEND=clblast ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" -E "$MAGICVO_ONCE_ONLY" "$@"
 fi

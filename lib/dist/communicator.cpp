@@ -60,9 +60,11 @@ std::pair<size_t, size_t> Communicator::chunk(size_t count, int index) const {
 #ifndef MAGICVO_WITH_MPI
 
 Communicator::Communicator() {
-  if (std::getenv("OMPI_COMM_WORLD_SIZE") && std::atoi(std::getenv("OMPI_COMM_WORLD_SIZE")) > 1)
-    std::fprintf(stderr, "warning: started by mpirun, but this build has no MPI (install libopenmpi-dev and rebuild); "
-                         "every process trains alone\n");
+  // N processes that each trained alone would write the same files: refused.
+  if (launched_size() > 1)
+    fail("started as one of {} processes, but this build has no MPI: install libopenmpi-dev and openmpi-bin "
+         "(scripts/setup.sh does) and build again, or run one process",
+         launched_size());
 }
 Communicator::~Communicator() = default;
 template <typename T>
