@@ -107,13 +107,11 @@ Evaluation evaluate_split(MagicVO<float>& model, const Split& split, const Frame
       SequencePrediction& p = predictions[i];
       p.id = s.id;
       p.relatives.resize(s.frames() - 1);
-      for (auto& v : p.relatives)
-        for (double& x : v) {
-          if (read[owner] + sizeof(double) > all[owner].size())
-            fail("gathering the validation: rank {} sent too few predictions", owner);
-          std::memcpy(&x, all[owner].data() + read[owner], sizeof(double));
-          read[owner] += sizeof(double);
-        }
+      const size_t bytes = p.relatives.size() * sizeof(PoseVector);
+      if (read[owner] + bytes > all[owner].size())
+        fail("gathering the validation: rank {} sent too few predictions", owner);
+      std::memcpy(p.relatives.data(), all[owner].data() + read[owner], bytes);
+      read[owner] += bytes;
       p.poses = compose_trajectory(p.relatives, s.poses ? s.poses->front() : Pose::Identity());
     }
   }

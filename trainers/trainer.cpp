@@ -141,14 +141,18 @@ void check_ranks_agree(Communicator& world, MagicVO<float>& model, uint64_t step
   for (auto* p : parameters) values.push_back(&p->value);
   const std::vector<double> sums = sums_of_squares(values);
   const auto all = world.gather_all(sums.data(), sums.size() * sizeof(double), "comparing the ranks' parameters");
+  auto sum_of = [&](size_t rank, size_t i) {
+    double value = NAN;
+    if (all[rank].size() == sums.size() * sizeof(double)) std::memcpy(&value, all[rank].data() + i * sizeof(double), sizeof value);
+    return value;
+  };
   for (size_t r = 1; r < all.size(); ++r)
     for (size_t i = 0; i < parameters.size(); ++i)
       if (all[r].size() != all[0].size() ||
           std::memcmp(all[r].data() + i * sizeof(double), all[0].data() + i * sizeof(double), sizeof(double)) != 0)
         fail("step {}: rank {}'s parameters differ from rank 0's ({}: sum of squares {} against {}); the ranks have "
              "diverged, stopping",
-             step, r, parameters[i]->name, all[r].size() == all[0].size() ? reinterpret_cast<const double*>(all[r].data())[i] : NAN,
-             sums.size() > i ? reinterpret_cast<const double*>(all[0].data())[i] : NAN);
+             step, r, parameters[i]->name, sum_of(r, i), sum_of(0, i));
 }
 
 std::string format_duration(double seconds) {
@@ -169,10 +173,11 @@ std::string device_of_rank(const Communicator& world, const std::string& option,
   for (std::string item; std::getline(items, item, ',');)
     if (!item.empty()) listed.push_back(item);
   if (!listed.empty()) return listed[size_t(world.local_rank()) % listed.size()];
+  const std::vector<DeviceEntry> devices = enumerate_devices();
   std::vector<std::string> gpus;
-  for (const auto& entry : enumerate_devices())
+  for (const auto& entry : devices)
     if (entry.is_gpu) gpus.push_back(entry.index_label());
-  return gpus.empty() ? enumerate_devices().at(0).index_label() : gpus[size_t(world.local_rank()) % gpus.size()];
+  return gpus.empty() ? devices.at(0).index_label() : gpus[size_t(world.local_rank()) % gpus.size()];
 }
 
 TrainResult run_training(const TrainOptions& o) {
@@ -209,18 +214,18 @@ TrainResult run_training(const TrainOptions& o) {
   // Every image header, before step 1 (a fingerprint beside the data makes the second run quick).
   // The root goes first, so that the other ranks find its fingerprint and statistics cache.
   NormalizationStats stats;
-  for (int turn = 0; turn < 2; ++turn) {
-    if ((turn == 0) == root) {
-      preflight_images(train_split->sequences, d.root);
-      if (validation_split) preflight_images(validation_split->sequences, d.root);
-      if (!o.resume.empty())
-        stats.mean = state.mean, stats.std = state.std, stats.frames = state.stats_frames;
-      else if (root)
-        stats = cached_stats(d.root, train_split->sequences, size, d.stats_every);
-    }
-    // The root's turn may take long (every image's header, the statistics): a day's deadline.
-    if (world.distributed()) world.barrier("checking the data", std::max(world.timeout(), 86400.0));
-  }
+  auto check_data = [&] {
+    preflight_images(train_split->sequences, d.root);
+    if (validation_split) preflight_images(validation_split->sequences, d.root);
+    if (!o.resume.empty())
+      stats.mean = state.mean, stats.std = state.std, stats.frames = state.stats_frames;
+    else if (root)
+      stats = cached_stats(d.root, train_split->sequences, size, d.stats_every);
+  };
+  if (root) check_data();
+  // The root's turn may take long (every image's header, the statistics): a day's deadline.
+  if (world.distributed()) world.barrier("checking the data", std::max(world.timeout(), 86400.0));
+  if (!root) check_data();
   if (world.distributed() && o.resume.empty()) stats = shared_stats(world, stats);
 
   Context context = Context::open(device_of_rank(world, o.device, config.distributed.devices));

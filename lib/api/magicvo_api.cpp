@@ -105,27 +105,31 @@ int Predictor::input_width() const { return int(impl_->loaded.config.model.input
 int Predictor::input_height() const { return int(impl_->loaded.config.model.input_height); }
 size_t Predictor::default_window() const { return impl_->loaded.default_window(); }
 
+namespace {
+// What `magicvo predict` computes for frames without ground truth: relative poses, and the
+// trajectory composed from the identity.
+SequencePrediction predict_frames(LoadedModel& loaded, const std::vector<std::string>& images, int window) {
+  if (images.size() < 2) fail("predict: {} frame(s); a sequence needs at least two", images.size());
+  KittiSequence sequence;
+  sequence.id = "frames";
+  sequence.images = images;
+  const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
+  const size_t pairs_per_pass = window >= 0 ? size_t(window) : loaded.default_window();
+  return predict_sequence(*loaded.model, sequence, size, loaded.stats, pairs_per_pass, loaded.config.data.batch);
+}
+}  // namespace
+
 std::vector<RelativePose> Predictor::predict(const std::vector<std::string>& images, int window) {
   return guarded([&] {
-    if (images.size() < 2) fail("predict: {} frame(s); a sequence needs at least two", images.size());
-    LoadedModel& loaded = impl_->loaded;
-    KittiSequence sequence;
-    sequence.id = "frames";
-    sequence.images = images;
-    const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
-    const size_t pairs_per_pass = window >= 0 ? size_t(window) : loaded.default_window();
-    const SequencePrediction prediction =
-        predict_sequence(*loaded.model, sequence, size, loaded.stats, pairs_per_pass, loaded.config.data.batch);
+    const SequencePrediction prediction = predict_frames(impl_->loaded, images, window);
     return std::vector<RelativePose>(prediction.relatives.begin(), prediction.relatives.end());
   });
 }
 
 std::vector<PoseMatrix> Predictor::trajectory(const std::vector<std::string>& images, int window) {
-  const std::vector<RelativePose> relatives = predict(images, window);
   return guarded([&] {
-    const std::vector<PoseVector> motions(relatives.begin(), relatives.end());
     std::vector<PoseMatrix> out;
-    for (const Pose& pose : compose_trajectory(motions, Pose::Identity())) out.push_back(to_matrix(pose));
+    for (const Pose& pose : predict_frames(impl_->loaded, images, window).poses) out.push_back(to_matrix(pose));
     return out;
   });
 }

@@ -73,7 +73,6 @@ std::vector<std::vector<uint8_t>> Communicator::gather_all(const void* data, siz
   const auto* begin = static_cast<const uint8_t*>(data);
   return {std::vector<uint8_t>(begin, begin + bytes)};
 }
-bool Communicator::any(bool flag, const std::string&) { return flag; }
 void Communicator::barrier(const std::string&, double) {}
 void Communicator::abort_job(const std::string&, int) {}
 
@@ -264,13 +263,6 @@ std::vector<std::vector<uint8_t>> Communicator::gather_all(const void* data, siz
   }
   wait_for(requests, peers, roles, timeout, rank_, what, *this);
   return all;
-}
-
-bool Communicator::any(bool flag, const std::string& what) {
-  const uint8_t own = flag ? 1 : 0;
-  for (const auto& value : gather_all(&own, 1, what))
-    if (value.at(0)) return true;
-  return false;
 }
 
 void Communicator::barrier(const std::string& what, double timeout_seconds) {

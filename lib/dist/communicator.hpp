@@ -47,8 +47,6 @@ class Communicator {
   // exchanges that follow long local work of unequal length, such as a validation pass.
   std::vector<std::vector<uint8_t>> gather_all(const void* data, size_t bytes, const std::string& what,
                                                double timeout_seconds = 0);
-  // Whether `flag` is set on any rank.
-  bool any(bool flag, const std::string& what);
   // Waits until every rank has arrived.
   void barrier(const std::string& what, double timeout_seconds = 0);
 

@@ -112,7 +112,7 @@ void add_train_commands(CLI::App& app) {
     if (!p->sequence.empty() && !p->crop.empty()) fail("predict: --crop is for --images and --video");
     LoadedModel loaded = load_trained_model(p->checkpoint, p->device);
     KittiSequence sequence;
-    std::string what, cache_folder;
+    std::string what;
     // Frames decoded from a video, or cropped, go to a folder of their own for the run.
     const fs::path frames_folder = fs::temp_directory_path() / fmt::format("magicvo-predict-{}", ::getpid());
     struct RemoveFolder {
