@@ -72,3 +72,172 @@ kernel void swap_leading_axes(const int outer, const int inner, const int area, 
   if (p >= area || j >= inner || i >= outer) return;
   dst[dst_offset + (j * outer + i) * area + p] = src[src_offset + (i * inner + j) * area + p];
 }
+
+// Direct convolution, for layers with few output channels (conv1 and conv2 of a narrow encoder),
+// where im2col's column matrix is many times the size of the images and the GEMM pads its few
+// rows to whole tiles: both passes are then bound by memory, not arithmetic. Each work-item takes
+// a block of VEC output channels as one vector (explicit: PoCL does not vectorise across items
+// through these loops), so every input value is one scalar for the whole vector, and the weights,
+// transposed to (C*K*K, O), are read VEC at a time. VEC (1, 2, 4, 8 or 16) divides O. Sums run over
+// (c, kh, kw) in that order: deterministic.
+#ifndef OUT_TILE
+#define OUT_TILE 8  // outputs of a row per item
+#endif
+#ifndef VEC
+#define VEC 1
+#endif
+#if VEC == 1
+typedef real realv;
+#define LOADV(i, p) ((p)[i])
+#define STOREV(v, i, p) ((p)[i] = (v))
+#else
+typedef MAGICVO_VECTOR(REAL, VEC) realv;
+#define LOADV(i, p) MAGICVO_VECTOR(vload, VEC)(i, p)
+#define STOREV(v, i, p) MAGICVO_VECTOR(vstore, VEC)(v, i, p)
+#endif
+
+// y[image, o, oh, ow] = sum over (c, kh, kw) of W[o, c, kh, kw] * x[image, c, oh*STRIDE + kh, ow*STRIDE + kw],
+// before bias and activation, from x padded by pad_images (so no load needs a bounds check: the
+// padding is in the data). Dimension 0: channel blocks; 1: tiles of a row; 2: (image, oh).
+kernel void conv_direct_forward(const int channels, const int padded_height, const int padded_width, const int out_channels,
+                                const int out_height, const int out_width, const int images,
+                                global const real* x, const int x_offset, global const real* weight_t,
+                                const int weight_t_offset, global real* y, const int y_offset) {
+  const int block = get_global_id(0);
+  const int ow0 = get_global_id(1) * OUT_TILE;
+  const int oh = get_global_id(2) % out_height, image = get_global_id(2) / out_height;
+  if (block * VEC >= out_channels || ow0 >= out_width || image >= images) return;
+  realv sum[OUT_TILE];
+#pragma unroll
+  for (int j = 0; j < OUT_TILE; ++j) sum[j] = 0;
+  const int blocks = out_channels / VEC;
+  for (int c = 0; c < channels; ++c) {
+    global const real* plane = x + x_offset + (image * channels + c) * padded_height * padded_width + ow0 * STRIDE;
+    for (int kh = 0; kh < KSIZE; ++kh) {
+      global const real* line = plane + (oh * STRIDE + kh) * padded_width;
+      global const real* w_row = weight_t + weight_t_offset + (c * KSIZE + kh) * KSIZE * out_channels;
+#pragma unroll
+      for (int kw = 0; kw < KSIZE; ++kw) {
+        const realv weight = LOADV(kw * blocks + block, w_row);
+#pragma unroll
+        for (int j = 0; j < OUT_TILE; ++j) sum[j] += weight * line[j * STRIDE + kw];
+      }
+    }
+  }
+  const int area = out_height * out_width;
+  global real* out = y + y_offset + (image * out_channels + block * VEC) * area + oh * out_width;
+  for (int j = 0; j < OUT_TILE; ++j) {
+    const real* lanes = (const real*)&sum[j];
+    if (ow0 + j < out_width)
+      for (int lane = 0; lane < VEC; ++lane) out[lane * area + ow0 + j] = lanes[lane];
+  }
+}
+
+// dst (planes, padded_height, padded_width) = src (planes, height, width) placed at (top, left),
+// zeros around it: the padding the direct kernels read instead of checking bounds.
+kernel void pad_images(const int planes, const int height, const int width, const int top, const int left,
+                       const int padded_height, const int padded_width, global const real* src, const int src_offset,
+                       global real* dst, const int dst_offset) {
+  const int w = get_global_id(0), h = get_global_id(1), plane = get_global_id(2);
+  if (w >= padded_width || h >= padded_height || plane >= planes) return;
+  const int sh = h - top, sw = w - left;
+  const bool inside = sh >= 0 && sh < height && sw >= 0 && sw < width;
+  const real value = src[src_offset + (plane * height + clamp(sh, 0, height - 1)) * width + clamp(sw, 0, width - 1)];
+  dst[dst_offset + (plane * padded_height + h) * padded_width + w] = inside ? value : (real)0;
+}
+
+// The weight gradient of one image, for the layers above: partial[image, (c*K + kh)*K + kw, o] =
+// sum over (oh, ow) of dz[image, oh, ow, o] * x[image, c, oh*STRIDE + kh, ow*STRIDE + kw], with x
+// padded by pad_images and dz channel-last (transpose_planes), read VEC channels at a time. Each item holds the KSIZE
+// sums of one (channel block, c, kh); conv_direct_weight_grad_sum adds the images in order.
+kernel void conv_direct_weight_grad(const int channels, const int padded_height, const int padded_width, const int out_channels,
+                                    const int out_height, const int out_width, global const real* x,
+                                    const int x_offset, global const real* dz_t, const int dz_t_offset,
+                                    global real* partial, const int partial_offset) {
+  const int block = get_global_id(0);
+  const int c = get_global_id(1) / KSIZE, kh = get_global_id(1) % KSIZE;
+  const int image = get_global_id(2);
+  if (block * VEC >= out_channels || c >= channels) return;
+  const int blocks = out_channels / VEC;
+  realv sum[KSIZE];
+#pragma unroll
+  for (int kw = 0; kw < KSIZE; ++kw) sum[kw] = 0;
+  global const real* plane = x + x_offset + (image * channels + c) * padded_height * padded_width;
+  for (int oh = 0; oh < out_height; ++oh) {
+    global const real* line = plane + (oh * STRIDE + kh) * padded_width;
+    global const real* dz_row = dz_t + dz_t_offset + (image * out_height + oh) * out_width * out_channels;
+    for (int ow = 0; ow < out_width; ++ow) {
+      const realv g = LOADV(ow * blocks + block, dz_row);
+#pragma unroll
+      for (int kw = 0; kw < KSIZE; ++kw) sum[kw] += g * line[ow * STRIDE + kw];
+    }
+  }
+  global real* out = partial + partial_offset + ((image * channels + c) * KSIZE + kh) * KSIZE * out_channels;
+#pragma unroll
+  for (int kw = 0; kw < KSIZE; ++kw) STOREV(sum[kw], kw * blocks + block, out);
+}
+
+// The input gradient of the layers above, a transposed convolution: dx[image, c, h, w] = sum over
+// (o, kh, kw) of W[o, c, kh, kw] * dz[image, o, oh, ow] where h = oh*STRIDE - PAD + kh and
+// w = ow*STRIDE - PAD + kw. Each item takes VEC input channels as one vector and OUT_TILE
+// positions w = q*STRIDE + phase of one row and one phase, so which kw reach them, and which kh,
+// is the same for the whole item (as in col2im). dz comes padded by `dz_left` zeros on the left and
+// enough on the right (pad_images), the weights as (O, K, K, C). Sums over (o, kh, kw) in order.
+kernel void conv_direct_input_grad(const int channels, const int height, const int width, const int out_channels,
+                                   const int out_height, const int dz_width, const int dz_left, const int images,
+                                   global const real* dz, const int dz_offset, global const real* weight_x,
+                                   const int weight_x_offset, global real* dx, const int dx_offset) {
+  const int block = get_global_id(0);
+  const int q0 = get_global_id(1) * OUT_TILE;
+  const int phase = get_global_id(2) % STRIDE, row = get_global_id(2) / STRIDE;
+  const int h = row % height, image = row / height;
+  if (block * VEC >= channels || image >= images || q0 * STRIDE + phase >= width) return;
+  const int blocks = channels / VEC;
+  realv sum[OUT_TILE];
+#pragma unroll
+  for (int j = 0; j < OUT_TILE; ++j) sum[j] = 0;
+  for (int o = 0; o < out_channels; ++o) {
+    global const real* plane = dz + dz_offset + (image * out_channels + o) * out_height * dz_width + dz_left + q0;
+    for (int kh = 0; kh < KSIZE; ++kh) {
+      const int h_numerator = h + PAD - kh;
+      if (h_numerator < 0 || h_numerator % STRIDE != 0 || h_numerator / STRIDE >= out_height) continue;
+      global const real* line = plane + (h_numerator / STRIDE) * dz_width;
+      global const real* w_row = weight_x + weight_x_offset + (o * KSIZE + kh) * KSIZE * channels;
+#pragma unroll
+      for (int kw = 0; kw < KSIZE; ++kw) {
+        const int w_numerator = phase + PAD - kw;  // exact division when it is a multiple of STRIDE
+        if (w_numerator % STRIDE != 0) continue;
+        const realv weight = LOADV(kw * blocks + block, w_row);
+        global const real* at = line + w_numerator / STRIDE;
+#pragma unroll
+        for (int j = 0; j < OUT_TILE; ++j) sum[j] += weight * at[j];
+      }
+    }
+  }
+  const int area = height * width;
+  global real* out = dx + dx_offset + (image * channels + block * VEC) * area + h * width + phase;
+  for (int j = 0; j < OUT_TILE; ++j) {
+    const real* lanes = (const real*)&sum[j];
+    if ((q0 + j) * STRIDE + phase < width)
+      for (int lane = 0; lane < VEC; ++lane) out[lane * area + (q0 + j) * STRIDE] = lanes[lane];
+  }
+}
+
+// grad[o, r] += sum over images, in order, of partial[image, r, o].
+kernel void conv_direct_weight_grad_sum(const int rows, const int out_channels, const int images,
+                                        global const real* partial, const int partial_offset, global real* grad,
+                                        const int grad_offset) {
+  const int r = get_global_id(0), o = get_global_id(1);
+  if (r >= rows || o >= out_channels) return;
+  real sum = 0;
+  for (int image = 0; image < images; ++image) sum += partial[partial_offset + (image * rows + r) * out_channels + o];
+  grad[grad_offset + o * rows + r] += sum;
+}
+
+// dst (planes, cols, rows) = src (planes, rows, cols): each plane transposed.
+kernel void transpose_planes(const int planes, const int rows, const int cols, global const real* src,
+                             const int src_offset, global real* dst, const int dst_offset) {
+  const int j = get_global_id(0), i = get_global_id(1), p = get_global_id(2);
+  if (j >= cols || i >= rows || p >= planes) return;
+  dst[dst_offset + (p * cols + j) * rows + i] = src[src_offset + (p * rows + i) * cols + j];
+}

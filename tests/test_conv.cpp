@@ -73,17 +73,26 @@ struct ConvCase {
 const ConvCase kConvCases[] = {
     {{3, 4, 7, 2, 3}, true, 1, 11, 13},  {{3, 4, 7, 2, 3}, true, 3, 16, 21}, {{4, 5, 5, 2, 2}, true, 3, 9, 10},
     {{5, 3, 3, 1, 1}, true, 1, 5, 7},    {{5, 3, 3, 1, 1}, false, 3, 6, 3},  {{3, 6, 3, 2, 1}, false, 1, 8, 8},
-    {{2, 3, 1, 1, 0}, true, 3, 3, 4},    {{6, 8, 3, 2, 1}, true, 2, 1, 1},   {{2, 2, 5, 1, 0}, true, 1, 7, 9},
+    {{2, 3, 1, 1, 0}, true, 3, 3, 4},    {{6, 8, 3, 2, 1}, true, 2, 1, 1},   {{2, 2, 5, 1, 0}, true, 1, 7, 9},  {{3, 16, 7, 2, 3}, true, 3, 12, 29},
+    {{2, 12, 5, 2, 2}, false, 1, 9, 11},
 };
+
+// Both ways of computing forward and the weight gradient, whatever a shape would get by default.
+constexpr ConvAlgorithm kAlgorithms[] = {ConvAlgorithm::kColumns, ConvAlgorithm::kDirect};
+
+const char* algorithm_name(ConvAlgorithm algorithm) {
+  return algorithm == ConvAlgorithm::kDirect ? "direct" : "columns";
+}
 
 // images_per_gemm: 0 gives the workspace for the whole batch at once; 2 with a batch of 3 makes
 // the layer go through in chunks of 2 and 1.
 template <typename T>
-void check_conv_case(const ConvCase& c, size_t images_per_gemm = 0) {
+void check_conv_case(const ConvCase& c, ConvAlgorithm algorithm, size_t images_per_gemm = 0) {
   Context& context = testing::device();
   const Conv2dShape& s = c.shape;
   HostRandom random(42 + s.kernel * 10 + c.batch);
   Conv2d<T> conv(context, "conv", s, c.leaky);
+  conv.set_algorithm(algorithm);
   conv.init_default(random);
   const Shape input = {c.batch, s.in_channels, c.height, c.width};
   const auto x_values = testing::random_values<T>(element_count(input), 3 + c.batch);
@@ -100,7 +109,7 @@ void check_conv_case(const ConvCase& c, size_t images_per_gemm = 0) {
   const auto bias = as_double(conv.bias().value.download());
   const Array4 want = reference::conv2d_forward(xr, weight, bias, s, c.leaky, kLeakyReluSlope);
   const Array4 magnitude = reference::conv2d_forward(absolute(xr), absolute(weight), absolute(bias), s, false, 0);
-  const std::string label = s.to_string() + " batch " + std::to_string(c.batch) +
+  const std::string label = s.to_string() + " " + algorithm_name(algorithm) + " batch " + std::to_string(c.batch) +
                             (images_per_gemm ? " in chunks of " + std::to_string(images_per_gemm) : "");
   const auto y_values = as_double(y.download());
   expect_close(y_values, want.data, magnitude.data, tolerance_factor<T>(s.col_rows()), label + " forward");
@@ -128,22 +137,29 @@ void check_conv_case(const ConvCase& c, size_t images_per_gemm = 0) {
 }
 
 TEST(Conv2d, ForwardAndBackwardMatchTheReferenceInFloat) {
-  for (const auto& c : kConvCases) check_conv_case<float>(c);
-  for (const auto& c : kConvCases)
-    if (c.batch == 3) check_conv_case<float>(c, 2);
+  for (const ConvAlgorithm algorithm : kAlgorithms) {
+    for (const auto& c : kConvCases) check_conv_case<float>(c, algorithm);
+    for (const auto& c : kConvCases)
+      if (c.batch == 3) check_conv_case<float>(c, algorithm, 2);
+  }
 }
 
 TEST(Conv2d, ForwardAndBackwardMatchTheReferenceInDouble) {
   MAGICVO_REQUIRE(testing::device().has_fp64(), "no cl_khr_fp64");
-  for (const auto& c : kConvCases) check_conv_case<double>(c);
-  for (const auto& c : kConvCases)
-    if (c.batch == 3) check_conv_case<double>(c, 2);
+  for (const ConvAlgorithm algorithm : kAlgorithms) {
+    for (const auto& c : kConvCases) check_conv_case<double>(c, algorithm);
+    for (const auto& c : kConvCases)
+      if (c.batch == 3) check_conv_case<double>(c, algorithm, 2);
+  }
 }
 
 TEST(Conv2d, GradientsAccumulateAndInputGradientIsOptional) {
+  for (const ConvAlgorithm algorithm : kAlgorithms) {
+  SCOPED_TRACE(algorithm_name(algorithm));
   Context& context = testing::device();
   HostRandom random(5);
   Conv2d<float> conv(context, "conv", {2, 3, 3, 1, 1}, true);
+  conv.set_algorithm(algorithm);
   conv.init_default(random);
   auto x = Tensor<float>::from_host(context, {2, 2, 5, 5}, testing::random_values<float>(100, 1));
   Tensor<float> y(context, conv.output_shape(x.shape())), workspace(context, {conv.workspace_elements(2, 5, 5)});
@@ -162,6 +178,7 @@ TEST(Conv2d, GradientsAccumulateAndInputGradientIsOptional) {
   const auto bias_twice = conv.bias().grad.download();
   for (size_t i = 0; i < once.size(); ++i) EXPECT_FLOAT_EQ(twice[i], 2 * once[i]);
   for (size_t i = 0; i < bias_once.size(); ++i) EXPECT_FLOAT_EQ(bias_twice[i], 2 * bias_once[i]);
+  }
 }
 
 TEST(Conv2d, BadShapesAreNamed) {

@@ -2,6 +2,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
+#include <string>
 
 #include "blas/gemm.hpp"
 #include "core/error.hpp"
@@ -19,12 +21,25 @@ std::string Conv2dShape::to_string() const {
   return fmt::format("{}->{} k{} s{} p{}", in_channels, out_channels, kernel, stride, padding);
 }
 
+ConvAlgorithm default_conv_algorithm(const Conv2dShape& shape) {
+  constexpr size_t kDirectMaxChannels = 64;
+  if (const char* env = std::getenv("MAGICVO_CONV_ALGORITHM")) {
+    const std::string choice = env;
+    if (choice == "columns") return ConvAlgorithm::kColumns;
+    if (choice == "direct") return ConvAlgorithm::kDirect;
+    if (choice != "auto") fail("MAGICVO_CONV_ALGORITHM is '{}': columns, direct or auto", choice);
+  }
+  const bool direct = shape.out_channels <= kDirectMaxChannels && shape.stride > 1;
+  return direct ? ConvAlgorithm::kDirect : ConvAlgorithm::kColumns;
+}
+
 template <typename T>
 Conv2d<T>::Conv2d(Context& context, std::string name, Conv2dShape shape, bool leaky_relu)
     : context_(&context),
       name_(std::move(name)),
       shape_(shape),
       leaky_relu_(leaky_relu),
+      algorithm_(default_conv_algorithm(shape)),
       weight_(context, name_ + ".weight", {shape.out_channels, shape.in_channels, shape.kernel, shape.kernel}),
       bias_(context, name_ + ".bias", {shape.out_channels}) {
   if (shape.in_channels == 0 || shape.out_channels == 0 || shape.kernel == 0 || shape.stride == 0)
@@ -54,7 +69,23 @@ Shape Conv2d<T>::output_shape(const Shape& input) const {
 
 template <typename T>
 size_t Conv2d<T>::workspace_per_image(size_t height, size_t width) const {
-  return (shape_.col_rows() + shape_.out_channels) * shape_.output_extent(height) * shape_.output_extent(width);
+  const size_t out_area = shape_.output_extent(height) * shape_.output_extent(width);
+  const size_t columns = (shape_.col_rows() + shape_.out_channels) * out_area;
+  if (builds_columns()) return columns;
+  // The weight gradient's channel-last dz, partial sums and padded x; the input gradient's weights
+  // (once, within one image's share) and padded dz.
+  const size_t channels = shape_.out_channels, rows = shape_.col_rows();
+  const size_t padded_x = shape_.in_channels * (height + 2 * shape_.padding) * padded_width(width);
+  const size_t padded_dz = channels * shape_.output_extent(height) * dz_padding(width).width;
+  return std::max(channels * (out_area + rows) + padded_x, rows * channels + padded_dz);
+}
+
+// The padded copy's width: the padding on both sides, and on the right whatever the direct
+// kernel's last tile of kDirectTile outputs reads beyond it.
+template <typename T>
+size_t Conv2d<T>::padded_width(size_t width) const {
+  const size_t tiles = (shape_.output_extent(width) + kDirectTile - 1) / kDirectTile;
+  return std::max(width + 2 * shape_.padding, (tiles * kDirectTile - 1) * shape_.stride + shape_.kernel);
 }
 
 template <typename T>
@@ -120,10 +151,125 @@ size_t Conv2d<T>::chunk_for(const Tensor<T>& workspace, const Tensor<T>* kept_co
   return x[0];
 }
 
+namespace {
+// The direct kernels' channel vector: the widest of 16, 8, 4, 2, 1 that divides the channels.
+size_t direct_vector_width(size_t channels) {
+  size_t width = 16;
+  while (channels % width != 0) width /= 2;
+  return width;
+}
+}  // namespace
+
+template <typename T>
+std::string Conv2d<T>::direct_options(size_t vector_channels) const {
+  return geometry_options() + fmt::format(" -DVEC={} -DOUT_TILE={}", direct_vector_width(vector_channels), kDirectTile);
+}
+
+template <typename T>
+void Conv2d<T>::pad_for_direct(const Tensor<T>& images, size_t m, size_t height, size_t width, Tensor<T>& padded) {
+  const size_t pad = shape_.padding;
+  launch(*context_, context_->kernel("conv", "pad_images", geometry_options()),
+         cl::NDRange(padded_width(width), height + 2 * pad, m * shape_.in_channels), as_int(m * shape_.in_channels),
+         as_int(height), as_int(width), as_int(pad), as_int(pad), as_int(height + 2 * pad), as_int(padded_width(width)),
+         images, padded);
+}
+
+// dz's padding for conv_direct_input_grad: an item of phase p reads dz columns q + d for its q in
+// [q0, q0 + kDirectTile), d = (p + padding - kw) / stride over the kw that divide, so dz needs
+// -min(d) zeros on the left and room for the last tile's q + max(d) on the right.
+template <typename T>
+typename Conv2d<T>::DzPadding Conv2d<T>::dz_padding(size_t width) const {
+  const long stride = long(shape_.stride), pad = long(shape_.padding);
+  long d_min = 0, d_max = 0;
+  for (long phase = 0; phase < stride; ++phase)
+    for (long kw = 0; kw < long(shape_.kernel); ++kw)
+      if ((phase + pad - kw) % stride == 0) {
+        d_min = std::min(d_min, (phase + pad - kw) / stride);
+        d_max = std::max(d_max, (phase + pad - kw) / stride);
+      }
+  const size_t tiles = input_tiles(width), left = size_t(-d_min);
+  return {left, left + std::max(shape_.output_extent(width), tiles * kDirectTile + size_t(d_max))};
+}
+
+template <typename T>
+size_t Conv2d<T>::input_tiles(size_t width) const {
+  const size_t per_phase = (width + shape_.stride - 1) / shape_.stride;
+  return (per_phase + kDirectTile - 1) / kDirectTile;
+}
+
+template <typename T>
+void Conv2d<T>::input_grad_direct(const Tensor<T>& dz, size_t m, size_t height, size_t width, const Shape& out,
+                                  Tensor<T>& dx, Tensor<T>& workspace) {
+  const size_t rows = shape_.col_rows(), channels = shape_.out_channels, kk = shape_.kernel * shape_.kernel;
+  const DzPadding padding = dz_padding(width);
+  Tensor<T> weight_x = workspace.view(0, {channels, kk, shape_.in_channels});  // (O, K, K, C)
+  Tensor<T> padded = workspace.view(rows * channels, {m * channels * out[2] * padding.width});
+  launch(*context_, context_->kernel("conv", "transpose_planes", geometry_options()),
+         cl::NDRange(kk, shape_.in_channels, channels), as_int(channels), as_int(shape_.in_channels), as_int(kk),
+         weight_.value, weight_x);
+  launch(*context_, context_->kernel("conv", "pad_images", geometry_options()),
+         cl::NDRange(padding.width, out[2], m * channels), as_int(m * channels), as_int(out[2]), as_int(out[3]), 0,
+         as_int(padding.left), as_int(out[2]), as_int(padding.width), dz, padded);
+  launch(*context_, context_->kernel("conv", "conv_direct_input_grad", direct_options(shape_.in_channels)),
+         cl::NDRange(shape_.in_channels / direct_vector_width(shape_.in_channels), input_tiles(width),
+                     m * height * shape_.stride),
+         as_int(shape_.in_channels), as_int(height), as_int(width), as_int(channels), as_int(out[2]),
+         as_int(padding.width), as_int(padding.left), as_int(m), padded, weight_x, dx);
+}
+
+template <typename T>
+void Conv2d<T>::forward_direct(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace) {
+  const Shape out = output_shape(x.shape());
+  const size_t batch = out[0], height = x.dim(2), width = x.dim(3), out_area = out[2] * out[3];
+  const size_t rows = shape_.col_rows(), channels = shape_.out_channels, image = shape_.in_channels * height * width;
+  const size_t padded_image = shape_.in_channels * (height + 2 * shape_.padding) * padded_width(width);
+  const size_t chunk = images_per_chunk(workspace, height, width);
+  Tensor<T> weight_t = workspace.view(0, {rows, channels});
+  launch(*context_, context_->kernel("conv", "transpose_planes", geometry_options()), cl::NDRange(rows, channels, 1),
+         1, as_int(channels), as_int(rows), weight_.value, weight_t);
+  cl::Kernel& direct = context_->kernel("conv", "conv_direct_forward", direct_options(shape_.out_channels));
+  for (size_t n0 = 0; n0 < batch; n0 += chunk) {
+    const size_t m = std::min(chunk, batch - n0);
+    Tensor<T> padded = workspace.view(rows * channels, {m * padded_image});
+    pad_for_direct(x.view(n0 * image, {m * image}), m, height, width, padded);
+    Tensor<T> y_chunk = y.view(n0 * channels * out_area, {m * channels * out_area});
+    launch(*context_, direct,
+           cl::NDRange(channels / direct_vector_width(channels), (out[3] + kDirectTile - 1) / kDirectTile, m * out[2]),
+           as_int(shape_.in_channels), as_int(height + 2 * shape_.padding), as_int(padded_width(width)),
+           as_int(channels), as_int(out[2]), as_int(out[3]), as_int(m), padded, weight_t, y_chunk);
+  }
+}
+
+template <typename T>
+void Conv2d<T>::weight_grad_direct(const Tensor<T>& x, const Tensor<T>& dz, size_t m, const Shape& out,
+                                   Tensor<T>& workspace) {
+  const size_t rows = shape_.col_rows(), channels = shape_.out_channels, out_area = out[2] * out[3];
+  const size_t height = x.dim(2), width = x.dim(3);
+  const size_t padded_image = shape_.in_channels * (height + 2 * shape_.padding) * padded_width(width);
+  Tensor<T> dz_t = workspace.view(0, {m, out_area, channels});
+  Tensor<T> partial = workspace.view(m * out_area * channels, {m, rows, channels});
+  Tensor<T> padded = workspace.view(m * (out_area + rows) * channels, {m * padded_image});
+  pad_for_direct(x, m, height, width, padded);
+  launch(*context_, context_->kernel("conv", "transpose_planes", geometry_options()),
+         cl::NDRange(out_area, channels, m), as_int(m), as_int(channels), as_int(out_area), dz, dz_t);
+  launch(*context_, context_->kernel("conv", "conv_direct_weight_grad", direct_options(shape_.out_channels)),
+         cl::NDRange(channels / direct_vector_width(channels), shape_.in_channels * shape_.kernel, m),
+         as_int(shape_.in_channels), as_int(height + 2 * shape_.padding), as_int(padded_width(width)),
+         as_int(channels), as_int(out[2]), as_int(out[3]), padded, dz_t, partial);
+  launch(*context_, context_->kernel("conv", "conv_direct_weight_grad_sum", geometry_options()),
+         cl::NDRange(rows, channels), as_int(rows), as_int(channels), as_int(m), partial, weight_.grad);
+}
+
 template <typename T>
 void Conv2d<T>::forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace, Tensor<T>* kept_col) {
   const Shape out = output_shape(x.shape());
   expect_shape(name_, "output", y, out);
+  if (!builds_columns()) {
+    if (kept_col) fail("convolution '{}': the direct path builds no column matrix to keep", name_);
+    forward_direct(x, y, workspace);
+    bias_activation_forward<T>(y, &bias_.value, shape_.out_channels, out[2] * out[3], leaky_relu_);
+    return;
+  }
   const size_t batch = out[0], height = x.dim(2), width = x.dim(3), out_area = out[2] * out[3];
   const size_t rows = shape_.col_rows(), channels = shape_.out_channels, image = shape_.in_channels * height * width;
   const size_t chunk = chunk_for(workspace, kept_col, x.shape());
@@ -150,6 +296,7 @@ void Conv2d<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, 
   expect_shape(name_, "output", y, out);
   expect_shape(name_, "output gradient", dy, out);
   if (dx) expect_shape(name_, "input gradient", *dx, x.shape());
+  if (kept_col && !builds_columns()) fail("convolution '{}': the direct path kept no column matrix", name_);
   const size_t batch = out[0], height = x.dim(2), width = x.dim(3), out_area = out[2] * out[3];
   const size_t rows = shape_.col_rows(), channels = shape_.out_channels, image = shape_.in_channels * height * width;
   const size_t chunk = chunk_for(workspace, kept_col, x.shape());
@@ -161,16 +308,27 @@ void Conv2d<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, 
   cl::Kernel& col2im = context_->kernel("conv", "col2im", geometry_options());
   for (size_t n0 = 0; n0 < batch; n0 += chunk) {
     const size_t m = std::min(chunk, batch - n0), columns = m * out_area;
+    const Tensor<T> dy_chunk = dy.view(n0 * channels * out_area, {m * channels * out_area});
+    const Tensor<T> x_chunk = x.view(n0 * image, {m, shape_.in_channels, height, width});
+    if (!builds_columns()) {
+      weight_grad_direct(x_chunk, dy_chunk, m, {m, channels, out[2], out[3]}, workspace);
+      if (!dx) continue;
+      Tensor<T> dx_chunk = dx->view(n0 * image, {m * image});
+      input_grad_direct(dy_chunk, m, height, width, out, dx_chunk, workspace);
+      continue;
+    }
     Tensor<T> col = kept_col ? kept_col->view(0, {rows, columns}) : workspace.view(0, {rows, columns});
     Tensor<T> dz = workspace.view(kept_col ? 0 : rows * columns, {channels, columns});
     // (m, O, OHW) -> (O, m, OHW)
     launch(*context_, swap_axes, cl::NDRange(out_area, channels, m), as_int(m), as_int(channels),
-           as_int(out_area), dy.view(n0 * channels * out_area, {m * channels * out_area}), dz);
-    // dW += dz (O × m·OHW) · col^T (m·OHW × CKK); chunks are added in order.
-    if (!kept_col) im2col(x.view(n0 * image, {m * image}), m, height, width, out, col);
-    gemm<T>(Transpose::kNo, Transpose::kYes, channels, rows, columns, T(1), dz, columns, col, columns, T(1),
-            weight_.grad, rows);
-    if (!dx) continue;
+           as_int(out_area), dy_chunk, dz);
+    if (builds_columns()) {
+      // dW += dz (O × m·OHW) · col^T (m·OHW × CKK); chunks are added in order.
+      if (!kept_col) im2col(x_chunk, m, height, width, out, col);
+      gemm<T>(Transpose::kNo, Transpose::kYes, channels, rows, columns, T(1), dz, columns, col, columns, T(1),
+              weight_.grad, rows);
+      if (!dx) continue;
+    }
     // dcol = W^T (CKK × O) · dz (O × m·OHW), then gathered back onto the images.
     gemm<T>(Transpose::kYes, Transpose::kNo, rows, columns, channels, T(1), weight_.value, rows, dz, columns, T(0), col,
             columns);

@@ -1,8 +1,9 @@
 #pragma once
 // 2-D convolution over NCHW batches, square kernels, any stride and padding, with bias and an
 // optional fused LeakyReLU: y = act(W * x + b). Forward, backward-data, backward-weight and bias
-// gradient, all by im2col/col2im (kernels/conv.cl) and CLBlast GEMM, through a workspace the
-// caller provides (so a stack of layers shares one). As many images as the workspace holds go
+// gradient, by im2col/col2im (kernels/conv.cl) and GEMM, or, for layers with few output channels,
+// by direct kernels (ConvAlgorithm), through a workspace the caller provides (so a stack of layers
+// shares one). As many images as the workspace holds go
 // through one GEMM: per image GEMMs are small (a deep layer has a few output pixels) and each
 // launch costs more than its arithmetic there. No atomics anywhere: the same inputs and workspace
 // size give the same bits on the same device.
@@ -20,6 +21,18 @@ struct Conv2dShape {
   std::string to_string() const;  // "64->128 k5 s2 p2"
 };
 
+// How a layer computes its three products. kColumns: im2col and one GEMM for forward and the weight
+// gradient, a GEMM and col2im for the input gradient. kDirect: kernels/conv.cl's conv_direct_*
+// kernels on zero-padded copies, no column matrix. With few output channels the column matrix is
+// many times the images' size and a GEMM pads its few rows to whole tiles, so those passes are
+// bound by memory; the direct kernels read the images and write the result once.
+enum class ConvAlgorithm { kColumns, kDirect };
+
+// kDirect for strided layers of at most 64 output channels, kColumns for the rest (measured per
+// layer on PoCL, see the README's encoder section), unless $MAGICVO_CONV_ALGORITHM is "columns" or
+// "direct".
+ConvAlgorithm default_conv_algorithm(const Conv2dShape& shape);
+
 template <typename T>
 class Conv2d {
  public:
@@ -28,6 +41,10 @@ class Conv2d {
   Conv2d(Context& context, std::string name, Conv2dShape shape, bool leaky_relu);
 
   const Conv2dShape& shape() const { return shape_; }
+  ConvAlgorithm algorithm() const { return algorithm_; }
+  void set_algorithm(ConvAlgorithm algorithm) { algorithm_ = algorithm; }
+  // Whether forward builds a column matrix that backward could reuse (see forward's kept_col).
+  bool builds_columns() const { return algorithm_ == ConvAlgorithm::kColumns; }
   bool leaky_relu() const { return leaky_relu_; }
   Parameter<T>& weight() { return weight_; }
   Parameter<T>& bias() { return bias_; }
@@ -47,7 +64,7 @@ class Conv2d {
   size_t workspace_elements(size_t batch, size_t height, size_t width, size_t limit = kDefaultWorkspaceLimit) const;
 
   // y = act(conv(x) + b). x (N, C, H, W); y must have output_shape(x).
-  // With `kept_col` (col_elements(x) elements), the whole batch's column matrix is built there in
+  // With `kept_col` (col_elements(x) elements; only when builds_columns()), the whole batch's column matrix is built there in
   // one piece and kept for backward, which then does not build it again (a memory-for-time trade
   // the encoder makes within a budget).
   void forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace, Tensor<T>* kept_col = nullptr);
@@ -64,8 +81,26 @@ class Conv2d {
 
  private:
   std::string geometry_options() const;
-  // Workspace elements per image: the column matrix and the channel-major GEMM output.
+  // geometry_options, the direct kernels' tile and the vector width for `vector_channels` channels.
+  std::string direct_options(size_t vector_channels) const;
+  // Workspace elements per image: the column matrix and the channel-major GEMM output, or for the
+  // direct path, whichever is more of those and the channel-last gradient with its partial sums.
   size_t workspace_per_image(size_t height, size_t width) const;
+  void forward_direct(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace);
+  static constexpr size_t kDirectTile = 8;  // outputs of a row per work-item of conv_direct_forward
+  size_t padded_width(size_t width) const;
+  struct DzPadding {
+    size_t left, width;
+  };
+  DzPadding dz_padding(size_t width) const;
+  size_t input_tiles(size_t width) const;  // conv_direct_input_grad's tiles of one row's phase
+  // Writes dx (m images) from the pre-activation gradient dz (m, O, OH, OW).
+  void input_grad_direct(const Tensor<T>& dz, size_t m, size_t height, size_t width, const Shape& out, Tensor<T>& dx,
+                         Tensor<T>& workspace);
+  // `padded` (m, C, H + 2*padding, padded_width(W)) from m images (m, C, H, W).
+  void pad_for_direct(const Tensor<T>& images, size_t m, size_t height, size_t width, Tensor<T>& padded);
+  // Adds the weight gradient of `m` images from the pre-activation gradient dz (m, O, OH, OW).
+  void weight_grad_direct(const Tensor<T>& x, const Tensor<T>& dz, size_t m, const Shape& out, Tensor<T>& workspace);
   size_t chunk_for(const Tensor<T>& workspace, const Tensor<T>* kept_col, const Shape& x) const;
   // Images per GEMM that `workspace` holds; fails naming the layer when not even one.
   size_t images_per_chunk(const Tensor<T>& workspace, size_t height, size_t width) const;
@@ -76,6 +111,7 @@ class Conv2d {
   std::string name_;
   Conv2dShape shape_;
   bool leaky_relu_;
+  ConvAlgorithm algorithm_;
   Parameter<T> weight_, bias_;
 };
 

@@ -83,11 +83,14 @@ void FlowNetEncoder<T>::allocate(const Shape& input) {
   for (const auto& layer : layers_) {
     workspace = std::max(workspace, layer->workspace_elements(shape[0], shape[2], shape[3]));
     const size_t col_elements = layer->col_elements(shape);
-    // A kept column matrix needs the whole batch's product in the workspace.
-    keeping = keeping && kept_bytes + col_elements * sizeof(T) <= kKeptColumnBytes &&
-              layer->product_elements(shape) <= workspace;
-    kept_cols_.push_back(keeping ? Tensor<T>(*context_, {col_elements}) : Tensor<T>());
-    if (keeping) kept_bytes += col_elements * sizeof(T);
+    // A kept column matrix needs the whole batch's product in the workspace. Layers on the direct
+    // path build none, and the layers after them may still keep theirs.
+    if (layer->builds_columns())
+      keeping = keeping && kept_bytes + col_elements * sizeof(T) <= kKeptColumnBytes &&
+                layer->product_elements(shape) <= workspace;
+    const bool keep = keeping && layer->builds_columns();
+    kept_cols_.push_back(keep ? Tensor<T>(*context_, {col_elements}) : Tensor<T>());
+    if (keep) kept_bytes += col_elements * sizeof(T);
     shape = layer->output_shape(shape);
     outputs_.emplace_back(*context_, shape);
     gradients_.emplace_back(*context_, shape);
