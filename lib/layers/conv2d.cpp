@@ -21,15 +21,16 @@ std::string Conv2dShape::to_string() const {
   return fmt::format("{}->{} k{} s{} p{}", in_channels, out_channels, kernel, stride, padding);
 }
 
-ConvAlgorithm default_conv_algorithm(const Conv2dShape& shape) {
-  constexpr size_t kDirectMaxChannels = 64;
+ConvAlgorithm default_conv_algorithm(const Conv2dShape& shape, size_t out_area, size_t element_bytes) {
+  constexpr size_t kDirectMaxChannels = 64, kDirectMaxGradientBytes = 256 << 10;
   if (const char* env = std::getenv("MAGICVO_CONV_ALGORITHM")) {
     const std::string choice = env;
     if (choice == "columns") return ConvAlgorithm::kColumns;
     if (choice == "direct") return ConvAlgorithm::kDirect;
     if (choice != "auto") fail("MAGICVO_CONV_ALGORITHM is '{}': columns, direct or auto", choice);
   }
-  const bool direct = shape.out_channels <= kDirectMaxChannels && shape.stride > 1;
+  const bool direct = shape.out_channels <= kDirectMaxChannels && shape.stride > 1 &&
+                      out_area * shape.out_channels * element_bytes <= kDirectMaxGradientBytes;
   return direct ? ConvAlgorithm::kDirect : ConvAlgorithm::kColumns;
 }
 
@@ -39,7 +40,6 @@ Conv2d<T>::Conv2d(Context& context, std::string name, Conv2dShape shape, bool le
       name_(std::move(name)),
       shape_(shape),
       leaky_relu_(leaky_relu),
-      algorithm_(default_conv_algorithm(shape)),
       weight_(context, name_ + ".weight", {shape.out_channels, shape.in_channels, shape.kernel, shape.kernel}),
       bias_(context, name_ + ".bias", {shape.out_channels}) {
   if (shape.in_channels == 0 || shape.out_channels == 0 || shape.kernel == 0 || shape.stride == 0)
@@ -60,6 +60,12 @@ void Conv2d<T>::init_kaiming(HostRandom& random, double a) {
 }
 
 template <typename T>
+ConvAlgorithm Conv2d<T>::algorithm(size_t height, size_t width) const {
+  if (forced_algorithm_) return *forced_algorithm_;
+  return default_conv_algorithm(shape_, shape_.output_extent(height) * shape_.output_extent(width), sizeof(T));
+}
+
+template <typename T>
 Shape Conv2d<T>::output_shape(const Shape& input) const {
   if (input.size() != 4 || input[1] != shape_.in_channels)
     fail("convolution '{}' ({}) expects input (N, {}, H, W), got {}", name_, shape_.to_string(), shape_.in_channels,
@@ -71,7 +77,7 @@ template <typename T>
 size_t Conv2d<T>::workspace_per_image(size_t height, size_t width) const {
   const size_t out_area = shape_.output_extent(height) * shape_.output_extent(width);
   const size_t columns = (shape_.col_rows() + shape_.out_channels) * out_area;
-  if (builds_columns()) return columns;
+  if (builds_columns(height, width)) return columns;
   // The weight gradient's channel-last dz, partial sums and padded x; the input gradient's weights
   // (once, within one image's share) and padded dz.
   const size_t channels = shape_.out_channels, rows = shape_.col_rows();
@@ -264,7 +270,7 @@ template <typename T>
 void Conv2d<T>::forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace, Tensor<T>* kept_col) {
   const Shape out = output_shape(x.shape());
   expect_shape(name_, "output", y, out);
-  if (!builds_columns()) {
+  if (!builds_columns(x.dim(2), x.dim(3))) {
     if (kept_col) fail("convolution '{}': the direct path builds no column matrix to keep", name_);
     forward_direct(x, y, workspace);
     bias_activation_forward<T>(y, &bias_.value, shape_.out_channels, out[2] * out[3], leaky_relu_);
@@ -296,8 +302,9 @@ void Conv2d<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, 
   expect_shape(name_, "output", y, out);
   expect_shape(name_, "output gradient", dy, out);
   if (dx) expect_shape(name_, "input gradient", *dx, x.shape());
-  if (kept_col && !builds_columns()) fail("convolution '{}': the direct path kept no column matrix", name_);
   const size_t batch = out[0], height = x.dim(2), width = x.dim(3), out_area = out[2] * out[3];
+  const bool columns_path = builds_columns(height, width);
+  if (kept_col && !columns_path) fail("convolution '{}': the direct path kept no column matrix", name_);
   const size_t rows = shape_.col_rows(), channels = shape_.out_channels, image = shape_.in_channels * height * width;
   const size_t chunk = chunk_for(workspace, kept_col, x.shape());
 
@@ -310,7 +317,7 @@ void Conv2d<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, 
     const size_t m = std::min(chunk, batch - n0), columns = m * out_area;
     const Tensor<T> dy_chunk = dy.view(n0 * channels * out_area, {m * channels * out_area});
     const Tensor<T> x_chunk = x.view(n0 * image, {m, shape_.in_channels, height, width});
-    if (!builds_columns()) {
+    if (!columns_path) {
       weight_grad_direct(x_chunk, dy_chunk, m, {m, channels, out[2], out[3]}, workspace);
       if (!dx) continue;
       Tensor<T> dx_chunk = dx->view(n0 * image, {m * image});
@@ -322,7 +329,7 @@ void Conv2d<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, 
     // (m, O, OHW) -> (O, m, OHW)
     launch(*context_, swap_axes, cl::NDRange(out_area, channels, m), as_int(m), as_int(channels),
            as_int(out_area), dy_chunk, dz);
-    if (builds_columns()) {
+    if (columns_path) {
       // dW += dz (O × m·OHW) · col^T (m·OHW × CKK); chunks are added in order.
       if (!kept_col) im2col(x_chunk, m, height, width, out, col);
       gemm<T>(Transpose::kNo, Transpose::kYes, channels, rows, columns, T(1), dz, columns, col, columns, T(1),

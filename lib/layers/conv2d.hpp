@@ -7,6 +7,7 @@
 // through one GEMM: per image GEMMs are small (a deep layer has a few output pixels) and each
 // launch costs more than its arithmetic there. No atomics anywhere: the same inputs and workspace
 // size give the same bits on the same device.
+#include <optional>
 #include <string>
 
 #include "layers/parameter.hpp"
@@ -28,10 +29,11 @@ struct Conv2dShape {
 // bound by memory; the direct kernels read the images and write the result once.
 enum class ConvAlgorithm { kColumns, kDirect };
 
-// kDirect for strided layers of at most 64 output channels, kColumns for the rest (measured per
-// layer on PoCL, see the README's encoder section), unless $MAGICVO_CONV_ALGORITHM is "columns" or
-// "direct".
-ConvAlgorithm default_conv_algorithm(const Conv2dShape& shape);
+// kDirect for strided layers of at most 64 output channels whose output gradient for one image,
+// channel-last, fits 256 KiB (the weight gradient kernel streams it once per (c, kh) and needs it in
+// a core's cache), kColumns for the rest: measured per layer on PoCL, see the README's encoder
+// section. $MAGICVO_CONV_ALGORITHM=columns or direct overrides it for a run.
+ConvAlgorithm default_conv_algorithm(const Conv2dShape& shape, size_t out_area, size_t element_bytes);
 
 template <typename T>
 class Conv2d {
@@ -41,10 +43,13 @@ class Conv2d {
   Conv2d(Context& context, std::string name, Conv2dShape shape, bool leaky_relu);
 
   const Conv2dShape& shape() const { return shape_; }
-  ConvAlgorithm algorithm() const { return algorithm_; }
-  void set_algorithm(ConvAlgorithm algorithm) { algorithm_ = algorithm; }
+  // The algorithm for inputs of height × width: the one set_algorithm chose, else the default.
+  ConvAlgorithm algorithm(size_t height, size_t width) const;
+  void set_algorithm(ConvAlgorithm algorithm) { forced_algorithm_ = algorithm; }
   // Whether forward builds a column matrix that backward could reuse (see forward's kept_col).
-  bool builds_columns() const { return algorithm_ == ConvAlgorithm::kColumns; }
+  bool builds_columns(size_t height, size_t width) const {
+    return algorithm(height, width) == ConvAlgorithm::kColumns;
+  }
   bool leaky_relu() const { return leaky_relu_; }
   Parameter<T>& weight() { return weight_; }
   Parameter<T>& bias() { return bias_; }
@@ -64,7 +69,7 @@ class Conv2d {
   size_t workspace_elements(size_t batch, size_t height, size_t width, size_t limit = kDefaultWorkspaceLimit) const;
 
   // y = act(conv(x) + b). x (N, C, H, W); y must have output_shape(x).
-  // With `kept_col` (col_elements(x) elements; only when builds_columns()), the whole batch's column matrix is built there in
+  // With `kept_col` (col_elements(x) elements; only when builds_columns(H, W)), the whole batch's column matrix is built there in
   // one piece and kept for backward, which then does not build it again (a memory-for-time trade
   // the encoder makes within a budget).
   void forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace, Tensor<T>* kept_col = nullptr);
@@ -111,7 +116,7 @@ class Conv2d {
   std::string name_;
   Conv2dShape shape_;
   bool leaky_relu_;
-  ConvAlgorithm algorithm_;
+  std::optional<ConvAlgorithm> forced_algorithm_;
   Parameter<T> weight_, bias_;
 };
 

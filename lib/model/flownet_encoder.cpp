@@ -85,10 +85,11 @@ void FlowNetEncoder<T>::allocate(const Shape& input) {
     const size_t col_elements = layer->col_elements(shape);
     // A kept column matrix needs the whole batch's product in the workspace. Layers on the direct
     // path build none, and the layers after them may still keep theirs.
-    if (layer->builds_columns())
+    const bool builds_columns = layer->builds_columns(shape[2], shape[3]);
+    if (builds_columns)
       keeping = keeping && kept_bytes + col_elements * sizeof(T) <= kKeptColumnBytes &&
                 layer->product_elements(shape) <= workspace;
-    const bool keep = keeping && layer->builds_columns();
+    const bool keep = keeping && builds_columns;
     kept_cols_.push_back(keep ? Tensor<T>(*context_, {col_elements}) : Tensor<T>());
     if (keep) kept_bytes += col_elements * sizeof(T);
     shape = layer->output_shape(shape);
