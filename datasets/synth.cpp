@@ -14,6 +14,7 @@
 #include <unordered_map>
 
 #include "core/error.hpp"
+#include "core/math.hpp"
 #include "core/random.hpp"
 #include "datasets/kitti.hpp"
 
@@ -23,7 +24,6 @@ namespace fs = std::filesystem;
 
 namespace {
 
-constexpr double kPi = 3.14159265358979323846;
 constexpr double kCameraHeight = 1.65;  // KITTI's camera height above the road, metres
 
 double clamp(double v, double lo, double hi) { return std::min(std::max(v, lo), hi); }

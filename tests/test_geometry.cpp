@@ -10,12 +10,13 @@
 #include "core/random.hpp"
 #include "datasets/kitti.hpp"
 #include "datasets/synth.hpp"
+#include "core/math.hpp"
 #include "test_support.hpp"
 
 namespace magicvo {
 namespace {
 
-constexpr double kPi = 3.14159265358979323846;
+
 
 TEST(Geometry, EulerRoundTripIncludingAnglesNearPi) {
   HostRandom random(1);

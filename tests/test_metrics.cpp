@@ -12,12 +12,13 @@
 #include "core/error.hpp"
 #include "datasets/kitti.hpp"
 #include "metrics/kitti_metrics.hpp"
+#include "core/math.hpp"
 #include "test_support.hpp"
 
 namespace magicvo {
 namespace {
 
-constexpr double kPi = 3.14159265358979323846;
+
 
 // A straight drive along z at `step` metres per frame.
 std::vector<Pose> straight(size_t frames, double step) {

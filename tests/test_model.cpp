@@ -12,6 +12,7 @@
 #include "datasets/kitti.hpp"
 #include "core/error.hpp"
 #include "model/training_step.hpp"
+#include "core/math.hpp"
 #include "test_support.hpp"
 
 namespace magicvo {
@@ -208,7 +209,7 @@ TEST(Optimizers, WarmUpThenCosineSchedule) {
   c.warmup_steps = 4, c.schedule_steps = 12, c.final_fraction = 0.1;
   EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 1), 0.025);
   EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 4), 0.1);
-  EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 5), 0.01 + 0.09 * 0.5 * (1 + std::cos(M_PI / 8)));
+  EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 5), 0.01 + 0.09 * 0.5 * (1 + std::cos(kPi / 8)));
   EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 8), 0.055);  // half way: the mean of 0.1 and 0.01
   EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 12), 0.01);
   EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 40), 0.01);

@@ -53,7 +53,7 @@ SequencePrediction predict_sequence(MagicVO<float>& model, const KittiSequence& 
       for (size_t t = 0; t < steps; ++t) {
         const size_t pair = input.windows[w].start + t;
         if (done[pair]) continue;
-        for (size_t k = 0; k < 6; ++k) prediction.relatives[pair][k] = poses[(w * steps + t) * 6 + k];
+        for (size_t k = 0; k < kPoseSize; ++k) prediction.relatives[pair][k] = poses[(w * steps + t) * kPoseSize + k];
         done[pair] = true;
       }
   }
@@ -71,10 +71,10 @@ MotionStatistics motion_statistics(const Split& split) {
   if (motions.empty()) fail("motion statistics: the split has no pair of frames");
   MotionStatistics out{{0, 0, 0, 0, 0, 0}, {0, 0, 0, 0, 0, 0}};
   for (const auto& v : motions)
-    for (size_t k = 0; k < 6; ++k) out.mean[k] += v[k];
+    for (size_t k = 0; k < kPoseSize; ++k) out.mean[k] += v[k];
   for (auto& m : out.mean) m /= double(motions.size());
   for (const auto& v : motions)
-    for (size_t k = 0; k < 6; ++k) out.std[k] += (v[k] - out.mean[k]) * (v[k] - out.mean[k]);
+    for (size_t k = 0; k < kPoseSize; ++k) out.std[k] += (v[k] - out.mean[k]) * (v[k] - out.mean[k]);
   for (auto& s : out.std) s = std::sqrt(s / double(motions.size()));
   return out;
 }
@@ -136,9 +136,9 @@ Evaluation evaluate_split(MagicVO<float>& model, const Split& split, const Frame
       return values;
     };
     Context& context = model.context();
-    const auto predicted = Tensor<float>::from_host(context, {pairs, 6}, flat(e.prediction.relatives));
-    const auto truth = Tensor<float>::from_host(context, {pairs, 6}, flat(relative_vectors(e.ground_truth)));
-    Tensor<float> unused_gradient(context, {pairs, 6});
+    const auto predicted = Tensor<float>::from_host(context, {pairs, kPoseSize}, flat(e.prediction.relatives));
+    const auto truth = Tensor<float>::from_host(context, {pairs, kPoseSize}, flat(relative_vectors(e.ground_truth)));
+    Tensor<float> unused_gradient(context, {pairs, kPoseSize});
     e.loss = pose_loss(predicted, truth, rotation_weight, unused_gradient);
     loss_sum += e.loss * double(pairs);
     pair_count += pairs;

@@ -11,12 +11,15 @@
 // +-90 degrees is never reached by a car, so the conversion is exact both ways in practice.
 #include <Eigen/Dense>
 #include <array>
+#include <cstddef>
 #include <vector>
 
 namespace magicvo {
 
 using Pose = Eigen::Matrix4d;
-using PoseVector = std::array<double, 6>;  // tx, ty, tz, rx, ry, rz
+// The six numbers of a relative pose, the network's output per frame pair.
+constexpr size_t kPoseSize = 6;
+using PoseVector = std::array<double, kPoseSize>;  // tx, ty, tz, rx, ry, rz
 
 Eigen::Matrix3d rotation_from_euler(double rx, double ry, double rz);
 // rx in [-pi/2, pi/2], ry and rz in (-pi, pi].

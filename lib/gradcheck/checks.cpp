@@ -41,9 +41,11 @@ std::vector<uint8_t> signs_of(const Tensor<T>& output) {
 }
 
 template <typename T>
-std::vector<GradCheckRow> check_conv(Context& context, Conv2dShape shape, bool leaky, Shape input, uint64_t seed) {
+std::vector<GradCheckRow> check_conv(Context& context, Conv2dShape shape, bool leaky, Shape input,
+                                     ConvAlgorithm algorithm, uint64_t seed) {
   HostRandom random(seed);
   auto conv = std::make_shared<Conv2d<T>>(context, "conv", shape, leaky);
+  conv->set_algorithm(algorithm);
   conv->init_default(random);
   auto x = std::make_shared<Tensor<T>>(random_tensor<T>(context, input, random));
   auto dx = std::make_shared<Tensor<T>>(context, input);
@@ -231,16 +233,18 @@ const std::vector<GradCheckCase>& gradient_check_cases() {
         {{3, 6, 3, 2, 1}, false, {2, 3, 8, 8}},   // conv6 without activation
         {{2, 3, 1, 1, 0}, true, {2, 2, 3, 4}},    // 1x1
     };
-    for (const auto& c : conv_cases) {
-      const std::string description =
-          fmt::format("{}x{}/{} pad {}, {}->{} ch, input {}{}", c.shape.kernel, c.shape.kernel, c.shape.stride,
-                      c.shape.padding, c.shape.in_channels, c.shape.out_channels, shape_string(c.input),
-                      c.leaky ? ", LeakyReLU" : "");
-      list.push_back({"conv", description, both_precisions([c](Context& context, auto zero) {
-                        using T = decltype(zero);
-                        return check_conv<T>(context, c.shape, c.leaky, c.input, 11 + c.shape.kernel);
-                      })});
-    }
+    // Every case through both algorithms (lib/layers/conv2d.hpp), whichever a shape gets by default.
+    for (const ConvAlgorithm algorithm : {ConvAlgorithm::kColumns, ConvAlgorithm::kDirect})
+      for (const auto& c : conv_cases) {
+        const std::string description = fmt::format(
+            "{}x{}/{} pad {}, {}->{} ch, input {}{}, {}", c.shape.kernel, c.shape.kernel, c.shape.stride,
+            c.shape.padding, c.shape.in_channels, c.shape.out_channels, shape_string(c.input),
+            c.leaky ? ", LeakyReLU" : "", algorithm == ConvAlgorithm::kDirect ? "direct" : "columns");
+        list.push_back({"conv", description, both_precisions([c, algorithm](Context& context, auto zero) {
+                          using T = decltype(zero);
+                          return check_conv<T>(context, c.shape, c.leaky, c.input, algorithm, 11 + c.shape.kernel);
+                        })});
+      }
     list.push_back({"bias_leaky_relu", "bias + LeakyReLU(0.1), (3, 5, 4, 3)",
                     both_precisions([](Context& context, auto zero) {
                       return check_bias_leaky_relu<decltype(zero)>(context, 12);

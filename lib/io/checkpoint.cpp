@@ -63,11 +63,11 @@ void write_checkpoint_file(Hdf5File& file, MagicVO<T>& model, Optimizer<T>* opti
   file.write<uint64_t>("/normalization/frames", {1}, {state.stats_frames});
   const auto& pose_mean = model.head().output_mean();
   const auto& pose_std = model.head().output_std();
-  file.write<double>("/normalization/pose_mean", {6}, {pose_mean.begin(), pose_mean.end()});
-  file.write<double>("/normalization/pose_std", {6}, {pose_std.begin(), pose_std.end()});
+  file.write<double>("/normalization/pose_mean", {kPoseSize}, {pose_mean.begin(), pose_mean.end()});
+  file.write<double>("/normalization/pose_std", {kPoseSize}, {pose_std.begin(), pose_std.end()});
   if (state.motion_mean && state.motion_std) {
-    file.write<double>("/motion/mean", {6}, {state.motion_mean->begin(), state.motion_mean->end()});
-    file.write<double>("/motion/std", {6}, {state.motion_std->begin(), state.motion_std->end()});
+    file.write<double>("/motion/mean", {kPoseSize}, {state.motion_mean->begin(), state.motion_mean->end()});
+    file.write<double>("/motion/std", {kPoseSize}, {state.motion_std->begin(), state.motion_std->end()});
   }
   file.write_string("/config", state.config_text);
   file.close();
@@ -167,9 +167,9 @@ TrainingState read_checkpoint_state(const std::string& path) {
   }
   state.stats_frames = scalar<uint64_t>(file, "/normalization/frames");
   if (file.exists("/motion/mean")) {
-    const auto motion_mean = file.read_exactly<double>("/motion/mean", {6});
-    const auto motion_std = file.read_exactly<double>("/motion/std", {6});
-    for (size_t k = 0; k < 6; ++k)
+    const auto motion_mean = file.read_exactly<double>("/motion/mean", {kPoseSize});
+    const auto motion_std = file.read_exactly<double>("/motion/std", {kPoseSize});
+    for (size_t k = 0; k < kPoseSize; ++k)
       if (!std::isfinite(motion_mean[k]) || !std::isfinite(motion_std[k]) || motion_std[k] < 0)
         fail("checkpoint {}: /motion/mean, /motion/std of component {} are {} and {}: they must be finite, the "
              "deviation not negative",
@@ -187,11 +187,11 @@ TrainingState load_checkpoint(const std::string& path, MagicVO<T>& model, Optimi
   TrainingState state = read_checkpoint_state(path);
   const Hdf5File file(path, Hdf5File::Mode::kRead);
   load_parameters(file, "/model", model.parameters());
-  std::array<double, 6> pose_mean{0, 0, 0, 0, 0, 0}, pose_std{1, 1, 1, 1, 1, 1};
+  PoseVector pose_mean{0, 0, 0, 0, 0, 0}, pose_std{1, 1, 1, 1, 1, 1};
   if (file.exists("/normalization/pose_mean")) {
-    const auto mean = file.read_exactly<double>("/normalization/pose_mean", {6});
-    const auto deviation = file.read_exactly<double>("/normalization/pose_std", {6});
-    for (size_t k = 0; k < 6; ++k)
+    const auto mean = file.read_exactly<double>("/normalization/pose_mean", {kPoseSize});
+    const auto deviation = file.read_exactly<double>("/normalization/pose_std", {kPoseSize});
+    for (size_t k = 0; k < kPoseSize; ++k)
       if (!std::isfinite(mean[k]) || !std::isfinite(deviation[k]) || !(deviation[k] > 0))
         fail("checkpoint {}: /normalization/pose_mean, /pose_std of component {} are {} and {}: they must be finite, "
              "the deviation positive",

@@ -37,7 +37,7 @@ struct TrainingState {
   std::array<double, 3> mean{0, 0, 0}, std{1, 1, 1};
   uint64_t stats_frames = 0;
   // The training split's relative motion, as PoseVector (tx, ty, tz, rx, ry, rz).
-  std::optional<std::array<double, 6>> motion_mean, motion_std;
+  std::optional<PoseVector> motion_mean, motion_std;
   std::string config_text;
 };
 

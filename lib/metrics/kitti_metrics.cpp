@@ -7,12 +7,12 @@
 #include <map>
 
 #include "core/error.hpp"
+#include "core/math.hpp"
 
 namespace magicvo {
 
 namespace {
 
-constexpr double kPi = 3.14159265358979323846;
 constexpr double kLengths[] = {100, 200, 300, 400, 500, 600, 700, 800};
 constexpr size_t kStepSize = 10;
 

@@ -23,7 +23,7 @@ size_t with_memory_checked(Context& context, const ModelConfig& config, size_t f
     const uint64_t in = l == 0 ? feature_size : 2 * h;
     parameters += 2 * (4 * h * in + 4 * h * h + 8 * h);
   }
-  parameters += 2 * h * config.head_hidden + config.head_hidden + 6 * config.head_hidden + 6;
+  parameters += 2 * h * config.head_hidden + config.head_hidden + kPoseSize * config.head_hidden + kPoseSize;
   context.check_allocation(2 * parameters * sizeof(T),
                            fmt::format("the model's Bi-LSTM and head ({} parameters, values and gradients)", parameters));
   return feature_size;
@@ -101,17 +101,17 @@ const Tensor<T>& MagicVO<T>::forward(const Tensor<T>& frames, RandomStream& stre
   }
   ProfiledStage stage(*context_, "head forward");
   head_dropout_.forward(*sequence, lstm_dropped_, stream, training);
-  poses_ = head_.forward(lstm_dropped_.reshaped({batch * steps, lstm_.output_size()})).reshaped({batch, steps, 6});
+  poses_ = head_.forward(lstm_dropped_.reshaped({batch * steps, lstm_.output_size()})).reshaped({batch, steps, kPoseSize});
   return poses_;
 }
 
 template <typename T>
 void MagicVO<T>::backward(Tensor<T>& dpose, const GradientsReady<T>& ready) {
   if (batch_ == 0) fail("MagicVO: backward called before forward");
-  if (dpose.numel() != batch_ * steps_ * 6)
+  if (dpose.numel() != batch_ * steps_ * kPoseSize)
     fail("MagicVO: pose gradient {} does not match the poses ({}, {}, 6)", shape_string(dpose.shape()), batch_, steps_);
   Tensor<T> dhead_input = dlstm_.reshaped({batch_ * steps_, lstm_.output_size()});
-  Tensor<T> dhead = dpose.reshaped({batch_ * steps_, 6});
+  Tensor<T> dhead = dpose.reshaped({batch_ * steps_, kPoseSize});
   {
     ProfiledStage stage(*context_, "head backward");
     head_.backward(dhead, &dhead_input);
@@ -132,10 +132,10 @@ void MagicVO<T>::backward(Tensor<T>& dpose, const GradientsReady<T>& ready) {
 template <typename T>
 void pose_loss_terms(const Tensor<T>& pose, const Tensor<T>& target, double rotation_weight, Tensor<T>& dpose,
                      Tensor<T>& terms, size_t mean_pairs) {
-  if (pose.numel() % 6 != 0 || target.numel() != pose.numel() || dpose.numel() != pose.numel())
+  if (pose.numel() % kPoseSize != 0 || target.numel() != pose.numel() || dpose.numel() != pose.numel())
     fail("pose loss: pose {}, target {} and gradient {} must be equal multiples of 6", shape_string(pose.shape()),
          shape_string(target.shape()), shape_string(dpose.shape()));
-  const size_t pairs = pose.numel() / 6;
+  const size_t pairs = pose.numel() / kPoseSize;
   if (terms.numel() != pairs) fail("pose loss: {} terms for {} pairs", terms.numel(), pairs);
   Context& context = pose.context();
   if (mean_pairs == 0) mean_pairs = pairs;
@@ -153,7 +153,7 @@ double pose_loss_from_terms(const std::vector<T>& terms) {
 
 template <typename T>
 double pose_loss(const Tensor<T>& pose, const Tensor<T>& target, double rotation_weight, Tensor<T>& dpose) {
-  Tensor<T> terms(pose.context(), {pose.numel() / 6});
+  Tensor<T> terms(pose.context(), {pose.numel() / kPoseSize});
   pose_loss_terms(pose, target, rotation_weight, dpose, terms);
   return pose_loss_from_terms(terms.download());
 }

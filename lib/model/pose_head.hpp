@@ -3,6 +3,7 @@
 // pose, in -> hidden -> LeakyReLU -> 6 (translation x, y, z, then Euler angles). Parameter names
 // follow an nn.Sequential(Linear, LeakyReLU, Linear) called `fc`: fc.0.weight, fc.0.bias,
 // fc.2.weight, fc.2.bias.
+#include "geometry/pose_geometry.hpp"
 #include "layers/linear.hpp"
 
 namespace magicvo {
@@ -10,13 +11,13 @@ namespace magicvo {
 template <typename T>
 class PoseHead {
  public:
-  static constexpr size_t kPoseSize = 6;
+  static constexpr size_t kPoseSize = magicvo::kPoseSize;
   PoseHead(Context& context, std::string prefix, size_t in_features, size_t hidden);
 
   ParameterList<T> parameters();
   void init_default(HostRandom& random);
   size_t in_features() const { return first_.in_features(); }
-  using PoseArray = std::array<double, kPoseSize>;
+  using PoseArray = PoseVector;
   // pose = mean + std * fc.2(...); the identity (0, 1) unless set. Every std must be positive.
   void set_output_standardization(const PoseArray& mean, const PoseArray& std);
   const PoseArray& output_mean() const { return output_mean_; }

@@ -40,7 +40,7 @@ StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tenso
            shape_string(pose.shape()));
     if (dpose.empty() || dpose.shape() != pose.shape()) {
       dpose = Tensor<T>(context, pose.shape());
-      buffers.loss_terms = Tensor<T>(context, {pose.numel() / 6});
+      buffers.loss_terms = Tensor<T>(context, {pose.numel() / kPoseSize});
     }
     {
       ProfiledStage stage(context, "loss");

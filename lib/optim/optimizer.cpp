@@ -4,6 +4,7 @@
 #include <cmath>
 
 #include "core/error.hpp"
+#include "core/math.hpp"
 #include "runtime/launch.hpp"
 
 namespace magicvo {
@@ -32,7 +33,7 @@ double scheduled_learning_rate(const OptimizerConfig& config, uint64_t step) {
          config.warmup_steps);
   const double progress = std::min(1.0, double(step - config.warmup_steps) / double(config.schedule_steps - config.warmup_steps));
   const double floor = config.final_fraction * base;
-  return floor + (base - floor) * 0.5 * (1.0 + std::cos(M_PI * progress));
+  return floor + (base - floor) * 0.5 * (1.0 + std::cos(kPi * progress));
 }
 
 namespace {
