@@ -80,9 +80,6 @@ const ConvCase kConvCases[] = {
 // Both ways of computing forward and the weight gradient, whatever a shape would get by default.
 constexpr ConvAlgorithm kAlgorithms[] = {ConvAlgorithm::kColumns, ConvAlgorithm::kDirect};
 
-const char* algorithm_name(ConvAlgorithm algorithm) {
-  return algorithm == ConvAlgorithm::kDirect ? "direct" : "columns";
-}
 
 // images_per_gemm: 0 gives the workspace for the whole batch at once; 2 with a batch of 3 makes
 // the layer go through in chunks of 2 and 1.
@@ -109,7 +106,7 @@ void check_conv_case(const ConvCase& c, ConvAlgorithm algorithm, size_t images_p
   const auto bias = as_double(conv.bias().value.download());
   const Array4 want = reference::conv2d_forward(xr, weight, bias, s, c.leaky, kLeakyReluSlope);
   const Array4 magnitude = reference::conv2d_forward(absolute(xr), absolute(weight), absolute(bias), s, false, 0);
-  const std::string label = s.to_string() + " " + algorithm_name(algorithm) + " batch " + std::to_string(c.batch) +
+  const std::string label = s.to_string() + " " + conv_algorithm_name(algorithm) + " batch " + std::to_string(c.batch) +
                             (images_per_gemm ? " in chunks of " + std::to_string(images_per_gemm) : "");
   const auto y_values = as_double(y.download());
   expect_close(y_values, want.data, magnitude.data, tolerance_factor<T>(s.col_rows()), label + " forward");
@@ -155,7 +152,7 @@ TEST(Conv2d, ForwardAndBackwardMatchTheReferenceInDouble) {
 
 TEST(Conv2d, GradientsAccumulateAndInputGradientIsOptional) {
   for (const ConvAlgorithm algorithm : kAlgorithms) {
-  SCOPED_TRACE(algorithm_name(algorithm));
+  SCOPED_TRACE(conv_algorithm_name(algorithm));
   Context& context = testing::device();
   HostRandom random(5);
   Conv2d<float> conv(context, "conv", {2, 3, 3, 1, 1}, true);

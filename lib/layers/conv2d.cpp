@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdlib>
+#include <optional>
 #include <string>
 
 #include "blas/gemm.hpp"
@@ -21,14 +22,27 @@ std::string Conv2dShape::to_string() const {
   return fmt::format("{}->{} k{} s{} p{}", in_channels, out_channels, kernel, stride, padding);
 }
 
+const char* conv_algorithm_name(ConvAlgorithm algorithm) {
+  return algorithm == ConvAlgorithm::kDirect ? "direct" : "columns";
+}
+
+namespace {
+// $MAGICVO_CONV_ALGORITHM, read once (every forward and backward asks).
+std::optional<ConvAlgorithm> conv_algorithm_from_environment() {
+  static const std::optional<ConvAlgorithm> choice = []() -> std::optional<ConvAlgorithm> {
+    const char* env = std::getenv("MAGICVO_CONV_ALGORITHM");
+    if (!env || std::string(env) == "auto") return std::nullopt;
+    for (const ConvAlgorithm algorithm : {ConvAlgorithm::kColumns, ConvAlgorithm::kDirect})
+      if (env == std::string(conv_algorithm_name(algorithm))) return algorithm;
+    fail("MAGICVO_CONV_ALGORITHM is '{}': columns, direct or auto", env);
+  }();
+  return choice;
+}
+}  // namespace
+
 ConvAlgorithm default_conv_algorithm(const Conv2dShape& shape, size_t out_area, size_t element_bytes) {
   constexpr size_t kDirectMaxChannels = 64, kDirectMaxGradientBytes = 256 << 10;
-  if (const char* env = std::getenv("MAGICVO_CONV_ALGORITHM")) {
-    const std::string choice = env;
-    if (choice == "columns") return ConvAlgorithm::kColumns;
-    if (choice == "direct") return ConvAlgorithm::kDirect;
-    if (choice != "auto") fail("MAGICVO_CONV_ALGORITHM is '{}': columns, direct or auto", choice);
-  }
+  if (const auto chosen = conv_algorithm_from_environment()) return *chosen;
   const bool direct = shape.out_channels <= kDirectMaxChannels && shape.stride > 1 &&
                       out_area * shape.out_channels * element_bytes <= kDirectMaxGradientBytes;
   return direct ? ConvAlgorithm::kDirect : ConvAlgorithm::kColumns;
@@ -81,17 +95,25 @@ size_t Conv2d<T>::workspace_per_image(size_t height, size_t width) const {
   // The weight gradient's channel-last dz, partial sums and padded x; the input gradient's weights
   // (once, within one image's share) and padded dz.
   const size_t channels = shape_.out_channels, rows = shape_.col_rows();
-  const size_t padded_x = shape_.in_channels * (height + 2 * shape_.padding) * padded_width(width);
   const size_t padded_dz = channels * shape_.output_extent(height) * dz_padding(width).width;
-  return std::max(channels * (out_area + rows) + padded_x, rows * channels + padded_dz);
+  return std::max(channels * (out_area + rows) + padded_image_elements(height, width), rows * channels + padded_dz);
 }
 
 // The padded copy's width: the padding on both sides, and on the right whatever the direct
 // kernel's last tile of kDirectTile outputs reads beyond it.
 template <typename T>
 size_t Conv2d<T>::padded_width(size_t width) const {
-  const size_t tiles = (shape_.output_extent(width) + kDirectTile - 1) / kDirectTile;
-  return std::max(width + 2 * shape_.padding, (tiles * kDirectTile - 1) * shape_.stride + shape_.kernel);
+  return std::max(width + 2 * shape_.padding, (output_tiles(width) * kDirectTile - 1) * shape_.stride + shape_.kernel);
+}
+
+template <typename T>
+size_t Conv2d<T>::output_tiles(size_t width) const {
+  return (shape_.output_extent(width) + kDirectTile - 1) / kDirectTile;
+}
+
+template <typename T>
+size_t Conv2d<T>::padded_image_elements(size_t height, size_t width) const {
+  return shape_.in_channels * (height + 2 * shape_.padding) * padded_width(width);
 }
 
 template <typename T>
@@ -228,7 +250,7 @@ void Conv2d<T>::forward_direct(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& work
   const Shape out = output_shape(x.shape());
   const size_t batch = out[0], height = x.dim(2), width = x.dim(3), out_area = out[2] * out[3];
   const size_t rows = shape_.col_rows(), channels = shape_.out_channels, image = shape_.in_channels * height * width;
-  const size_t padded_image = shape_.in_channels * (height + 2 * shape_.padding) * padded_width(width);
+  const size_t padded_image = padded_image_elements(height, width);
   const size_t chunk = images_per_chunk(workspace, height, width);
   Tensor<T> weight_t = workspace.view(0, {rows, channels});
   launch(*context_, context_->kernel("conv", "transpose_planes", geometry_options()), cl::NDRange(rows, channels, 1),
@@ -240,7 +262,7 @@ void Conv2d<T>::forward_direct(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& work
     pad_for_direct(x.view(n0 * image, {m * image}), m, height, width, padded);
     Tensor<T> y_chunk = y.view(n0 * channels * out_area, {m * channels * out_area});
     launch(*context_, direct,
-           cl::NDRange(channels / direct_vector_width(channels), (out[3] + kDirectTile - 1) / kDirectTile, m * out[2]),
+           cl::NDRange(channels / direct_vector_width(channels), output_tiles(width), m * out[2]),
            as_int(shape_.in_channels), as_int(height + 2 * shape_.padding), as_int(padded_width(width)),
            as_int(channels), as_int(out[2]), as_int(out[3]), as_int(m), padded, weight_t, y_chunk);
   }
@@ -251,7 +273,7 @@ void Conv2d<T>::weight_grad_direct(const Tensor<T>& x, const Tensor<T>& dz, size
                                    Tensor<T>& workspace) {
   const size_t rows = shape_.col_rows(), channels = shape_.out_channels, out_area = out[2] * out[3];
   const size_t height = x.dim(2), width = x.dim(3);
-  const size_t padded_image = shape_.in_channels * (height + 2 * shape_.padding) * padded_width(width);
+  const size_t padded_image = padded_image_elements(height, width);
   Tensor<T> dz_t = workspace.view(0, {m, out_area, channels});
   Tensor<T> partial = workspace.view(m * out_area * channels, {m, rows, channels});
   Tensor<T> padded = workspace.view(m * (out_area + rows) * channels, {m * padded_image});
@@ -329,13 +351,11 @@ void Conv2d<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, 
     // (m, O, OHW) -> (O, m, OHW)
     launch(*context_, swap_axes, cl::NDRange(out_area, channels, m), as_int(m), as_int(channels),
            as_int(out_area), dy_chunk, dz);
-    if (columns_path) {
-      // dW += dz (O × m·OHW) · col^T (m·OHW × CKK); chunks are added in order.
-      if (!kept_col) im2col(x_chunk, m, height, width, out, col);
-      gemm<T>(Transpose::kNo, Transpose::kYes, channels, rows, columns, T(1), dz, columns, col, columns, T(1),
-              weight_.grad, rows);
-      if (!dx) continue;
-    }
+    // dW += dz (O × m·OHW) · col^T (m·OHW × CKK); chunks are added in order.
+    if (!kept_col) im2col(x_chunk, m, height, width, out, col);
+    gemm<T>(Transpose::kNo, Transpose::kYes, channels, rows, columns, T(1), dz, columns, col, columns, T(1),
+            weight_.grad, rows);
+    if (!dx) continue;
     // dcol = W^T (CKK × O) · dz (O × m·OHW), then gathered back onto the images.
     gemm<T>(Transpose::kYes, Transpose::kNo, rows, columns, channels, T(1), weight_.value, rows, dz, columns, T(0), col,
             columns);

@@ -28,6 +28,7 @@ struct Conv2dShape {
 // many times the images' size and a GEMM pads its few rows to whole tiles, so those passes are
 // bound by memory; the direct kernels read the images and write the result once.
 enum class ConvAlgorithm { kColumns, kDirect };
+const char* conv_algorithm_name(ConvAlgorithm algorithm);  // "columns", "direct"
 
 // kDirect for strided layers of at most 64 output channels whose output gradient for one image,
 // channel-last, fits 256 KiB (the weight gradient kernel streams it once per (c, kh) and needs it in
@@ -94,6 +95,8 @@ class Conv2d {
   void forward_direct(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace);
   static constexpr size_t kDirectTile = 8;  // outputs of a row per work-item of conv_direct_forward
   size_t padded_width(size_t width) const;
+  size_t output_tiles(size_t width) const;                        // conv_direct_forward's tiles of a row
+  size_t padded_image_elements(size_t height, size_t width) const;  // one image's padded copy
   struct DzPadding {
     size_t left, width;
   };
