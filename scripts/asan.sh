@@ -19,4 +19,7 @@ cmake --build "$BUILD_DIR" -j"$(nproc)"
 LEAKS=${MAGICVO_ASAN_LEAKS:-0}
 export ASAN_OPTIONS="abort_on_error=0:halt_on_error=1:detect_leaks=$LEAKS:exitcode=23${ASAN_OPTIONS:+:$ASAN_OPTIONS}"
 export LSAN_OPTIONS="suppressions=$PWD/scripts/lsan.supp:print_suppressions=0"
+# The first 5 of Resume.RandomKills' 20 seeded kill moments: ASan looks for memory errors in the
+# save and resume paths, which 5 kills run through; the 20 at ASan's speed took 179 s of the pass.
+export MAGICVO_RANDOM_KILLS=${MAGICVO_RANDOM_KILLS:-5}
 ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" "$@"

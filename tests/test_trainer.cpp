@@ -10,6 +10,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <cstdlib>
 #include <random>
 #include <filesystem>
 #include <fstream>
@@ -720,7 +721,9 @@ TEST(Evaluation, NeedsOnlyTheSequencesItEvaluates) {
 // kill -9 at 20 seeded random moments of a run that saves every 2 steps (saves, validations and
 // epoch ends among them): each time, what is on disk resumes, the progress lost is at most
 // checkpoint_every steps, and the resumed run ends bit for bit where an uninterrupted run ends.
-TEST(Resume, TwentyRandomKillsAllResumeToTheSameRun) {
+// $MAGICVO_RANDOM_KILLS sets another count: scripts/asan.sh takes the first 5 of the same moments
+// (it looks for memory errors in the save and resume paths; 20 runs at its speed took 179 s).
+TEST(Resume, RandomKillsAllResumeToTheSameRun) {
   const fs::path out = scratch("kills");
   const std::string config = config_with(out, "kills", {{"train.checkpoint_every", "2"}});
   const size_t total = 16;
@@ -740,7 +743,10 @@ TEST(Resume, TwentyRandomKillsAllResumeToTheSameRun) {
   std::uniform_real_distribution<double> moment(0.0, seconds);
   std::string output;
   size_t largest_loss = 0, resumed_from_checkpoint = 0;
-  for (int kill_number = 0; kill_number < 20; ++kill_number) {
+  const char* kills_set = std::getenv("MAGICVO_RANDOM_KILLS");
+  const int kills = kills_set ? std::stoi(kills_set) : 20;
+  ASSERT_GT(kills, 0) << "MAGICVO_RANDOM_KILLS=" << kills_set;
+  for (int kill_number = 0; kill_number < kills; ++kill_number) {
     const fs::path run = out / fmt::format("run{}", kill_number);
     const double delay = moment(random);
     const pid_t pid = spawn({"train", "--config", config, "--data", dataset(), "--out", run.string(), "--max-steps",
@@ -775,9 +781,9 @@ TEST(Resume, TwentyRandomKillsAllResumeToTheSameRun) {
     EXPECT_EQ(line_count(run / "train_log.csv"), 1 + total) << "the log holds each step once";
     fs::remove_all(run);
   }
-  std::printf("20 kills within %.2f s of training after the first step: %zu resumed from a checkpoint, the others "
+  std::printf("%d kills within %.2f s of training after the first step: %zu resumed from a checkpoint, the others "
               "restarted; largest loss of progress %zu steps (checkpoint_every 2)\n",
-              seconds, resumed_from_checkpoint, largest_loss);
+              kills, seconds, resumed_from_checkpoint, largest_loss);
 }
 
 
