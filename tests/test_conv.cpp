@@ -106,7 +106,7 @@ void check_conv_case(const ConvCase& c, ConvAlgorithm algorithm, size_t images_p
   const auto bias = as_double(conv.bias().value.download());
   const Array4 want = reference::conv2d_forward(xr, weight, bias, s, c.leaky, kLeakyReluSlope);
   const Array4 magnitude = reference::conv2d_forward(absolute(xr), absolute(weight), absolute(bias), s, false, 0);
-  const std::string label = s.to_string() + " " + conv_algorithm_name(algorithm) + " batch " + std::to_string(c.batch) +
+  const std::string label = s.to_string() + " " + name_of(algorithm) + " batch " + std::to_string(c.batch) +
                             (images_per_gemm ? " in chunks of " + std::to_string(images_per_gemm) : "");
   const auto y_values = as_double(y.download());
   expect_close(y_values, want.data, magnitude.data, tolerance_factor<T>(s.col_rows()), label + " forward");
@@ -152,7 +152,7 @@ TEST(Conv2d, ForwardAndBackwardMatchTheReferenceInDouble) {
 
 TEST(Conv2d, GradientsAccumulateAndInputGradientIsOptional) {
   for (const ConvAlgorithm algorithm : kAlgorithms) {
-  SCOPED_TRACE(conv_algorithm_name(algorithm));
+  SCOPED_TRACE(name_of(algorithm));
   Context& context = testing::device();
   HostRandom random(5);
   Conv2d<float> conv(context, "conv", {2, 3, 3, 1, 1}, true);

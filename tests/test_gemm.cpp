@@ -206,7 +206,7 @@ TEST(GemmBackend, AutoSettingAndEnvironment) {
   EXPECT_EQ(parse_config("gemm:\n  backend: clblast\n", "g.yaml").gemm_backend, GemmBackend::kClblast);
   EXPECT_EQ(parse_config("model:\n  seed: 2\n", "g.yaml").gemm_backend, GemmBackend::kAuto);
   EXPECT_NE(testing::error_of([] { parse_config("gemm:\n  backend: cublas\n", "g.yaml"); })
-                .find("gemm.backend = 'cublas' is not one of: auto, clblast, host"),
+                .find("gemm.backend = 'cublas' is not one of: auto, clblast or host"),
             std::string::npos);
 }
 

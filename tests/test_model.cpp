@@ -10,6 +10,8 @@
 
 #include "config/config.hpp"
 #include "datasets/kitti.hpp"
+#include "layers/conv2d.hpp"
+#include "metrics/kitti_metrics.hpp"
 #include "core/error.hpp"
 #include "model/training_step.hpp"
 #include "core/math.hpp"
@@ -28,10 +30,10 @@ TEST(Config, PaperConfigIsThePapersModel) {
   EXPECT_EQ(config.model.input_width, 640u);
   EXPECT_EQ(config.model.lstm_hidden, 1000u);
   EXPECT_EQ(config.model.lstm_layers, 2u);
-  EXPECT_EQ(config.optimizer.type, "adagrad");
+  EXPECT_EQ(config.optimizer.type, OptimizerType::kAdagrad);
   EXPECT_DOUBLE_EQ(config.optimizer.learning_rate, 0.001);
   EXPECT_DOUBLE_EQ(config.optimizer.adagrad_eps, 1e-10);
-  EXPECT_EQ(config.clip.scope, "lstm");
+  EXPECT_EQ(config.clip.scope, ClipScope::kLstm);
   EXPECT_FALSE(config.model.encoder.conv6_1);
   EXPECT_TRUE(config.model.encoder.final_activation);
   // The paper's model: about 293 million parameters (DESIGN.md), counted without allocating it.
@@ -78,14 +80,14 @@ TEST(Config, MistakesAreNamed) {
   EXPECT_NE(error_of([&] { parse_config("model:\n  lstm_dropout: 1.5\n", "x.yaml"); }).find("outside"),
             std::string::npos);
   EXPECT_NE(error_of([&] { parse_config("optimizer:\n  type: rmsprop\n", "x.yaml"); })
-                .find("'rmsprop' is not one of: adagrad, adam, sgd"),
+                .find("x.yaml:2: optimizer.type = 'rmsprop' is not one of: adagrad, adam or sgd"),
             std::string::npos);
   // A syntax error names the line and column and says what is wrong.
   const std::string syntax = error_of([&] { parse_config("model:\n  seed: 1\n  bad: [1, 2\n", "x.yaml"); });
   EXPECT_NE(syntax.find("x.yaml:4:1:"), std::string::npos) << syntax;  // where the reader gave up: the end
   EXPECT_NE(syntax.find("not valid YAML: end of sequence flow not found"), std::string::npos) << syntax;
   // A trailing comment after a text value is not part of it.
-  EXPECT_EQ(parse_config("clip:\n  scope: all   # every parameter\n", "x.yaml").clip.scope, "all");
+  EXPECT_EQ(parse_config("clip:\n  scope: all   # every parameter\n", "x.yaml").clip.scope, ClipScope::kAll);
   EXPECT_NE(error_of([] { load_config("/nonexistent/config.yaml"); }).find("/nonexistent/config.yaml"),
             std::string::npos);
 }
@@ -149,14 +151,16 @@ TEST(PoseLoss, MatchesEquationFiveByHand) {
 TEST(Optimizers, MatchTheirUpdateRules) {
   Context& context = testing::device();
   const std::vector<double> p0 = {0.5, -1.0, 2.0, 0.0}, g = {0.1, -0.2, 0.3, 1.0};
-  for (const std::string schedule : {"constant", "cosine"})
-  for (const std::string type : {"adagrad", "adam", "sgd"}) {
+  for (const auto& [schedule_value, schedule] : kLearningRateScheduleNames)
+  for (const auto& [type_value, type_name] : kOptimizerTypeNames) {
+    const std::string type = type_name;
     OptimizerConfig c;
-    c.type = type;
+    c.type = type_value;
     c.learning_rate = 0.1;
-    c.schedule = schedule;
-    if (schedule == "cosine") c.warmup_steps = 1, c.schedule_steps = 3, c.final_fraction = 0.2;
-    const double rate[4] = {0, 0.1, schedule == "cosine" ? 0.06 : 0.1, schedule == "cosine" ? 0.02 : 0.1};
+    c.schedule = schedule_value;
+    const bool cosine = schedule_value == LearningRateSchedule::kCosine;
+    if (cosine) c.warmup_steps = 1, c.schedule_steps = 3, c.final_fraction = 0.2;
+    const double rate[4] = {0, 0.1, cosine ? 0.06 : 0.1, cosine ? 0.02 : 0.1};
     c.weight_decay = 0.01;
     c.momentum = 0.9;
     c.lr_decay = 0.05;
@@ -193,19 +197,51 @@ TEST(Optimizers, MatchTheirUpdateRules) {
     ASSERT_FALSE(state.empty()) << type;
     EXPECT_EQ(state[0].name, type == "adagrad" ? "w/sum" : type == "adam" ? "w/exp_avg" : "w/momentum_buffer");
   }
-  EXPECT_NE(error_of([] {
-              OptimizerConfig c;
-              c.type = "lbfgs";
-              make_optimizer<float>(c, {});
-            }).find("unknown type 'lbfgs'"),
+}
+
+// Every option's names (core/enum_names.hpp): each value has one name of its own, each name reads
+// back as its value, and anything else is refused naming what was asked and the choices.
+template <typename E>
+void expect_names_round_trip() {
+  std::set<std::string> seen;
+  for (const auto& [value, name] : enum_names(E{})) {
+    EXPECT_TRUE(seen.insert(name).second) << name << " names two values";
+    EXPECT_EQ(enum_from_name<E>(name), value) << name;
+    EXPECT_STREQ(name_of(value), name);
+  }
+  EXPECT_FALSE(enum_from_name<E>("Not-A-Name"));
+  EXPECT_NE(error_of([] { parse_enum<E>("Not-A-Name", "the option"); })
+                .find("the option is 'Not-A-Name': use " + enum_choices<E>()),
             std::string::npos);
+}
+
+TEST(Config, EveryOptionIsAnEnumWithOneNamePerValue) {
+  expect_names_round_trip<OptimizerType>();
+  expect_names_round_trip<LearningRateSchedule>();
+  expect_names_round_trip<ClipScope>();
+  expect_names_round_trip<EncoderInit>();
+  expect_names_round_trip<GemmBackend>();
+  expect_names_round_trip<Alignment>();
+  expect_names_round_trip<ConvAlgorithm>();
+  EXPECT_EQ(enum_choices<OptimizerType>(), "adagrad, adam or sgd");
+  EXPECT_EQ(enum_choices<ClipScope>(), "lstm or all");
+  // The names a configuration is written with are the tables', and read back to the same values.
+  Config config = parse_config("optimizer:\n  type: sgd\n  schedule: cosine\nclip:\n  scope: all\nmodel:\n"
+                               "  encoder_init: pytorch\ngemm:\n  backend: host\n",
+                               "e.yaml");
+  const Config again = parse_config(config_to_yaml(config), "again.yaml");
+  EXPECT_EQ(again.optimizer.type, OptimizerType::kSgd);
+  EXPECT_EQ(again.optimizer.schedule, LearningRateSchedule::kCosine);
+  EXPECT_EQ(again.clip.scope, ClipScope::kAll);
+  EXPECT_EQ(again.model.encoder.init, EncoderInit::kPyTorch);
+  EXPECT_EQ(again.gemm_backend, GemmBackend::kHost);
 }
 
 // The schedule by hand: warm-up 4 steps to 0.1, cosine to 0.01 at step 12, flat after.
 TEST(Optimizers, WarmUpThenCosineSchedule) {
   OptimizerConfig c;
   c.learning_rate = 0.1;
-  c.schedule = "cosine";
+  c.schedule = LearningRateSchedule::kCosine;
   c.warmup_steps = 4, c.schedule_steps = 12, c.final_fraction = 0.1;
   EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 1), 0.025);
   EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 4), 0.1);
@@ -213,10 +249,10 @@ TEST(Optimizers, WarmUpThenCosineSchedule) {
   EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 8), 0.055);  // half way: the mean of 0.1 and 0.01
   EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 12), 0.01);
   EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 40), 0.01);
-  c.schedule = "constant";
+  c.schedule = LearningRateSchedule::kConstant;
   EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 2), 0.05);
   EXPECT_DOUBLE_EQ(scheduled_learning_rate(c, 40), 0.1);
-  c.schedule = "cosine";
+  c.schedule = LearningRateSchedule::kCosine;
   c.schedule_steps = 4;
   EXPECT_NE(error_of([&] { make_optimizer<float>(c, {}); }).find("schedule_steps (4) beyond warmup_steps (4)"),
             std::string::npos);
@@ -247,7 +283,7 @@ TEST(MagicVOModel, ShapesNamesAndSeededInitialisation) {
   for (float v : model.parameters()[1]->value.download()) EXPECT_EQ(v, 0.0f);
   for (float v : model.lstm().parameters()[0]->value.download()) EXPECT_LT(std::abs(v), 0.25f);
   ModelConfig pytorch_init = config.model;
-  pytorch_init.encoder.init = "pytorch";
+  pytorch_init.encoder.init = EncoderInit::kPyTorch;
   MagicVO<float> default_init(context, pytorch_init);
   default_init.init_default(config.seed);
   for (float v : default_init.parameters()[0]->value.download()) EXPECT_LT(std::abs(v), 1 / std::sqrt(294.0f));
@@ -347,7 +383,7 @@ TEST(MagicVOModel, LossFallsBelowTheConstantPredictionOnAFixedBatch) {
 TEST(MagicVOModel, ANonFiniteGradientOutsideTheClippedSetStopsTheStepBeforeTheUpdate) {
   Context& context = testing::device();
   Config config = load_config(kConfigs + "tiny.yaml");
-  config.clip.scope = "lstm";
+  config.clip.scope = ClipScope::kLstm;
   config.optimizer.schedule_steps = 10;
   config.model.lstm_dropout = config.model.head_dropout = 0.0;
   MagicVO<float> model(context, config.model);

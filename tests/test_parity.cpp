@@ -35,7 +35,7 @@ struct ParityRun {
   ModelConfig model;
   size_t batch = 2, steps = 3;
   double rotation_weight = 100, lr = 1e-2, max_norm = 0.5;
-  std::string clip_scope = "all";
+  ClipScope clip_scope = ClipScope::kAll;
 };
 
 std::string parity_file(const ParityRun& run) {
@@ -157,7 +157,7 @@ TEST(PyTorchParity, OneAdagradStepWithClippingMatchesInDouble) {
 
 TEST(PyTorchParity, OneAdagradStepMatchesInFloat) {
   ParityRun run = reduced_run();
-  run.clip_scope = "lstm";
+  run.clip_scope = ClipScope::kLstm;
   const std::string path = parity_file(run);
   MAGICVO_REQUIRE(!path.empty(), "python3-torch or python3-h5py is not installed (apt-get install python3-torch python3-h5py)");
   replay<float>(path, run, 1e-5, 1e-4);
@@ -175,7 +175,7 @@ TEST(PyTorchParity, PaperSize) {
   run.model.lstm_dropout = run.model.head_dropout = 0;
   run.lr = 1e-3;
   run.max_norm = 1.0;
-  run.clip_scope = "lstm";
+  run.clip_scope = ClipScope::kLstm;
   const std::string path = parity_file(run);
   MAGICVO_REQUIRE(!path.empty(), "python3-torch or python3-h5py is not installed");
   replay<float>(path, run, 1e-4, 1e-3);  // float against float64 over 30,720-long sums: looser than the reduced run

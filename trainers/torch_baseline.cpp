@@ -11,8 +11,8 @@ std::string torch_magicvo_arguments(const ModelConfig& m, const TorchStep& s) {
       "--rotation-weight {} --lr {} --max-norm {} --clip-scope {} --optimizer {}",
       s.batch, s.steps, m.frame_channels, m.input_height, m.input_width, m.encoder.width_multiplier,
       int(m.encoder.conv6_1), int(m.encoder.final_activation), m.lstm_hidden, m.lstm_layers, m.head_hidden,
-      m.lstm_dropout, m.head_dropout, s.rotation_weight, s.learning_rate, s.max_norm, s.clip_scope,
-      s.optimizer);
+      m.lstm_dropout, m.head_dropout, s.rotation_weight, s.learning_rate, s.max_norm, name_of(s.clip_scope),
+      name_of(s.optimizer));
 }
 
 }  // namespace magicvo

@@ -4,14 +4,15 @@
 #include <string>
 
 #include "model/magicvo.hpp"
+#include "model/training_step.hpp"
 
 namespace magicvo {
 
 struct TorchStep {
   size_t batch = 1, steps = 6;
   double rotation_weight = 100, learning_rate = 1e-3, max_norm = 1.0;
-  std::string clip_scope = "lstm";
-  std::string optimizer = "adagrad";  // bench: the update PyTorch times (parity always takes Adagrad's)
+  ClipScope clip_scope = ClipScope::kLstm;
+  OptimizerType optimizer = OptimizerType::kAdagrad;  // bench: the update PyTorch times (parity always takes Adagrad's)
 };
 
 // "--batch B --steps T --frame-channels ... --clip-scope S" for `model` and `step`.

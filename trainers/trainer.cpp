@@ -80,7 +80,7 @@ void compare_with_checkpoint(const Config& config, const TrainingState& state, c
          "(resume with the checkpoint's values, start a new run, or pass --allow-config-change to take "
          "responsibility){}",
          o.resume, refused, allowed.empty() ? "" : "\nallowed changes:" + allowed);
-  const bool new_curve = config.optimizer.schedule == "cosine" && stored.train.epochs != config.train.epochs;
+  const bool new_curve = config.optimizer.schedule == LearningRateSchedule::kCosine && stored.train.epochs != config.train.epochs;
   fmt::print("resuming {} with a changed configuration:{}{}{}\n", o.resume, allowed,
              refused.empty() ? "" : "\naccepted by --allow-config-change:" + refused,
              new_curve ? "\n(the cosine schedule now spans the new number of epochs: its curve changes from here)" : "");

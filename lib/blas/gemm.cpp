@@ -394,17 +394,6 @@ void host_gemm(bool ta, bool tb, size_t m, size_t n, size_t k, T alpha, const Te
 }
 }  // namespace
 
-GemmBackend parse_gemm_backend(const std::string& name) {
-  if (name == "auto") return GemmBackend::kAuto;
-  if (name == "clblast") return GemmBackend::kClblast;
-  if (name == "host") return GemmBackend::kHost;
-  fail("GEMM backend '{}' is not one of: auto, clblast, host", name);
-}
-
-std::string gemm_backend_name(GemmBackend backend) {
-  return backend == GemmBackend::kHost ? "host" : backend == GemmBackend::kClblast ? "clblast" : "auto";
-}
-
 void set_gemm_backend(Context& context, GemmBackend backend) {
   if (backend == GemmBackend::kHost && !context.info().is_cpu)
     fail("gemm.backend: host needs a CPU OpenCL device ('{}' is not one): its buffers are mapped into host memory",
@@ -414,7 +403,7 @@ void set_gemm_backend(Context& context, GemmBackend backend) {
 
 GemmBackend gemm_backend(Context& context) {
   GemmBackend chosen = context.gemm_backend_setting();
-  if (const char* env = std::getenv("MAGICVO_GEMM_BACKEND"); env && *env) chosen = parse_gemm_backend(env);
+  if (const char* env = std::getenv("MAGICVO_GEMM_BACKEND"); env && *env) chosen = parse_enum<GemmBackend>(env, "MAGICVO_GEMM_BACKEND");
   if (chosen == GemmBackend::kAuto) chosen = context.info().is_cpu ? GemmBackend::kHost : GemmBackend::kClblast;
   if (chosen == GemmBackend::kHost && !context.info().is_cpu)
     fail("MAGICVO_GEMM_BACKEND=host needs a CPU OpenCL device ('{}' is not one)", context.info().name);

@@ -28,8 +28,6 @@ void gemm_strided_batched(Transpose transpose_a, Transpose transpose_b, size_t m
 
 // auto: host on CPU devices, CLBlast elsewhere. Set per context (gemm.backend in a config);
 // $MAGICVO_GEMM_BACKEND, when set, overrides it (the tests run under both backends with it).
-GemmBackend parse_gemm_backend(const std::string& name);  // "auto" | "clblast" | "host"
-std::string gemm_backend_name(GemmBackend backend);
 void set_gemm_backend(Context& context, GemmBackend backend);
 // The backend GEMMs on `context` use: never kAuto.
 GemmBackend gemm_backend(Context& context);

@@ -107,6 +107,16 @@ class Section {
     return text;
   }
 
+  // One of an option's names (core/enum_names.hpp): the enum, else an error listing the names.
+  template <typename E>
+  E choice(const char* key, E fallback) {
+    const YAML::Node value = get(key);
+    if (!value) return fallback;
+    const std::string text = scalar(value, key, "text");
+    if (const auto chosen = enum_from_name<E>(text)) return *chosen;
+    fail("config {}: {}.{} = '{}' is not one of: {}", where(source_, value), name_, key, text, enum_choices<E>());
+  }
+
   // A list of names: a YAML sequence ([00, 02, 04]) or one text ("00 02 04", "00-10"); returned
   // as the text form that parse_sequence_list reads.
   std::string names(const char* key, const std::string& fallback) {
@@ -176,7 +186,7 @@ Config config;
   m.encoder.width_multiplier = model.number("encoder_width", m.encoder.width_multiplier, 1e-6);
   m.encoder.conv6_1 = model.flag("encoder_conv6_1", m.encoder.conv6_1);
   m.encoder.final_activation = model.flag("encoder_final_activation", m.encoder.final_activation);
-  m.encoder.init = model.text("encoder_init", m.encoder.init, {"flownet", "pytorch"});
+  m.encoder.init = model.choice("encoder_init", m.encoder.init);
   m.lstm_hidden = model.count("lstm_hidden", m.lstm_hidden, 1, 1 << 20);
   m.lstm_layers = model.count("lstm_layers", m.lstm_layers, 1, 1024);
   m.lstm_dropout = model.number("lstm_dropout", m.lstm_dropout, 0.0, 0.999);
@@ -220,11 +230,11 @@ Config config;
 
   Section optimizer(root, source, "optimizer");
   OptimizerConfig& o = config.optimizer;
-  o.type = optimizer.text("type", o.type, {"adagrad", "adam", "sgd"});
+  o.type = optimizer.choice("type", o.type);
   o.learning_rate = optimizer.number("learning_rate", o.learning_rate, 1e-12);
   o.weight_decay = optimizer.number("weight_decay", o.weight_decay, 0.0);
   o.lr_decay = optimizer.number("lr_decay", o.lr_decay, 0.0);
-  o.schedule = optimizer.text("schedule", o.schedule, {"constant", "cosine"});
+  o.schedule = optimizer.choice("schedule", o.schedule);
   o.warmup_steps = optimizer.count("warmup_steps", o.warmup_steps, 0, uint64_t(1) << 40);
   o.final_fraction = optimizer.number("final_fraction", o.final_fraction, 0.0, 1.0);
   o.initial_accumulator = optimizer.number("initial_accumulator", o.initial_accumulator, 0.0);
@@ -237,11 +247,11 @@ Config config;
 
   Section clip(root, source, "clip");
   config.clip.max_norm = clip.number("max_norm", config.clip.max_norm, 0.0);
-  config.clip.scope = clip.text("scope", config.clip.scope, {"lstm", "all"});
+  config.clip.scope = clip.choice("scope", config.clip.scope);
   clip.finish();
 
   Section gemm(root, source, "gemm");
-  config.gemm_backend = parse_gemm_backend(gemm.text("backend", "auto", {"auto", "clblast", "host"}));
+  config.gemm_backend = gemm.choice("backend", config.gemm_backend);
   gemm.finish();
 
   Section distributed(root, source, "distributed");
@@ -268,7 +278,7 @@ std::vector<std::pair<std::string, std::string>> config_values(const Config& c) 
           {"model.encoder_width", number(m.encoder.width_multiplier)},
           {"model.encoder_conv6_1", flag(m.encoder.conv6_1)},
           {"model.encoder_final_activation", flag(m.encoder.final_activation)},
-          {"model.encoder_init", m.encoder.init},
+          {"model.encoder_init", name_of(m.encoder.init)},
           {"model.lstm_hidden", std::to_string(m.lstm_hidden)},
           {"model.lstm_layers", std::to_string(m.lstm_layers)},
           {"model.lstm_dropout", number(m.lstm_dropout)},
@@ -297,11 +307,11 @@ std::vector<std::pair<std::string, std::string>> config_values(const Config& c) 
           {"train.pretrained", t.pretrained},
           {"train.freeze_encoder", flag(t.freeze_encoder)},
           {"loss.rotation_weight", number(c.loss.rotation_weight)},
-          {"optimizer.type", o.type},
+          {"optimizer.type", name_of(o.type)},
           {"optimizer.learning_rate", number(o.learning_rate)},
           {"optimizer.weight_decay", number(o.weight_decay)},
           {"optimizer.lr_decay", number(o.lr_decay)},
-          {"optimizer.schedule", o.schedule},
+          {"optimizer.schedule", name_of(o.schedule)},
           {"optimizer.warmup_steps", std::to_string(o.warmup_steps)},
           {"optimizer.final_fraction", number(o.final_fraction)},
           {"optimizer.initial_accumulator", number(o.initial_accumulator)},
@@ -311,8 +321,8 @@ std::vector<std::pair<std::string, std::string>> config_values(const Config& c) 
           {"optimizer.adam_eps", number(o.adam_eps)},
           {"optimizer.momentum", number(o.momentum)},
           {"clip.max_norm", number(c.clip.max_norm)},
-          {"clip.scope", c.clip.scope},
-          {"gemm.backend", gemm_backend_name(c.gemm_backend)},
+          {"clip.scope", name_of(c.clip.scope)},
+          {"gemm.backend", name_of(c.gemm_backend)},
           {"distributed.bucket_mb", number(c.distributed.bucket_mb)},
           {"distributed.overlap", flag(c.distributed.overlap)},
           {"distributed.check_every", std::to_string(c.distributed.check_every)},

@@ -239,7 +239,7 @@ const std::vector<GradCheckCase>& gradient_check_cases() {
         const std::string description = fmt::format(
             "{}x{}/{} pad {}, {}->{} ch, input {}{}, {}", c.shape.kernel, c.shape.kernel, c.shape.stride,
             c.shape.padding, c.shape.in_channels, c.shape.out_channels, shape_string(c.input),
-            c.leaky ? ", LeakyReLU" : "", conv_algorithm_name(algorithm));
+            c.leaky ? ", LeakyReLU" : "", name_of(algorithm));
         list.push_back({"conv", description, both_precisions([c, algorithm](Context& context, auto zero) {
                           using T = decltype(zero);
                           return check_conv<T>(context, c.shape, c.leaky, c.input, algorithm, 11 + c.shape.kernel);

@@ -22,19 +22,14 @@ std::string Conv2dShape::to_string() const {
   return fmt::format("{}->{} k{} s{} p{}", in_channels, out_channels, kernel, stride, padding);
 }
 
-const char* conv_algorithm_name(ConvAlgorithm algorithm) {
-  return algorithm == ConvAlgorithm::kDirect ? "direct" : "columns";
-}
-
 namespace {
 // $MAGICVO_CONV_ALGORITHM, read once (every forward and backward asks).
 std::optional<ConvAlgorithm> conv_algorithm_from_environment() {
   static const std::optional<ConvAlgorithm> choice = []() -> std::optional<ConvAlgorithm> {
     const char* env = std::getenv("MAGICVO_CONV_ALGORITHM");
     if (!env || std::string(env) == "auto") return std::nullopt;
-    for (const ConvAlgorithm algorithm : {ConvAlgorithm::kColumns, ConvAlgorithm::kDirect})
-      if (env == std::string(conv_algorithm_name(algorithm))) return algorithm;
-    fail("MAGICVO_CONV_ALGORITHM is '{}': columns, direct or auto", env);
+    if (const auto algorithm = enum_from_name<ConvAlgorithm>(env)) return algorithm;
+    fail("MAGICVO_CONV_ALGORITHM is '{}': {} or auto", env, enum_choices<ConvAlgorithm>());
   }();
   return choice;
 }

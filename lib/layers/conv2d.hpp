@@ -10,6 +10,7 @@
 #include <optional>
 #include <string>
 
+#include "core/enum_names.hpp"
 #include "layers/parameter.hpp"
 
 namespace magicvo {
@@ -28,7 +29,9 @@ struct Conv2dShape {
 // many times the images' size and a GEMM pads its few rows to whole tiles, so those passes are
 // bound by memory; the direct kernels read the images and write the result once.
 enum class ConvAlgorithm { kColumns, kDirect };
-const char* conv_algorithm_name(ConvAlgorithm algorithm);  // "columns", "direct"
+inline constexpr EnumNames<ConvAlgorithm, 2> kConvAlgorithmNames{
+    {{ConvAlgorithm::kColumns, "columns"}, {ConvAlgorithm::kDirect, "direct"}}};
+constexpr const auto& enum_names(ConvAlgorithm) { return kConvAlgorithmNames; }
 
 // kDirect for strided layers of at most 64 output channels whose output gradient for one image,
 // channel-last, fits 256 KiB (the weight gradient kernel streams it once per (c, kh) and needs it in

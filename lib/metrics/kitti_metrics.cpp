@@ -38,17 +38,6 @@ double translation_error(const Pose& error) { return error.topRightCorner<3, 1>(
 
 }  // namespace
 
-Alignment parse_alignment(const std::string& name) {
-  if (name == "none") return Alignment::kNone;
-  if (name == "se3") return Alignment::kRigid;
-  if (name == "sim3") return Alignment::kSimilarity;
-  fail("alignment '{}': use none, se3 or sim3", name);
-}
-
-std::string alignment_name(Alignment alignment) {
-  return alignment == Alignment::kNone ? "none" : alignment == Alignment::kRigid ? "se3" : "sim3";
-}
-
 OdometryErrors evaluate_odometry(const std::vector<Pose>& gt, const std::vector<Pose>& est, Alignment alignment) {
   if (gt.size() != est.size())
     fail("odometry errors: the ground truth has {} poses, the estimate {}: one estimate per frame is needed", gt.size(),
@@ -170,7 +159,7 @@ std::string errors_json(const OdometryErrors& e) {
   const nlohmann::json json = {{"t_rel_percent", t_rel},
                                {"r_rel_deg_per_100m", r_rel},
                                {"ate_m", e.ate_m},
-                               {"ate_alignment", alignment_name(e.alignment)},
+                               {"ate_alignment", name_of(e.alignment)},
                                {"segments", e.segments},
                                {"frames", e.frames},
                                {"frame_t_error_m", e.frame_t_error_m},

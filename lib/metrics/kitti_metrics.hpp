@@ -10,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include "core/enum_names.hpp"
 #include "geometry/pose_geometry.hpp"
 
 namespace magicvo {
@@ -22,6 +23,9 @@ struct SegmentError {
 };
 
 enum class Alignment { kNone, kRigid, kSimilarity };  // for ATE: none, SE(3) or Sim(3) (Umeyama)
+inline constexpr EnumNames<Alignment, 3> kAlignmentNames{
+    {{Alignment::kNone, "none"}, {Alignment::kRigid, "se3"}, {Alignment::kSimilarity, "sim3"}}};
+constexpr const auto& enum_names(Alignment) { return kAlignmentNames; }
 
 struct OdometryErrors {
   double t_rel_percent = 0;       // mean translation error over all segments, %
@@ -49,8 +53,6 @@ OdometryErrors evaluate_odometry(const std::vector<Pose>& ground_truth, const st
 // ATE as the RMSE over all their frames, per-frame errors over all their frames.
 OdometryErrors combine(const std::vector<OdometryErrors>& sequences);
 
-Alignment parse_alignment(const std::string& name);  // none | se3 | sim3
-std::string alignment_name(Alignment alignment);
 
 // {"t_rel_percent": ..., "r_rel_deg_per_100m": ..., "ate_m": ..., "segments": ..., ...}
 // t_rel or r_rel as text with `decimals`, or "n/a" when the trajectory has no segment of 100 m or

@@ -48,12 +48,10 @@ ParameterList<T> FlowNetEncoder<T>::parameters() {
 template <typename T>
 void FlowNetEncoder<T>::init_default(HostRandom& random) {
   for (auto& layer : layers_) {
-    if (config_.init == "flownet")
+    if (config_.init == EncoderInit::kFlowNet)
       layer->init_kaiming(random, 0.1);
-    else if (config_.init == "pytorch")
-      layer->init_default(random);
     else
-      fail("encoder: unknown initialisation '{}' (flownet or pytorch)", config_.init);
+      layer->init_default(random);
   }
 }
 

@@ -12,12 +12,17 @@
 
 namespace magicvo {
 
+// The convolutions' initialisation: FlowNetPytorch's kaiming normal, or nn.Conv2d's default.
+enum class EncoderInit { kFlowNet, kPyTorch };
+inline constexpr EnumNames<EncoderInit, 2> kEncoderInitNames{{{EncoderInit::kFlowNet, "flownet"}, {EncoderInit::kPyTorch, "pytorch"}}};
+constexpr const auto& enum_names(EncoderInit) { return kEncoderInitNames; }
+
 struct EncoderConfig {
   size_t input_channels = 6;      // two stacked RGB frames
   double width_multiplier = 1.0;  // channels = max(1, round(multiplier * FlowNetS channels))
   bool conv6_1 = false;           // FlowNetS has it; the paper's Table 1 stops at conv6
   bool final_activation = true;   // LeakyReLU after the last layer (FlowNetS: yes)
-  std::string init = "flownet";   // "flownet": FlowNetPytorch's kaiming normal; "pytorch": nn.Conv2d's default
+  EncoderInit init = EncoderInit::kFlowNet;
 };
 
 template <typename T>

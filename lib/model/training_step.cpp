@@ -11,9 +11,7 @@ namespace magicvo {
 
 template <typename T>
 ParameterList<T> clipped_parameters(MagicVO<T>& model, const ClipConfig& clip) {
-  if (clip.scope == "all") return model.parameters();
-  if (clip.scope == "lstm") return model.lstm().parameters();
-  fail("clip.scope must be 'lstm' or 'all', got '{}'", clip.scope);
+  return clip.scope == ClipScope::kAll ? model.parameters() : model.lstm().parameters();
 }
 
 template <typename T>
@@ -77,7 +75,7 @@ StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tenso
       clip_begin = size_t(at - parameters.begin());
       clip_end = clip_begin + clipped.size();
       if (clip_end > parameters.size() || !std::equal(clipped.begin(), clipped.end(), at))
-        fail("training step: clip.scope '{}' is not a run of consecutive parameters", clip.scope);
+        fail("training step: clip.scope '{}' is not a run of consecutive parameters", name_of(clip.scope));
     }
     launch(context, context.kernel("reduce", "step_control", precision_options<T>()), cl::NDRange(1),
            as_int(squares.first.back()), as_int(squares.first[clip_begin]), as_int(squares.first[clip_end]),

@@ -16,9 +16,14 @@ struct LossConfig {
   double rotation_weight = 100.0;  // w of equation 5 (DeepVO's value)
 };
 
+// Which gradients clipping measures and scales: the Bi-LSTM's (the paper's), or every parameter's.
+enum class ClipScope { kLstm, kAll };
+inline constexpr EnumNames<ClipScope, 2> kClipScopeNames{{{ClipScope::kLstm, "lstm"}, {ClipScope::kAll, "all"}}};
+constexpr const auto& enum_names(ClipScope) { return kClipScopeNames; }
+
 struct ClipConfig {
-  double max_norm = 1.0;      // 0 turns clipping off
-  std::string scope = "lstm";  // "lstm": the Bi-LSTM's gradients, as the paper; "all": every parameter
+  double max_norm = 1.0;  // 0 turns clipping off
+  ClipScope scope = ClipScope::kLstm;
 };
 
 struct StepResult {

@@ -26,8 +26,7 @@ std::vector<Tensor<T>> state_like(const ParameterList<T>& parameters, T initial)
 double scheduled_learning_rate(const OptimizerConfig& config, uint64_t step) {
   const double base = config.learning_rate;
   if (config.warmup_steps > 0 && step <= config.warmup_steps) return base * double(step) / double(config.warmup_steps);
-  if (config.schedule == "constant") return base;
-  if (config.schedule != "cosine") fail("optimizer: unknown schedule '{}' (constant or cosine)", config.schedule);
+  if (config.schedule == LearningRateSchedule::kConstant) return base;
   if (config.schedule_steps <= config.warmup_steps)
     fail("optimizer: the cosine schedule needs schedule_steps ({}) beyond warmup_steps ({})", config.schedule_steps,
          config.warmup_steps);
@@ -169,11 +168,13 @@ template <typename T>
 std::unique_ptr<Optimizer<T>> make_optimizer(const OptimizerConfig& config, ParameterList<T> parameters) {
   if (!(config.learning_rate > 0)) fail("optimizer: learning_rate must be positive, got {}", config.learning_rate);
   if (config.weight_decay < 0) fail("optimizer: weight_decay must not be negative, got {}", config.weight_decay);
-  scheduled_learning_rate(config, config.warmup_steps + 1);  // an unknown or impossible schedule fails here
-  if (config.type == "adagrad") return std::make_unique<Adagrad<T>>(config, std::move(parameters));
-  if (config.type == "adam") return std::make_unique<Adam<T>>(config, std::move(parameters));
-  if (config.type == "sgd") return std::make_unique<Sgd<T>>(config, std::move(parameters));
-  fail("optimizer: unknown type '{}' (adagrad, adam or sgd)", config.type);
+  scheduled_learning_rate(config, config.warmup_steps + 1);  // an impossible schedule fails here
+  switch (config.type) {
+    case OptimizerType::kAdagrad: return std::make_unique<Adagrad<T>>(config, std::move(parameters));
+    case OptimizerType::kAdam: return std::make_unique<Adam<T>>(config, std::move(parameters));
+    case OptimizerType::kSgd: return std::make_unique<Sgd<T>>(config, std::move(parameters));
+  }
+  fail("optimizer: type {} has no implementation", int(config.type));
 }
 
 template class Optimizer<float>;

@@ -7,12 +7,23 @@
 #include <string>
 #include <vector>
 
+#include "core/enum_names.hpp"
 #include "layers/parameter.hpp"
 
 namespace magicvo {
 
+enum class OptimizerType { kAdagrad, kAdam, kSgd };
+inline constexpr EnumNames<OptimizerType, 3> kOptimizerTypeNames{
+    {{OptimizerType::kAdagrad, "adagrad"}, {OptimizerType::kAdam, "adam"}, {OptimizerType::kSgd, "sgd"}}};
+constexpr const auto& enum_names(OptimizerType) { return kOptimizerTypeNames; }
+
+enum class LearningRateSchedule { kConstant, kCosine };
+inline constexpr EnumNames<LearningRateSchedule, 2> kLearningRateScheduleNames{
+    {{LearningRateSchedule::kConstant, "constant"}, {LearningRateSchedule::kCosine, "cosine"}}};
+constexpr const auto& enum_names(LearningRateSchedule) { return kLearningRateScheduleNames; }
+
 struct OptimizerConfig {
-  std::string type = "adagrad";  // adagrad | adam | sgd
+  OptimizerType type = OptimizerType::kAdagrad;
   double learning_rate = 1e-3;
   double weight_decay = 0.0;
   // Adagrad
@@ -27,7 +38,7 @@ struct OptimizerConfig {
   // constant, or a linear warm-up over warmup_steps followed by a cosine from learning_rate down
   // to final_fraction * learning_rate at schedule_steps (the trainer sets it to epochs x steps per
   // epoch). For Adagrad it multiplies lr_decay's rate.
-  std::string schedule = "constant";  // constant | cosine
+  LearningRateSchedule schedule = LearningRateSchedule::kConstant;
   size_t warmup_steps = 0;
   double final_fraction = 0.0;
   size_t schedule_steps = 0;

@@ -11,12 +11,16 @@
 
 #include "runtime/device.hpp"
 #include "runtime/opencl.hpp"
+#include "core/enum_names.hpp"
 #include "runtime/profile.hpp"
 
 namespace magicvo {
 
 // Which GEMM a context uses (lib/blas/gemm.hpp decides what kAuto means).
 enum class GemmBackend { kAuto, kClblast, kHost };
+inline constexpr EnumNames<GemmBackend, 3> kGemmBackendNames{
+    {{GemmBackend::kAuto, "auto"}, {GemmBackend::kClblast, "clblast"}, {GemmBackend::kHost, "host"}}};
+constexpr const auto& enum_names(GemmBackend) { return kGemmBackendNames; }
 
 class Context {
  public:

@@ -260,7 +260,7 @@ std::map<std::string, StageWork> stage_work(MagicVO<T>& model, const Config& con
   work["head backward"].flops = 2 * head;
   double parameters = 0;
   for (auto* p : model.parameters()) parameters += double(p->value.numel());
-  const double arrays = config.optimizer.type == "adam" ? 7 : config.optimizer.type == "adagrad" ? 5
+  const double arrays = config.optimizer.type == OptimizerType::kAdam ? 7 : config.optimizer.type == OptimizerType::kAdagrad ? 5
                         : config.optimizer.momentum != 0 ? 5 : 3;  // read and written per element
   work["zero gradients"].bytes = sizeof(T) * parameters;
   work["gradient norms"].bytes = sizeof(T) * parameters;
@@ -291,7 +291,7 @@ void bench_step(const StepBenchOptions& o) {
     SyntheticStep synthetic(context, config, o.batch, o.steps);
     MagicVO<float>& model = synthetic.model;
     report["device"] = context.info().name;
-    report["gemm_backend"] = gemm_backend_name(gemm_backend(context));
+    report["gemm_backend"] = name_of(gemm_backend(context));
     report["config"] = o.config;
     report["batch"] = o.batch;
     report["steps"] = o.steps;
@@ -299,10 +299,10 @@ void bench_step(const StepBenchOptions& o) {
     if (!o.json)
       fmt::print("device: {}; GEMM backend: {}\nconfig {}: {}x{} frames, encoder x{}, Bi-LSTM {}x{}, {} parameters; "
                  "B={} T={}; {} {}\n",
-                 context.info().name, gemm_backend_name(gemm_backend(context)), o.config, m.input_height,
+                 context.info().name, name_of(gemm_backend(context)), o.config, m.input_height,
                  m.input_width, m.encoder.width_multiplier, m.lstm_layers, m.lstm_hidden, model.parameter_count(),
-                 o.batch, o.steps, config.optimizer.type,
-                 config.clip.max_norm > 0 ? "+ clip " + config.clip.scope : "");
+                 o.batch, o.steps, name_of(config.optimizer.type),
+                 config.clip.max_norm > 0 ? std::string("+ clip ") + name_of(config.clip.scope) : "");
     auto step = [&] { synthetic.run(); };
     ours = best_time(context, o.repeats, step);
     context.profile().set_enabled(true);
@@ -426,7 +426,7 @@ void bench_memory(const MemoryBenchOptions& o) {
   row("device copy (8)", 8, best_time(context, o.repeats, [&] { y.copy_from(x); }));
   row("device gradient norm, sum of squares (4)", 4, best_time(context, o.repeats, [&] { sum_of_squares(x); }));
   OptimizerConfig adam;
-  adam.type = "adam";
+  adam.type = OptimizerType::kAdam;
   Parameter<float> parameter(context, "p", {n});
   parameter.grad.fill(0.01f);
   auto optimizer = make_optimizer<float>(adam, {&parameter});

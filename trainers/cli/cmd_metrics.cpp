@@ -16,20 +16,19 @@ void add_metrics_command(CLI::App& app) {
   auto o = std::make_shared<Options>();
   command->add_option("--gt", o->gt, "ground-truth poses (KITTI format: 12 numbers a line)")->required();
   command->add_option("--est", o->est, "estimated poses, one per ground-truth frame")->required();
-  command->add_option("--align", o->align, "alignment for ATE: none, se3 or sim3")
-      ->check(CLI::IsMember({"none", "se3", "sim3"}));
+  command->add_option("--align", o->align, "alignment for ATE: " + enum_choices<Alignment>());
   command->add_flag("--json", o->json, "print one JSON object");
   command->callback([o] {
     const auto gt = read_poses_file(o->gt);
     const auto est = read_poses_file(o->est);
-    const OdometryErrors e = evaluate_odometry(gt, est, parse_alignment(o->align));
+    const OdometryErrors e = evaluate_odometry(gt, est, parse_enum<Alignment>(o->align, "--align"));
     if (o->json) {
       fmt::print("{}\n", errors_json(e));
       return;
     }
     fmt::print("frames {}, segments {}\n", e.frames, e.segments);
     fmt::print("t_rel {} %   r_rel {} deg/100 m   ATE {:.3f} m (alignment {}){}\n", format_rate(e.t_rel_percent, e.segments, 3),
-               format_rate(e.r_rel_deg_per_100m, e.segments, 3), e.ate_m, alignment_name(e.alignment),
+               format_rate(e.r_rel_deg_per_100m, e.segments, 3), e.ate_m, name_of(e.alignment),
                e.segments ? "" : "\n(the trajectory is shorter than 100 m: no KITTI segment, so no t_rel or r_rel)");
     fmt::print("per frame: {:.4f} m, {:.4f} deg\n", e.frame_t_error_m, e.frame_r_error_deg);
     fmt::print("{:>8} {:>10} {:>16} {:>9}\n", "length", "t (%)", "r (deg/100 m)", "segments");
