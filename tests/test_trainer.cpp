@@ -27,6 +27,7 @@
 #include "io/checkpoint.hpp"
 #include "io/hdf5.hpp"
 #include "io/parameter_io.hpp"
+#include "trainers/run_logs.hpp"
 #include "trainers/trainer.hpp"
 #include "test_support.hpp"
 #include "trainer_support.hpp"
@@ -73,6 +74,46 @@ TEST(Trainer, ResumingGivesBitwiseTheSameRun) {
   size_t lines = 0;
   for (std::string line; std::getline(log, line);) ++lines;
   EXPECT_EQ(lines, 1u + 14u);
+}
+
+// The logs keep their loss columns in memory for the curve. A resumed run's logs keep the rows up
+// to the checkpoint's step (train_log) and epoch (validation_log), in the files and in the curve,
+// and continue from there: a row a killed run wrote after its checkpoint is not repeated.
+TEST(RunLogs, AResumedRunKeepsTheRowsUpToItsCheckpointInTheFilesAndTheCurve) {
+  const fs::path out = scratch("run-logs");
+  {
+    RunLogs logs(out.string(), true, nullptr);
+    for (uint64_t step = 1; step <= 5; ++step) logs.add(StepRow{step, 1 + (step - 1) / 2, 10.0 / double(step)});
+    logs.add(ValidationRow{1, 2, 4.5});
+    logs.add(ValidationRow{2, 4, 2.5});
+    logs.add(ValidationRow{3, 6, 1.5});  // (no step 6 was logged: a killed run's rows need not line up)
+    EXPECT_EQ(logs.curves().train_losses.size(), 5u);
+    EXPECT_EQ(logs.curves().validation_steps, (std::vector<double>{2, 4, 6}));
+  }
+  const RunLogs::Position checkpoint{3, 1};
+  RunLogs resumed(out.string(), true, &checkpoint);
+  EXPECT_EQ(resumed.curves().train_steps, (std::vector<double>{1, 2, 3}));
+  EXPECT_EQ(resumed.curves().train_losses, (std::vector<double>{10, 5, std::stod(fmt::format("{:.6g}", 10.0 / 3))}));
+  EXPECT_EQ(resumed.curves().validation_steps, (std::vector<double>{2}));
+  EXPECT_EQ(resumed.curves().validation_losses, (std::vector<double>{4.5}));
+  resumed.add(StepRow{4, 2, 2.0});
+  EXPECT_EQ(resumed.curves().train_steps, (std::vector<double>{1, 2, 3, 4}));
+  std::ifstream log(out / "train_log.csv");
+  std::vector<std::string> lines;
+  for (std::string line; std::getline(log, line);) lines.push_back(line);
+  ASSERT_EQ(lines.size(), 5u);
+  EXPECT_EQ(lines[0], "step,epoch,loss,grad_norm,pairs_per_second,seconds,learning_rate");
+  EXPECT_EQ(lines[3].substr(0, 4), "3,2,");
+  EXPECT_EQ(lines[4].substr(0, 6), "4,2,2,");
+  std::ifstream validation(out / "validation_log.csv");
+  size_t validation_lines = 0;
+  for (std::string line; std::getline(validation, line);) ++validation_lines;
+  EXPECT_EQ(validation_lines, 2u);
+  // A rank that does not write (not the root) opens no file.
+  const fs::path elsewhere = scratch("run-logs-other-rank");
+  RunLogs other(elsewhere.string(), false, nullptr);
+  other.add(StepRow{1, 1, 1.0});
+  EXPECT_FALSE(fs::exists(elsewhere / "train_log.csv"));
 }
 
 TEST(Trainer, ARunLogsItsStepsAndItsLossFalls) {

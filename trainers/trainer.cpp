@@ -10,6 +10,7 @@
 #include <csignal>
 #include <filesystem>
 #include <fstream>
+#include <optional>
 #include <sstream>
 
 #include "blas/gemm.hpp"
@@ -20,9 +21,10 @@
 #include "dist/gradient_exchange.hpp"
 #include "io/checkpoint.hpp"
 #include "io/parameter_io.hpp"
+#include "geometry/pose_geometry.hpp"
 #include "optim/grad_clip.hpp"
 #include "trainers/evaluation.hpp"
-#include "trainers/plot.hpp"
+#include "trainers/run_logs.hpp"
 
 namespace magicvo {
 
@@ -101,28 +103,6 @@ void check_writable(const std::string& folder) {
   fs::remove(probe, error);
 }
 
-// On resume the logs keep the rows up to the checkpoint's step (or epoch), so that rows written
-// after it by a run that was killed are not repeated.
-void truncate_log(const std::string& path, size_t column, uint64_t last) {
-  std::ifstream in(path);
-  if (!in) return;
-  std::string header, line, kept;
-  std::getline(in, header);
-  while (std::getline(in, line)) {
-    std::istringstream fields(line);
-    std::string field;
-    for (size_t c = 0; c <= column; ++c) std::getline(fields, field, ',');
-    char* end = nullptr;
-    const unsigned long long value = std::strtoull(field.c_str(), &end, 10);
-    if (end == field.c_str() || value > last) break;
-    kept += line + "\n";
-  }
-  in.close();
-  const std::string temporary = path + ".tmp";  // replaced whole, so a kill here loses nothing
-  std::ofstream(temporary, std::ios::trunc) << header << "\n" << kept;
-  fs::rename(temporary, path);
-}
-
 // The root's statistics on every rank (read from the root's cache file or computed, they must be
 // the same bits everywhere).
 NormalizationStats shared_stats(Communicator& world, NormalizationStats stats) {
@@ -180,296 +160,338 @@ std::string device_of_rank(const Communicator& world, const std::string& option,
   return gpus.empty() ? devices.at(0).index_label() : gpus[size_t(world.local_rank()) % gpus.size()];
 }
 
-TrainResult run_training(const TrainOptions& o) {
-  Communicator& world = Communicator::world();
-  const bool root = world.is_root();  // the one rank that writes checkpoints, logs and plots, and prints
-  Config config = load_config(o.config);
-  world.set_timeout(config.distributed.timeout_seconds);
-  if (!o.data.empty()) config.data.root = o.data;
-  if (!o.pretrained.empty()) config.train.pretrained = o.pretrained;
-  if (o.freeze_encoder) config.train.freeze_encoder = true;
-  if (o.max_steps) config.train.max_steps = o.max_steps;
-  if (root) check_writable(o.out);
-  const DataConfig& d = config.data;
-  const TrainConfig& tc = config.train;
-  const auto start_time = std::chrono::steady_clock::now();
-  auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - start_time).count(); };
+namespace {
 
+// One run of `magicvo train`. The constructor sets it up in a fixed order that every rank follows
+// (the collective calls among them); run() is the loop: a step, its log row, the epoch's end
+// (validation and checkpoints), a periodic checkpoint, the ranks' agreement, and whether to stop.
+class Trainer {
+ public:
+  explicit Trainer(const TrainOptions& options);
+  TrainResult run();
+
+ private:
+  void read_configuration();
+  void open_data();
+  void build_model();
+  void start_or_resume_state();
+  void announce() const;
+  StepResult step(const Batch& batch);
+  void log_step(const Batch& batch, const StepResult& step, double step_seconds);
+  void end_epoch(const Batch& batch);
+  void validate();
+  void save(const std::string& path);
+  std::string stop_reason();  // empty: go on
+  TrainResult finish();
+  double elapsed() const {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - start_time_).count();
+  }
+
+  const TrainOptions& o_;
+  Communicator& world_;
+  const bool root_;  // the one rank that writes checkpoints, logs and plots, and prints
+  const std::chrono::steady_clock::time_point start_time_ = std::chrono::steady_clock::now();
+  Config config_;
+  TrainingState state_;
+  std::shared_ptr<Split> train_split_, validation_split_;
+  MotionStatistics motion_;  // the head's output standardisation and the mean-motion baseline
+  FrameSize size_;
+  NormalizationStats stats_;
+  std::optional<Context> context_;
+  std::unique_ptr<MagicVO<float>> model_;
+  ParameterList<float> trained_;
+  std::unique_ptr<WindowLoader> loader_;
+  std::unique_ptr<Optimizer<float>> optimizer_;
+  std::unique_ptr<GradientExchange<float>> exchange_;
+  std::unique_ptr<RunLogs> logs_;
+  TrainResult result_;
+  bool terminal_ = false;  // a progress line redrawn in place
+  double recent_rate_ = 0;
+  uint64_t first_step_ = 0;
+};
+
+Trainer::Trainer(const TrainOptions& options) : o_(options), world_(Communicator::world()), root_(world_.is_root()) {
+  read_configuration();
   // A resumed run must be the same run: settled before any data is read.
-  TrainingState state;
-  if (!o.resume.empty()) {
-    state = read_checkpoint_state(o.resume);
-    compare_with_checkpoint(config, state, o);
+  if (!o_.resume.empty()) {
+    state_ = read_checkpoint_state(o_.resume);
+    compare_with_checkpoint(config_, state_, o_);
   }
+  open_data();
+  build_model();
+  start_or_resume_state();
+  result_.last_checkpoint = (fs::path(o_.out) / "last.h5").string();
+  result_.best_checkpoint = (fs::path(o_.out) / "best.h5").string();
+  const RunLogs::Position resumed_at{state_.step, state_.epoch};
+  logs_ = std::make_unique<RunLogs>(o_.out, root_, o_.resume.empty() ? nullptr : &resumed_at);
+  terminal_ = root_ && !o_.quiet && ::isatty(STDERR_FILENO);
+}
 
-  // Data: every sequence is checked before anything is computed.
-  auto train_split = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.train), true, d.camera));
-  // Relative-pose statistics of the training split: the head's output standardisation and the
-  // mean-motion baseline of validation.
-  const MotionStatistics motion = motion_statistics(*train_split);
-  std::shared_ptr<Split> validation_split;
-  if (tc.validate)
-    validation_split = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.validate), true, d.camera));
-  const FrameSize size{config.model.input_width, config.model.input_height};
-  // Every image header, before step 1 (a fingerprint beside the data makes the second run quick).
-  // The root goes first, so that the other ranks find its fingerprint and statistics cache.
-  NormalizationStats stats;
+// The file, then the command line's overrides; nothing is computed before the output folder takes files.
+void Trainer::read_configuration() {
+  config_ = load_config(o_.config);
+  world_.set_timeout(config_.distributed.timeout_seconds);
+  if (!o_.data.empty()) config_.data.root = o_.data;
+  if (!o_.pretrained.empty()) config_.train.pretrained = o_.pretrained;
+  if (o_.freeze_encoder) config_.train.freeze_encoder = true;
+  if (o_.max_steps) config_.train.max_steps = o_.max_steps;
+  if (root_) check_writable(o_.out);
+}
+
+// Every sequence and image header is checked before step 1 (a fingerprint beside the data makes the
+// second run quick). The root goes first, so that the other ranks find its fingerprint and statistics cache.
+void Trainer::open_data() {
+  const DataConfig& d = config_.data;
+  train_split_ = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.train), true, d.camera));
+  motion_ = motion_statistics(*train_split_);
+  if (config_.train.validate)
+    validation_split_ = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.validate), true, d.camera));
+  size_ = FrameSize{config_.model.input_width, config_.model.input_height};
   auto check_data = [&] {
-    preflight_images(train_split->sequences, d.root);
-    if (validation_split) preflight_images(validation_split->sequences, d.root);
-    if (!o.resume.empty())
-      stats.mean = state.mean, stats.std = state.std, stats.frames = state.stats_frames;
-    else if (root)
-      stats = cached_stats(d.root, train_split->sequences, size, d.stats_every);
+    preflight_images(train_split_->sequences, d.root);
+    if (validation_split_) preflight_images(validation_split_->sequences, d.root);
+    if (!o_.resume.empty())
+      stats_.mean = state_.mean, stats_.std = state_.std, stats_.frames = state_.stats_frames;
+    else if (root_)
+      stats_ = cached_stats(d.root, train_split_->sequences, size_, d.stats_every);
   };
-  if (root) check_data();
+  if (root_) check_data();
   // The root's turn may take long (every image's header, the statistics): a day's deadline.
-  if (world.distributed()) world.barrier("checking the data", std::max(world.timeout(), 86400.0));
-  if (!root) check_data();
-  if (world.distributed() && o.resume.empty()) stats = shared_stats(world, stats);
+  if (world_.distributed()) world_.barrier("checking the data", std::max(world_.timeout(), 86400.0));
+  if (!root_) check_data();
+  if (world_.distributed() && o_.resume.empty()) stats_ = shared_stats(world_, stats_);
+}
 
-  Context context = Context::open(device_of_rank(world, o.device, config.distributed.devices));
-  set_gemm_backend(context, config.gemm_backend);
-  MagicVO<float> model(context, config.model);
-  model.init_default(config.seed);
-  if (!tc.pretrained.empty() && o.resume.empty()) load_pretrained(model, tc.pretrained, root);
-  ParameterList<float> trained = model.parameters();
+// The device, the model (pretrained or frozen parts), the loader, the optimizer and, with several
+// ranks, the gradient exchange: each rank's gradients of its share, summed in a fixed order.
+void Trainer::build_model() {
+  const DataConfig& d = config_.data;
+  const TrainConfig& tc = config_.train;
+  context_.emplace(Context::open(device_of_rank(world_, o_.device, config_.distributed.devices)));
+  set_gemm_backend(*context_, config_.gemm_backend);
+  model_ = std::make_unique<MagicVO<float>>(*context_, config_.model);
+  model_->init_default(config_.seed);
+  if (!tc.pretrained.empty() && o_.resume.empty()) load_pretrained(*model_, tc.pretrained, root_);
+  trained_ = model_->parameters();
   if (tc.freeze_encoder) {
-    model.set_encoder_frozen(true);
-    trained = model.lstm().parameters();
-    for (auto* p : model.head().parameters()) trained.push_back(p);
+    model_->set_encoder_frozen(true);
+    trained_ = model_->lstm().parameters();
+    for (auto* p : model_->head().parameters()) trained_.push_back(p);
   }
-  LoaderOptions loader_options{d.batch,       d.steps,      d.stride,    config.seed, d.shuffle,
-                               d.prefetch,    d.cache_frames, world.rank(), world.size()};
-  WindowLoader loader(train_split, size, stats, loader_options, LoaderPosition{state.loader_epoch, state.loader_window});
+  const LoaderOptions loader_options{d.batch,    d.steps,        d.stride,      config_.seed, d.shuffle,
+                                     d.prefetch, d.cache_frames, world_.rank(), world_.size()};
+  loader_ = std::make_unique<WindowLoader>(train_split_, size_, stats_, loader_options,
+                                           LoaderPosition{state_.loader_epoch, state_.loader_window});
   // A schedule spans the configured epochs (not --max-steps), so a resumed run follows the same curve.
-  config.optimizer.schedule_steps = tc.epochs * loader.batches_per_epoch();
-  auto optimizer = make_optimizer<float>(config.optimizer, trained);
-  if (!o.resume.empty()) {
-    load_checkpoint(o.resume, model, optimizer.get());  // with the head's output standardisation
+  config_.optimizer.schedule_steps = tc.epochs * loader_->batches_per_epoch();
+  optimizer_ = make_optimizer<float>(config_.optimizer, trained_);
+  if (!world_.distributed()) return;
+  if (d.batch < size_t(world_.size()))
+    fmt::print(stderr, "warning: data.batch = {} is smaller than the {} ranks: some ranks compute nothing\n", d.batch,
+               world_.size());
+  exchange_ = std::make_unique<GradientExchange<float>>(
+      world_, trained_, ExchangeOptions{size_t(config_.distributed.bucket_mb * 1048576.0), config_.distributed.overlap});
+}
+
+// A resumed run takes its weights, optimizer state and random stream from the checkpoint; a new
+// one standardises the head's output by the training split's motion.
+void Trainer::start_or_resume_state() {
+  if (!o_.resume.empty()) {
+    load_checkpoint(o_.resume, *model_, optimizer_.get());  // with the head's output standardisation
   } else {
-    if (config.model.standardize_pose) {
-      PoseVector scale = motion.std;
+    if (config_.model.standardize_pose) {
+      PoseVector scale = motion_.std;
       for (auto& s : scale) s = s > 0 ? s : 1.0;  // a constant component keeps its scale
-      model.head().set_output_standardization(motion.mean, scale);
+      model_->head().set_output_standardization(motion_.mean, scale);
     }
-    state.rng = RandomStream{config.seed, 0};
-    state.mean = stats.mean, state.std = stats.std, state.stats_frames = stats.frames;
+    state_.rng = RandomStream{config_.seed, 0};
+    state_.mean = stats_.mean, state_.std = stats_.std, state_.stats_frames = stats_.frames;
   }
-  state.config_text = config_to_yaml(config);  // every key, with the command line's overrides
-  state.motion_mean = motion.mean, state.motion_std = motion.std;  // so eval needs no training data
-  // Data-parallel: each rank's gradients of its share, summed over the ranks in a fixed order.
-  std::unique_ptr<GradientExchange<float>> exchange;
-  if (world.distributed()) {
-    if (d.batch < size_t(world.size()))
-      fmt::print(stderr, "warning: data.batch = {} is smaller than the {} ranks: some ranks compute nothing\n", d.batch,
-                 world.size());
-    exchange = std::make_unique<GradientExchange<float>>(
-        world, trained, ExchangeOptions{size_t(config.distributed.bucket_mb * 1048576.0), config.distributed.overlap});
-  }
+  state_.config_text = config_to_yaml(config_);  // every key, with the command line's overrides
+  state_.motion_mean = motion_.mean, state_.motion_std = motion_.std;  // so eval needs no training data
+}
 
-  const PoseVector& mean = motion.mean;  // the mean-motion baseline of validation
-
-  TrainResult result;
-  result.last_checkpoint = (fs::path(o.out) / "last.h5").string();
-  result.best_checkpoint = (fs::path(o.out) / "best.h5").string();
-  const std::string log_path = (fs::path(o.out) / "train_log.csv").string();
-  const std::string validation_path = (fs::path(o.out) / "validation_log.csv").string();
-  const bool fresh_logs = o.resume.empty() || !fs::exists(log_path);
-  if (!fresh_logs && root) {
-    truncate_log(log_path, 0, state.step);
-    truncate_log(validation_path, 0, state.epoch);
-  }
-  // The other ranks' logs go nowhere.
-  std::ofstream log, validation_log;
-  if (root) {
-    log.open(log_path, fresh_logs ? std::ios::trunc : std::ios::app);
-    validation_log.open(validation_path, fresh_logs ? std::ios::trunc : std::ios::app);
-    if (!log || !validation_log) fail("{}: cannot write the logs", o.out);
-  }
-  if (fresh_logs && root) {
-    log << "step,epoch,loss,grad_norm,pairs_per_second,seconds,learning_rate\n";
-    validation_log << "epoch,step,loss,t_rel_percent,r_rel_deg_per_100m,ate_m\n";
-  }
-  // The loss curve is drawn from the logs, so a resumed run's plot shows the whole run.
-  auto draw_curves = [&] {
-    if (!root) return;
-    log.flush();
-    validation_log.flush();
-    Series train{"training loss (step)", {}, {}, {200, 100, 40}}, valid{"validation loss (epoch end)", {}, {}, {40, 40, 200}, true};
-    std::ifstream in(log_path);
-    std::string line;
-    std::getline(in, line);
-    while (std::getline(in, line)) {
-      double step = 0, epoch = 0, loss = 0;
-      if (std::sscanf(line.c_str(), "%lf,%lf,%lf", &step, &epoch, &loss) == 3) train.x.push_back(step), train.y.push_back(loss);
-    }
-    std::ifstream vin(validation_path);
-    std::getline(vin, line);
-    while (std::getline(vin, line)) {
-      double epoch = 0, step = 0, loss = 0;
-      if (std::sscanf(line.c_str(), "%lf,%lf,%lf", &epoch, &step, &loss) == 3) valid.x.push_back(step), valid.y.push_back(loss);
-    }
-    PlotOptions plot;
-    plot.title = "MagicVO training";
-    plot.x_label = "step";
-    plot.y_label = "loss (eq. 5)";
-    plot.log_y = true;
-    write_plot((fs::path(o.out) / "loss.png").string(), {train, valid}, plot);
-  };
-  auto save = [&](const std::string& path) {
-    if (!root) return;
-    // Never write a checkpoint that could not be resumed from: every weight must be finite.
-    const ParameterList<float> parameters = model.parameters();
-    std::vector<const Tensor<float>*> values;
-    for (auto* p : parameters) values.push_back(&p->value);
-    const std::vector<double> sums = sums_of_squares(values);
-    for (size_t i = 0; i < parameters.size(); ++i)
-      if (!std::isfinite(sums[i]))
-        fail("step {}: parameter {} is not finite (tensor: {}); stopping without overwriting {}", state.step,
-             parameters[i]->name, parameters[i]->name, path);
-    state.loader_epoch = loader.position().epoch;
-    state.loader_window = loader.position().window;
-    save_checkpoint(path, model, optimizer.get(), state);
-  };
-
-  const size_t per_epoch = loader.batches_per_epoch();
-  const bool terminal = root && !o.quiet && ::isatty(STDERR_FILENO);
-  const bool quiet = o.quiet || !root;
-  if (world.distributed())
-    fmt::print("rank {} of {} (local {}): {}\n", world.rank(), world.size(), world.local_rank(), context.info().name);
-  if (root)
+void Trainer::announce() const {
+  if (world_.distributed())
+    fmt::print("rank {} of {} (local {}): {}\n", world_.rank(), world_.size(), world_.local_rank(), context_->info().name);
+  const DataConfig& d = config_.data;
+  if (root_)
     fmt::print("training {} ({} parameters) on {}{}: {} windows of T={} in {} sequences, {} steps per epoch, epochs "
                "{}..{}\n",
-               o.config, model.parameter_count(), context.info().name,
-               world.distributed()
+               o_.config, model_->parameter_count(), context_->info().name,
+               world_.distributed()
                    ? fmt::format(" and {} more ranks (batch {} split over {}, gradients summed in {} buckets{})",
-                                 world.size() - 1, d.batch, world.size(), exchange->bucket_count(),
-                                 config.distributed.overlap ? " during backward" : " after backward")
+                                 world_.size() - 1, d.batch, world_.size(), exchange_->bucket_count(),
+                                 config_.distributed.overlap ? " during backward" : " after backward")
                    : std::string(),
-               loader.windows_per_epoch(), d.steps, train_split->sequences.size(), per_epoch, state.epoch + 1,
-               tc.epochs);
+               loader_->windows_per_epoch(), d.steps, train_split_->sequences.size(), loader_->batches_per_epoch(),
+               state_.epoch + 1, config_.train.epochs);
+  if (state_.epoch >= config_.train.epochs && root_)
+    fmt::print("nothing to train: {} has completed {} of train.epochs = {}\n", o_.resume, state_.epoch,
+               config_.train.epochs);
   std::fflush(stdout);
-  StopOnSignal signals;
-  double recent_rate = 0;
-  const uint64_t first_step = state.step;
-  if (state.epoch >= tc.epochs && root)
-    fmt::print("nothing to train: {} has completed {} of train.epochs = {}\n", o.resume, state.epoch, tc.epochs);
-  while (state.epoch < tc.epochs) {
-    const auto step_start = std::chrono::steady_clock::now();
-    const Batch batch = loader.next();
-    // A rank whose share of this batch is empty (a last batch smaller than the ranks) adds zeros.
-    const Tensor<float> frames =
-        batch.batch ? Tensor<float>::from_host(
-                          context, {batch.batch, d.steps + 1, config.model.frame_channels, size.height, size.width},
-                          batch.frames)
-                    : Tensor<float>();
-    const Tensor<float> targets =
-        batch.batch ? Tensor<float>::from_host(context, {batch.batch, d.steps, 6}, batch.targets) : Tensor<float>();
-    RandomStream stream = state.rng;
-    if (exchange) stream.batch_first = batch.first_in_batch, stream.batch_total = batch.global_batch;
-    const StepResult step =
-        training_step(model, *optimizer, frames, targets, stream, config.loss, config.clip, exchange.get());
-    stream.batch_first = stream.batch_total = 0;
-    auto last_good = [&] {
-      return fs::exists(result.last_checkpoint) ? result.last_checkpoint : std::string("(none written yet)");
-    };
-    if (!step.non_finite.empty())
-      fail("step {}: {} is not finite (tensor: {}); the update was not applied; stopping, {} is the last good checkpoint",
-           state.step + 1, step.non_finite == "loss" ? fmt::format("the loss ({})", step.loss) : "a gradient",
-           step.non_finite, last_good());
-    state.rng = stream;
-    ++state.step;
-    const double step_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - step_start).count();
-    const double rate = double(batch.global_batch * d.steps) / step_seconds;
-    recent_rate = recent_rate == 0 ? rate : 0.9 * recent_rate + 0.1 * rate;
-    if (root)
-      log << fmt::format("{},{},{:.6g},{:.6g},{:.3f},{:.3f},{:.6g}\n", state.step, batch.epoch + 1, step.loss,
-                       step.grad_norm, rate, elapsed(), scheduled_learning_rate(config.optimizer, state.step));
-    if (root) log.flush();  // a killed run's log shows every step it finished
-    const size_t in_epoch = batch.last_in_epoch ? per_epoch : size_t(batch.after.window / d.batch);
-    const double steps_left = double(per_epoch - in_epoch) + double(tc.epochs - batch.epoch - 1) * per_epoch;
-    const std::string progress =
-        fmt::format("epoch {}/{} step {}/{} loss {:.4f} | {:.1f} pairs/s | left {}", batch.epoch + 1, tc.epochs,
-                    in_epoch, per_epoch, step.loss, recent_rate, format_duration(steps_left * d.batch * d.steps / recent_rate));
-    if (terminal)
-      fmt::print(stderr, "\r{:<100}", progress);
-    else if (!quiet && (state.step % 50 == 0 || batch.last_in_epoch)) {
-      fmt::print("{}\n", progress);
-      std::fflush(stdout);  // lines reach a log file as they happen
-    }
+}
 
-    bool wrote = false;
-    if (batch.last_in_epoch) {
-      state.epoch = batch.epoch + 1;
-      if (terminal) fmt::print(stderr, "\n");
-      if (validation_split) {
-        const size_t window = tc.inference_window ? tc.inference_window : d.steps;
-        const Evaluation e = evaluate_split(model, *validation_split, size, stats, window, d.batch, mean,
-                                            config.loss.rotation_weight, &world);
-        if (root)
-          validation_log << fmt::format("{},{},{:.6g},{:.6g},{:.6g},{:.6g}\n", state.epoch, state.step, e.loss,
-                                      e.model.t_rel_percent, e.model.r_rel_deg_per_100m, e.model.ate_m);
-        // The KITTI t_rel when the sequences are long enough for 100 m segments, else the loss.
-        const double score = e.model.segments > 0 ? e.model.t_rel_percent : e.loss;
-        const std::string kitti = e.model.segments > 0
-                                      ? fmt::format("t_rel {:.2f} %, r_rel {:.2f} deg/100 m ({} segments)",
-                                                    e.model.t_rel_percent, e.model.r_rel_deg_per_100m, e.model.segments)
-                                      : std::string("t_rel n/a (sequences shorter than 100 m)");
-        if (root)
-          fmt::print("epoch {} validation: loss {:.4f}, {}{}\n", state.epoch, e.loss, kitti,
-                     score < state.best_score ? " - best so far" : "");
-        std::fflush(stdout);
-        if (score < state.best_score) {
-          state.best_score = score;
-          save(result.best_checkpoint);
-        }
-      }
-      save(result.last_checkpoint);
-      wrote = true;
-      draw_curves();
-    } else if (state.step % tc.checkpoint_every == 0) {
-      save(result.last_checkpoint);
-      wrote = true;
-    }
-    if (world.distributed() && config.distributed.check_every && state.step % config.distributed.check_every == 0)
-      check_ranks_agree(world, model, state.step);
-    const bool step_limit = tc.max_steps && state.step - first_step >= tc.max_steps;
-    // Every rank decides on the root's clock, and stops after the same step when any rank got a signal.
-    bool out_of_time = tc.time_budget_minutes > 0 && elapsed() > 60 * tc.time_budget_minutes;
-    int signal_seen = stop_signal, signal_rank = world.rank();
-    if (world.distributed()) {
-      const int mine[2] = {stop_signal, out_of_time ? 1 : 0};
-      const auto all = world.gather_all(mine, sizeof mine, "agreeing whether to stop");
-      out_of_time = reinterpret_cast<const int*>(all[0].data())[1] != 0;
-      signal_seen = 0;
-      for (size_t r = 0; r < all.size() && !signal_seen; ++r)
-        if (const int s = reinterpret_cast<const int*>(all[r].data())[0]) signal_seen = s, signal_rank = int(r);
-    }
-    if (signal_seen || step_limit || out_of_time) {
-      if (!wrote) save(result.last_checkpoint);
-      draw_curves();
-      if (terminal) fmt::print(stderr, "\n");
-      const std::string why = signal_seen ? fmt::format("signal {}{}", signal_seen,
-                                                        world.distributed() ? fmt::format(" to rank {}", signal_rank) : "")
-                              : step_limit ? fmt::format("the step limit ({} steps)", tc.max_steps)
-                                           : fmt::format("the time budget ({} min)", tc.time_budget_minutes);
-      if (root)
-        fmt::print("stopped by {} after step {}: checkpoint written to {} (resume with --resume {})\n", why, state.step,
-                   result.last_checkpoint, result.last_checkpoint);
-      result.interrupted = true;
+// One optimizer step on the batch; a non-finite loss or gradient stops the run before any update.
+StepResult Trainer::step(const Batch& batch) {
+  const size_t steps = config_.data.steps;
+  // A rank whose share of this batch is empty (a last batch smaller than the ranks) adds zeros.
+  const Shape frame_shape{batch.batch, steps + 1, config_.model.frame_channels, size_.height, size_.width};
+  const Tensor<float> frames =
+      batch.batch ? Tensor<float>::from_host(*context_, frame_shape, batch.frames) : Tensor<float>();
+  const Tensor<float> targets =
+      batch.batch ? Tensor<float>::from_host(*context_, {batch.batch, steps, kPoseSize}, batch.targets) : Tensor<float>();
+  RandomStream stream = state_.rng;
+  if (exchange_) stream.batch_first = batch.first_in_batch, stream.batch_total = batch.global_batch;
+  const StepResult result =
+      training_step(*model_, *optimizer_, frames, targets, stream, config_.loss, config_.clip, exchange_.get());
+  stream.batch_first = stream.batch_total = 0;
+  if (!result.non_finite.empty())
+    fail("step {}: {} is not finite (tensor: {}); the update was not applied; stopping, {} is the last good checkpoint",
+         state_.step + 1, result.non_finite == "loss" ? fmt::format("the loss ({})", result.loss) : "a gradient",
+         result.non_finite,
+         fs::exists(result_.last_checkpoint) ? result_.last_checkpoint : std::string("(none written yet)"));
+  state_.rng = stream;
+  ++state_.step;
+  return result;
+}
+
+// The step's log row and the progress line (redrawn on a terminal, every 50 steps in a log file).
+void Trainer::log_step(const Batch& batch, const StepResult& step, double step_seconds) {
+  const DataConfig& d = config_.data;
+  const size_t per_epoch = loader_->batches_per_epoch(), epochs = config_.train.epochs;
+  const double rate = double(batch.global_batch * d.steps) / step_seconds;
+  recent_rate_ = recent_rate_ == 0 ? rate : 0.9 * recent_rate_ + 0.1 * rate;
+  logs_->add(StepRow{state_.step, batch.epoch + 1, step.loss, step.grad_norm, rate, elapsed(),
+                     scheduled_learning_rate(config_.optimizer, state_.step)});
+  const size_t in_epoch = batch.last_in_epoch ? per_epoch : size_t(batch.after.window / d.batch);
+  const double steps_left = double(per_epoch - in_epoch) + double(epochs - batch.epoch - 1) * per_epoch;
+  const std::string progress =
+      fmt::format("epoch {}/{} step {}/{} loss {:.4f} | {:.1f} pairs/s | left {}", batch.epoch + 1, epochs, in_epoch,
+                  per_epoch, step.loss, recent_rate_, format_duration(steps_left * d.batch * d.steps / recent_rate_));
+  if (terminal_) {
+    fmt::print(stderr, "\r{:<100}", progress);
+  } else if (!o_.quiet && root_ && (state_.step % 50 == 0 || batch.last_in_epoch)) {
+    fmt::print("{}\n", progress);
+    std::fflush(stdout);  // lines reach a log file as they happen
+  }
+}
+
+// The epoch's end: validation (best.h5 on a new best score), last.h5 and the loss curve.
+void Trainer::end_epoch(const Batch& batch) {
+  state_.epoch = batch.epoch + 1;
+  if (terminal_) fmt::print(stderr, "\n");
+  if (validation_split_) validate();
+  save(result_.last_checkpoint);
+  logs_->draw_loss_curve((fs::path(o_.out) / "loss.png").string());
+}
+
+void Trainer::validate() {
+  const TrainConfig& tc = config_.train;
+  const size_t window = tc.inference_window ? tc.inference_window : config_.data.steps;
+  const Evaluation e = evaluate_split(*model_, *validation_split_, size_, stats_, window, config_.data.batch,
+                                      motion_.mean, config_.loss.rotation_weight, &world_);
+  logs_->add(ValidationRow{state_.epoch, state_.step, e.loss, e.model.t_rel_percent, e.model.r_rel_deg_per_100m,
+                           e.model.ate_m});
+  // The KITTI t_rel when the sequences are long enough for 100 m segments, else the loss.
+  const double score = e.model.segments > 0 ? e.model.t_rel_percent : e.loss;
+  const std::string kitti = e.model.segments > 0
+                                ? fmt::format("t_rel {:.2f} %, r_rel {:.2f} deg/100 m ({} segments)",
+                                              e.model.t_rel_percent, e.model.r_rel_deg_per_100m, e.model.segments)
+                                : std::string("t_rel n/a (sequences shorter than 100 m)");
+  if (root_)
+    fmt::print("epoch {} validation: loss {:.4f}, {}{}\n", state_.epoch, e.loss, kitti,
+               score < state_.best_score ? " - best so far" : "");
+  std::fflush(stdout);
+  if (score < state_.best_score) {
+    state_.best_score = score;
+    save(result_.best_checkpoint);
+  }
+}
+
+// Only the root writes, and never a checkpoint that could not be resumed from: every weight must be finite.
+void Trainer::save(const std::string& path) {
+  if (!root_) return;
+  const ParameterList<float> parameters = model_->parameters();
+  std::vector<const Tensor<float>*> values;
+  for (auto* p : parameters) values.push_back(&p->value);
+  const std::vector<double> sums = sums_of_squares(values);
+  for (size_t i = 0; i < parameters.size(); ++i)
+    if (!std::isfinite(sums[i]))
+      fail("step {}: parameter {} is not finite (tensor: {}); stopping without overwriting {}", state_.step,
+           parameters[i]->name, parameters[i]->name, path);
+  state_.loader_epoch = loader_->position().epoch;
+  state_.loader_window = loader_->position().window;
+  save_checkpoint(path, *model_, optimizer_.get(), state_);
+}
+
+// A signal, the step limit or the time budget. Every rank decides on the root's clock, and stops
+// after the same step when any rank got a signal.
+std::string Trainer::stop_reason() {
+  const TrainConfig& tc = config_.train;
+  const bool step_limit = tc.max_steps && state_.step - first_step_ >= tc.max_steps;
+  bool out_of_time = tc.time_budget_minutes > 0 && elapsed() > 60 * tc.time_budget_minutes;
+  int signal_seen = stop_signal, signal_rank = world_.rank();
+  if (world_.distributed()) {
+    const int mine[2] = {stop_signal, out_of_time ? 1 : 0};
+    const auto all = world_.gather_all(mine, sizeof mine, "agreeing whether to stop");
+    out_of_time = reinterpret_cast<const int*>(all[0].data())[1] != 0;
+    signal_seen = 0;
+    for (size_t r = 0; r < all.size() && !signal_seen; ++r)
+      if (const int s = reinterpret_cast<const int*>(all[r].data())[0]) signal_seen = s, signal_rank = int(r);
+  }
+  if (signal_seen)
+    return fmt::format("signal {}{}", signal_seen, world_.distributed() ? fmt::format(" to rank {}", signal_rank) : "");
+  if (step_limit) return fmt::format("the step limit ({} steps)", tc.max_steps);
+  if (out_of_time) return fmt::format("the time budget ({} min)", tc.time_budget_minutes);
+  return "";
+}
+
+TrainResult Trainer::run() {
+  announce();
+  StopOnSignal signals;
+  first_step_ = state_.step;
+  while (state_.epoch < config_.train.epochs) {
+    const auto step_start = std::chrono::steady_clock::now();
+    const Batch batch = loader_->next();
+    const StepResult result = step(batch);
+    log_step(batch, result, std::chrono::duration<double>(std::chrono::steady_clock::now() - step_start).count());
+    const bool epoch_ends = batch.last_in_epoch, periodic = state_.step % config_.train.checkpoint_every == 0;
+    if (epoch_ends)
+      end_epoch(batch);
+    else if (periodic)
+      save(result_.last_checkpoint);
+    const size_t check_every = config_.distributed.check_every;
+    if (world_.distributed() && check_every && state_.step % check_every == 0)
+      check_ranks_agree(world_, *model_, state_.step);
+    if (const std::string why = stop_reason(); !why.empty()) {
+      if (!epoch_ends && !periodic) save(result_.last_checkpoint);
+      logs_->draw_loss_curve((fs::path(o_.out) / "loss.png").string());
+      if (terminal_) fmt::print(stderr, "\n");
+      if (root_)
+        fmt::print("stopped by {} after step {}: checkpoint written to {} (resume with --resume {})\n", why,
+                   state_.step, result_.last_checkpoint, result_.last_checkpoint);
+      result_.interrupted = true;
       break;
     }
   }
-  result.steps = state.step;
-  result.epochs = state.epoch;
-  result.best_score = state.best_score;
-  result.seconds = elapsed();
-  if (!result.interrupted && state.step > first_step && root)
-    fmt::print("finished {} epochs, {} steps in {}: {} (best: {})\n", state.epoch, state.step,
-               format_duration(result.seconds), result.last_checkpoint,
-               fs::exists(result.best_checkpoint) ? result.best_checkpoint : "-");
-  return result;
+  return finish();
 }
+
+TrainResult Trainer::finish() {
+  result_.steps = state_.step;
+  result_.epochs = state_.epoch;
+  result_.best_score = state_.best_score;
+  result_.seconds = elapsed();
+  if (!result_.interrupted && state_.step > first_step_ && root_)
+    fmt::print("finished {} epochs, {} steps in {}: {} (best: {})\n", state_.epoch, state_.step,
+               format_duration(result_.seconds), result_.last_checkpoint,
+               fs::exists(result_.best_checkpoint) ? result_.best_checkpoint : "-");
+  return result_;
+}
+
+}  // namespace
+
+TrainResult run_training(const TrainOptions& options) { return Trainer(options).run(); }
 
 }  // namespace magicvo
