@@ -170,24 +170,27 @@ TEST(Trainer, ARunLogsItsStepsAndItsLossFalls) {
 
 TEST(Trainer, AProcessKilledDuringASaveLeavesThePreviousCheckpointLoadable) {
   const fs::path out = scratch("killed");
-  // Every save pauses half-way for 1.5 s (MAGICVO_CHECKPOINT_PAUSE_MS): kill the process during
-  // the second write of last.h5, once the first one is complete.
+  // Once a first last.h5 is complete, the process is frozen while a later write of last.h5 is under
+  // way (its temporary file exists: stop_when checks it again once the process has stopped), then
+  // killed there.
   const pid_t pid = spawn({"train", "--config", kTinyConfig, "--data", dataset(), "--out", out.string(), "--quiet"},
-                          {"MAGICVO_CHECKPOINT_PAUSE_MS=1500"}, (out / "output.txt").string());
+                          {}, (out / "output.txt").string());
   ASSERT_GT(pid, 0);
   const bool first = wait_for([&] { return fs::exists(out / "last.h5"); }, 120);
   ASSERT_TRUE(first) << read_file(out / "output.txt");
   const std::string temporary = ".last.h5.tmp-" + std::to_string(pid);
-  const bool writing = wait_for([&] { return fs::exists(out / temporary); }, 120);
+  const bool writing = stop_when(pid, [&] { return fs::exists(out / temporary); }, 120);
   ASSERT_TRUE(writing) << read_file(out / "output.txt");
-  std::this_thread::sleep_for(std::chrono::milliseconds(300));  // inside the pause
+  const uint64_t complete_step = read_checkpoint_state((out / "last.h5").string()).step;  // the save before
   kill(pid, SIGKILL);
   int status = 0;
   waitpid(pid, &status, 0);
   EXPECT_TRUE(WIFSIGNALED(status));
   EXPECT_TRUE(fs::exists(out / temporary)) << "the half-written file is left under its temporary name";
   const TrainingState state = read_checkpoint_state((out / "last.h5").string());
-  EXPECT_EQ(state.step, 10u);  // the epoch-end checkpoint, whole
+  EXPECT_EQ(state.step, complete_step);
+  EXPECT_EQ(state.step % 10, 0u) << "an epoch-end checkpoint (10 steps an epoch), whole";
+  EXPECT_GE(state.step, 10u);
   const Config config = load_config(kTinyConfig);
   MagicVO<float> model(testing::device(), config.model);
   EXPECT_NO_THROW(load_checkpoint<float>((out / "last.h5").string(), model, nullptr));
@@ -497,8 +500,8 @@ bool mount_small_filesystem(const fs::path& folder, size_t kilobytes, std::strin
          testing::run_command(fmt::format("mount -t tmpfs -o size={}k tmpfs {}", kilobytes, folder.string()), output) == 0;
 }
 
-// The disk fills up while a checkpoint is being written (the test fills a small tmpfs during the
-// save's pause): the space was reserved before the write began, so that save completes and loads;
+// The disk fills up while a checkpoint is being written (the test freezes the process in the save,
+// once its temporary file has its full size, and fills a small tmpfs): the space was reserved before the write began, so that save completes and loads;
 // the next one is refused before HDF5 writes anything, and the run exits with the error, leaving no
 // temporary file. Before the fix the write failed half-way, the process died with SIGSEGV in
 // HDF5's exit handler, and the temporary file stayed behind.
@@ -509,23 +512,26 @@ TEST(Checkpoint, ADiskThatFillsUpDuringASaveLeavesAWholeCheckpointAndAClearError
   MAGICVO_REQUIRE(mount_small_filesystem(small, 3000, mount_output), "cannot mount a small tmpfs (needs root): " + mount_output);
   const std::string config = config_with(out, "often", {{"train.checkpoint_every", "3"}});
   const fs::path run = small / "run";
-  const pid_t pid = spawn({"train", "--config", config, "--data", dataset(), "--out", run.string(), "--quiet"},
-                          {"MAGICVO_CHECKPOINT_PAUSE_MS=1500"}, (out / "output.txt").string());
+  const pid_t pid = spawn({"train", "--config", config, "--data", dataset(), "--out", run.string(), "--quiet"}, {},
+                          (out / "output.txt").string());
   const std::string temporary = ".last.h5.tmp-" + std::to_string(pid);
   bool filled = false;
   if (wait_for([&] { return fs::exists(run / "last.h5"); }, 120) &&
       // The second save, at step 6, has begun and reserved its space (the temporary file has its
       // full size: filling the disk between its creation and the reservation would test the
       // refusal instead, as happened once under load).
-      wait_for([&] {
+      stop_when(pid, [&] {
         std::error_code ignored;
         return fs::exists(run / temporary) && fs::file_size(run / temporary, ignored) > 500000;
       }, 120)) {
-    std::ofstream filler(small / "filler", std::ios::binary);  // until the file system is full
-    const std::string block(4096, 'x');
-    while (filler.write(block.data(), block.size())) {
+    {
+      std::ofstream filler(small / "filler", std::ios::binary);  // until the file system is full
+      const std::string block(4096, 'x');
+      while (filler.write(block.data(), block.size())) {
+      }
     }
     filled = true;
+    kill(pid, SIGCONT);
   }
   int status = 0;
   waitpid(pid, &status, 0);

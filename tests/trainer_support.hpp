@@ -3,6 +3,7 @@
 // tiny dataset rendered once per process, the tiny config with keys changed, a checkpoint's
 // contents, and the command-line program run in a child process.
 #include <fcntl.h>
+#include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -132,6 +133,24 @@ inline bool wait_for(Condition condition, double seconds) {
   while (std::chrono::steady_clock::now() < deadline) {
     if (condition()) return true;
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  return false;
+}
+
+// Freezes process `pid` (SIGSTOP) at the first moment `condition` holds: a real point of its work,
+// not a pause it was told to make. The condition is polled without sleeping, then checked again
+// once the process has stopped; if the process moved on in between, it continues and the wait goes
+// on. True when the process is stopped with the condition holding (SIGCONT or SIGKILL it then).
+template <typename Condition>
+inline bool stop_when(pid_t pid, Condition condition, double seconds) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
+  while (std::chrono::steady_clock::now() < deadline) {
+    if (!condition()) continue;
+    kill(pid, SIGSTOP);
+    int status = 0;
+    if (waitpid(pid, &status, WUNTRACED) != pid || !WIFSTOPPED(status)) return false;  // it ended first
+    if (condition()) return true;
+    kill(pid, SIGCONT);
   }
   return false;
 }

@@ -7,10 +7,8 @@
 #include <cerrno>
 #include <cstring>
 #include <cmath>
-#include <chrono>
 #include <cstdlib>
 #include <filesystem>
-#include <thread>
 
 #include "core/error.hpp"
 #include "io/parameter_io.hpp"
@@ -34,18 +32,11 @@ uint64_t scalar(const Hdf5File& file, const std::string& dataset) {
   return file.read_exactly<T>(dataset, {1})[0];
 }
 
-// A test seam: with MAGICVO_CHECKPOINT_PAUSE_MS set, writing pauses half-way through the temporary
-// file, so a test can kill the process mid-save and show that the previous checkpoint survives.
-void pause_for_tests() {
-  if (const char* ms = std::getenv("MAGICVO_CHECKPOINT_PAUSE_MS"))
-    std::this_thread::sleep_for(std::chrono::milliseconds(std::atol(ms)));
-}
-
 template <typename T>
 void write_checkpoint_file(Hdf5File& file, MagicVO<T>& model, Optimizer<T>* optimizer, const TrainingState& state) {
   file.write<int64_t>("/format_version", {1}, {kCheckpointVersion});
   save_parameters(file, "/model", model.parameters());
-  pause_for_tests();  // (no flush here: HDF5 truncates the file to its end at every flush, undoing the reservation)
+  // (No flush here or below: HDF5 truncates the file to its end at every flush, undoing the reservation.)
   if (optimizer) {
     file.write_string("/optimizer/type", optimizer->type());
     file.write<uint64_t>("/optimizer/steps", {1}, {optimizer->steps()});
