@@ -1,9 +1,16 @@
 find_package(GTest REQUIRED)
 include(GoogleTest)
 
+# What only the tests use, kept out of the library: the host reference layers in double precision,
+# the device under test and the helpers (support/).
+file(GLOB MAGICVO_TEST_SUPPORT_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/support/*.cpp)
+add_library(magicvo_test_support STATIC ${MAGICVO_TEST_SUPPORT_SOURCES})
+target_include_directories(magicvo_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/support)
+target_link_libraries(magicvo_test_support PUBLIC magicvo_core GTest::gtest)
+
 file(GLOB MAGICVO_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
 add_executable(magicvo_tests ${MAGICVO_TEST_SOURCES})
-target_link_libraries(magicvo_tests PRIVATE magicvo_core GTest::gtest GTest::gtest_main)
+target_link_libraries(magicvo_tests PRIVATE magicvo_test_support GTest::gtest_main)
 # Tests that run the command-line program find it here; shared/ (beside the project) is optional.
 target_compile_definitions(magicvo_tests PRIVATE MAGICVO_CLI_PATH="$<TARGET_FILE:magicvo>"
                            MAGICVO_SOURCE_DIR="${PROJECT_SOURCE_DIR}"

@@ -15,7 +15,7 @@
 #include "layers/activation.hpp"
 #include "layers/conv2d.hpp"
 #include "model/flownet_encoder.hpp"
-#include "reference/reference_layers.hpp"
+#include "reference_layers.hpp"
 #include "test_support.hpp"
 
 namespace magicvo {

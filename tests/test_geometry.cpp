@@ -77,7 +77,7 @@ TEST(Geometry, RealKittiTrajectoriesRoundTrip) {
   for (int sequence = 0; sequence <= 10; ++sequence) {
     auto poses = read_poses_file((folder / fmt::format("{:02d}.txt", sequence)).string());
     worst_raw = std::max(worst_raw, max_trajectory_error(poses));
-    for (auto& pose : poses) pose = orthonormalized(pose);
+    for (auto& pose : poses) pose = testing::orthonormalized(pose);
     const double error = max_trajectory_error(poses);
     worst = std::max(worst, error);
     EXPECT_LT(error, 1e-8) << "sequence " << sequence;  // metres (and rotation entries), over up to 4661 steps

@@ -15,7 +15,7 @@
 #include "layers/lstm.hpp"
 #include "model/pose_head.hpp"
 #include "optim/grad_clip.hpp"
-#include "reference/reference_layers.hpp"
+#include "reference_layers.hpp"
 #include "test_support.hpp"
 
 namespace magicvo {
@@ -26,15 +26,22 @@ std::vector<double> as_double(const std::vector<T>& values) {
   return std::vector<double>(values.begin(), values.end());
 }
 
+// Parameter `which` (0 W_ih, 1 W_hh, 2 b_ih, 3 b_hh) of one layer and direction, by its position in
+// parameters(), which lists them in PyTorch's order (layer, direction, then those four).
+template <typename T>
+Parameter<T>& lstm_parameter(Lstm<T>& lstm, size_t layer, size_t direction, size_t which) {
+  return *lstm.parameters().at((layer * lstm.directions() + direction) * 4 + which);
+}
+
 template <typename T>
 std::vector<std::vector<reference::LstmDirectionWeights>> weights_of(Lstm<T>& lstm) {
   std::vector<std::vector<reference::LstmDirectionWeights>> all(lstm.config().layers);
   for (size_t l = 0; l < lstm.config().layers; ++l)
     for (size_t d = 0; d < lstm.directions(); ++d)
-      all[l].push_back({as_double(lstm.parameter(l, d, 0).value.download()),
-                        as_double(lstm.parameter(l, d, 1).value.download()),
-                        as_double(lstm.parameter(l, d, 2).value.download()),
-                        as_double(lstm.parameter(l, d, 3).value.download())});
+      all[l].push_back({as_double(lstm_parameter(lstm, l, d, 0).value.download()),
+                        as_double(lstm_parameter(lstm, l, d, 1).value.download()),
+                        as_double(lstm_parameter(lstm, l, d, 2).value.download()),
+                        as_double(lstm_parameter(lstm, l, d, 3).value.download())});
   return all;
 }
 
@@ -89,8 +96,8 @@ TEST(Lstm, GateOrderIsIFGO) {
   const double s0 = 0.5, s1 = 1.0 / (1.0 + std::exp(-1.0)), g1 = std::tanh(1.0);
   auto run = [&](std::vector<double> weight_ih) {
     Lstm<double> lstm(context, "lstm", {1, 1, 1, false, 0.0});
-    lstm.parameter(0, 0, 0).value.upload(weight_ih);
-    for (size_t which = 1; which < 4; ++which) lstm.parameter(0, 0, which).value.fill(0.0);
+    lstm_parameter(lstm, 0, 0, 0).value.upload(weight_ih);
+    for (size_t which = 1; which < 4; ++which) lstm_parameter(lstm, 0, 0, which).value.fill(0.0);
     auto x = Tensor<double>::from_host(context, {1, 2, 1}, {1.0, 1.0});
     RandomStream stream;
     return lstm.forward(x, stream, false).download();

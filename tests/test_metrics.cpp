@@ -117,7 +117,7 @@ TEST(KittiMetric, RealTrajectoriesWithPerturbedCopies) {
     // Every relative translation 2% too long, rotations untouched: each segment's error is then
     // 2% of its chord |t(inv(G_f) G_l)|, at most 2% of its length (equal on straight segments).
     std::vector<Pose> ortho = gt;
-    for (auto& p : ortho) p = orthonormalized(p);
+    for (auto& p : ortho) p = testing::orthonormalized(p);
     auto scaled = relative_vectors(ortho);
     for (auto& v : scaled)
       for (int k = 0; k < 3; ++k) v[k] *= 1.02;

@@ -38,19 +38,6 @@ Pose rigid_inverse(const Pose& pose) {
   return inverse;
 }
 
-Pose orthonormalized(const Pose& pose) {
-  const Eigen::JacobiSVD<Eigen::Matrix3d> svd(pose.topLeftCorner<3, 3>(), Eigen::ComputeFullU | Eigen::ComputeFullV);
-  Eigen::Matrix3d rotation = svd.matrixU() * svd.matrixV().transpose();
-  if (rotation.determinant() < 0) {
-    Eigen::Matrix3d u = svd.matrixU();
-    u.col(2) *= -1;
-    rotation = u * svd.matrixV().transpose();
-  }
-  Pose out = pose;
-  out.topLeftCorner<3, 3>() = rotation;
-  return out;
-}
-
 Pose relative_pose(const Pose& from, const Pose& to) { return rigid_inverse(from) * to; }
 
 std::vector<PoseVector> relative_vectors(const std::vector<Pose>& poses) {

@@ -32,10 +32,6 @@ Pose relative_pose(const Pose& from, const Pose& to);  // inv(from) * to
 // The inverse of a rigid transform, exactly: [R^T | -R^T t].
 Pose rigid_inverse(const Pose& pose);
 
-// The pose with its 3x3 part replaced by the nearest rotation (SVD). KITTI's files print rotations
-// to 7 digits, slightly off orthonormal; Euler angles can only describe true rotations.
-Pose orthonormalized(const Pose& pose);
-
 // The relative pose vectors of consecutive poses: n poses give n-1 vectors.
 std::vector<PoseVector> relative_vectors(const std::vector<Pose>& poses);
 // Composes relative pose vectors into an absolute trajectory starting at `start`: n vectors give

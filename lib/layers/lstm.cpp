@@ -42,14 +42,6 @@ ParameterList<T> Lstm<T>::parameters() {
 }
 
 template <typename T>
-Parameter<T>& Lstm<T>::parameter(size_t layer, size_t direction, size_t which) {
-  Direction& d = layers_.at(layer).directions.at(direction);
-  Parameter<T>* all[] = {&d.weight_ih, &d.weight_hh, &d.bias_ih, &d.bias_hh};
-  if (which >= 4) fail("LSTM '{}': parameter index {} out of range", prefix_, which);
-  return *all[which];
-}
-
-template <typename T>
 void Lstm<T>::init_default(HostRandom& random) {
   const double bound = 1.0 / std::sqrt(static_cast<double>(config_.hidden_size));
   for (auto* p : parameters()) p->init_uniform(random, bound);

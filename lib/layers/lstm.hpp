@@ -35,7 +35,6 @@ class Lstm {
   size_t output_size() const { return directions() * config_.hidden_size; }
   // In nn.LSTM's order: per layer, weight_ih, weight_hh, bias_ih, bias_hh, then the _reverse ones.
   ParameterList<T> parameters();
-  Parameter<T>& parameter(size_t layer, size_t direction, size_t which);  // which: 0 W_ih, 1 W_hh, 2 b_ih, 3 b_hh
   // PyTorch's default: every parameter ~ U(-1/sqrt(H), 1/sqrt(H)).
   void init_default(HostRandom& random);
 

@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "core/process.hpp"
+#include "geometry/pose_geometry.hpp"
 #include "runtime/context.hpp"
 
 namespace magicvo::testing {
@@ -48,5 +49,9 @@ using magicvo::run_command;
   } while (0)
 
 namespace magicvo::testing {
+
+// The pose with its 3x3 part replaced by the nearest rotation (SVD). KITTI's files print rotations
+// to 7 digits, slightly off orthonormal; Euler angles can only describe true rotations.
+Pose orthonormalized(const Pose& pose);
 
 }  // namespace magicvo::testing

@@ -1,4 +1,4 @@
-#include "reference/reference_layers.hpp"
+#include "reference_layers.hpp"
 
 #include <cmath>
 

@@ -3,6 +3,8 @@
 #include <cstdlib>
 #include <memory>
 
+#include <Eigen/SVD>
+
 #include "core/error.hpp"
 
 namespace magicvo::testing {
@@ -41,6 +43,19 @@ std::string error_of(const std::function<void()>& action) {
     return error.what();
   }
   return "";
+}
+
+Pose orthonormalized(const Pose& pose) {
+  const Eigen::JacobiSVD<Eigen::Matrix3d> svd(pose.topLeftCorner<3, 3>(), Eigen::ComputeFullU | Eigen::ComputeFullV);
+  Eigen::Matrix3d rotation = svd.matrixU() * svd.matrixV().transpose();
+  if (rotation.determinant() < 0) {
+    Eigen::Matrix3d u = svd.matrixU();
+    u.col(2) *= -1;
+    rotation = u * svd.matrixV().transpose();
+  }
+  Pose out = pose;
+  out.topLeftCorner<3, 3>() = rotation;
+  return out;
 }
 
 }  // namespace magicvo::testing
