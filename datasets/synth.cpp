@@ -637,6 +637,83 @@ Eigen::Matrix<double, 3, 4> kitti_projection(int width, int height) {
   return p;
 }
 
+namespace {
+
+// Frame `index` of a sequence, seen from `pose` through `projection`, with ss x ss rays a pixel.
+cv::Mat render_frame(const Street& street, const Pose& pose, size_t index, int width, int height,
+                     const Eigen::Matrix<double, 3, 4>& projection, int ss) {
+  const double fx = projection(0, 0), fy = projection(1, 1), cx = projection(0, 2), cy = projection(1, 2);
+  const Eigen::Matrix3d r = pose.topLeftCorner<3, 3>();
+  const Eigen::Vector3d origin = pose.topRightCorner<3, 1>();
+  // Bin the nearby boxes into screen tiles by their projected bounds, so each ray tests only
+  // the few boxes that can cover its pixel.
+  const auto nearby = street.boxes_near(origin, 160.0);
+  constexpr int kTile = 16;
+  const int tiles_x = (width + kTile - 1) / kTile, tiles_y = (height + kTile - 1) / kTile;
+  std::vector<std::vector<const Box*>> tiles(size_t(tiles_x) * tiles_y);
+  for (const Box* box : nearby) {
+    double u0 = INFINITY, u1 = -INFINITY, v0 = INFINITY, v1 = -INFINITY;
+    int in_front = 0;
+    bool straddles = false;
+    for (const auto& corner : Street::corners(*box)) {
+      const Eigen::Vector3d c = r.transpose() * (corner - origin);
+      if (c.z() < 0.05) {
+        straddles = true;
+        continue;
+      }
+      ++in_front;
+      u0 = std::min(u0, fx * c.x() / c.z() + cx);
+      u1 = std::max(u1, fx * c.x() / c.z() + cx);
+      v0 = std::min(v0, fy * c.y() / c.z() + cy);
+      v1 = std::max(v1, fy * c.y() / c.z() + cy);
+    }
+    if (in_front == 0) continue;  // wholly behind the camera
+    if (straddles) u0 = v0 = -INFINITY, u1 = v1 = INFINITY;  // partly behind: anywhere on screen
+    const int tx0 = std::max(0, int(std::floor(u0 - 1)) / kTile), tx1 = std::min(tiles_x - 1, int(std::min(u1 + 1, 1e6)) / kTile);
+    const int ty0 = std::max(0, int(std::floor(v0 - 1)) / kTile), ty1 = std::min(tiles_y - 1, int(std::min(v1 + 1, 1e6)) / kTile);
+    if (u1 < 0 || v1 < 0 || u0 > width || v0 > height) continue;
+    for (int ty = ty0; ty <= ty1; ++ty)
+      for (int tx = tx0; tx <= tx1; ++tx) tiles[size_t(ty) * tiles_x + tx].push_back(box);
+  }
+  cv::Mat image(height, width, CV_8UC3);
+  for (int v = 0; v < height; ++v)
+    for (int u = 0; u < width; ++u) {
+      const auto& candidates = tiles[size_t(v / kTile) * tiles_x + u / kTile];
+      Eigen::Vector3d sum(0, 0, 0);
+      for (int a = 0; a < ss; ++a)
+        for (int b = 0; b < ss; ++b) {
+          const double pu = u + (a + 0.5) / ss, pv = v + (b + 0.5) / ss;
+          const Eigen::Vector3d direction = (r * Eigen::Vector3d((pu - cx) / fx, (pv - cy) / fy, 1.0)).normalized();
+          sum += street.trace(index, origin, direction, candidates);
+        }
+      sum /= double(ss * ss);
+      auto to_byte = [](double c) { return cv::saturate_cast<uint8_t>(std::lround(clamp(c, 0, 1) * 255)); };
+      image.at<cv::Vec3b>(v, u) = cv::Vec3b(to_byte(sum.z()), to_byte(sum.y()), to_byte(sum.x()));  // BGR
+    }
+  return image;
+}
+
+// Beside the images, what a KITTI sequence has: times.txt, calib.txt and the poses.
+void write_sequence_files(const fs::path& sequence, const std::string& root, const std::string& id,
+                          const std::vector<Pose>& poses, const Eigen::Matrix<double, 3, 4>& projection) {
+  std::string times;
+  for (size_t i = 0; i < poses.size(); ++i) times += fmt::format("{:.6e}\n", i * 0.1);
+  write_text(sequence / "times.txt", times);
+  std::string calib;
+  for (int camera = 0; camera < 4; ++camera) {
+    Eigen::Matrix<double, 3, 4> p = projection;
+    if (camera < 2) p.col(3).setZero();  // the grey cameras: cam0 is the reference
+    calib += fmt::format("P{}:", camera);
+    for (int k = 0; k < 12; ++k) calib += fmt::format(" {:.12e}", p(k / 4, k % 4));
+    calib += "\n";
+  }
+  calib += "Tr: 1 0 0 0 0 1 0 0 0 0 1 0\n";
+  write_text(sequence / "calib.txt", calib);
+  write_poses_file((fs::path(root) / "poses" / (id + ".txt")).string(), poses);
+}
+
+}  // namespace
+
 void render_sequence(const std::string& root, const std::string& id, const std::vector<Pose>& poses,
                      const RenderOptions& options) {
   if (options.width < 8 || options.height < 8) fail("render: image size {}x{} is too small", options.width, options.height);
@@ -650,7 +727,6 @@ void render_sequence(const std::string& root, const std::string& id, const std::
 
   const Street street(poses, options.seed);
   const auto projection = kitti_projection(options.width, options.height);
-  const double fx = projection(0, 0), fy = projection(1, 1), cx = projection(0, 2), cy = projection(1, 2);
   // Anti-aliasing where it is cheap; at KITTI's full size one ray per pixel keeps 1,000 frames
   // under a minute on two cores.
   const int ss = options.supersample ? options.supersample : (options.width * options.height <= 640 * 192 ? 2 : 1);
@@ -662,53 +738,7 @@ void render_sequence(const std::string& root, const std::string& id, const std::
   auto worker = [&] {
     for (size_t i; (i = next++) < poses.size() && !failed;) {
       try {
-        const Eigen::Matrix3d r = poses[i].topLeftCorner<3, 3>();
-        const Eigen::Vector3d origin = poses[i].topRightCorner<3, 1>();
-        // Bin the nearby boxes into screen tiles by their projected bounds, so each ray tests only
-        // the few boxes that can cover its pixel.
-        const auto nearby = street.boxes_near(origin, 160.0);
-        constexpr int kTile = 16;
-        const int tiles_x = (options.width + kTile - 1) / kTile, tiles_y = (options.height + kTile - 1) / kTile;
-        std::vector<std::vector<const Box*>> tiles(size_t(tiles_x) * tiles_y);
-        for (const Box* box : nearby) {
-          double u0 = INFINITY, u1 = -INFINITY, v0 = INFINITY, v1 = -INFINITY;
-          int in_front = 0;
-          bool straddles = false;
-          for (const auto& corner : Street::corners(*box)) {
-            const Eigen::Vector3d c = r.transpose() * (corner - origin);
-            if (c.z() < 0.05) {
-              straddles = true;
-              continue;
-            }
-            ++in_front;
-            u0 = std::min(u0, fx * c.x() / c.z() + cx);
-            u1 = std::max(u1, fx * c.x() / c.z() + cx);
-            v0 = std::min(v0, fy * c.y() / c.z() + cy);
-            v1 = std::max(v1, fy * c.y() / c.z() + cy);
-          }
-          if (in_front == 0) continue;  // wholly behind the camera
-          if (straddles) u0 = v0 = -INFINITY, u1 = v1 = INFINITY;  // partly behind: anywhere on screen
-          const int tx0 = std::max(0, int(std::floor(u0 - 1)) / kTile), tx1 = std::min(tiles_x - 1, int(std::min(u1 + 1, 1e6)) / kTile);
-          const int ty0 = std::max(0, int(std::floor(v0 - 1)) / kTile), ty1 = std::min(tiles_y - 1, int(std::min(v1 + 1, 1e6)) / kTile);
-          if (u1 < 0 || v1 < 0 || u0 > options.width || v0 > options.height) continue;
-          for (int ty = ty0; ty <= ty1; ++ty)
-            for (int tx = tx0; tx <= tx1; ++tx) tiles[size_t(ty) * tiles_x + tx].push_back(box);
-        }
-        cv::Mat image(options.height, options.width, CV_8UC3);
-        for (int v = 0; v < options.height; ++v)
-          for (int u = 0; u < options.width; ++u) {
-            const auto& candidates = tiles[size_t(v / kTile) * tiles_x + u / kTile];
-            Eigen::Vector3d sum(0, 0, 0);
-            for (int a = 0; a < ss; ++a)
-              for (int b = 0; b < ss; ++b) {
-                const double pu = u + (a + 0.5) / ss, pv = v + (b + 0.5) / ss;
-                const Eigen::Vector3d direction = (r * Eigen::Vector3d((pu - cx) / fx, (pv - cy) / fy, 1.0)).normalized();
-                sum += street.trace(i, origin, direction, candidates);
-              }
-            sum /= double(ss * ss);
-            auto to_byte = [](double c) { return cv::saturate_cast<uint8_t>(std::lround(clamp(c, 0, 1) * 255)); };
-            image.at<cv::Vec3b>(v, u) = cv::Vec3b(to_byte(sum.z()), to_byte(sum.y()), to_byte(sum.x()));  // BGR
-          }
+        const cv::Mat image = render_frame(street, poses[i], i, options.width, options.height, projection, ss);
         const std::string path = (images / fmt::format("{:06d}.png", i)).string();
         if (!cv::imwrite(path, image)) fail("{}: cannot write the image", path);
       } catch (const std::exception& error) {
@@ -724,20 +754,7 @@ void render_sequence(const std::string& root, const std::string& id, const std::
   for (auto& thread : threads) thread.join();
   if (failed) fail("rendering sequence {}: {}", id, failure);
 
-  std::string times;
-  for (size_t i = 0; i < poses.size(); ++i) times += fmt::format("{:.6e}\n", i * 0.1);
-  write_text(sequence / "times.txt", times);
-  std::string calib;
-  for (int camera = 0; camera < 4; ++camera) {
-    Eigen::Matrix<double, 3, 4> p = projection;
-    if (camera < 2) p.col(3).setZero();  // the grey cameras: cam0 is the reference
-    calib += fmt::format("P{}:", camera);
-    for (int k = 0; k < 12; ++k) calib += fmt::format(" {:.12e}", p(k / 4, k % 4));
-    calib += "\n";
-  }
-  calib += "Tr: 1 0 0 0 0 1 0 0 0 0 1 0\n";
-  write_text(sequence / "calib.txt", calib);
-  write_poses_file((fs::path(root) / "poses" / (id + ".txt")).string(), poses);
+  write_sequence_files(sequence, root, id, poses, projection);
 }
 
 std::vector<double> camera_heights_above_road(const std::vector<Pose>& poses) {

@@ -157,27 +157,8 @@ class Section {
   std::set<std::string> used_;
 };
 
-}  // namespace
-
-Config parse_config(const std::string& text, const std::string& source) {
-  YAML::Node root;
-  try {
-    root = YAML::Load(text);
-  } catch (const YAML::Exception& error) {
-    fail("config {}:{}:{}: not valid YAML: {}", source, error.mark.line + 1, error.mark.column + 1, error.msg);
-  }
-  if (!root.IsNull() && !root.IsMap()) fail("config {}: the file must be a mapping of sections (model:, data:, ...)", source);
-  const std::set<std::string> sections = {"model", "data", "train", "loss", "optimizer", "clip", "gemm", "distributed"};
-  if (root.IsMap())
-    for (const auto& [name, node] : keys_of(root, source, ""))
-      if (!sections.count(name))
-        fail("config {}: unknown section '{}' (known: clip, data, distributed, gemm, loss, model, optimizer, train)", where(source, node),
-             name);
-
-Config config;
-  config.source = source;
-  config.text = text;
-
+// model: the network's sizes and initialisation, and the seed.
+void read_model(const YAML::Node& root, const std::string& source, Config& config) {
   Section model(root, source, "model");
   ModelConfig& m = config.model;
   m.frame_channels = model.count("frame_channels", m.frame_channels, 3, 3);  // RGB frames only, for now
@@ -195,7 +176,10 @@ Config config;
   m.standardize_pose = model.flag("standardize_pose", m.standardize_pose);
   config.seed = model.count("seed", config.seed, 0, UINT64_MAX);
   model.finish();
+}
 
+// data: where the sequences are and how they are cut into windows.
+void read_data(const YAML::Node& root, const std::string& source, Config& config) {
   Section data(root, source, "data");
   DataConfig& d = config.data;
   d.root = data.text("root", d.root);
@@ -211,7 +195,10 @@ Config config;
   d.cache_frames = data.flag("cache_frames", d.cache_frames);
   d.stats_every = data.count("stats_every", d.stats_every, 1, 1 << 30);
   data.finish();
+}
 
+// train: the run's length, checkpoints, validation and pretrained weights.
+void read_train(const YAML::Node& root, const std::string& source, Config& config) {
   Section train(root, source, "train");
   TrainConfig& t = config.train;
   t.epochs = train.count("epochs", t.epochs, 1, 1 << 30);
@@ -223,11 +210,10 @@ Config config;
   t.pretrained = train.text("pretrained", t.pretrained);
   t.freeze_encoder = train.flag("freeze_encoder", t.freeze_encoder);
   train.finish();
+}
 
-  Section loss(root, source, "loss");
-  config.loss.rotation_weight = loss.number("rotation_weight", config.loss.rotation_weight, 0.0);
-  loss.finish();
-
+// optimizer: the update rule and its schedule.
+void read_optimizer(const YAML::Node& root, const std::string& source, Config& config) {
   Section optimizer(root, source, "optimizer");
   OptimizerConfig& o = config.optimizer;
   o.type = optimizer.choice("type", o.type);
@@ -244,7 +230,17 @@ Config config;
   o.adam_eps = optimizer.number("adam_eps", o.adam_eps, 0.0);
   o.momentum = optimizer.number("momentum", o.momentum, 0.0, 0.999999);
   optimizer.finish();
+}
 
+// loss: the rotation's weight (eq. 5).
+void read_loss(const YAML::Node& root, const std::string& source, Config& config) {
+  Section loss(root, source, "loss");
+  config.loss.rotation_weight = loss.number("rotation_weight", config.loss.rotation_weight, 0.0);
+  loss.finish();
+}
+
+// clip: and gemm:, a key or two each.
+void read_clip_and_gemm(const YAML::Node& root, const std::string& source, Config& config) {
   Section clip(root, source, "clip");
   config.clip.max_norm = clip.number("max_norm", config.clip.max_norm, 0.0);
   config.clip.scope = clip.choice("scope", config.clip.scope);
@@ -253,7 +249,10 @@ Config config;
   Section gemm(root, source, "gemm");
   config.gemm_backend = gemm.choice("backend", config.gemm_backend);
   gemm.finish();
+}
 
+// distributed: how ranks exchange gradients and watch each other.
+void read_distributed(const YAML::Node& root, const std::string& source, Config& config) {
   Section distributed(root, source, "distributed");
   DistributedConfig& dc = config.distributed;
   dc.bucket_mb = distributed.number("bucket_mb", dc.bucket_mb, 0.001, 1 << 20);
@@ -262,6 +261,35 @@ Config config;
   dc.timeout_seconds = distributed.number("timeout_seconds", dc.timeout_seconds, 1.0);
   dc.devices = distributed.text("devices", dc.devices);
   distributed.finish();
+}
+
+}  // namespace
+
+Config parse_config(const std::string& text, const std::string& source) {
+  YAML::Node root;
+  try {
+    root = YAML::Load(text);
+  } catch (const YAML::Exception& error) {
+    fail("config {}:{}:{}: not valid YAML: {}", source, error.mark.line + 1, error.mark.column + 1, error.msg);
+  }
+  if (!root.IsNull() && !root.IsMap()) fail("config {}: the file must be a mapping of sections (model:, data:, ...)", source);
+  const std::set<std::string> sections = {"model", "data", "train", "loss", "optimizer", "clip", "gemm", "distributed"};
+  if (root.IsMap())
+    for (const auto& [name, node] : keys_of(root, source, ""))
+      if (!sections.count(name))
+        fail("config {}: unknown section '{}' (known: clip, data, distributed, gemm, loss, model, optimizer, train)", where(source, node),
+             name);
+
+  Config config;
+  config.source = source;
+  config.text = text;
+  read_model(root, source, config);
+  read_data(root, source, config);
+  read_train(root, source, config);
+  read_loss(root, source, config);
+  read_optimizer(root, source, config);
+  read_clip_and_gemm(root, source, config);
+  read_distributed(root, source, config);
   return config;
 }
 

@@ -14,77 +14,100 @@ ParameterList<T> clipped_parameters(MagicVO<T>& model, const ClipConfig& clip) {
   return clip.scope == ClipScope::kAll ? model.parameters() : model.lstm().parameters();
 }
 
+namespace {
+
+// Forward, the loss terms and backward (on a rank without a window, zero gradients), then, with
+// ranks, the exchange's sums. Returns the loss terms: the device's, or after an exchange the global
+// batch's, whose values are then already in term_values.
 template <typename T>
-StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tensor<T>& frames, const Tensor<T>& target,
-                         RandomStream& stream, const LossConfig& loss, const ClipConfig& clip,
-                         GradientExchange<T>* exchange) {
-  StepResult result;
+const Tensor<T>& loss_and_gradients(MagicVO<T>& model, const Tensor<T>& frames, const Tensor<T>& target,
+                                    RandomStream& stream, const LossConfig& loss, GradientExchange<T>* exchange,
+                                    std::vector<T>& term_values) {
   Context& context = model.context();
-  {
-    ProfiledStage stage(context, "zero gradients");
-    model.zero_grad();
-  }
   auto& buffers = model.step_buffers();
-  if (buffers.control.empty()) buffers.control = Tensor<T>(context, {3});
-  Tensor<T>& dpose = buffers.dpose;
-  Tensor<T>& control = buffers.control;
-  const Tensor<T>* terms = &buffers.loss_terms;
-  std::vector<T> term_values;
   if (frames.empty() && !exchange) fail("training step: no frames");
   if (!frames.empty()) {
     const Tensor<T>& pose = model.forward(frames, stream, /*training=*/true);
     if (target.shape() != pose.shape())
       fail("training step: targets have shape {}, the poses {}", shape_string(target.shape()),
            shape_string(pose.shape()));
-    if (dpose.empty() || dpose.shape() != pose.shape()) {
-      dpose = Tensor<T>(context, pose.shape());
+    if (buffers.dpose.empty() || buffers.dpose.shape() != pose.shape()) {
+      buffers.dpose = Tensor<T>(context, pose.shape());
       buffers.loss_terms = Tensor<T>(context, {pose.numel() / kPoseSize});
     }
     {
       ProfiledStage stage(context, "loss");
       const size_t steps = pose.shape()[1];
-      pose_loss_terms(pose, target, loss.rotation_weight, dpose, buffers.loss_terms,
+      pose_loss_terms(pose, target, loss.rotation_weight, buffers.dpose, buffers.loss_terms,
                       stream.batch_total ? stream.batch_total * steps : 0);
     }
-    model.backward(dpose, exchange ? exchange->ready_callback() : GradientsReady<T>{});
+    model.backward(buffers.dpose, exchange ? exchange->ready_callback() : GradientsReady<T>{});
   } else {
     exchange->ready(model.parameters());  // a rank without a window adds zeros
   }
-  if (exchange) {
-    ProfiledStage stage(context, "gradient exchange");
-    exchange->finish();
-    terms = &exchange->gather_loss_terms(frames.empty() ? Tensor<T>() : buffers.loss_terms, stream, term_values);
-  }
-  // Every gradient's sum of squares, then the step's control on the device (the clipping
-  // coefficient, and whether anything was not finite), which the optimizer's kernels apply: the
-  // update needs no read back, and a non-finite loss or gradient leaves every tensor as it was.
-  const ParameterList<T> parameters = model.parameters();
-  std::vector<const Tensor<T>*> gradients;
-  for (auto* p : parameters) gradients.push_back(&p->grad);
+  if (!exchange) return buffers.loss_terms;
+  ProfiledStage stage(context, "gradient exchange");
+  exchange->finish();
+  return exchange->gather_loss_terms(frames.empty() ? Tensor<T>() : buffers.loss_terms, stream, term_values);
+}
+
+// Every gradient's sum of squares, and the clipped set as a range of the parameters.
+template <typename T>
+struct GradientSquares {
   SquareSums<T> squares;
   ParameterList<T> clipped;
   size_t clip_begin = 0, clip_end = 0;
-  {
-    ProfiledStage stage(context, "gradient norms");
-    squares = enqueue_sums_of_squares(gradients, buffers.square_sums.empty() ? nullptr : &buffers.square_sums);
-    buffers.square_sums = squares.partial;
-    if (clip.max_norm > 0) {
-      clipped = clipped_parameters(model, clip);
-      // The clipped set is a run of consecutive parameters (all of them, or the Bi-LSTM's).
-      const auto at = std::find(parameters.begin(), parameters.end(), clipped.front());
-      clip_begin = size_t(at - parameters.begin());
-      clip_end = clip_begin + clipped.size();
-      if (clip_end > parameters.size() || !std::equal(clipped.begin(), clipped.end(), at))
-        fail("training step: clip.scope '{}' is not a run of consecutive parameters", name_of(clip.scope));
-    }
-    launch(context, context.kernel("reduce", "step_control", precision_options<T>()), cl::NDRange(1),
-           as_int(squares.first.back()), as_int(squares.first[clip_begin]), as_int(squares.first[clip_end]),
-           T(clip.max_norm), as_int(terms->numel()), squares.partial.empty() ? control : squares.partial, *terms,
-           control);
+};
+
+// The sums of squares, then the step's control on the device (the clipping coefficient, and
+// whether anything was not finite), which the optimizer's kernels apply: the update needs no read
+// back, and a non-finite loss or gradient leaves every tensor as it was.
+template <typename T>
+GradientSquares<T> enqueue_step_control(MagicVO<T>& model, const ParameterList<T>& parameters, const ClipConfig& clip,
+                                        const Tensor<T>& terms) {
+  Context& context = model.context();
+  auto& buffers = model.step_buffers();
+  if (buffers.control.empty()) buffers.control = Tensor<T>(context, {3});
+  ProfiledStage stage(context, "gradient norms");
+  std::vector<const Tensor<T>*> gradients;
+  for (auto* p : parameters) gradients.push_back(&p->grad);
+  GradientSquares<T> g;
+  g.squares = enqueue_sums_of_squares(gradients, buffers.square_sums.empty() ? nullptr : &buffers.square_sums);
+  buffers.square_sums = g.squares.partial;
+  if (clip.max_norm > 0) {
+    g.clipped = clipped_parameters(model, clip);
+    // The clipped set is a run of consecutive parameters (all of them, or the Bi-LSTM's).
+    const auto at = std::find(parameters.begin(), parameters.end(), g.clipped.front());
+    g.clip_begin = size_t(at - parameters.begin());
+    g.clip_end = g.clip_begin + g.clipped.size();
+    if (g.clip_end > parameters.size() || !std::equal(g.clipped.begin(), g.clipped.end(), at))
+      fail("training step: clip.scope '{}' is not a run of consecutive parameters", name_of(clip.scope));
   }
+  const SquareSums<T>& sq = g.squares;
+  launch(context, context.kernel("reduce", "step_control", precision_options<T>()), cl::NDRange(1),
+         as_int(sq.first.back()), as_int(sq.first[g.clip_begin]), as_int(sq.first[g.clip_end]), T(clip.max_norm),
+         as_int(terms.numel()), sq.partial.empty() ? buffers.control : sq.partial, terms, buffers.control);
+  return g;
+}
+
+}  // namespace
+
+template <typename T>
+StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tensor<T>& frames, const Tensor<T>& target,
+                         RandomStream& stream, const LossConfig& loss, const ClipConfig& clip,
+                         GradientExchange<T>* exchange) {
+  Context& context = model.context();
+  {
+    ProfiledStage stage(context, "zero gradients");
+    model.zero_grad();
+  }
+  std::vector<T> term_values;
+  const Tensor<T>& terms = loss_and_gradients(model, frames, target, stream, loss, exchange, term_values);
+  const ParameterList<T> parameters = model.parameters();
+  const GradientSquares<T> g = enqueue_step_control(model, parameters, clip, terms);
   {
     ProfiledStage stage(context, "optimizer");
-    optimizer.step(control, clipped);
+    optimizer.step(model.step_buffers().control, g.clipped);
   }
   // The step's one wait: the loss terms (already on the host after an exchange) and the partial
   // sums, read when the update is done.
@@ -92,14 +115,15 @@ StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tenso
   {
     ProfiledStage stage(context, "read back");
     if (!exchange) {
-      term_values.resize(terms->numel());
-      context.queue().enqueueReadBuffer(terms->buffer(), CL_FALSE, terms->offset() * sizeof(T),
+      term_values.resize(terms.numel());
+      context.queue().enqueueReadBuffer(terms.buffer(), CL_FALSE, terms.offset() * sizeof(T),
                                         term_values.size() * sizeof(T), term_values.data());
     }
-    if (!squares.partial.empty()) partial = squares.partial.download();  // blocking, after the read above
+    if (!g.squares.partial.empty()) partial = g.squares.partial.download();  // blocking, after the read above
   }
+  StepResult result;
   result.loss = pose_loss_from_terms(term_values);
-  const std::vector<double> sums = tensor_sums(squares, partial);
+  const std::vector<double> sums = tensor_sums(g.squares, partial);
   if (!std::isfinite(result.loss)) result.non_finite = "loss";
   for (size_t i = 0; i < parameters.size() && result.non_finite.empty(); ++i)
     if (!std::isfinite(sums[i])) result.non_finite = parameters[i]->name + " (gradient)";
@@ -107,7 +131,7 @@ StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tenso
     optimizer.discard_last_step();  // the device skipped it
     return result;
   }
-  if (clip.max_norm > 0) result.grad_norm = std::sqrt(range_sum(squares, partial, clip_begin, clip_end));
+  if (clip.max_norm > 0) result.grad_norm = std::sqrt(range_sum(g.squares, partial, g.clip_begin, g.clip_end));
   return result;
 }
 

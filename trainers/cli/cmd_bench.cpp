@@ -278,65 +278,70 @@ double peak_rss_mib(int who) {
 // model, next to PyTorch's time for the same step measured in the same run by
 // scripts/torch_magicvo.py (when python3-torch is installed). Then the same step once more with
 // the per-stage profile on (runtime/profile.hpp), whose stages wait for the device at each end.
-void bench_step(const StepBenchOptions& o) {
-  const Config config = load_config(o.config);
-  const ModelConfig& m = config.model;
-  nlohmann::json report;
-  double ours = 0, profiled = std::numeric_limits<double>::infinity();
+// The step's best time over the repeats, and the stages of its fastest profiled run.
+struct StepMeasurement {
+  double seconds = 0, profiled = std::numeric_limits<double>::infinity();
   std::vector<StageProfile::Stage> stages;
   std::map<std::string, StageWork> work;
-  {
-    Context context = Context::open(o.device);
-    set_gemm_backend(context, config.gemm_backend);
-    SyntheticStep synthetic(context, config, o.batch, o.steps);
-    MagicVO<float>& model = synthetic.model;
-    report["device"] = context.info().name;
-    report["gemm_backend"] = name_of(gemm_backend(context));
-    report["config"] = o.config;
-    report["batch"] = o.batch;
-    report["steps"] = o.steps;
-    report["parameters"] = model.parameter_count();
-    if (!o.json)
-      fmt::print("device: {}; GEMM backend: {}\nconfig {}: {}x{} frames, encoder x{}, Bi-LSTM {}x{}, {} parameters; "
-                 "B={} T={}; {} {}\n",
-                 context.info().name, name_of(gemm_backend(context)), o.config, m.input_height,
-                 m.input_width, m.encoder.width_multiplier, m.lstm_layers, m.lstm_hidden, model.parameter_count(),
-                 o.batch, o.steps, name_of(config.optimizer.type),
-                 config.clip.max_norm > 0 ? std::string("+ clip ") + name_of(config.clip.scope) : "");
-    auto step = [&] { synthetic.run(); };
-    ours = best_time(context, o.repeats, step);
-    context.profile().set_enabled(true);
-    for (int r = 0; r < o.repeats; ++r) {  // the fastest profiled step's stages
-      context.profile().clear();
-      const auto start = std::chrono::steady_clock::now();
-      step();
-      context.finish();
-      const double total = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-      if (total < profiled) {
-        profiled = total;
-        stages = context.profile().stages();
-      }
+};
+
+StepMeasurement measure_step(const StepBenchOptions& o, const Config& config, nlohmann::json& report) {
+  StepMeasurement measured;
+  const ModelConfig& m = config.model;
+  Context context = Context::open(o.device);
+  set_gemm_backend(context, config.gemm_backend);
+  SyntheticStep synthetic(context, config, o.batch, o.steps);
+  MagicVO<float>& model = synthetic.model;
+  report["device"] = context.info().name;
+  report["gemm_backend"] = name_of(gemm_backend(context));
+  report["config"] = o.config;
+  report["batch"] = o.batch;
+  report["steps"] = o.steps;
+  report["parameters"] = model.parameter_count();
+  if (!o.json)
+    fmt::print("device: {}; GEMM backend: {}\nconfig {}: {}x{} frames, encoder x{}, Bi-LSTM {}x{}, {} parameters; "
+               "B={} T={}; {} {}\n",
+               context.info().name, name_of(gemm_backend(context)), o.config, m.input_height,
+               m.input_width, m.encoder.width_multiplier, m.lstm_layers, m.lstm_hidden, model.parameter_count(),
+               o.batch, o.steps, name_of(config.optimizer.type),
+               config.clip.max_norm > 0 ? std::string("+ clip ") + name_of(config.clip.scope) : "");
+  auto step = [&] { synthetic.run(); };
+  measured.seconds = best_time(context, o.repeats, step);
+  context.profile().set_enabled(true);
+  for (int r = 0; r < o.repeats; ++r) {  // the fastest profiled step's stages
+    context.profile().clear();
+    const auto start = std::chrono::steady_clock::now();
+    step();
+    context.finish();
+    const double total = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    if (total < measured.profiled) {
+      measured.profiled = total;
+      measured.stages = context.profile().stages();
     }
-    context.profile().set_enabled(false);
-    work = stage_work(model, config, o.batch, o.steps);
-  }  // the device memory is released before PyTorch runs
+  }
+  context.profile().set_enabled(false);
+  measured.work = stage_work(model, config, o.batch, o.steps);
+  return measured;  // the device memory is released before PyTorch runs
+}
+
+void report_step(const StepBenchOptions& o, const StepMeasurement& m, nlohmann::json& report) {
   const double pairs = double(o.batch * o.steps);
-  report["step_seconds"] = ours;
-  report["seconds_per_pair"] = ours / pairs;
+  report["step_seconds"] = m.seconds;
+  report["seconds_per_pair"] = m.seconds / pairs;
   report["peak_rss_mib"] = peak_rss_mib(RUSAGE_SELF);
-  report["profiled_step_seconds"] = profiled;
+  report["profiled_step_seconds"] = m.profiled;
   nlohmann::json stage_rows = nlohmann::json::array();
   if (!o.json) {
-    fmt::print("magicvo-cl: step {:.3f} s, {:.4f} s per pair, peak resident memory {:.0f} MiB\n", ours, ours / pairs,
+    fmt::print("magicvo-cl: step {:.3f} s, {:.4f} s per pair, peak resident memory {:.0f} MiB\n", m.seconds, m.seconds / pairs,
                peak_rss_mib(RUSAGE_SELF));
     fmt::print("per stage (a profiled step: each stage waits for the device at both ends; 'read back' is the step's "
                "one blocking read)\n{:<24} {:>10} {:>7} {:>12}\n", "stage", "ms", "share", "rate");
   }
   double staged = 0;
-  for (const auto& stage : stages) {
+  for (const auto& stage : m.stages) {
     staged += stage.seconds;
-    const StageWork w = work.count(stage.name) ? work.at(stage.name) : StageWork{};
-    nlohmann::json row = {{"stage", stage.name}, {"seconds", stage.seconds}, {"share", stage.seconds / profiled}};
+    const StageWork w = m.work.count(stage.name) ? m.work.at(stage.name) : StageWork{};
+    nlohmann::json row = {{"stage", stage.name}, {"seconds", stage.seconds}, {"share", stage.seconds / m.profiled}};
     std::string rate;
     if (w.flops > 0) {
       row["gflops"] = w.flops / stage.seconds / 1e9;
@@ -347,34 +352,34 @@ void bench_step(const StepBenchOptions& o) {
     }
     stage_rows.push_back(row);
     if (!o.json)
-      fmt::print("{:<24} {:>10.2f} {:>6.1f}% {:>12}\n", stage.name, stage.seconds * 1e3, 100 * stage.seconds / profiled,
+      fmt::print("{:<24} {:>10.2f} {:>6.1f}% {:>12}\n", stage.name, stage.seconds * 1e3, 100 * stage.seconds / m.profiled,
                  rate);
   }
   report["stages"] = stage_rows;
-  report["host_outside_stages_seconds"] = profiled - staged;
+  report["host_outside_stages_seconds"] = m.profiled - staged;
   if (!o.json)
-    fmt::print("{:<24} {:>10.2f} {:>6.1f}%\n{:<24} {:>10.2f}\n", "host, between stages", (profiled - staged) * 1e3,
-               100 * (profiled - staged) / profiled, "profiled step", profiled * 1e3);
-  auto finish = [&](const std::string& why) {
-    if (!why.empty()) report["pytorch"] = {{"measured", false}, {"why", why}};
-    if (o.json) fmt::print("{}\n", report.dump(2));
-  };
-  if (o.skip_torch) return finish("--no-torch");
+    fmt::print("{:<24} {:>10.2f} {:>6.1f}%\n{:<24} {:>10.2f}\n", "host, between stages", (m.profiled - staged) * 1e3,
+               100 * (m.profiled - staged) / m.profiled, "profiled step", m.profiled * 1e3);
+}
+
+// PyTorch's time for the same step, into the report; empty when measured, else why not.
+std::string measure_torch_step(const StepBenchOptions& o, const Config& config, double ours, nlohmann::json& report) {
+  const double pairs = double(o.batch * o.steps);
   std::string output;
   if (run_command("/usr/bin/python3 -c 'import torch'", output) != 0) {
     if (!o.json) fmt::print("pytorch: not measured (python3-torch is not installed: apt-get install python3-torch)\n");
-    return finish("python3-torch is not installed");
+    return "python3-torch is not installed";
   }
   const std::string command = fmt::format(
       "/usr/bin/python3 {} bench --threads {} --repeats {} {}", o.torch_script,
       std::max(1u, std::thread::hardware_concurrency()), o.repeats,
-      torch_magicvo_arguments(m, {o.batch, o.steps, config.loss.rotation_weight, config.optimizer.learning_rate,
+      torch_magicvo_arguments(config.model, {o.batch, o.steps, config.loss.rotation_weight, config.optimizer.learning_rate,
                                   config.clip.max_norm, config.clip.scope, config.optimizer.type}));
   const int status = run_command(command, output);
   const size_t at = output.find("step ");
   if (status != 0 || at == std::string::npos) {
     if (!o.json) fmt::print("pytorch: the script failed (status {}): {}\n", status, output);
-    return finish(fmt::format("the script failed (status {})", status));
+    return fmt::format("the script failed (status {})", status);
   }
   const double theirs = std::stod(output.substr(at + 5));
   // The script reports its own peak (its VmHWM): the children's getrusage peak would count the
@@ -391,7 +396,17 @@ void bench_step(const StepBenchOptions& o) {
     fmt::print("pytorch (same step, same machine, this run): {}", output);
     fmt::print("ratio magicvo-cl / pytorch: {:.2f} (above 1: slower than PyTorch)\n", ours / theirs);
   }
-  finish("");
+  return "";
+}
+
+void bench_step(const StepBenchOptions& o) {
+  const Config config = load_config(o.config);
+  nlohmann::json report;
+  const StepMeasurement measured = measure_step(o, config, report);
+  report_step(o, measured, report);
+  const std::string why = o.skip_torch ? "--no-torch" : measure_torch_step(o, config, measured.seconds, report);
+  if (!why.empty()) report["pytorch"] = {{"measured", false}, {"why", why}};
+  if (o.json) fmt::print("{}\n", report.dump(2));
 }
 
 struct MemoryBenchOptions {

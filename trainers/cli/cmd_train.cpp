@@ -20,7 +20,9 @@ namespace magicvo::cli {
 
 namespace fs = std::filesystem;
 
-void add_train_commands(CLI::App& app) {
+namespace {
+
+void add_train_command(CLI::App& app) {
   auto* train = app.add_subcommand("train", "Train MagicVO on a KITTI-layout dataset");
   auto t = std::make_shared<TrainOptions>();
   train->add_option("--config,-c", t->config, "configuration (configs/*.yaml)")->required()->check(CLI::ExistingFile);
@@ -37,7 +39,9 @@ void add_train_commands(CLI::App& app) {
                   "resume even where the configuration differs from the checkpoint's in the model, data or optimizer");
   train->add_flag("--quiet,-q", t->quiet, "no progress line");
   train->callback([t] { run_training(*t); });
+}
 
+void add_eval_command(CLI::App& app) {
   auto* eval = app.add_subcommand("eval", "Evaluate a checkpoint on sequences with ground truth (the paper's Table 2)");
   struct EvalOptions {
     std::string checkpoint, data, sequences = "03,05,07,09", out, device;
@@ -82,7 +86,9 @@ void add_train_commands(CLI::App& app) {
                window == 0 ? std::string("whole sequence") : fmt::format("{} pairs", window), format_table(evaluation));
     fmt::print("trajectories, plots and results.json in {}\n", out);
   });
+}
 
+void add_predict_command(CLI::App& app) {
   auto* predict = app.add_subcommand(
       "predict", "Poses of frames without ground truth: a KITTI sequence, a folder of images or a video (KITTI format)");
   struct PredictOptions {
@@ -157,6 +163,14 @@ void add_train_commands(CLI::App& app) {
     fmt::print("A monocular model's scale is the scale of its training data ({}): on footage from another camera, "
                "height or frame rate the metres are only as right as that resemblance.\n", d.root);
   });
+}
+
+}  // namespace
+
+void add_train_commands(CLI::App& app) {
+  add_train_command(app);
+  add_eval_command(app);
+  add_predict_command(app);
 }
 
 }  // namespace magicvo::cli
