@@ -52,29 +52,25 @@ const RoadProfile kHighway{20, 26, 14, 20, 0.0, 0.0025, 0.0, 1.0};
 
 }  // namespace
 
-std::vector<Pose> generate_car_trajectory(const TrajectoryOptions& o) {
-  if (o.frames < 2) fail("trajectory: at least 2 frames are needed, got {}", o.frames);
-  HostRandom random(o.seed * 0x9E3779B97F4A7C15ull + 17);
-  const double draw = random.uniform();
-  const RoadProfile& road = draw < 0.45 ? kUrban : draw < 0.8 ? kResidential : kHighway;
-  const double surface = random.uniform(0.6, 1.5);  // how rough this road is: KITTI's pitch rates vary 2.5x
-  const double dt = 1.0 / o.hz;
-  double x = 0, z = 0, heading = 0, speed = random.uniform(road.slow_low, road.cruise_high);
-  double target_speed = speed, curvature = 0, target_curvature = 0;
-  double pitch = 0, roll = 0, bump = 0;
-  int speed_timer = 0, curve_timer = 0, stop_timer = 0;
-  // A turn at an intersection: brake to the turn's speed, then an arc of a right angle.
-  double turn_left = 0, turn_sign = 0, turn_radius = 0, turn_speed = 0;
-  std::vector<Pose> poses;
-  poses.reserve(o.frames);
-  for (size_t i = 0; i < o.frames; ++i) {
+namespace {
+
+// The car of generate_car_trajectory, one frame at a time: its speed (cruising, slow driving,
+// stops, braking for a turn), its steering (straight stretches, bends, right-angle turns) and the
+// road's pitch, roll and bounce. The random draws happen in a fixed order, so a seed is a trajectory.
+struct Car {
+  Car(const RoadProfile& road, HostRandom& random, double surface, double dt)
+      : road(road), random(random), surface(surface), dt(dt),
+        speed(random.uniform(road.slow_low, road.cruise_high)), target_speed(speed) {}
+
+  Pose pose() const {
     Pose pose = Pose::Identity();
     pose.topLeftCorner<3, 3>() = rotation_from_euler(pitch, heading, roll);
     pose.topRightCorner<3, 1>() = Eigen::Vector3d(x, bump, z);
-    if (i == 0) pose = Pose::Identity();
-    poses.push_back(pose);
+    return pose;
+  }
 
-    // Speed: segments of cruising, slow driving and stops, with bounded acceleration.
+  // Speed: segments of cruising, slow driving and stops, with bounded acceleration.
+  void drive() {
     if (turn_left > 0) {
       target_speed = turn_speed;
     } else if (stop_timer > 0) {
@@ -94,8 +90,11 @@ std::vector<Pose> generate_car_trajectory(const TrajectoryOptions& o) {
     }
     const double acceleration = clamp(target_speed - speed, -3.0 * dt, 2.0 * dt);
     speed = std::max(0.0, speed + acceleration);
-    // Steering: straight stretches, bends, and right-angle turns; yaw rate within ~35 deg/s and
-    // lateral acceleration within ~3.5 m/s^2, curvature changing smoothly.
+  }
+
+  // Steering: straight stretches, bends, and right-angle turns; yaw rate within ~35 deg/s and
+  // lateral acceleration within ~3.5 m/s^2, curvature changing smoothly.
+  void steer() {
     if (turn_left > 0) {
       // Braking first; the arc starts near the turn's speed, and ends early by the angle the
       // curvature's ramp back to straight still adds.
@@ -122,16 +121,49 @@ std::vector<Pose> generate_car_trajectory(const TrajectoryOptions& o) {
     const double limit = std::min(0.6 / std::max(speed, 0.5), 3.5 / std::max(speed * speed, 0.25));
     const double wanted = clamp(target_curvature, -limit, limit);
     curvature += clamp(wanted - curvature, -0.02 * dt * 10, 0.02 * dt * 10);
+  }
+
+  // The move over one frame, and pitch and roll from the road and the suspension (AR(1)
+  // processes), a little bounce.
+  void move() {
     heading += curvature * speed * dt;
     if (heading > kPi) heading -= 2 * kPi;
     if (heading <= -kPi) heading += 2 * kPi;
     x += speed * dt * std::sin(heading);
     z += speed * dt * std::cos(heading);
-    // Pitch and roll from the road and the suspension (AR(1) processes), a little bounce.
     pitch = 0.97 * pitch + random.uniform(-1, 1) * 0.0028 * surface * road.bumpiness * (0.4 + 0.06 * speed);
     roll = 0.97 * roll + random.uniform(-1, 1) * 0.0019 * surface * road.bumpiness * (0.5 + 0.05 * speed) +
            0.02 * curvature * speed * speed * dt;
     bump = 0.9 * bump + random.uniform(-1, 1) * 0.003;
+  }
+
+  const RoadProfile& road;
+  HostRandom& random;
+  const double surface, dt;
+  double x = 0, z = 0, heading = 0, speed;
+  double target_speed, curvature = 0, target_curvature = 0;
+  double pitch = 0, roll = 0, bump = 0;
+  int speed_timer = 0, curve_timer = 0, stop_timer = 0;
+  // A turn at an intersection: brake to the turn's speed, then an arc of a right angle.
+  double turn_left = 0, turn_sign = 0, turn_radius = 0, turn_speed = 0;
+};
+
+}  // namespace
+
+std::vector<Pose> generate_car_trajectory(const TrajectoryOptions& o) {
+  if (o.frames < 2) fail("trajectory: at least 2 frames are needed, got {}", o.frames);
+  HostRandom random(o.seed * 0x9E3779B97F4A7C15ull + 17);
+  const double draw = random.uniform();
+  const RoadProfile& road = draw < 0.45 ? kUrban : draw < 0.8 ? kResidential : kHighway;
+  const double surface = random.uniform(0.6, 1.5);  // how rough this road is: KITTI's pitch rates vary 2.5x
+  Car car(road, random, surface, 1.0 / o.hz);
+  std::vector<Pose> poses;
+  poses.reserve(o.frames);
+  for (size_t i = 0; i < o.frames; ++i) {
+    poses.push_back(i == 0 ? Pose::Identity() : car.pose());
+    car.drive();
+    car.steer();
+    car.move();
   }
   return poses;
 }

@@ -460,8 +460,91 @@ double class_seconds(Context& context, std::vector<ShapeTrial>& trials, const Ge
 
 }  // namespace
 
+namespace {
+
+// One shape class under search: its products, its default time and the best set found.
+struct SearchedClass {
+  GemmShapeClass key;
+  std::vector<ShapeTrial> trials;
+  double default_seconds = 0, best_seconds = 0;
+  const GemmKernelChoice* best = nullptr;
+};
+
+// Tries candidates on one class until its share of the time is spent; a set the device cannot
+// build or run, or one that computes a wrong product, is rejected and said so.
+void search_class(Context& context, SearchedClass& c, const std::vector<GemmKernelChoice>& candidates,
+                  const GemmLimits& limits, double budget, const std::string& label, const TuneOptions& options,
+                  const std::function<void(const std::string&)>& say) {
+  const auto class_start = std::chrono::steady_clock::now();
+  say(fmt::format("{}: default {:.2f} ms per step", label, c.default_seconds * 1e3));
+  size_t tried = 0, rejected = 0;
+  for (const auto& candidate : candidates) {
+    if (seconds_since(class_start) >= budget || (options.max_candidates && tried >= options.max_candidates)) break;
+    ++tried;
+    if (const std::string problem = gemm_choice_problem(candidate, limits); !problem.empty()) {
+      ++rejected;  // it might compute some shapes right and others wrong
+      say(fmt::format("{}: rejected {}: {}", label, candidate.to_string(), problem));
+      continue;
+    }
+    try {
+      const double seconds = class_seconds(context, c.trials, &candidate);
+      const bool better = seconds < c.best_seconds;
+      if (better) {
+        c.best_seconds = seconds;
+        c.best = &candidate;
+      }
+      say(fmt::format("{}: {:.2f} ms{} {}", label, seconds * 1e3, better ? " (best so far)" : "", candidate.to_string()));
+    } catch (const std::exception& error) {  // a set the device cannot build or run, or a wrong product
+      ++rejected;
+      say(fmt::format("{}: rejected {}: {}", label, candidate.to_string(), error.what()));
+    }
+  }
+  say(fmt::format("{}: {} sets tried ({} rejected); best {:.2f} ms against the default's {:.2f}", label, tried,
+                  rejected, c.best_seconds * 1e3, c.default_seconds * 1e3));
+}
+
+// Classes join the table, largest saving first, while the step's time (products plus the
+// overrides the switches between sets need) goes down.
+DeviceGemmTuning keep_classes(Context& context, const std::vector<GemmShape>& sequence,
+                              const std::vector<SearchedClass>& classes, const TuneOptions& options,
+                              double override_seconds, const std::function<void(const std::string&)>& say,
+                              double elapsed_seconds) {
+  std::map<GemmShapeClass, GemmKernelChoice> table;
+  auto step_seconds = [&](const std::map<GemmShapeClass, GemmKernelChoice>& t) {
+    double total = override_seconds * double(gemm_overrides_per_step(context, sequence, t));
+    for (const auto& c : classes) total += t.count(c.key) ? c.best_seconds : c.default_seconds;
+    return total;
+  };
+  std::vector<const SearchedClass*> by_saving;
+  for (const auto& c : classes)
+    if (c.best && c.best_seconds < options.keep_below * c.default_seconds) by_saving.push_back(&c);
+  std::sort(by_saving.begin(), by_saving.end(), [](const SearchedClass* x, const SearchedClass* y) {
+    return x->default_seconds - x->best_seconds > y->default_seconds - y->best_seconds;
+  });
+  const double untuned = step_seconds(table);
+  double current = untuned;
+  DeviceGemmTuning result{context.info().platform_name, context.info().name, context.info().driver_version, {}};
+  for (const SearchedClass* c : by_saving) {
+    auto trial = table;
+    trial[c->key] = *c->best;
+    const double seconds = step_seconds(trial);
+    if (seconds >= current) continue;
+    table = std::move(trial);
+    current = seconds;
+    std::vector<std::pair<GemmShape, size_t>> shapes;
+    for (const auto& t : c->trials) shapes.push_back({t.shape, t.count});
+    result.classes.push_back({c->key, *c->best, c->best_seconds, c->default_seconds, shapes});
+  }
+  say(fmt::format("kept {} of {} classes: the step's GEMMs {:.1f} ms -> {:.1f} ms (with {} overrides per step), in {:.0f} s",
+                  result.classes.size(), classes.size(), untuned * 1e3, current * 1e3,
+                  gemm_overrides_per_step(context, sequence, table), elapsed_seconds));
+  return result;
+}
+
+}  // namespace
+
 DeviceGemmTuning tune_gemm(Context& context, const std::vector<GemmShape>& sequence, const TuneOptions& options) {
-  const auto say = [&](const std::string& line) {
+  const std::function<void(const std::string&)> say = [&](const std::string& line) {
     if (options.progress) options.progress(line);
   };
   const auto start = std::chrono::steady_clock::now();
@@ -476,86 +559,23 @@ DeviceGemmTuning tune_gemm(Context& context, const std::vector<GemmShape>& seque
                   members.size(), candidates.size(), options.seconds, override_seconds * 1e3));
 
   // Each class's default time first, so the search starts where the time goes.
-  struct Searched {
-    GemmShapeClass key;
-    std::vector<ShapeTrial> trials;
-    double default_seconds = 0, best_seconds = 0;
-    const GemmKernelChoice* best = nullptr;
-  };
-  std::vector<Searched> classes;
+  std::vector<SearchedClass> classes;
   for (const auto& [key, shapes] : members) {
-    Searched c{key, {}, 0, 0, nullptr};
+    SearchedClass c{key, {}, 0, 0, nullptr};
     for (const auto& [shape, count] : shapes) c.trials.emplace_back(context, shape, count, options.seed + c.trials.size());
     c.default_seconds = c.best_seconds = class_seconds(context, c.trials, nullptr);
     classes.push_back(std::move(c));
   }
   std::sort(classes.begin(), classes.end(),
-            [](const Searched& x, const Searched& y) { return x.default_seconds > y.default_seconds; });
-
+            [](const SearchedClass& x, const SearchedClass& y) { return x.default_seconds > y.default_seconds; });
   for (size_t index = 0; index < classes.size(); ++index) {
-    Searched& c = classes[index];
-    const auto class_start = std::chrono::steady_clock::now();
+    SearchedClass& c = classes[index];
     const double budget = (options.seconds - seconds_since(start)) / double(classes.size() - index);
     const std::string label = fmt::format("[{}/{}] {} ({} shape{})", index + 1, classes.size(), c.key.to_string(),
                                           c.trials.size(), c.trials.size() == 1 ? "" : "s");
-    say(fmt::format("{}: default {:.2f} ms per step", label, c.default_seconds * 1e3));
-    size_t tried = 0, rejected = 0;
-    for (const auto& candidate : candidates) {
-      if (seconds_since(class_start) >= budget || (options.max_candidates && tried >= options.max_candidates)) break;
-      ++tried;
-      if (const std::string problem = gemm_choice_problem(candidate, limits); !problem.empty()) {
-        ++rejected;  // it might compute some shapes right and others wrong
-        say(fmt::format("{}: rejected {}: {}", label, candidate.to_string(), problem));
-        continue;
-      }
-      try {
-        const double seconds = class_seconds(context, c.trials, &candidate);
-        const bool better = seconds < c.best_seconds;
-        if (better) {
-          c.best_seconds = seconds;
-          c.best = &candidate;
-        }
-        say(fmt::format("{}: {:.2f} ms{} {}", label, seconds * 1e3, better ? " (best so far)" : "", candidate.to_string()));
-      } catch (const std::exception& error) {  // a set the device cannot build or run, or a wrong product
-        ++rejected;
-        say(fmt::format("{}: rejected {}: {}", label, candidate.to_string(), error.what()));
-      }
-    }
-    say(fmt::format("{}: {} sets tried ({} rejected); best {:.2f} ms against the default's {:.2f}", label, tried,
-                    rejected, c.best_seconds * 1e3, c.default_seconds * 1e3));
+    search_class(context, c, candidates, limits, budget, label, options, say);
   }
-
-  // Classes join the table, largest saving first, while the step's time (products plus the
-  // overrides the switches between sets need) goes down.
-  std::map<GemmShapeClass, GemmKernelChoice> table;
-  auto step_seconds = [&](const std::map<GemmShapeClass, GemmKernelChoice>& t) {
-    double total = override_seconds * double(gemm_overrides_per_step(context, sequence, t));
-    for (const auto& c : classes) total += t.count(c.key) ? c.best_seconds : c.default_seconds;
-    return total;
-  };
-  std::vector<const Searched*> by_saving;
-  for (const auto& c : classes)
-    if (c.best && c.best_seconds < options.keep_below * c.default_seconds) by_saving.push_back(&c);
-  std::sort(by_saving.begin(), by_saving.end(), [](const Searched* x, const Searched* y) {
-    return x->default_seconds - x->best_seconds > y->default_seconds - y->best_seconds;
-  });
-  const double untuned = step_seconds(table);
-  double current = untuned;
-  DeviceGemmTuning result{context.info().platform_name, context.info().name, context.info().driver_version, {}};
-  for (const Searched* c : by_saving) {
-    auto trial = table;
-    trial[c->key] = *c->best;
-    const double seconds = step_seconds(trial);
-    if (seconds >= current) continue;
-    table = std::move(trial);
-    current = seconds;
-    std::vector<std::pair<GemmShape, size_t>> shapes;
-    for (const auto& t : c->trials) shapes.push_back({t.shape, t.count});
-    result.classes.push_back({c->key, *c->best, c->best_seconds, c->default_seconds, shapes});
-  }
-  say(fmt::format("kept {} of {} classes: the step's GEMMs {:.1f} ms -> {:.1f} ms (with {} overrides per step), in {:.0f} s",
-                  result.classes.size(), classes.size(), untuned * 1e3, current * 1e3,
-                  gemm_overrides_per_step(context, sequence, table), seconds_since(start)));
+  DeviceGemmTuning result = keep_classes(context, sequence, classes, options, override_seconds, say, seconds_since(start));
   clblast::ClearCache();  // the programs of the sets tried; the kept ones build again on first use
   return result;
 }

@@ -505,6 +505,58 @@ struct RanksBenchOptions {
 // the global batch, the gradients summed over the ranks in buckets, with the exchange overlapped
 // with backward and after it, alternately, so the two are timed side by side. Without mpirun: the
 // single-process step, for the comparison (scripts/bench_ranks.sh runs both).
+// One way of exchanging gradients, timed: its step times and, per step, the time spent summing
+// and the part of it backward did not hide.
+struct ExchangeMode {
+  const char* name;
+  GradientExchange<float>* exchange;
+  std::vector<double> seconds;
+  double exchanged = 0, exposed = 0;
+};
+
+// The root's table (or JSON) of the modes' median step times and exchange shares.
+void report_ranks(const RanksBenchOptions& o, const Context& context, const std::vector<ExchangeMode>& modes,
+                  size_t global, size_t steps, size_t gradients, size_t buckets) {
+  const Communicator& world = Communicator::world();
+  auto median = [](std::vector<double> v) {
+    std::sort(v.begin(), v.end());
+    return v.size() % 2 ? v[v.size() / 2] : 0.5 * (v[v.size() / 2 - 1] + v[v.size() / 2]);
+  };
+  nlohmann::json report;
+  report["config"] = o.config;
+  report["device"] = context.info().name;
+  report["ranks"] = world.size();
+  report["global_batch"] = global;
+  report["steps"] = steps;
+  report["gradients"] = gradients;
+  report["buckets"] = buckets;
+  for (const auto& mode : modes) {
+    nlohmann::json m;
+    m["step_seconds"] = median(mode.seconds);
+    m["exchange_seconds"] = mode.exchanged;
+    m["exposed_seconds"] = mode.exposed;
+    m["pairs_per_second"] = double(global * steps) / median(mode.seconds);
+    report["modes"][mode.name] = m;
+  }
+  if (o.json) {
+    fmt::print("{}\n", report.dump());
+    return;
+  }
+  fmt::print("{}: global batch {} (T={}) over {} rank{} on {}; {} gradients ({:.1f} MB){}\n", o.config, global, steps,
+             world.size(), world.size() > 1 ? "s" : "", context.info().name, gradients, gradients * 4e-6,
+             buckets ? fmt::format(" in {} buckets", buckets) : std::string());
+  fmt::print("{:<12} {:>10} {:>10} {:>12} {:>14} {:>10}\n", "", "step (s)", "pairs/s", "summing (s)", "not hidden (s)",
+             "share");
+  for (const auto& mode : modes) {
+    const double step = median(mode.seconds);
+    fmt::print("{:<12} {:>10.4f} {:>10.1f} {:>12.4f} {:>14.4f} {:>9.1f}%\n", mode.name, step,
+               double(global * steps) / step, mode.exchanged, mode.exposed, 100 * mode.exposed / step);
+  }
+  if (modes.size() == 2)
+    fmt::print("overlap: step time {:.3f}x of exchanging after backward (median of {} steps each, interleaved)\n",
+               median(modes[0].seconds) / median(modes[1].seconds), o.repeats);
+}
+
 void bench_ranks(const RanksBenchOptions& o) {
   Communicator& world = Communicator::world();
   const Config config = load_config(o.config);
@@ -524,13 +576,7 @@ void bench_ranks(const RanksBenchOptions& o) {
     overlapped = std::make_unique<GradientExchange<float>>(world, parameters, ExchangeOptions{bucket_bytes, true});
     after = std::make_unique<GradientExchange<float>>(world, parameters, ExchangeOptions{bucket_bytes, false});
   }
-  struct Mode {
-    const char* name;
-    GradientExchange<float>* exchange;
-    std::vector<double> seconds;
-    double exchanged = 0, exposed = 0;
-  };
-  std::vector<Mode> modes;
+  std::vector<ExchangeMode> modes;
   if (world.distributed())
     modes = {{"overlap on", overlapped.get(), {}}, {"overlap off", after.get(), {}}};
   else
@@ -551,45 +597,9 @@ void bench_ranks(const RanksBenchOptions& o) {
       mode.exchanged = (mode.exchanged + mode.exchange->exchange_seconds()) / o.repeats,
       mode.exposed = (mode.exposed + mode.exchange->exposed_seconds()) / o.repeats;
   if (!world.is_root()) return;
-  auto median = [](std::vector<double> v) {
-    std::sort(v.begin(), v.end());
-    return v.size() % 2 ? v[v.size() / 2] : 0.5 * (v[v.size() / 2 - 1] + v[v.size() / 2]);
-  };
   size_t gradients = 0;
   for (auto* p : parameters) gradients += p->grad.numel();
-  nlohmann::json report;
-  report["config"] = o.config;
-  report["device"] = context.info().name;
-  report["ranks"] = world.size();
-  report["global_batch"] = global;
-  report["steps"] = steps;
-  report["gradients"] = gradients;
-  report["buckets"] = overlapped ? overlapped->bucket_count() : 0;
-  for (auto& mode : modes) {
-    nlohmann::json m;
-    m["step_seconds"] = median(mode.seconds);
-    m["exchange_seconds"] = mode.exchanged;
-    m["exposed_seconds"] = mode.exposed;
-    m["pairs_per_second"] = double(global * steps) / median(mode.seconds);
-    report["modes"][mode.name] = m;
-  }
-  if (o.json) {
-    fmt::print("{}\n", report.dump());
-    return;
-  }
-  fmt::print("{}: global batch {} (T={}) over {} rank{} on {}; {} gradients ({:.1f} MB){}\n", o.config, global, steps,
-             world.size(), world.size() > 1 ? "s" : "", context.info().name, gradients, gradients * 4e-6,
-             overlapped ? fmt::format(" in {} buckets", overlapped->bucket_count()) : std::string());
-  fmt::print("{:<12} {:>10} {:>10} {:>12} {:>14} {:>10}\n", "", "step (s)", "pairs/s", "summing (s)", "not hidden (s)",
-             "share");
-  for (auto& mode : modes) {
-    const double step = median(mode.seconds);
-    fmt::print("{:<12} {:>10.4f} {:>10.1f} {:>12.4f} {:>14.4f} {:>9.1f}%\n", mode.name, step,
-               double(global * steps) / step, mode.exchanged, mode.exposed, 100 * mode.exposed / step);
-  }
-  if (modes.size() == 2)
-    fmt::print("overlap: step time {:.3f}x of exchanging after backward (median of {} steps each, interleaved)\n",
-               median(modes[0].seconds) / median(modes[1].seconds), o.repeats);
+  report_ranks(o, context, modes, global, steps, gradients, overlapped ? overlapped->bucket_count() : 0);
 }
 
 void add_bench_command(CLI::App& app) {
