@@ -105,11 +105,11 @@ Batch WindowLoader::prepare(LoaderPosition at) const {
   batch.batch = batch.windows.size();
   batch.last_in_epoch = end == order.size();
   batch.after = advance(at, options_.batch, order.size());
-  const size_t frame_size = 3 * size_.width * size_.height, steps = options_.steps;
+  const size_t frame_size = kFrameChannels * size_.width * size_.height, steps = options_.steps;
   batch.frames.resize(batch.batch * (steps + 1) * frame_size);
   bool with_poses = true;
   for (const auto& w : batch.windows) with_poses = with_poses && split_->sequences[w.sequence].poses.has_value();
-  if (with_poses) batch.targets.resize(batch.batch * steps * 6);
+  if (with_poses) batch.targets.resize(batch.batch * steps * kPoseSize);
   for (size_t b = 0; b < batch.batch; ++b) {
     const WindowRef& w = batch.windows[b];
     for (size_t t = 0; t <= steps; ++t) {
@@ -120,7 +120,7 @@ Batch WindowLoader::prepare(LoaderPosition at) const {
     const auto& poses = *split_->sequences[w.sequence].poses;
     for (size_t t = 0; t < steps; ++t) {
       const PoseVector v = pose_to_vector(relative_pose(poses[w.start + t], poses[w.start + t + 1]));
-      for (size_t k = 0; k < 6; ++k) batch.targets[(b * steps + t) * 6 + k] = float(v[k]);
+      for (size_t k = 0; k < kPoseSize; ++k) batch.targets[(b * steps + t) * kPoseSize + k] = float(v[k]);
     }
   }
   return batch;

@@ -21,20 +21,20 @@ std::vector<float> load_frame(const std::string& path, const FrameSize& size) {
   else
     resized = image;
   const size_t area = size.width * size.height;
-  std::vector<float> frame(3 * area);
+  std::vector<float> frame(kFrameChannels * area);
   for (int y = 0; y < resized.rows; ++y) {
     const cv::Vec3b* row = resized.ptr<cv::Vec3b>(y);
     for (int x = 0; x < resized.cols; ++x) {
       const size_t p = size_t(y) * size.width + x;
-      for (int c = 0; c < 3; ++c) frame[c * area + p] = row[x][2 - c] * (1.0f / 255.0f);  // BGR -> RGB
+      for (size_t c = 0; c < kFrameChannels; ++c) frame[c * area + p] = row[x][2 - c] * (1.0f / 255.0f);  // BGR -> RGB
     }
   }
   return frame;
 }
 
 void normalize_frame(std::vector<float>& frame, const NormalizationStats& stats) {
-  const size_t area = frame.size() / 3;
-  for (size_t c = 0; c < 3; ++c) {
+  const size_t area = frame.size() / kFrameChannels;
+  for (size_t c = 0; c < kFrameChannels; ++c) {
     const float mean = float(stats.mean[c]), inverse = float(1.0 / stats.std[c]);
     for (size_t p = 0; p < area; ++p) frame[c * area + p] = (frame[c * area + p] - mean) * inverse;
   }
@@ -42,14 +42,14 @@ void normalize_frame(std::vector<float>& frame, const NormalizationStats& stats)
 
 NormalizationStats compute_stats(const std::vector<KittiSequence>& sequences, const FrameSize& size, size_t every) {
   if (every == 0) every = 1;
-  std::array<double, 3> sum{0, 0, 0}, squares{0, 0, 0};
+  ChannelValues sum{0, 0, 0}, squares{0, 0, 0};
   double count = 0;
   NormalizationStats stats;
   for (const auto& s : sequences)
     for (size_t i = 0; i < s.frames(); i += every) {
       const auto frame = load_frame(s.images[i], size);
-      const size_t area = frame.size() / 3;
-      for (size_t c = 0; c < 3; ++c)
+      const size_t area = frame.size() / kFrameChannels;
+      for (size_t c = 0; c < kFrameChannels; ++c)
         for (size_t p = 0; p < area; ++p) {
           const double v = frame[c * area + p];
           sum[c] += v;
@@ -59,7 +59,7 @@ NormalizationStats compute_stats(const std::vector<KittiSequence>& sequences, co
       ++stats.frames;
     }
   if (stats.frames == 0) fail("normalisation statistics: the training split has no frames");
-  for (size_t c = 0; c < 3; ++c) {
+  for (size_t c = 0; c < kFrameChannels; ++c) {
     stats.mean[c] = sum[c] / count;
     stats.std[c] = std::sqrt(std::max(squares[c] / count - stats.mean[c] * stats.mean[c], 1e-12));
     if (stats.std[c] < 1e-4) fail("normalisation statistics: channel {} of the training frames is constant", c);
@@ -85,7 +85,7 @@ NormalizationStats cached_stats(const std::string& root, const std::vector<Kitti
     try {
       const auto json = nlohmann::json::parse(file);
       NormalizationStats stats;
-      for (size_t c = 0; c < 3; ++c) {
+      for (size_t c = 0; c < kFrameChannels; ++c) {
         stats.mean[c] = json.at("mean").at(c).get<double>();
         stats.std[c] = json.at("std").at(c).get<double>();
       }

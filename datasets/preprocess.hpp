@@ -11,6 +11,11 @@
 
 namespace magicvo {
 
+// Frames are RGB: three channels from decoding to the model's input (model.frame_channels must be
+// this), each with its own normalisation.
+inline constexpr size_t kFrameChannels = 3;
+using ChannelValues = std::array<double, kFrameChannels>;
+
 struct FrameSize {
   size_t width = 640, height = 192;
 };
@@ -19,8 +24,8 @@ struct FrameSize {
 std::vector<float> load_frame(const std::string& path, const FrameSize& size);
 
 struct NormalizationStats {
-  std::array<double, 3> mean{0.5, 0.5, 0.5};
-  std::array<double, 3> std{0.25, 0.25, 0.25};
+  ChannelValues mean{0.5, 0.5, 0.5};
+  ChannelValues std{0.25, 0.25, 0.25};
   size_t frames = 0;  // how many frames they were computed from
 };
 

@@ -46,7 +46,7 @@ SequencePrediction predict_sequence(MagicVO<float>& model, const KittiSequence& 
   RandomStream unused;
   for (size_t b = 0; b < loader.batches_per_epoch(); ++b) {
     const Batch input = loader.next();
-    const Shape shape = {input.batch, steps + 1, 3, size.height, size.width};
+    const Shape shape = {input.batch, steps + 1, kFrameChannels, size.height, size.width};
     const auto frames = Tensor<float>::from_host(context, shape, input.frames);
     const auto poses = model.forward(frames, unused, /*training=*/false).download();
     for (size_t w = 0; w < input.batch; ++w)

@@ -336,7 +336,7 @@ void Trainer::announce() const {
 StepResult Trainer::step(const Batch& batch) {
   const size_t steps = config_.data.steps;
   // A rank whose share of this batch is empty (a last batch smaller than the ranks) adds zeros.
-  const Shape frame_shape{batch.batch, steps + 1, config_.model.frame_channels, size_.height, size_.width};
+  const Shape frame_shape{batch.batch, steps + 1, kFrameChannels, size_.height, size_.width};
   const Tensor<float> frames =
       batch.batch ? Tensor<float>::from_host(*context_, frame_shape, batch.frames) : Tensor<float>();
   const Tensor<float> targets =

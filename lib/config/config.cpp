@@ -15,6 +15,7 @@
 #include "blas/gemm.hpp"
 #include "core/error.hpp"
 #include "datasets/kitti.hpp"
+#include "datasets/preprocess.hpp"
 
 namespace magicvo {
 
@@ -161,7 +162,7 @@ class Section {
 void read_model(const YAML::Node& root, const std::string& source, Config& config) {
   Section model(root, source, "model");
   ModelConfig& m = config.model;
-  m.frame_channels = model.count("frame_channels", m.frame_channels, 3, 3);  // RGB frames only, for now
+  m.frame_channels = model.count("frame_channels", m.frame_channels, kFrameChannels, kFrameChannels);  // RGB frames
   m.input_height = model.count("input_height", m.input_height, 1, 16384);
   m.input_width = model.count("input_width", m.input_width, 1, 16384);
   m.encoder.width_multiplier = model.number("encoder_width", m.encoder.width_multiplier, 1e-6);

@@ -49,8 +49,8 @@ void write_checkpoint_file(Hdf5File& file, MagicVO<T>& model, Optimizer<T>* opti
   file.write<uint64_t>("/train/epoch", {1}, {state.epoch});
   file.write<uint64_t>("/train/step", {1}, {state.step});
   file.write<double>("/train/best_score", {1}, {state.best_score});
-  file.write<double>("/normalization/mean", {3}, {state.mean.begin(), state.mean.end()});
-  file.write<double>("/normalization/std", {3}, {state.std.begin(), state.std.end()});
+  file.write<double>("/normalization/mean", {kFrameChannels}, {state.mean.begin(), state.mean.end()});
+  file.write<double>("/normalization/std", {kFrameChannels}, {state.std.begin(), state.std.end()});
   file.write<uint64_t>("/normalization/frames", {1}, {state.stats_frames});
   const auto& pose_mean = model.head().output_mean();
   const auto& pose_std = model.head().output_std();
@@ -147,9 +147,9 @@ TrainingState read_checkpoint_state(const std::string& path) {
   state.epoch = scalar<uint64_t>(file, "/train/epoch");
   state.step = scalar<uint64_t>(file, "/train/step");
   state.best_score = file.read_exactly<double>("/train/best_score", {1})[0];
-  const auto mean = file.read_exactly<double>("/normalization/mean", {3});
-  const auto deviation = file.read_exactly<double>("/normalization/std", {3});
-  for (size_t c = 0; c < 3; ++c) {
+  const auto mean = file.read_exactly<double>("/normalization/mean", {kFrameChannels});
+  const auto deviation = file.read_exactly<double>("/normalization/std", {kFrameChannels});
+  for (size_t c = 0; c < kFrameChannels; ++c) {
     if (!std::isfinite(mean[c]) || !std::isfinite(deviation[c]) || !(deviation[c] > 0))
       fail("checkpoint {}: /normalization/mean, /std of channel {} are {} and {}: they must be finite, the deviation "
            "positive",

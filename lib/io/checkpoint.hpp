@@ -21,6 +21,7 @@
 #include <string>
 
 #include "core/philox.hpp"
+#include "datasets/preprocess.hpp"
 #include "model/magicvo.hpp"
 #include "optim/optimizer.hpp"
 
@@ -34,7 +35,7 @@ struct TrainingState {
   uint64_t loader_epoch = 0, loader_window = 0;
   RandomStream rng;
   double best_score = std::numeric_limits<double>::infinity();
-  std::array<double, 3> mean{0, 0, 0}, std{1, 1, 1};
+  ChannelValues mean{0, 0, 0}, std{1, 1, 1};
   uint64_t stats_frames = 0;
   // The training split's relative motion, as PoseVector (tx, ty, tz, rx, ry, rz).
   std::optional<PoseVector> motion_mean, motion_std;

@@ -14,7 +14,7 @@
 namespace magicvo {
 
 struct ModelConfig {
-  size_t frame_channels = 3;  // RGB
+  size_t frame_channels = 3;  // RGB: datasets/preprocess.hpp's kFrameChannels, the only value the data offers
   size_t input_height = 192, input_width = 640;
   EncoderConfig encoder;      // input_channels is set to 2 * frame_channels
   size_t lstm_hidden = 1000, lstm_layers = 2;
