@@ -4,7 +4,7 @@
 # configuration on the default OpenCL device (PoCL on a CPU-only machine; about 15 minutes on two
 # cores), evaluate on the held-out sequences and print the Table-2-style result beside the
 # zero-motion and mean-motion baselines. Everything lands in one folder, named at the end.
-#   OUT=runs/demo DEVICE=... scripts/demo.sh
+#   OUT=runs/demo DEVICE=... POSES=path/to/kitti/poses scripts/demo.sh   (POSES: optional)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
@@ -35,4 +35,9 @@ fi
 rm -rf "$OUT"
 "$MAGICVO" train --config configs/demo.yaml --data "$DATA" --out "$OUT" "${DEVICE_ARGS[@]}"
 "$MAGICVO" eval --checkpoint "$OUT/best.h5" --data "$DATA" --sequences 04,05 --out "$OUT/eval" "${DEVICE_ARGS[@]}"
+# Along real KITTI motion, when a poses folder is given (KITTI's data_odometry_poses.zip, unpacked):
+# 03, 05, 07 and 09 rendered along their ground truth, scored in $OUT/eval-kitti-trajectories.
+if [ -n "${POSES:-}" ]; then
+  DEVICE="${DEVICE:-}" scripts/kitti_trajectories.sh "$POSES" "$OUT/best.h5"
+fi
 echo "main job done: checkpoints, logs, loss.png and eval/ (trajectories, plots, results.json) are in $OUT"

@@ -8,7 +8,8 @@ Used two ways:
   bench:  times the same training step and prints seconds per step and per frame pair, for
           `magicvo bench step` to print beside its own figure.
 
-Needs Debian's python3-torch (and python3-h5py for parity). Run with --help for the options.
+Both read the model and the step from a MagicVO-CL configuration file (PyYAML). Needs Debian's
+python3-torch and python3-yaml (and python3-h5py for parity). Run with --help for the options.
 """
 import argparse
 import time
@@ -122,34 +123,36 @@ def clipped(model, scope):
     return list(model.lstm.parameters()) if scope == "lstm" else list(model.parameters())
 
 
+def step_from_config(config):
+    """The training step's options of a MagicVO-CL configuration: the loss, the clipping, the optimizer."""
+    return dict(rotation_weight=float(config["loss"]["rotation_weight"]),
+                lr=float(config["optimizer"]["learning_rate"]), optimizer=str(config["optimizer"]["type"]),
+                max_norm=float(config["clip"]["max_norm"]), clip_scope=str(config["clip"]["scope"]))
+
+
 def arguments():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("mode", choices=["parity", "bench"])
+    p.add_argument("--config", required=True,
+                   help="a MagicVO-CL configuration with every key written out (as `magicvo` writes it for this "
+                        "script, and as a checkpoint's /config holds it): the model, the loss, the clipping and "
+                        "the optimizer (parity always takes Adagrad's update)")
     p.add_argument("--out", help="parity: the HDF5 file to write")
     p.add_argument("--batch", type=int, default=1)
     p.add_argument("--steps", type=int, default=6, help="T: frame pairs per window")
-    p.add_argument("--frame-channels", type=int, default=3)
-    p.add_argument("--height", type=int, default=192)
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--encoder-width", type=float, default=1.0)
-    p.add_argument("--conv6_1", type=int, default=0)
-    p.add_argument("--final-activation", type=int, default=1)
-    p.add_argument("--hidden", type=int, default=1000)
-    p.add_argument("--layers", type=int, default=2)
-    p.add_argument("--head-hidden", type=int, default=128)
-    p.add_argument("--lstm-dropout", type=float, default=0.0)
-    p.add_argument("--head-dropout", type=float, default=0.0)
-    p.add_argument("--rotation-weight", type=float, default=100.0)
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--max-norm", type=float, default=1.0)
-    p.add_argument("--clip-scope", choices=["lstm", "all"], default="lstm")
-    p.add_argument("--optimizer", choices=["adagrad", "adam", "sgd"], default="adagrad",
-                   help="bench: the update to time (parity always uses Adagrad)")
     p.add_argument("--double", type=int, default=1, help="parity: compute in float64")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--repeats", type=int, default=2, help="bench: timed steps after the warm-up (the best is kept)")
     p.add_argument("--seed", type=int, default=0)
-    return p.parse_args()
+    a = p.parse_args()
+    import yaml
+    with open(a.config) as f:
+        config = yaml.safe_load(f)
+    options = vars(arguments_from_config(config))
+    options.update(step_from_config(config))
+    for key, value in options.items():
+        setattr(a, key, value)
+    return a
 
 
 def parity(a):

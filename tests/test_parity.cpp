@@ -41,13 +41,20 @@ struct ParityRun {
 std::string parity_file(const ParityRun& run) {
   std::string output;
   if (testing::run_command("/usr/bin/python3 -c 'import torch, h5py'", output) != 0) return "";
-  const std::string path =
-      (std::filesystem::temp_directory_path() / ("magicvo-parity-" + std::to_string(::getpid()) + ".h5")).string();
+  const std::string stem =
+      (std::filesystem::temp_directory_path() / ("magicvo-parity-" + std::to_string(::getpid()))).string();
+  const std::string path = stem + ".h5";
+  // The run as a configuration file, which the script reads as `magicvo` would.
+  Config config;
+  config.model = run.model;
+  config.loss.rotation_weight = run.rotation_weight;
+  config.optimizer.learning_rate = run.lr;
+  config.clip = ClipConfig{run.max_norm, run.clip_scope};
   const std::string command =
       fmt::format("/usr/bin/python3 {}/scripts/torch_magicvo.py parity --out {} --seed 3 {}", MAGICVO_SOURCE_DIR, path,
-                  torch_magicvo_arguments(run.model, {run.batch, run.steps, run.rotation_weight, run.lr, run.max_norm,
-                                                      run.clip_scope}));
+                  torch_magicvo_arguments(config, run.batch, run.steps, stem + ".yaml"));
   EXPECT_EQ(testing::run_command(command, output), 0) << command << "\n" << output;
+  std::filesystem::remove(stem + ".yaml");
   return path;
 }
 

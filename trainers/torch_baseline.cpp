@@ -2,17 +2,19 @@
 
 #include <fmt/format.h>
 
+#include <fstream>
+
+#include "core/error.hpp"
+
 namespace magicvo {
 
-std::string torch_magicvo_arguments(const ModelConfig& m, const TorchStep& s) {
-  return fmt::format(
-      "--batch {} --steps {} --frame-channels {} --height {} --width {} --encoder-width {} --conv6_1 {} "
-      "--final-activation {} --hidden {} --layers {} --head-hidden {} --lstm-dropout {} --head-dropout {} "
-      "--rotation-weight {} --lr {} --max-norm {} --clip-scope {} --optimizer {}",
-      s.batch, s.steps, m.frame_channels, m.input_height, m.input_width, m.encoder.width_multiplier,
-      int(m.encoder.conv6_1), int(m.encoder.final_activation), m.lstm_hidden, m.lstm_layers, m.head_hidden,
-      m.lstm_dropout, m.head_dropout, s.rotation_weight, s.learning_rate, s.max_norm, name_of(s.clip_scope),
-      name_of(s.optimizer));
+std::string torch_magicvo_arguments(const Config& config, size_t batch, size_t steps, const std::string& yaml_path) {
+  {
+    std::ofstream file(yaml_path, std::ios::trunc);
+    file << config_to_yaml(config);
+    if (!file) fail("{}: cannot write the configuration for scripts/torch_magicvo.py", yaml_path);
+  }
+  return fmt::format("--config {} --batch {} --steps {}", yaml_path, batch, steps);
 }
 
 }  // namespace magicvo

@@ -1,21 +1,15 @@
 #pragma once
-// The command-line arguments with which scripts/torch_magicvo.py builds the same model and step as
-// this library: shared by the PyTorch parity test and `magicvo bench step`.
+// How scripts/torch_magicvo.py builds the same model and step as this library: shared by the
+// PyTorch parity test and `magicvo bench step`. The script reads the configuration itself (PyYAML),
+// so the model, the loss, the clipping and the optimizer are spelt in one file.
 #include <string>
 
-#include "model/magicvo.hpp"
-#include "model/training_step.hpp"
+#include "config/config.hpp"
 
 namespace magicvo {
 
-struct TorchStep {
-  size_t batch = 1, steps = 6;
-  double rotation_weight = 100, learning_rate = 1e-3, max_norm = 1.0;
-  ClipScope clip_scope = ClipScope::kLstm;
-  OptimizerType optimizer = OptimizerType::kAdagrad;  // bench: the update PyTorch times (parity always takes Adagrad's)
-};
-
-// "--batch B --steps T --frame-channels ... --clip-scope S" for `model` and `step`.
-std::string torch_magicvo_arguments(const ModelConfig& model, const TorchStep& step);
+// Writes `config` with every key (config_to_yaml) to `yaml_path` and returns the script's
+// arguments: "--config PATH --batch B --steps T".
+std::string torch_magicvo_arguments(const Config& config, size_t batch, size_t steps, const std::string& yaml_path);
 
 }  // namespace magicvo

@@ -3,8 +3,10 @@
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
 #include <sys/resource.h>
+#include <unistd.h>
 
 #include <cstdio>
+#include <filesystem>
 #include <cstring>
 #include <limits>
 #include <map>
@@ -370,12 +372,13 @@ std::string measure_torch_step(const StepBenchOptions& o, const Config& config, 
     if (!o.json) fmt::print("pytorch: not measured (python3-torch is not installed: apt-get install python3-torch)\n");
     return "python3-torch is not installed";
   }
-  const std::string command = fmt::format(
-      "/usr/bin/python3 {} bench --threads {} --repeats {} {}", o.torch_script,
-      std::max(1u, std::thread::hardware_concurrency()), o.repeats,
-      torch_magicvo_arguments(config.model, {o.batch, o.steps, config.loss.rotation_weight, config.optimizer.learning_rate,
-                                  config.clip.max_norm, config.clip.scope, config.optimizer.type}));
+  const std::string yaml_path =
+      (std::filesystem::temp_directory_path() / fmt::format("magicvo-bench-step-{}.yaml", ::getpid())).string();
+  const std::string command = fmt::format("/usr/bin/python3 {} bench --threads {} --repeats {} {}", o.torch_script,
+                                          std::max(1u, std::thread::hardware_concurrency()), o.repeats,
+                                          torch_magicvo_arguments(config, o.batch, o.steps, yaml_path));
   const int status = run_command(command, output);
+  std::filesystem::remove(yaml_path);
   const size_t at = output.find("step ");
   if (status != 0 || at == std::string::npos) {
     if (!o.json) fmt::print("pytorch: the script failed (status {}): {}\n", status, output);
