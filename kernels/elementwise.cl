@@ -1,13 +1,5 @@
 // Element-wise vector operations over `n` elements. Each tensor is (buffer, element offset).
 
-// y = alpha * x + beta * y
-kernel void axpby(const int n, const real alpha, global const real* x, const int x_offset, const real beta,
-                  global real* y, const int y_offset) {
-  const int i = get_global_id(0);
-  if (i >= n) return;
-  y[y_offset + i] = alpha * x[x_offset + i] + beta * y[y_offset + i];
-}
-
 // y = x * scale (in place when x and y are the same)
 kernel void scale(const int n, const real factor, global const real* x, const int x_offset, global real* y,
                   const int y_offset) {

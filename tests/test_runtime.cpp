@@ -124,8 +124,8 @@ TEST(ProgramCache, BuildsOncePerNameAndOptions) {
     const cl::Program& other = context.program("elementwise", precision_options<double>());
     EXPECT_NE(first(), other());
   }
-  EXPECT_EQ(&context.kernel("elementwise", "axpby", "-DREAL=float"),
-            &context.kernel("elementwise", "axpby", "-DREAL=float"));
+  EXPECT_EQ(&context.kernel("elementwise", "scale", "-DREAL=float"),
+            &context.kernel("elementwise", "scale", "-DREAL=float"));
 }
 
 TEST(ProgramCache, UnknownFileOrFunctionIsNamed) {
@@ -186,23 +186,24 @@ TEST(Tensor, DoublePrecisionWhereTheDeviceHasFp64) {
   EXPECT_EQ(Tensor<double>::from_host(context, {3}, values).download(), values);
 }
 
-TEST(Elementwise, AxpbyAndScaleOnViewsMatchTheHost) {
+// A kernel on views at different offsets of two buffers reads and writes only the views' elements.
+TEST(Elementwise, ScaleOnViewsMatchesTheHost) {
   Context& context = device();
   const auto x_values = testing::random_values<float>(1001, 1);
   const auto y_values = testing::random_values<float>(1010, 2);
   auto x = Tensor<float>::from_host(context, {1001}, x_values);
   auto y = Tensor<float>::from_host(context, {1010}, y_values);
   auto y_window = y.view(9, {1000});
-  axpby(2.0f, x.view(1, {1000}), -0.5f, y_window);
+  scale(2.0f, x.view(1, {1000}), y_window);
   auto result = y.download();
   for (size_t i = 0; i < 1010; ++i) {
-    const float expected = (i >= 9 && i < 1009) ? 2.0f * x_values[i - 8] + -0.5f * y_values[i] : y_values[i];
+    const float expected = (i >= 9 && i < 1009) ? 2.0f * x_values[i - 8] : y_values[i];
     EXPECT_FLOAT_EQ(result[i], expected) << i;
   }
-  scale(3.0f, x, x);
+  scale(3.0f, x, x);  // in place
   const auto scaled = x.download();
   for (size_t i = 0; i < x_values.size(); ++i) EXPECT_FLOAT_EQ(scaled[i], 3.0f * x_values[i]);
-  EXPECT_NE(error_of([&] { axpby(1.0f, x, 1.0f, y); }).find("different element counts"), std::string::npos);
+  EXPECT_NE(error_of([&] { scale(1.0f, x, y); }).find("different element counts"), std::string::npos);
 }
 
 }  // namespace

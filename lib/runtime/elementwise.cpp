@@ -13,14 +13,6 @@ void check_same_count(const char* op, const Tensor<T>& x, const Tensor<T>& y) {
 }  // namespace
 
 template <typename T>
-void axpby(T alpha, const Tensor<T>& x, T beta, Tensor<T>& y) {
-  check_same_count("axpby", x, y);
-  if (y.numel() == 0) return;
-  Context& context = y.context();
-  launch(context, context.kernel("elementwise", "axpby", precision_options<T>()), cl::NDRange(y.numel()), as_int(y.numel()), alpha, x, beta, y);
-}
-
-template <typename T>
 void scale(T factor, const Tensor<T>& x, Tensor<T>& y) {
   check_same_count("scale", x, y);
   if (y.numel() == 0) return;
@@ -28,8 +20,6 @@ void scale(T factor, const Tensor<T>& x, Tensor<T>& y) {
   launch(context, context.kernel("elementwise", "scale", precision_options<T>()), cl::NDRange(y.numel()), as_int(y.numel()), factor, x, y);
 }
 
-template void axpby<float>(float, const Tensor<float>&, float, Tensor<float>&);
-template void axpby<double>(double, const Tensor<double>&, double, Tensor<double>&);
 template void scale<float>(float, const Tensor<float>&, Tensor<float>&);
 template void scale<double>(double, const Tensor<double>&, Tensor<double>&);
 

@@ -4,10 +4,6 @@
 
 namespace magicvo {
 
-// y = alpha * x + beta * y; x and y have the same element count.
-template <typename T>
-void axpby(T alpha, const Tensor<T>& x, T beta, Tensor<T>& y);
-
 // y = factor * x (y may be x).
 template <typename T>
 void scale(T factor, const Tensor<T>& x, Tensor<T>& y);
