@@ -28,3 +28,6 @@ add_dependencies(magicvo_tests magicvo)
 # (the tuning tests write files of their own).
 gtest_discover_tests(magicvo_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900
                      ENVIRONMENT "MAGICVO_GEMM_TUNING_FILE=${CMAKE_CURRENT_BINARY_DIR}/no-gemm-tuning.json")
+# The longest tests start first (ctest runs the highest COST first): a fresh checkout has no cost
+# data from earlier runs, and a two-minute test drawn last leaves one core idle while it runs.
+set_property(DIRECTORY APPEND PROPERTY TEST_INCLUDE_FILES ${CMAKE_CURRENT_SOURCE_DIR}/test_costs.cmake)
