@@ -8,9 +8,12 @@ Without batch norm each is Sequential(Conv2d(bias=True), LeakyReLU): conv1.0.wei
 With batch norm (FlowNetSBN) it is Sequential(Conv2d(bias=False), BatchNorm2d, LeakyReLU): the
 batch norm is folded into the convolution for inference statistics,
     w' = w * gamma / sqrt(var + eps),  b' = beta - gamma * mean / sqrt(var + eps),
-and written as conv*.0.weight / conv*.0.bias. The decoder's keys are left out.
+and written as conv*.0.weight / conv*.0.bias, for the plain encoder. With --keep-batch-norm the
+batch norm is kept as it is (conv*.0.weight, conv*.1.weight, .bias, .running_mean, .running_var),
+for an encoder with batch norm (model.encoder_batch_norm: true, DeepVO's). The decoder's keys are
+left out.
 
-usage: convert_flownet.py INPUT.pth[.tar] OUTPUT.h5 [--eps 1e-5]
+usage: convert_flownet.py INPUT.pth[.tar] OUTPUT.h5 [--eps 1e-5 | --keep-batch-norm]
 """
 import argparse
 import sys
@@ -25,7 +28,9 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("input")
     p.add_argument("output")
-    p.add_argument("--eps", type=float, default=1e-5, help="BatchNorm2d's eps (PyTorch's default)")
+    p.add_argument("--eps", type=float, default=1e-5, help="BatchNorm2d's eps (PyTorch's default), for folding")
+    p.add_argument("--keep-batch-norm", action="store_true",
+                   help="keep the batch norm (for model.encoder_batch_norm: true) instead of folding it")
     a = p.parse_args()
     checkpoint = torch.load(a.input, map_location="cpu")
     state = checkpoint.get("state_dict", checkpoint) if isinstance(checkpoint, dict) else None
@@ -41,7 +46,16 @@ def main():
                     continue  # optional in MagicVO-CL's encoder
                 sys.exit(f"{a.input}: missing {layer}.0.weight (keys: {', '.join(sorted(state)[:12])} ...)")
             weight = weight.double()
-            if f"{layer}.1.running_mean" in state:  # batch norm after a bias-free convolution
+            has_norm = f"{layer}.1.running_mean" in state
+            if a.keep_batch_norm:
+                if not has_norm:
+                    sys.exit(f"{a.input}: --keep-batch-norm, but {layer} has no batch norm ({layer}.1.running_mean)")
+                out[f"{layer}.0.weight"] = weight.float().numpy()
+                for key in ("weight", "bias", "running_mean", "running_var"):
+                    out[f"{layer}.1.{key}"] = state[f"{layer}.1.{key}"].float().numpy()
+                written.append(layer)
+                continue
+            if has_norm:  # batch norm after a bias-free convolution
                 gamma, beta = state[f"{layer}.1.weight"].double(), state[f"{layer}.1.bias"].double()
                 mean, var = state[f"{layer}.1.running_mean"].double(), state[f"{layer}.1.running_var"].double()
                 scale = gamma / torch.sqrt(var + a.eps)

@@ -39,8 +39,8 @@ def load_checkpoint(path):
         state = model.state_dict()
         problems = []
         for name, value in list(state.items()):
-            if name in ("input_mean", "input_std", "pose_mean", "pose_std"):
-                continue
+            if name in ("input_mean", "input_std", "pose_mean", "pose_std") or name.endswith("num_batches_tracked"):
+                continue  # the first from /normalization below; the count matters only for momentum=None
             if name not in f["model"]:
                 problems.append(f"missing: /model/{name} {tuple(value.shape)}")
             elif tuple(f["model"][name].shape) != tuple(value.shape):

@@ -18,8 +18,11 @@ import torch
 import torch.nn as nn
 
 
-def conv(in_channels, out_channels, kernel, stride, activation=True):
-    layers = [nn.Conv2d(in_channels, out_channels, kernel, stride, (kernel - 1) // 2, bias=True)]
+def conv(in_channels, out_channels, kernel, stride, activation=True, batch_norm=False):
+    """FlowNetPytorch's conv(): with batch norm (FlowNetS-BN, DeepVO's encoder) the convolution has no bias."""
+    layers = [nn.Conv2d(in_channels, out_channels, kernel, stride, (kernel - 1) // 2, bias=not batch_norm)]
+    if batch_norm:
+        layers.append(nn.BatchNorm2d(out_channels))
     if activation:
         layers.append(nn.LeakyReLU(0.1))
     return nn.Sequential(*layers)
@@ -39,7 +42,8 @@ class MagicVO(nn.Module):
         for i, (name, width, kernel, stride) in enumerate(layers):
             out = max(1, round(width * a.encoder_width))
             last = i + 1 == len(layers)
-            setattr(self, name, conv(channels, out, kernel, stride, activation=not last or a.final_activation))
+            setattr(self, name, conv(channels, out, kernel, stride, activation=not last or a.final_activation,
+                                     batch_norm=a.batch_norm))
             self.layer_names.append(name)
             channels = out
         with torch.no_grad():
@@ -47,10 +51,14 @@ class MagicVO(nn.Module):
             for name in self.layer_names:
                 probe = getattr(self, name)(probe)
         self.features = probe.numel()
-        self.lstm = nn.LSTM(self.features, a.hidden, num_layers=a.layers, batch_first=True, bidirectional=True,
-                            dropout=a.lstm_dropout if a.layers > 1 else 0.0)
+        self.lstm = nn.LSTM(self.features, a.hidden, num_layers=a.layers, batch_first=True,
+                            bidirectional=a.bidirectional, dropout=a.lstm_dropout if a.layers > 1 else 0.0)
         self.head_dropout = nn.Dropout(a.head_dropout)
-        self.fc = nn.Sequential(nn.Linear(2 * a.hidden, a.head_hidden), nn.LeakyReLU(0.1), nn.Linear(a.head_hidden, 6))
+        out = (2 if a.bidirectional else 1) * a.hidden
+        if a.head_hidden > 0:  # MagicVO's two layers
+            self.fc = nn.Sequential(nn.Linear(out, a.head_hidden), nn.LeakyReLU(0.1), nn.Linear(a.head_hidden, 6))
+        else:  # DeepVO's one
+            self.fc = nn.Sequential(nn.Linear(out, 6))
 
     def forward(self, frames):  # (B, T+1, C, H, W) -> (B, T, 6)
         b, t1 = frames.shape[:2]
@@ -87,7 +95,9 @@ def arguments_from_config(config):
         frame_channels=int(m["frame_channels"]), height=int(m["input_height"]), width=int(m["input_width"]),
         encoder_width=float(m["encoder_width"]), conv6_1=bool(m["encoder_conv6_1"]),
         final_activation=bool(m["encoder_final_activation"]), hidden=int(m["lstm_hidden"]), layers=int(m["lstm_layers"]),
-        head_hidden=int(m["head_hidden"]), lstm_dropout=float(m["lstm_dropout"]), head_dropout=float(m["head_dropout"]))
+        head_hidden=int(m["head_hidden"]), lstm_dropout=float(m["lstm_dropout"]), head_dropout=float(m["head_dropout"]),
+        # absent from the configurations of checkpoints written before DeepVO
+        batch_norm=bool(m.get("encoder_batch_norm", False)), bidirectional=bool(m.get("lstm_bidirectional", True)))
 
 
 def windows(pairs, steps):
@@ -163,8 +173,11 @@ def parity(a):
     model = MagicVO(a)
     frames = torch.randn(a.batch, a.steps + 1, a.frame_channels, a.height, a.width)
     target = torch.randn(a.batch, a.steps, 6) * 0.1
+    def state(model):  # num_batches_tracked only matters for momentum=None, which MagicVO-CL does not offer
+        return {name: value for name, value in model.state_dict().items() if not name.endswith("num_batches_tracked")}
+
     with h5py.File(a.out, "w") as f:
-        for name, value in model.state_dict().items():
+        for name, value in state(model).items():
             f[f"params/{name}"] = value.numpy()
         f["frames"] = frames.numpy()
         f["target"] = target.numpy()
@@ -181,7 +194,7 @@ def parity(a):
         norm = torch.nn.utils.clip_grad_norm_(clipped(model, a.clip_scope), a.max_norm) if a.max_norm > 0 else 0.0
         f["grad_norm"] = [float(norm)]
         optimizer.step()
-        for name, value in model.state_dict().items():
+        for name, value in state(model).items():  # the batch norms' running statistics after the pass too
             f[f"params_after/{name}"] = value.numpy()
     print(f"wrote {a.out}: {sum(p.numel() for p in model.parameters())} parameters, loss {loss.item():.6g}")
 

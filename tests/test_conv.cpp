@@ -94,11 +94,8 @@ void check_conv_case(const ConvCase& c, ConvAlgorithm algorithm, size_t images_p
   const Shape input = {c.batch, s.in_channels, c.height, c.width};
   const auto x_values = testing::random_values<T>(element_count(input), 3 + c.batch);
   auto x = Tensor<T>::from_host(context, input, x_values);
-  Tensor<T> y(context, conv.output_shape(input));
-  const size_t workspace_size = images_per_gemm == 0 ? conv.workspace_elements(c.batch, c.height, c.width)
-                                                     : images_per_gemm * conv.workspace_elements(1, c.height, c.width);
-  Tensor<T> workspace(context, {workspace_size});
-  conv.forward(x, y, workspace);
+  if (images_per_gemm) conv.set_workspace_limit(images_per_gemm * conv.workspace_elements(1, c.height, c.width));
+  const Tensor<T>& y = conv.forward(x, Pass::evaluation());
 
   Array4 xr(c.batch, s.in_channels, c.height, c.width);
   xr.data = as_double(x_values);
@@ -117,7 +114,7 @@ void check_conv_case(const ConvCase& c, ConvAlgorithm algorithm, size_t images_p
   Tensor<T> dx(context, input);
   conv.weight().grad.fill(T(0));
   conv.bias().grad.fill(T(0));
-  conv.backward(x, y, dy, &dx, workspace);
+  conv.backward(dy, &dx);
   Array4 yr(want.n, want.c, want.h, want.w), dyr(want.n, want.c, want.h, want.w);
   yr.data = y_values;
   dyr.data = as_double(dy_values);
@@ -159,12 +156,11 @@ TEST(Conv2d, GradientsAccumulateAndInputGradientIsOptional) {
   conv.set_algorithm(algorithm);
   conv.init_default(random);
   auto x = Tensor<float>::from_host(context, {2, 2, 5, 5}, testing::random_values<float>(100, 1));
-  Tensor<float> y(context, conv.output_shape(x.shape())), workspace(context, {conv.workspace_elements(2, 5, 5)});
-  conv.forward(x, y, workspace);
+  const Tensor<float>& y = conv.forward(x, Pass::evaluation());
   const auto dy_values = testing::random_values<float>(y.numel(), 2);
   auto run_backward = [&](Tensor<float>* dx) {
     auto dy = Tensor<float>::from_host(context, y.shape(), dy_values);
-    conv.backward(x, y, dy, dx, workspace);
+    conv.backward(dy, dx);
   };
   run_backward(nullptr);
   const auto once = conv.weight().grad.download();
@@ -232,7 +228,7 @@ TEST(FlowNetEncoder, ForwardMatchesChainedReferenceAndIsBitwiseRepeatable) {
   const Shape input = {2, 6, 70, 90};
   const auto x_values = testing::random_values<double>(element_count(input), 8);
   auto x = Tensor<double>::from_host(context, input, x_values);
-  const auto first = encoder.forward(x).download();
+  const auto first = encoder.forward(x, Pass::evaluation()).download();
 
   Array4 a(2, 6, 70, 90);
   a.data = x_values;
@@ -247,7 +243,7 @@ TEST(FlowNetEncoder, ForwardMatchesChainedReferenceAndIsBitwiseRepeatable) {
   // Determinism: forward and backward twice from the same state give the same bits.
   auto gradients = [&] {
     for (auto* p : encoder.parameters()) p->grad.fill(0.0);
-    encoder.forward(x);
+    encoder.forward(x, Pass::evaluation());
     auto dy = Tensor<double>::from_host(context, encoder.output_shape(input),
                                         testing::random_values<double>(first.size(), 4));
     Tensor<double> dx(context, input);
@@ -256,7 +252,7 @@ TEST(FlowNetEncoder, ForwardMatchesChainedReferenceAndIsBitwiseRepeatable) {
     for (auto* p : encoder.parameters()) all.push_back(p->grad.download());
     return all;
   };
-  EXPECT_EQ(encoder.forward(x).download(), first);
+  EXPECT_EQ(encoder.forward(x, Pass::evaluation()).download(), first);
   EXPECT_EQ(gradients(), gradients());
 }
 
@@ -271,10 +267,10 @@ TEST(FlowNetEncoder, FloatRunsAreBitwiseRepeatable) {
   auto x = Tensor<float>::from_host(context, input, testing::random_values<float>(element_count(input), 1));
   auto run = [&] {
     for (auto* p : encoder.parameters()) p->grad.fill(0.0f);
-    std::vector<std::vector<float>> all = {encoder.forward(x).download()};
+    std::vector<std::vector<float>> all = {encoder.forward(x, Pass::evaluation()).download()};
     auto dy = Tensor<float>::from_host(context, encoder.output_shape(input),
                                        testing::random_values<float>(all[0].size(), 2));
-    encoder.backward(dy);
+    encoder.backward(dy, nullptr);
     for (auto* p : encoder.parameters()) all.push_back(p->grad.download());
     return all;
   };
@@ -303,7 +299,7 @@ TEST(FlowNetEncoder, KeptColumnsGiveTheSameGradientsAsRebuiltOnes) {
     for (auto* p : encoder.parameters()) all.push_back(p->grad.download());
     return all;
   };
-  encoder.forward(x);
+  encoder.forward(x, Pass::evaluation());
   const auto kept = backward();
   const auto rebuilt = backward();
   EXPECT_EQ(kept, rebuilt);

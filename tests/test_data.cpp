@@ -7,7 +7,7 @@
 #include <fstream>
 #include <set>
 
-#include "config/config.hpp"
+#include "trainers/config.hpp"
 #include "core/error.hpp"
 #include "datasets/kitti.hpp"
 #include "datasets/preflight.hpp"

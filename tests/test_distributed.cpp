@@ -11,9 +11,9 @@
 #include <cstdlib>
 #include <regex>
 
-#include "config/config.hpp"
+#include "trainers/config.hpp"
 #include "dist/communicator.hpp"
-#include "io/checkpoint.hpp"
+#include "trainers/checkpoint.hpp"
 #include "model/magicvo.hpp"
 #include "test_support.hpp"
 #include "trainer_support.hpp"

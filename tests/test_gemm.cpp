@@ -12,7 +12,7 @@
 #include <limits>
 
 #include "blas/gemm.hpp"
-#include "config/config.hpp"
+#include "trainers/config.hpp"
 #include "core/error.hpp"
 #include "test_support.hpp"
 

@@ -67,7 +67,7 @@ void check_lstm_forward(double tolerance) {
     auto x = Tensor<T>::from_host(context, {c.batch, c.steps, c.config.input_size}, x_values);
     for (bool training : {false, true}) {
       RandomStream device_stream{77, 3}, host_stream{77, 3};
-      const auto got = lstm.forward(x, device_stream, training).download();
+      const auto got = lstm.forward(x, training ? Pass::training_with(device_stream) : Pass::evaluation()).download();
       const auto want = reference::lstm_forward(as_double(x_values), c.batch, c.steps, c.config.input_size,
                                                 c.config.hidden_size, c.config.bidirectional, weights_of(lstm),
                                                 training ? c.config.dropout : 0.0, &host_stream);
@@ -99,8 +99,7 @@ TEST(Lstm, GateOrderIsIFGO) {
     lstm_parameter(lstm, 0, 0, 0).value.upload(weight_ih);
     for (size_t which = 1; which < 4; ++which) lstm_parameter(lstm, 0, 0, which).value.fill(0.0);
     auto x = Tensor<double>::from_host(context, {1, 2, 1}, {1.0, 1.0});
-    RandomStream stream;
-    return lstm.forward(x, stream, false).download();
+    return lstm.forward(x, Pass::evaluation()).download();
   };
   MAGICVO_REQUIRE(context.has_fp64(), "no cl_khr_fp64");
   // Only g's weight: g = tanh(1); c1 = i*g = g1/2; h1 = o*tanh(c1); c2 = f*c1 + i*g.
@@ -149,7 +148,7 @@ TEST(Lstm, ForwardAndBackwardAreBitwiseRepeatable) {
   auto run = [&] {
     for (auto* p : lstm.parameters()) p->grad.fill(0.0f);
     RandomStream stream{9, 0};
-    std::vector<std::vector<float>> all = {lstm.forward(x, stream, true).download()};
+    std::vector<std::vector<float>> all = {lstm.forward(x, Pass::training_with(stream)).download()};
     lstm.backward(dy, &dx);
     all.push_back(dx.download());
     for (auto* p : lstm.parameters()) all.push_back(p->grad.download());
@@ -161,9 +160,8 @@ TEST(Lstm, ForwardAndBackwardAreBitwiseRepeatable) {
 TEST(Lstm, BadInputIsNamed) {
   Lstm<float> lstm(testing::device(), "lstm", {4, 3, 1, true, 0.0});
   Tensor<float> wrong(testing::device(), {2, 3, 5});
-  RandomStream stream;
   try {
-    lstm.forward(wrong, stream, false);
+    lstm.forward(wrong, Pass::evaluation());
     FAIL() << "wrong input size accepted";
   } catch (const Error& error) {
     EXPECT_NE(std::string(error.what()).find("(B, T, 4)"), std::string::npos) << error.what();
@@ -221,14 +219,14 @@ TEST(Dropout, BackwardUsesTheSameMaskAndEvalIsIdentity) {
   const size_t n = 5000;
   const auto x_values = testing::random_values<float>(n, 1, 0.5f, 1.5f);  // never zero
   auto x = Tensor<float>::from_host(context, {n}, x_values);
-  Tensor<float> y(context, {n}), dx(context, {n});
+  Tensor<float> dx(context, {n});
   auto dy = Tensor<float>::from_host(context, {n}, std::vector<float>(n, 3.0f));
   Dropout<float> dropout(0.6);
   RandomStream stream{42, 10};
-  dropout.forward(x, y, stream, true);
+  const auto yv = dropout.forward(x, Pass::training_with(stream)).download();
   EXPECT_EQ(stream.offset, 10u + (n + 3) / 4);  // the draw advanced the stream past itself
-  dropout.backward(dy, dx);
-  const auto yv = y.download(), dxv = dx.download();
+  dropout.backward(dy, &dx);
+  const auto dxv = dx.download();
   for (size_t i = 0; i < n; ++i) {
     if (yv[i] == 0.0f) {
       EXPECT_EQ(dxv[i], 0.0f) << i;
@@ -237,8 +235,7 @@ TEST(Dropout, BackwardUsesTheSameMaskAndEvalIsIdentity) {
       EXPECT_FLOAT_EQ(dxv[i], 3.0f / 0.4f) << i;
     }
   }
-  dropout.forward(x, y, stream, false);  // evaluation: identity, no draw
-  EXPECT_EQ(y.download(), x_values);
+  EXPECT_EQ(dropout.forward(x, Pass::evaluation()).download(), x_values);  // evaluation: identity, no draw
   EXPECT_EQ(stream.offset, 10u + (n + 3) / 4);
   EXPECT_THROW(Dropout<float>(1.0), Error);
 }
@@ -251,10 +248,10 @@ TEST(Linear, ForwardAndBackwardMatchTheHost) {
   const auto xv = testing::random_values<float>(5 * 13, 1);
   const auto dyv = testing::random_values<float>(5 * 6, 2);
   auto x = Tensor<float>::from_host(context, {5, 13}, xv);
-  Tensor<float> y(context, {5, 6}), dx(context, {5, 13});
-  linear.forward(x, y);
+  Tensor<float> dx(context, {5, 13});
+  const Tensor<float>& y = linear.forward(x, Pass::evaluation());
   auto dy = Tensor<float>::from_host(context, {5, 6}, dyv);
-  linear.backward(x, y, dy, &dx);
+  linear.backward(dy, &dx);
   const auto w = linear.weight().value.download(), b = linear.bias().value.download();
   const auto yv = y.download(), dxv = dx.download(), dw = linear.weight().grad.download(),
              db = linear.bias().grad.download();

@@ -8,12 +8,12 @@
 #include <filesystem>
 #include <fstream>
 
-#include "config/config.hpp"
+#include "trainers/config.hpp"
 #include "datasets/kitti.hpp"
 #include "layers/conv2d.hpp"
 #include "metrics/kitti_metrics.hpp"
 #include "core/error.hpp"
-#include "model/training_step.hpp"
+#include "trainers/training_step.hpp"
 #include "core/math.hpp"
 #include "test_support.hpp"
 
@@ -289,10 +289,9 @@ TEST(MagicVOModel, ShapesNamesAndSeededInitialisation) {
   for (float v : default_init.parameters()[0]->value.download()) EXPECT_LT(std::abs(v), 1 / std::sqrt(294.0f));
 
   auto frames = Tensor<float>::from_host(context, {2, 4, 3, 64, 128}, testing::random_values<float>(2 * 4 * 3 * 64 * 128, 1));
-  RandomStream stream{1, 0};
-  EXPECT_EQ(model.forward(frames, stream, false).shape(), (Shape{2, 3, 6}));
+  EXPECT_EQ(model.forward(frames, Pass::evaluation()).shape(), (Shape{2, 3, 6}));
   Tensor<float> wrong(context, {2, 4, 3, 64, 120});
-  EXPECT_NE(error_of([&] { model.forward(wrong, stream, false); }).find("(B, T+1 >= 2, 3, 64, 128)"), std::string::npos);
+  EXPECT_NE(error_of([&] { model.forward(wrong, Pass::evaluation()); }).find("(B, T+1 >= 2, 3, 64, 128)"), std::string::npos);
 }
 
 // The standardised head is the plain head followed by pose = mean + std * raw, per component: its
@@ -310,7 +309,7 @@ TEST(PoseHead, StandardisedOutputIsMeanPlusStdTimesThePlainHead) {
   standardized.set_output_standardization(mean, deviation);
   const size_t rows = 7;
   auto x = Tensor<double>::from_host(context, {rows, 10}, testing::random_values<double>(rows * 10, 5));
-  const auto raw = plain.forward(x).download(), pose = standardized.forward(x).download();
+  const auto raw = plain.forward(x, Pass::evaluation()).download(), pose = standardized.forward(x, Pass::evaluation()).download();
   for (size_t i = 0; i < rows * 6; ++i) EXPECT_NEAR(pose[i], mean[i % 6] + deviation[i % 6] * raw[i], 1e-15) << i;
 
   const auto upstream = testing::random_values<double>(rows * 6, 6);

@@ -20,10 +20,10 @@
 
 #include <fmt/format.h>
 
-#include "config/config.hpp"
+#include "trainers/config.hpp"
 #include "core/error.hpp"
-#include "io/parameter_io.hpp"
-#include "model/training_step.hpp"
+#include "io/state_io.hpp"
+#include "trainers/training_step.hpp"
 #include "optim/grad_clip.hpp"
 #include "trainers/torch_baseline.hpp"
 #include "test_support.hpp"
@@ -74,7 +74,7 @@ void replay(const std::string& path, const ParityRun& run, double output_tol, do
   Context& context = testing::device();
   const Hdf5File file(path, Hdf5File::Mode::kRead);
   MagicVO<T> model(context, run.model);
-  load_parameters(file, "/params", model.parameters());
+  load_state(file, "/params", model.state());
   const Shape frames_shape = {run.batch, run.steps + 1, run.model.frame_channels, run.model.input_height,
                               run.model.input_width};
   auto frames = Tensor<T>::from_host(context, frames_shape, file.read_exactly<T>("/frames", frames_shape));
@@ -86,7 +86,7 @@ void replay(const std::string& path, const ParityRun& run, double output_tol, do
   auto optimizer = make_optimizer<T>(adagrad, model.parameters());
 
   model.zero_grad();
-  const Tensor<T>& pose = model.forward(frames, stream, true);
+  const Tensor<T>& pose = model.forward(frames, Pass::training_with(stream));
   const double output_difference = relative_difference(pose.download(), file.read<double>("/output"));
   Tensor<T> dpose(context, pose.shape());
   const double loss = pose_loss(pose, target, run.rotation_weight, dpose);
@@ -116,10 +116,18 @@ void replay(const std::string& path, const ParityRun& run, double output_tol, do
       worst_param = std::max(worst_param, std::abs(double(after[i]) - want[i]));
     }
   }
+  // The batch norms' running statistics after the training pass (DeepVO), relative to their scale.
+  double worst_buffer = 0;
+  for (const auto& b : model.buffers()) {
+    const double d = relative_difference(b.value->download(), file.read<double>("/params_after/" + b.name));
+    EXPECT_LE(d, output_tol) << "buffer " << b.name;
+    worst_buffer = std::max(worst_buffer, d);
+  }
   const char* precision = std::is_same_v<T, double> ? "double" : "float";
-  std::printf("parity (%s): output %.2e, loss %.2e, worst gradient %.2e (%s), norm %.2e, params after step %.2e\n",
+  std::printf("parity (%s): output %.2e, loss %.2e, worst gradient %.2e (%s), norm %.2e, params after step %.2e, "
+              "buffers %.2e\n",
               precision, output_difference, std::abs(loss - torch_loss) / std::abs(torch_loss), worst_grad,
-              worst_name.c_str(), std::abs(norm - torch_norm) / torch_norm, worst_param);
+              worst_name.c_str(), std::abs(norm - torch_norm) / torch_norm, worst_param, worst_buffer);
   EXPECT_LE(output_difference, output_tol);
   EXPECT_LE(std::abs(loss - torch_loss), output_tol * std::abs(torch_loss));
   EXPECT_LE(std::abs(norm - torch_norm), grad_tol * torch_norm);
@@ -128,14 +136,14 @@ void replay(const std::string& path, const ParityRun& run, double output_tol, do
 
   // The library's training_step gives the same parameters as the steps above.
   MagicVO<T> again(context, run.model);
-  load_parameters(file, "/params", again.parameters());
+  load_state(file, "/params", again.state());
   auto optimizer2 = make_optimizer<T>(adagrad, again.parameters());
   RandomStream stream2{1, 0};
   const StepResult result = training_step(again, *optimizer2, frames, target, stream2, LossConfig{run.rotation_weight}, clip);
   EXPECT_EQ(result.loss, loss);
   EXPECT_EQ(result.grad_norm, norm);
-  for (size_t i = 0; i < model.parameters().size(); ++i)
-    EXPECT_EQ(again.parameters()[i]->value.download(), model.parameters()[i]->value.download());
+  for (size_t i = 0; i < model.state().size(); ++i)
+    EXPECT_EQ(again.state()[i].value->download(), model.state()[i].value->download()) << model.state()[i].name;
 }
 
 ParityRun reduced_run() {
@@ -153,22 +161,39 @@ ParityRun reduced_run() {
   return run;
 }
 
-TEST(PyTorchParity, OneAdagradStepWithClippingMatchesInDouble) {
-  MAGICVO_REQUIRE(testing::device().has_fp64(), "no cl_khr_fp64");
-  const ParityRun run = reduced_run();
+// Writes the parity file for `run`, replays it in T and removes it.
+template <typename T>
+void check_parity(const ParityRun& run, double output_tol, double grad_tol) {
+  if (std::is_same_v<T, double>) MAGICVO_REQUIRE(testing::device().has_fp64(), "no cl_khr_fp64");
   const std::string path = parity_file(run);
   MAGICVO_REQUIRE(!path.empty(), "python3-torch or python3-h5py is not installed (apt-get install python3-torch python3-h5py)");
-  replay<double>(path, run, 1e-12, 1e-12);
+  replay<T>(path, run, output_tol, grad_tol);
   std::filesystem::remove(path);
 }
 
-TEST(PyTorchParity, OneAdagradStepMatchesInFloat) {
-  ParityRun run = reduced_run();
+ParityRun clipping_the_lstm(ParityRun run) {
   run.clip_scope = ClipScope::kLstm;
-  const std::string path = parity_file(run);
-  MAGICVO_REQUIRE(!path.empty(), "python3-torch or python3-h5py is not installed (apt-get install python3-torch python3-h5py)");
-  replay<float>(path, run, 1e-5, 1e-4);
-  std::filesystem::remove(path);
+  return run;
+}
+
+// DeepVO (configs/deepvo.yaml's architecture, reduced): FlowNetS-BN in training mode (the batch's
+// statistics, the running ones updated), a unidirectional 2-layer LSTM, one linear layer.
+ParityRun reduced_deepvo_run() {
+  ParityRun run = reduced_run();
+  run.model.encoder.conv6_1 = false;
+  run.model.encoder.batch_norm = true;
+  run.model.lstm_bidirectional = false;
+  run.model.head_hidden = 0;
+  return run;
+}
+
+TEST(PyTorchParity, OneAdagradStepWithClippingMatchesInDouble) { check_parity<double>(reduced_run(), 1e-12, 1e-12); }
+TEST(PyTorchParity, OneAdagradStepMatchesInFloat) { check_parity<float>(clipping_the_lstm(reduced_run()), 1e-5, 1e-4); }
+TEST(PyTorchParity, DeepVoOneAdagradStepWithClippingMatchesInDouble) {
+  check_parity<double>(reduced_deepvo_run(), 1e-12, 1e-12);
+}
+TEST(PyTorchParity, DeepVoOneAdagradStepMatchesInFloat) {
+  check_parity<float>(clipping_the_lstm(reduced_deepvo_run()), 1e-5, 1e-4);
 }
 
 // The paper's full size (FlowNetS widths at 192x640, 2x1000 Bi-LSTM, B = 1, T = 6, float): about
@@ -200,7 +225,7 @@ TEST(ParameterIo, MismatchesAreListedByName) {
   PoseHead<float> head(context, "fc", 4, 5);
   const Hdf5File file(path, Hdf5File::Mode::kRead);
   try {
-    load_parameters(file, "/params", head.parameters());
+    load_state(file, "/params", head.state());
     FAIL() << "mismatched parameters loaded";
   } catch (const Error& error) {
     const std::string message = error.what();

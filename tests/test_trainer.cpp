@@ -17,16 +17,16 @@
 #include <sstream>
 #include <thread>
 
-#include "config/config.hpp"
+#include "trainers/config.hpp"
 #include "core/error.hpp"
 #include "datasets/preprocess.hpp"
 #include "datasets/synth.hpp"
 #include "geometry/pose_geometry.hpp"
 #include "optim/optimizer.hpp"
 #include "trainers/evaluation.hpp"
-#include "io/checkpoint.hpp"
+#include "trainers/checkpoint.hpp"
 #include "io/hdf5.hpp"
-#include "io/parameter_io.hpp"
+#include "io/state_io.hpp"
 #include "trainers/run_logs.hpp"
 #include "trainers/trainer.hpp"
 #include "test_support.hpp"
@@ -398,20 +398,31 @@ for bn in (0, 1):
     with h5py.File("{0}/expected_%d.h5" % bn, "w") as f:
         for key, value in expect.items():
             f[key] = value.numpy()
+    if bn:  # kept as it is, for an encoder with batch norm
+        with h5py.File("{0}/expected_2.h5", "w") as f:
+            for key, value in sd.items():
+                if key.startswith("conv") and not key.endswith("num_batches_tracked"):
+                    f[key] = value.numpy()
 )",
                                          out.string());
   std::ofstream(out / "make.py") << script;
   ASSERT_EQ(testing::run_command("/usr/bin/python3 " + (out / "make.py").string(), output), 0) << output;
-  for (int bn : {0, 1}) {
+  // 0: plain, 1: batch norm folded into the plain encoder, 2: batch norm kept, in an encoder with it.
+  Config with_norm = config;
+  with_norm.model.encoder.batch_norm = true;
+  std::ofstream(out / "tiny_bn.yaml") << config_to_yaml(with_norm);
+  for (int bn : {0, 1, 2}) {
     const std::string converted = (out / fmt::format("flownets_{}.h5", bn)).string();
-    ASSERT_EQ(testing::run_command(fmt::format("/usr/bin/python3 {}/scripts/convert_flownet.py {}/flownets_{}.pth.tar {}",
-                                               MAGICVO_SOURCE_DIR, out.string(), bn, converted),
+    ASSERT_EQ(testing::run_command(fmt::format("/usr/bin/python3 {}/scripts/convert_flownet.py {}/flownets_{}.pth.tar {}{}",
+                                               MAGICVO_SOURCE_DIR, out.string(), std::min(bn, 1), converted,
+                                               bn == 2 ? " --keep-batch-norm" : ""),
                                    output),
               0)
         << output;
-    // Train one step from it with the encoder frozen: the encoder keeps exactly the converted weights.
+    // Train one step from it with the encoder frozen: the encoder keeps exactly the converted
+    // weights (and, frozen, runs in evaluation mode: its running statistics stay).
     TrainOptions options;
-    options.config = kTinyConfig;
+    options.config = bn == 2 ? (out / "tiny_bn.yaml").string() : kTinyConfig;
     options.data = dataset();
     options.out = (out / fmt::format("run_{}", bn)).string();
     options.pretrained = converted;
@@ -421,9 +432,13 @@ for bn in (0, 1):
     run_training(options);
     const Hdf5File checkpoint(options.out + "/last.h5", Hdf5File::Mode::kRead);
     const Hdf5File expected((out / fmt::format("expected_{}.h5", bn)).string(), Hdf5File::Mode::kRead);
-    for (const char* name : {"conv1.0.weight", "conv1.0.bias", "conv3_1.0.weight", "conv6.0.bias"}) {
-      const auto got = checkpoint.read<double>(std::string("/model/") + name);
-      const auto want = expected.read<double>(std::string("/") + name);
+    const std::vector<std::string> names =
+        bn == 2 ? std::vector<std::string>{"conv1.0.weight", "conv1.1.weight", "conv1.1.bias", "conv3_1.1.running_mean",
+                                           "conv6.1.running_var"}
+                : std::vector<std::string>{"conv1.0.weight", "conv1.0.bias", "conv3_1.0.weight", "conv6.0.bias"};
+    for (const std::string& name : names) {
+      const auto got = checkpoint.read<double>("/model/" + name);
+      const auto want = expected.read<double>("/" + name);
       ASSERT_EQ(got.size(), want.size()) << name;
       for (size_t i = 0; i < got.size(); ++i) EXPECT_NEAR(got[i], want[i], 1e-5 * (1 + std::abs(want[i]))) << name;
     }
@@ -434,7 +449,7 @@ for bn in (0, 1):
   MagicVO<float> model(testing::device(), wide.model);
   const Hdf5File file((out / "flownets_0.h5").string(), Hdf5File::Mode::kRead);
   try {
-    load_parameters(file, "", model.encoder().parameters(), false);
+    load_state(file, "", model.encoder().state(), false);
     FAIL();
   } catch (const Error& error) {
     EXPECT_NE(std::string(error.what()).find("wrong shape: /conv1.0.weight"), std::string::npos) << error.what();
@@ -625,7 +640,7 @@ TEST(Checkpoint, NonFiniteTensorsAreRefusedByEveryCommand) {
     auto values = encoder[0]->value.download();
     values[0] = INFINITY;
     encoder[0]->value.upload(values);
-    save_parameters(file, "", encoder);
+    save_state(file, "", model.encoder().state());
   }
   output = cli(fmt::format("train --config {} --data {} --out {} --pretrained {} --quiet", kTinyConfig, dataset(),
                            (out / "pretrained").string(), (out / "encoder.h5").string()), &status);
@@ -645,7 +660,7 @@ TEST(Trainer, AModelLargerThanTheDeviceIsRefusedBeforeItsAllocation) {
   const std::string output =
       cli(fmt::format("train --config {} --data {} --out {} --quiet", config, dataset(), (out / "run").string()), &status);
   EXPECT_EQ(status, 1) << output;
-  EXPECT_NE(output.find("the model's Bi-LSTM and head ("), std::string::npos) << output;
+  EXPECT_NE(output.find("the model's LSTM and head ("), std::string::npos) << output;
   EXPECT_NE(output.find("MiB of device memory"), std::string::npos) << output;
 }
 
@@ -680,8 +695,7 @@ TEST(Evaluation, PredictAndEvalMatchManualPerWindowForwardPasses) {
       frames.insert(frames.end(), frame.begin(), frame.end());
     }
     const auto input = Tensor<float>::from_host(testing::device(), {1, window + 1, 3, size.height, size.width}, frames);
-    RandomStream unused;
-    const auto poses = model.forward(input, unused, false).download();
+    const auto poses = model.forward(input, Pass::evaluation()).download();
     for (size_t t = 0; t < window; ++t) {
       if (done[start + t]) continue;
       for (size_t k = 0; k < 6; ++k) manual[start + t][k] = poses[t * 6 + k];

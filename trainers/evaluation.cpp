@@ -10,7 +10,7 @@
 
 #include "blas/gemm.hpp"
 #include "core/error.hpp"
-#include "io/checkpoint.hpp"
+#include "trainers/checkpoint.hpp"
 #include "trainers/plot.hpp"
 
 namespace magicvo {
@@ -43,12 +43,11 @@ SequencePrediction predict_sequence(MagicVO<float>& model, const KittiSequence& 
   Context& context = model.parameters().front()->value.context();
   SequencePrediction prediction{sequence.id, std::vector<PoseVector>(pairs), {}};
   std::vector<bool> done(pairs, false);
-  RandomStream unused;
   for (size_t b = 0; b < loader.batches_per_epoch(); ++b) {
     const Batch input = loader.next();
     const Shape shape = {input.batch, steps + 1, kFrameChannels, size.height, size.width};
     const auto frames = Tensor<float>::from_host(context, shape, input.frames);
-    const auto poses = model.forward(frames, unused, /*training=*/false).download();
+    const auto poses = model.forward(frames, Pass::evaluation()).download();
     for (size_t w = 0; w < input.batch; ++w)
       for (size_t t = 0; t < steps; ++t) {
         const size_t pair = input.windows[w].start + t;

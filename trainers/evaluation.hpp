@@ -8,7 +8,7 @@
 #include <memory>
 #include <optional>
 
-#include "config/config.hpp"
+#include "trainers/config.hpp"
 #include "datasets/loader.hpp"
 #include "dist/communicator.hpp"
 #include "metrics/kitti_metrics.hpp"

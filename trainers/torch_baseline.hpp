@@ -4,7 +4,7 @@
 // so the model, the loss, the clipping and the optimizer are spelt in one file.
 #include <string>
 
-#include "config/config.hpp"
+#include "trainers/config.hpp"
 
 namespace magicvo {
 

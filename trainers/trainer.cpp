@@ -2,6 +2,7 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cmath>
@@ -14,13 +15,13 @@
 #include <sstream>
 
 #include "blas/gemm.hpp"
-#include "config/config.hpp"
+#include "trainers/config.hpp"
 #include "datasets/preflight.hpp"
 #include "core/error.hpp"
 #include "dist/communicator.hpp"
 #include "dist/gradient_exchange.hpp"
-#include "io/checkpoint.hpp"
-#include "io/parameter_io.hpp"
+#include "trainers/checkpoint.hpp"
+#include "io/state_io.hpp"
 #include "geometry/pose_geometry.hpp"
 #include "optim/grad_clip.hpp"
 #include "trainers/evaluation.hpp"
@@ -58,12 +59,12 @@ class StopOnSignal {
 // head's parameters too) starts the whole model from it, for fine-tuning a model trained elsewhere.
 void load_pretrained(MagicVO<float>& model, const std::string& path, bool say) {
   const Hdf5File file(path, Hdf5File::Mode::kRead);
-  load_parameters(file, "", model.encoder().parameters(), /*strict=*/false);
+  load_state(file, "", model.encoder().state(), /*strict=*/false);
   const bool whole = file.exists("/" + model.lstm().parameters().front()->name) ||
                      file.exists("/" + model.head().parameters().front()->name);
   if (whole) {
-    load_parameters(file, "", model.lstm().parameters(), /*strict=*/false);
-    load_parameters(file, "", model.head().parameters(), /*strict=*/false);
+    load_state(file, "", model.lstm().state(), /*strict=*/false);
+    load_state(file, "", model.head().state(), /*strict=*/false);
   }
   if (say) fmt::print("{}: {} loaded\n", path, whole ? "every parameter (the encoder, the Bi-LSTM, the head)" : "the encoder");
 }
@@ -273,10 +274,12 @@ void Trainer::build_model() {
   model_->init_default(config_.seed);
   if (!tc.pretrained.empty() && o_.resume.empty()) load_pretrained(*model_, tc.pretrained, root_);
   trained_ = model_->parameters();
-  if (tc.freeze_encoder) {
+  if (tc.freeze_encoder) {  // every parameter but the encoder's, in the model's order
     model_->set_encoder_frozen(true);
-    trained_ = model_->lstm().parameters();
-    for (auto* p : model_->head().parameters()) trained_.push_back(p);
+    const ParameterList<float> frozen = model_->encoder().parameters();
+    trained_.erase(std::remove_if(trained_.begin(), trained_.end(),
+                                  [&](auto* p) { return std::find(frozen.begin(), frozen.end(), p) != frozen.end(); }),
+                   trained_.end());
   }
   const LoaderOptions loader_options{d.batch,    d.steps,        d.stride,      config_.seed, d.shuffle,
                                      d.prefetch, d.cache_frames, world_.rank(), world_.size()};

@@ -7,7 +7,7 @@
 #include <utility>
 
 #include "blas/gemm.hpp"
-#include "config/config.hpp"
+#include "trainers/config.hpp"
 #include "core/error.hpp"
 #include "datasets/kitti.hpp"
 #include "geometry/pose_geometry.hpp"

@@ -1,5 +1,5 @@
 #pragma once
-// The data-parallel half of a training step (lib/model/training_step.cpp): the gradients of the
+// The data-parallel half of a training step (trainers/training_step.cpp): the gradients of the
 // ranks' shares of a global batch summed, so that every rank holds the global batch's gradient
 // and applies the same update; and the ranks' loss terms gathered, in window order.
 //

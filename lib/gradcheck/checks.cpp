@@ -6,6 +6,7 @@
 
 #include "core/error.hpp"
 #include "layers/activation.hpp"
+#include "layers/batch_norm.hpp"
 #include "layers/conv2d.hpp"
 #include "layers/dropout.hpp"
 #include "layers/linear.hpp"
@@ -32,12 +33,34 @@ Tensor<T> random_tensor(Context& context, Shape shape, HostRandom& random, doubl
   return Tensor<T>::from_host(context, std::move(shape), values);
 }
 
-// The kink-detection signs of one LeakyReLU output.
+// The check of any module (layers/module.hpp): its input and every parameter by name, through a
+// training (or evaluation) pass replayed from the same stream at every evaluation (the
+// same dropout masks each time), with the module's own LeakyReLU signs for kink detection. backward
+// may overwrite its dy, so it gets a copy of the harness's.
 template <typename T>
-std::vector<uint8_t> signs_of(const Tensor<T>& output) {
-  std::vector<uint8_t> signs;
-  append_signs(output, signs);
-  return signs;
+std::vector<GradCheckRow> check_module(const std::string& layer, std::shared_ptr<Module<T>> module, const Tensor<T>& x,
+                                       uint64_t seed, size_t max_points, bool training = true) {
+  auto input = std::make_shared<Tensor<T>>(x);
+  auto dx = std::make_shared<Tensor<T>>(x.context(), x.shape());
+  auto dy_copy = std::make_shared<Tensor<T>>(x.context(), module->output_shape(x.shape()));
+  Differentiable<T> f;
+  f.layer = layer;
+  f.tensors.push_back({"input", *input, *dx});
+  for (auto* p : module->parameters()) f.tensors.push_back({p->name, p->value, p->grad});
+  f.forward = [=] {
+    RandomStream stream{seed, 0};
+    return module->forward(*input, training ? Pass::training_with(stream) : Pass::evaluation());
+  };
+  f.backward = [=](const Tensor<T>& dy) {
+    dy_copy->copy_from(dy);
+    module->backward(*dy_copy, dx.get());
+  };
+  f.activation_signs = [=] {
+    std::vector<uint8_t> signs;
+    module->append_activation_signs(signs);
+    return signs;
+  };
+  return check_gradients(f, options_for<T>(seed, max_points));
 }
 
 template <typename T>
@@ -47,28 +70,10 @@ std::vector<GradCheckRow> check_conv(Context& context, Conv2dShape shape, bool l
   auto conv = std::make_shared<Conv2d<T>>(context, "conv", shape, leaky);
   conv->set_algorithm(algorithm);
   conv->init_default(random);
-  auto x = std::make_shared<Tensor<T>>(random_tensor<T>(context, input, random));
-  auto dx = std::make_shared<Tensor<T>>(context, input);
-  auto y = std::make_shared<Tensor<T>>(context, conv->output_shape(input));
-  auto dz = std::make_shared<Tensor<T>>(context, y->shape());
-  auto workspace = std::make_shared<Tensor<T>>(context, Shape{conv->workspace_elements(input[0], input[2], input[3])});
-  Differentiable<T> f;
-  f.layer = "conv";
-  f.tensors = {{"input", *x, *dx},
-               {"weight", conv->weight().value, conv->weight().grad},
-               {"bias", conv->bias().value, conv->bias().grad}};
-  f.forward = [=] {
-    conv->forward(*x, *y, *workspace);
-    return *y;
-  };
-  f.backward = [=](const Tensor<T>& dy) {
-    dz->copy_from(dy);  // Conv2d::backward consumes its dy
-    conv->backward(*x, *y, *dz, dx.get(), *workspace);
-  };
-  if (leaky) f.activation_signs = [=] { return signs_of(*y); };
-  return check_gradients(f, options_for<T>(seed));
+  return check_module<T>("conv", conv, random_tensor<T>(context, input, random), seed, 24);
 }
 
+// The fused bias + LeakyReLU kernels alone (layers/activation.hpp), which every layer uses.
 template <typename T>
 std::vector<GradCheckRow> check_bias_leaky_relu(Context& context, uint64_t seed) {
   HostRandom random(seed);
@@ -90,37 +95,42 @@ std::vector<GradCheckRow> check_bias_leaky_relu(Context& context, uint64_t seed)
     leaky_relu_backward<T>(dy, *y, *dx);
     bias_grad_accumulate<T>(*dx, 3, 5, 12, *dbias);
   };
-  f.activation_signs = [=] { return signs_of(*y); };
+  f.activation_signs = [=] {
+    std::vector<uint8_t> signs;
+    append_signs(*y, signs);
+    return signs;
+  };
   return check_gradients(f, options_for<T>(seed, 200));
 }
 
+// Batch norm in training (the statistics depend on the input) and in evaluation (running
+// statistics drawn away from 0 and 1), with and without its LeakyReLU, on maps and on (N, C).
 template <typename T>
-std::vector<GradCheckRow> check_encoder(Context& context, uint64_t seed) {
+std::vector<GradCheckRow> check_batch_norm(Context& context, Shape input, bool leaky, bool training, uint64_t seed) {
+  HostRandom random(seed);
+  auto norm = std::make_shared<BatchNorm<T>>(context, "bn", input[1], leaky);
+  norm->weight().value.copy_from(random_tensor<T>(context, {input[1]}, random, 1.5));
+  norm->bias().value.copy_from(random_tensor<T>(context, {input[1]}, random, 0.5));
+  if (!training) {
+    norm->running_mean().copy_from(random_tensor<T>(context, {input[1]}, random, 0.5));
+    std::vector<T> var(input[1]);
+    for (auto& v : var) v = T(random.uniform(0.5, 2.0));
+    norm->running_var().upload(var);
+  }
+  return check_module<T>("batch_norm", norm, random_tensor<T>(context, input, random), seed, 40, training);
+}
+
+template <typename T>
+std::vector<GradCheckRow> check_encoder(Context& context, bool batch_norm, uint64_t seed) {
   HostRandom random(seed);
   EncoderConfig config;
   config.width_multiplier = 1.0 / 32;  // channels 2, 4, 8, 8, 16, 16, 16, 16, 32
   config.conv6_1 = true;
+  config.batch_norm = batch_norm;
   auto encoder = std::make_shared<FlowNetEncoder<T>>(context, config);
   encoder->init_default(random);
   const Shape input = {2, 6, 96, 128};  // conv6 and conv6_1 see 2x2 maps, so every tap matters
-  auto x = std::make_shared<Tensor<T>>(random_tensor<T>(context, input, random));
-  auto dx = std::make_shared<Tensor<T>>(context, input);
-  auto dz = std::make_shared<Tensor<T>>(context, encoder->output_shape(input));
-  Differentiable<T> f;
-  f.layer = "encoder";
-  f.tensors.push_back({"input", *x, *dx});
-  for (auto* p : encoder->parameters()) f.tensors.push_back({p->name, p->value, p->grad});
-  f.forward = [=] { return encoder->forward(*x); };
-  f.backward = [=](const Tensor<T>& dy) {
-    dz->copy_from(dy);
-    encoder->backward(*dz, dx.get());
-  };
-  f.activation_signs = [=] {
-    std::vector<uint8_t> signs;
-    for (const auto& a : encoder->activations()) append_signs(a, signs);
-    return signs;
-  };
-  return check_gradients(f, options_for<T>(seed, 6));
+  return check_module<T>("encoder", encoder, random_tensor<T>(context, input, random), seed, 6);
 }
 
 template <typename T>
@@ -128,24 +138,7 @@ std::vector<GradCheckRow> check_linear(Context& context, bool leaky, uint64_t se
   HostRandom random(seed);
   auto linear = std::make_shared<Linear<T>>(context, "fc", 7, 5, leaky);
   linear->init_default(random);
-  auto x = std::make_shared<Tensor<T>>(random_tensor<T>(context, {4, 7}, random));
-  auto dx = std::make_shared<Tensor<T>>(context, Shape{4, 7});
-  auto y = std::make_shared<Tensor<T>>(context, Shape{4, 5});
-  auto dz = std::make_shared<Tensor<T>>(context, Shape{4, 5});
-  Differentiable<T> f;
-  f.layer = "linear";
-  f.tensors = {{"input", *x, *dx}, {"weight", linear->weight().value, linear->weight().grad},
-               {"bias", linear->bias().value, linear->bias().grad}};
-  f.forward = [=] {
-    linear->forward(*x, *y);
-    return *y;
-  };
-  f.backward = [=](const Tensor<T>& dy) {
-    dz->copy_from(dy);
-    linear->backward(*x, *y, *dz, dx.get());
-  };
-  if (leaky) f.activation_signs = [=] { return signs_of(*y); };
-  return check_gradients(f, options_for<T>(seed, 40));
+  return check_module<T>("linear", linear, random_tensor<T>(context, {4, 7}, random), seed, 40);
 }
 
 template <typename T>
@@ -155,39 +148,14 @@ std::vector<GradCheckRow> check_head(Context& context, bool standardized, uint64
   head->init_default(random);
   // Spreads like the demo data's: metres per frame for translation, hundredths of radians for angles.
   if (standardized) head->set_output_standardization({0.01, -0.002, 0.9, 0.0003, -0.001, 0}, {0.012, 0.003, 0.3, 0.0012, 0.015, 0.002});
-  auto x = std::make_shared<Tensor<T>>(random_tensor<T>(context, {2, 3, 10}, random));
-  auto dx = std::make_shared<Tensor<T>>(context, Shape{2, 3, 10});
-  auto dz = std::make_shared<Tensor<T>>(context, Shape{6, 6});
-  Differentiable<T> f;
-  f.layer = "head";
-  f.tensors.push_back({"input", *x, *dx});
-  for (auto* p : head->parameters()) f.tensors.push_back({p->name, p->value, p->grad});
-  f.forward = [=] { return head->forward(*x); };
-  f.backward = [=](const Tensor<T>& dy) {
-    dz->copy_from(dy);
-    head->backward(*dz, dx.get());
-  };
-  f.activation_signs = [=] { return signs_of(head->hidden()); };
-  return check_gradients(f, options_for<T>(seed, 30));
+  return check_module<T>("head", head, random_tensor<T>(context, {2, 3, 10}, random), seed, 30);
 }
 
 template <typename T>
 std::vector<GradCheckRow> check_dropout(Context& context, uint64_t seed) {
   HostRandom random(seed);
-  auto x = std::make_shared<Tensor<T>>(random_tensor<T>(context, {3, 17}, random));
-  auto dx = std::make_shared<Tensor<T>>(context, Shape{3, 17});
-  auto y = std::make_shared<Tensor<T>>(context, Shape{3, 17});
   auto dropout = std::make_shared<Dropout<T>>(0.4);
-  Differentiable<T> f;
-  f.layer = "dropout";
-  f.tensors = {{"input", *x, *dx}};
-  f.forward = [=] {
-    RandomStream stream{seed, 5};  // reseeded for every evaluation: the same mask each time
-    dropout->forward(*x, *y, stream, true);
-    return *y;
-  };
-  f.backward = [=](const Tensor<T>& dy) { dropout->backward(dy, *dx); };
-  return check_gradients(f, options_for<T>(seed, 51));
+  return check_module<T>("dropout", dropout, random_tensor<T>(context, {3, 17}, random), seed, 51);
 }
 
 template <typename T>
@@ -195,18 +163,7 @@ std::vector<GradCheckRow> check_lstm(Context& context, const LstmConfig& config,
   HostRandom random(seed);
   auto lstm = std::make_shared<Lstm<T>>(context, "lstm", config);
   lstm->init_default(random);
-  auto x = std::make_shared<Tensor<T>>(random_tensor<T>(context, input, random));
-  auto dx = std::make_shared<Tensor<T>>(context, input);
-  Differentiable<T> f;
-  f.layer = "lstm";
-  f.tensors.push_back({"input", *x, *dx});
-  for (auto* p : lstm->parameters()) f.tensors.push_back({p->name.substr(5), p->value, p->grad});
-  f.forward = [=] {
-    RandomStream stream{seed, 0};  // the same dropout masks in every evaluation
-    return lstm->forward(*x, stream, true);
-  };
-  f.backward = [=](const Tensor<T>& dy) { lstm->backward(dy, dx.get()); };
-  return check_gradients(f, options_for<T>(seed, 10));
+  return check_module<T>("lstm", lstm, random_tensor<T>(context, input, random), seed, 10);
 }
 
 template <typename Function>
@@ -283,9 +240,31 @@ const std::vector<GradCheckCase>& gradient_check_cases() {
                         return check_lstm<decltype(zero)>(context, c.config, c.input, 18 + c.config.layers);
                       })});
     }
+    struct NormCase {
+      Shape input;
+      bool leaky, training;
+    };
+    const NormCase norm_cases[] = {
+        {{3, 4, 5, 6}, true, true},    // FlowNetS-BN's norm + LeakyReLU, training
+        {{3, 4, 5, 6}, false, true},   // without the activation
+        {{6, 5}, false, true},         // (N, C): BatchNorm1d's case
+        {{3, 4, 5, 6}, true, false},   // evaluation: the running statistics
+    };
+    for (const auto& c : norm_cases)
+      list.push_back({"batch_norm",
+                      fmt::format("{} channels, input {}{}, {}", c.input[1], shape_string(c.input),
+                                  c.leaky ? ", LeakyReLU" : "", c.training ? "training" : "evaluation"),
+                      both_precisions([c](Context& context, auto zero) {
+                        return check_batch_norm<decltype(zero)>(context, c.input, c.leaky, c.training,
+                                                                21 + c.input.size() + c.training);
+                      })});
     list.push_back({"encoder", "FlowNetS + conv6_1, width 1/32, input (2, 6, 96, 128)",
                     both_precisions([](Context& context, auto zero) {
-                      return check_encoder<decltype(zero)>(context, 13);
+                      return check_encoder<decltype(zero)>(context, false, 13);
+                    })});
+    list.push_back({"encoder", "FlowNetS-BN + conv6_1 (batch norm, training), width 1/32, input (2, 6, 96, 128)",
+                    both_precisions([](Context& context, auto zero) {
+                      return check_encoder<decltype(zero)>(context, true, 14);
                     })});
     return list;
   }();

@@ -35,11 +35,6 @@ double projected(const Tensor<T>& y, const std::vector<T>& r) {
 }  // namespace
 
 template <typename T>
-void append_signs(const Tensor<T>& tensor, std::vector<uint8_t>& signs) {
-  for (T value : tensor.download()) signs.push_back(value > T(0) ? 1 : 0);
-}
-
-template <typename T>
 std::vector<GradCheckRow> check_gradients(Differentiable<T>& f, const GradCheckOptions<T>& options) {
   HostRandom random(options.seed);
   const Tensor<T> y = f.forward();
@@ -99,8 +94,6 @@ std::vector<GradCheckRow> check_gradients(Differentiable<T>& f, const GradCheckO
   return rows;
 }
 
-template void append_signs<float>(const Tensor<float>&, std::vector<uint8_t>&);
-template void append_signs<double>(const Tensor<double>&, std::vector<uint8_t>&);
 template std::vector<GradCheckRow> check_gradients<float>(Differentiable<float>&, const GradCheckOptions<float>&);
 template std::vector<GradCheckRow> check_gradients<double>(Differentiable<double>&, const GradCheckOptions<double>&);
 

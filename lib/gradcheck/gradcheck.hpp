@@ -72,8 +72,4 @@ struct GradCheckRow {
 template <typename T>
 std::vector<GradCheckRow> check_gradients(Differentiable<T>& function, const GradCheckOptions<T>& options);
 
-// Signs (1 for > 0) of a tensor's elements, appended to `signs`; for activation_signs.
-template <typename T>
-void append_signs(const Tensor<T>& tensor, std::vector<uint8_t>& signs);
-
 }  // namespace magicvo

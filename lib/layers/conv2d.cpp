@@ -44,13 +44,13 @@ ConvAlgorithm default_conv_algorithm(const Conv2dShape& shape, size_t out_area, 
 }
 
 template <typename T>
-Conv2d<T>::Conv2d(Context& context, std::string name, Conv2dShape shape, bool leaky_relu)
+Conv2d<T>::Conv2d(Context& context, std::string name, Conv2dShape shape, bool leaky_relu, bool has_bias)
     : context_(&context),
       name_(std::move(name)),
       shape_(shape),
       leaky_relu_(leaky_relu),
       weight_(context, name_ + ".weight", {shape.out_channels, shape.in_channels, shape.kernel, shape.kernel}),
-      bias_(context, name_ + ".bias", {shape.out_channels}) {
+      bias_(has_bias ? Parameter<T>(context, name_ + ".bias", {shape.out_channels}) : Parameter<T>()) {
   if (shape.in_channels == 0 || shape.out_channels == 0 || shape.kernel == 0 || shape.stride == 0)
     fail("convolution '{}': invalid shape {}", name_, shape.to_string());
 }
@@ -59,13 +59,13 @@ template <typename T>
 void Conv2d<T>::init_default(HostRandom& random) {
   const double bound = 1.0 / std::sqrt(static_cast<double>(shape_.col_rows()));
   weight_.init_uniform(random, bound);
-  bias_.init_uniform(random, bound);
+  if (has_bias()) bias_.init_uniform(random, bound);
 }
 
 template <typename T>
 void Conv2d<T>::init_kaiming(HostRandom& random, double a) {
   weight_.init_normal(random, std::sqrt(2.0 / ((1.0 + a * a) * double(shape_.col_rows()))));
-  bias_.value.fill(T(0));
+  if (has_bias()) bias_.value.fill(T(0));
 }
 
 template <typename T>
@@ -284,13 +284,13 @@ void Conv2d<T>::weight_grad_direct(const Tensor<T>& x, const Tensor<T>& dz, size
 }
 
 template <typename T>
-void Conv2d<T>::forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace, Tensor<T>* kept_col) {
+void Conv2d<T>::forward_into(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace, Tensor<T>* kept_col) {
   const Shape out = output_shape(x.shape());
   expect_shape(name_, "output", y, out);
   if (!builds_columns(x.dim(2), x.dim(3))) {
     if (kept_col) fail("convolution '{}': the direct path builds no column matrix to keep", name_);
     forward_direct(x, y, workspace);
-    bias_activation_forward<T>(y, &bias_.value, shape_.out_channels, out[2] * out[3], leaky_relu_);
+    bias_activation_forward<T>(y, has_bias() ? &bias_.value : nullptr, shape_.out_channels, out[2] * out[3], leaky_relu_);
     return;
   }
   const size_t batch = out[0], height = x.dim(2), width = x.dim(3), out_area = out[2] * out[3];
@@ -309,12 +309,12 @@ void Conv2d<T>::forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace, 
     launch(*context_, swap_axes, cl::NDRange(out_area, m, channels), as_int(channels), as_int(m),
            as_int(out_area), product, y_chunk);
   }
-  bias_activation_forward<T>(y, &bias_.value, channels, out_area, leaky_relu_);
+  bias_activation_forward<T>(y, has_bias() ? &bias_.value : nullptr, channels, out_area, leaky_relu_);
 }
 
 template <typename T>
-void Conv2d<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, Tensor<T>* dx, Tensor<T>& workspace,
-                         Tensor<T>* kept_col) {
+void Conv2d<T>::backward_from(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, Tensor<T>* dx,
+                              Tensor<T>& workspace, Tensor<T>* kept_col) {
   const Shape out = output_shape(x.shape());
   expect_shape(name_, "output", y, out);
   expect_shape(name_, "output gradient", dy, out);
@@ -326,7 +326,7 @@ void Conv2d<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, 
   const size_t chunk = chunk_for(workspace, kept_col, x.shape());
 
   if (leaky_relu_) leaky_relu_backward<T>(dy, y, dy);  // dy now holds dz, the pre-activation gradient
-  bias_grad_accumulate<T>(dy, batch, channels, out_area, bias_.grad);
+  if (has_bias()) bias_grad_accumulate<T>(dy, batch, channels, out_area, bias_.grad);
 
   cl::Kernel& swap_axes = context_->kernel("conv", "swap_leading_axes", geometry_options());
   cl::Kernel& col2im = context_->kernel("conv", "col2im", geometry_options());
@@ -360,6 +360,29 @@ void Conv2d<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, 
            as_int(shape_.in_channels), as_int(height), as_int(width), as_int(out[2]), as_int(out[3]), as_int(m), col,
            dx_chunk);
   }
+}
+
+template <typename T>
+const Tensor<T>& Conv2d<T>::forward(const Tensor<T>& x, const Pass&) {
+  const Shape out = output_shape(x.shape());
+  if (y_.shape() != out) y_ = Tensor<T>(*context_, out);
+  const size_t needed = workspace_elements(x.dim(0), x.dim(2), x.dim(3), workspace_limit_);
+  if (!workspace_) workspace_ = std::make_shared<Tensor<T>>();
+  if (workspace_->numel() < needed) *workspace_ = Tensor<T>(*context_, {needed});
+  const bool keep = keep_columns_ && builds_columns(x.dim(2), x.dim(3));
+  if (keep && kept_col_.numel() != col_elements(x.shape())) kept_col_ = Tensor<T>(*context_, {col_elements(x.shape())});
+  if (!keep) kept_col_ = Tensor<T>();
+  x_ = x;
+  forward_into(x, y_, *workspace_, keep ? &kept_col_ : nullptr);
+  kept_valid_ = keep;
+  return y_;
+}
+
+template <typename T>
+void Conv2d<T>::backward(Tensor<T>& dy, Tensor<T>* dx) {
+  if (x_.empty()) fail("convolution '{}': backward called before forward", name_);
+  backward_from(x_, y_, dy, dx, *workspace_, kept_valid_ ? &kept_col_ : nullptr);
+  kept_valid_ = false;  // backward consumed it
 }
 
 template class Conv2d<float>;

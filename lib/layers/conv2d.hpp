@@ -2,8 +2,8 @@
 // 2-D convolution over NCHW batches, square kernels, any stride and padding, with bias and an
 // optional fused LeakyReLU: y = act(W * x + b). Forward, backward-data, backward-weight and bias
 // gradient, by im2col/col2im (kernels/conv.cl) and GEMM, or, for layers with few output channels,
-// by direct kernels (ConvAlgorithm), through a workspace the caller provides (so a stack of layers
-// shares one). As many images as the workspace holds go
+// by direct kernels (ConvAlgorithm), through a workspace that a stack of layers can share
+// (share_workspace). As many images as the workspace holds go
 // through one GEMM: per image GEMMs are small (a deep layer has a few output pixels) and each
 // launch costs more than its arithmetic there. No atomics anywhere: the same inputs and workspace
 // size give the same bits on the same device.
@@ -11,7 +11,7 @@
 #include <string>
 
 #include "core/enum_names.hpp"
-#include "layers/parameter.hpp"
+#include "layers/module.hpp"
 
 namespace magicvo {
 
@@ -40,11 +40,12 @@ constexpr const auto& enum_names(ConvAlgorithm) { return kConvAlgorithmNames; }
 ConvAlgorithm default_conv_algorithm(const Conv2dShape& shape, size_t out_area, size_t element_bytes);
 
 template <typename T>
-class Conv2d {
+class Conv2d final : public Module<T> {
  public:
   // `name` prefixes the parameter names: "conv1.0" gives "conv1.0.weight" (O, I, K, K) and
-  // "conv1.0.bias" (O), FlowNetPytorch's names.
-  Conv2d(Context& context, std::string name, Conv2dShape shape, bool leaky_relu);
+  // "conv1.0.bias" (O), FlowNetPytorch's names. Without a bias (before a batch norm) there is no
+  // "conv1.0.bias".
+  Conv2d(Context& context, std::string name, Conv2dShape shape, bool leaky_relu, bool has_bias = true);
 
   const Conv2dShape& shape() const { return shape_; }
   // The algorithm for inputs of height × width: the one set_algorithm chose, else the default.
@@ -56,39 +57,53 @@ class Conv2d {
   }
   bool leaky_relu() const { return leaky_relu_; }
   Parameter<T>& weight() { return weight_; }
+  bool has_bias() const { return !bias_.value.empty(); }
   Parameter<T>& bias() { return bias_; }
-  ParameterList<T> parameters() { return {&weight_, &bias_}; }
+  void append_state(std::vector<StateTensor<T>>& state) override {
+    append_parameter(state, weight_);
+    if (has_bias()) append_parameter(state, bias_);
+  }
 
   // PyTorch's default for Conv2d: weight and bias ~ U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
-  void init_default(HostRandom& random);
+  void init_default(HostRandom& random) override;
   // FlowNetPytorch's: kaiming_normal_(weight, a) with a = the LeakyReLU slope, i.e.
   // weight ~ N(0, 2 / ((1 + a^2) fan_in)), and bias 0. Keeps the activations' scale through a deep
   // stack, where the default above shrinks it by about 3x in variance per layer.
   void init_kaiming(HostRandom& random, double a = 0.1);
 
-  Shape output_shape(const Shape& input) const;  // (N, C, H, W) -> (N, O, OH, OW)
+  Shape output_shape(const Shape& input) const override;  // (N, C, H, W) -> (N, O, OH, OW)
   // Elements a workspace needs to take `batch` images of height × width at once, or as many of them
   // as fit in `limit` elements (at least one image).
   static constexpr size_t kDefaultWorkspaceLimit = size_t(1) << 25;  // 128 MiB of floats
   size_t workspace_elements(size_t batch, size_t height, size_t width, size_t limit = kDefaultWorkspaceLimit) const;
 
-  // y = act(conv(x) + b). x (N, C, H, W); y must have output_shape(x).
-  // With `kept_col` (col_elements(x) elements; only when builds_columns(H, W)), the whole batch's column matrix is built there in
-  // one piece and kept for backward, which then does not build it again (a memory-for-time trade
-  // the encoder makes within a budget).
-  void forward(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace, Tensor<T>* kept_col = nullptr);
+  // Shares `workspace` with other layers (an encoder's): forward grows it to what this layer needs,
+  // and the images per GEMM follow from its size. Without it the layer has one of its own.
+  void share_workspace(std::shared_ptr<Tensor<T>> workspace) { workspace_ = std::move(workspace); }
+  // The most elements forward grows the workspace to (at least one image's worth): fewer images per GEMM.
+  void set_workspace_limit(size_t elements) { workspace_limit_ = elements; }
+  // Keeps forward's whole-batch column matrix for backward, which then does not build it again (a
+  // memory-for-time trade the encoder makes within a budget; only when builds_columns).
+  void set_keep_columns(bool keep) { keep_columns_ = keep; }
 
-  // From the forward pass's x and y and the output gradient dy: adds to weight().grad and
-  // bias().grad, and writes dx when it is non-null. dy is consumed: it is overwritten with the
-  // gradient before the activation. `kept_col`, when given, is the column matrix forward kept for
-  // this x; it is consumed too (it holds the input gradient's columns afterwards).
-  void backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, Tensor<T>* dx, Tensor<T>& workspace,
-                Tensor<T>* kept_col = nullptr);
+  // y = act(conv(x) + b), x (N, C, H, W).
+  const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) override;
+  // Adds to weight().grad and bias().grad, and writes dx when it is non-null. dy is overwritten with
+  // the gradient before the activation.
+  void backward(Tensor<T>& dy, Tensor<T>* dx) override;
+  void append_activation_signs(std::vector<uint8_t>& signs) const override {
+    if (leaky_relu_) append_signs(y_, signs);
+  }
   // Elements of the whole batch's column matrix, and of its channel-major product, for input shape x.
   size_t col_elements(const Shape& x) const;
   size_t product_elements(const Shape& x) const;
 
  private:
+  // The two passes on explicit buffers; kept_col (col_elements(x)) is forward's kept column matrix,
+  // which backward consumes (it holds the input gradient's columns afterwards).
+  void forward_into(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& workspace, Tensor<T>* kept_col);
+  void backward_from(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, Tensor<T>* dx, Tensor<T>& workspace,
+                     Tensor<T>* kept_col);
   std::string geometry_options() const;
   // geometry_options, the direct kernels' tile and the vector width for `vector_channels` channels.
   std::string direct_options(size_t vector_channels) const;
@@ -124,6 +139,11 @@ class Conv2d {
   bool leaky_relu_;
   std::optional<ConvAlgorithm> forced_algorithm_;
   Parameter<T> weight_, bias_;
+  Tensor<T> x_, y_;  // the last forward's input (a view of the caller's) and output
+  std::shared_ptr<Tensor<T>> workspace_;
+  size_t workspace_limit_ = kDefaultWorkspaceLimit;
+  bool keep_columns_ = false, kept_valid_ = false;
+  Tensor<T> kept_col_;
 };
 
 extern template class Conv2d<float>;

@@ -21,12 +21,12 @@ void Dropout<T>::apply(const Tensor<T>& x, Tensor<T>& y, double probability, uin
 }
 
 template <typename T>
-void Dropout<T>::forward(const Tensor<T>& x, Tensor<T>& y, RandomStream& stream, bool training) {
-  active_ = training && probability_ > 0;
-  if (!active_) {
-    if (&x != &y) y.copy_from(x);
-    return;
-  }
+const Tensor<T>& Dropout<T>::forward(const Tensor<T>& x, const Pass& pass) {
+  active_ = pass.training && probability_ > 0;
+  x_ = x;
+  if (!active_) return x_;
+  RandomStream& stream = pass.random("dropout");
+  if (y_.shape() != x.shape()) y_ = Tensor<T>(x.context(), x.shape());
   seed_ = stream.seed;
   const uint64_t windows = x.shape().at(0), per_window = x.numel() / windows;
   const uint64_t total = stream.batch_total ? stream.batch_total : windows;
@@ -34,16 +34,18 @@ void Dropout<T>::forward(const Tensor<T>& x, Tensor<T>& y, RandomStream& stream,
     fail("dropout: windows {}..{} of a batch of {}", stream.batch_first, stream.batch_first + windows - 1, total);
   offset_ = stream.reserve(total * per_window);
   first_ = stream.batch_first * per_window;
-  apply(x, y, probability_, seed_, offset_, first_);
+  apply(x, y_, probability_, seed_, offset_, first_);
+  return y_;
 }
 
 template <typename T>
-void Dropout<T>::backward(const Tensor<T>& dy, Tensor<T>& dx) const {
+void Dropout<T>::backward(Tensor<T>& dy, Tensor<T>* dx) {
+  if (!dx) return;
   if (!active_) {
-    if (&dy != &dx) dx.copy_from(dy);
+    if (dx->buffer().get() != dy.buffer().get() || dx->offset() != dy.offset()) dx->copy_from(dy);
     return;
   }
-  apply(dy, dx, probability_, seed_, offset_, first_);
+  apply(dy, *dx, probability_, seed_, offset_, first_);
 }
 
 template class Dropout<float>;

@@ -2,23 +2,25 @@
 // Inverted dropout with a counter-based generator (kernels/dropout.cl): the mask of a call is a
 // pure function of (seed, offset, element index), so a run can be replayed and resumed exactly and
 // the backward pass regenerates the mask instead of storing it.
-#include "core/philox.hpp"
-#include "runtime/tensor.hpp"
+#include "layers/module.hpp"
 
 namespace magicvo {
 
 template <typename T>
-class Dropout {
+class Dropout final : public Module<T> {
  public:
   explicit Dropout(double probability = 0.0);
   double probability() const { return probability_; }
 
-  // Training: y = mask(x) / (1 - p), drawing count(x) elements from `stream` and remembering where.
-  // x's first axis is the batch (see RandomStream::batch_total).
-  // Evaluation, or p = 0: y = x.
-  void forward(const Tensor<T>& x, Tensor<T>& y, RandomStream& stream, bool training);
-  // dx = the same mask applied to dy (dx may be dy).
-  void backward(const Tensor<T>& dy, Tensor<T>& dx) const;
+  Shape output_shape(const Shape& input) const override { return input; }
+  // Training: y = mask(x) / (1 - p), drawing count(x) elements from the pass's stream and
+  // remembering where. x's first axis is the batch (see RandomStream::batch_total).
+  // Evaluation, or p = 0: y = x (the input itself, no copy).
+  const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) override;
+  // dx = the same mask applied to dy (in place when dx is dy).
+  void backward(Tensor<T>& dy, Tensor<T>* dx) override;
+  void append_state(std::vector<StateTensor<T>>&) override {}
+  void init_default(HostRandom&) override {}
 
   // Applies the mask of draw (seed, offset) to x, into y (may be x); x's element i takes the draw's
   // number first + i.
@@ -29,6 +31,7 @@ class Dropout {
   double probability_;
   bool active_ = false;  // whether the last forward dropped anything
   uint64_t seed_ = 0, offset_ = 0, first_ = 0;
+  Tensor<T> x_, y_;
 };
 
 extern template class Dropout<float>;

@@ -34,24 +34,35 @@ size_t Linear<T>::rows_of(const Tensor<T>& x, const char* what) const {
 }
 
 template <typename T>
-void Linear<T>::forward(const Tensor<T>& x, Tensor<T>& y) {
-  const size_t rows = rows_of(x, "input");
-  if (y.numel() != rows * out_)
-    fail("linear layer '{}': output {} should hold {}×{}", name_, shape_string(y.shape()), rows, out_);
-  gemm<T>(Transpose::kNo, Transpose::kYes, rows, out_, in_, T(1), x, in_, weight_.value, in_, T(0), y, out_);
-  bias_activation_forward<T>(y, &bias_.value, out_, 1, leaky_relu_);
+Shape Linear<T>::output_shape(const Shape& input) const {
+  if (input.empty() || input.back() != in_)
+    fail("linear layer '{}': input {} does not end in {} features", name_, shape_string(input), in_);
+  Shape out = input;
+  out.back() = out_;
+  return out;
 }
 
 template <typename T>
-void Linear<T>::backward(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>& dy, Tensor<T>* dx) {
+const Tensor<T>& Linear<T>::forward(const Tensor<T>& x, const Pass&) {
+  const Shape out = output_shape(x.shape());
   const size_t rows = rows_of(x, "input");
-  if (y.numel() != rows * out_ || dy.numel() != rows * out_)
-    fail("linear layer '{}': output or its gradient is not {}×{}", name_, rows, out_);
-  if (dx && dx->numel() != x.numel()) fail("linear layer '{}': input gradient differs from the input in size", name_);
-  if (leaky_relu_) leaky_relu_backward<T>(dy, y, dy);
+  if (y_.shape() != out) y_ = Tensor<T>(x.context(), out);
+  x_ = x;
+  gemm<T>(Transpose::kNo, Transpose::kYes, rows, out_, in_, T(1), x, in_, weight_.value, in_, T(0), y_, out_);
+  bias_activation_forward<T>(y_, &bias_.value, out_, 1, leaky_relu_);
+  return y_;
+}
+
+template <typename T>
+void Linear<T>::backward(Tensor<T>& dy, Tensor<T>* dx) {
+  if (x_.empty()) fail("linear layer '{}': backward called before forward", name_);
+  const size_t rows = rows_of(x_, "input");
+  if (dy.numel() != rows * out_) fail("linear layer '{}': output gradient {} is not {}×{}", name_, shape_string(dy.shape()), rows, out_);
+  if (dx && dx->numel() != x_.numel()) fail("linear layer '{}': input gradient differs from the input in size", name_);
+  if (leaky_relu_) leaky_relu_backward<T>(dy, y_, dy);
   bias_grad_accumulate<T>(dy, rows, out_, 1, bias_.grad);
   // dW (out × in) += dz^T (out × N) · x (N × in); dx (N × in) = dz (N × out) · W (out × in)
-  gemm<T>(Transpose::kYes, Transpose::kNo, out_, in_, rows, T(1), dy, out_, x, in_, T(1), weight_.grad, in_);
+  gemm<T>(Transpose::kYes, Transpose::kNo, out_, in_, rows, T(1), dy, out_, x_, in_, T(1), weight_.grad, in_);
   if (dx) gemm<T>(Transpose::kNo, Transpose::kNo, rows, in_, out_, T(1), dy, out_, weight_.value, in_, T(0), *dx, in_);
 }
 

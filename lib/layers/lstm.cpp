@@ -34,17 +34,23 @@ Lstm<T>::Lstm(Context& context, std::string prefix, const LstmConfig& config)
 }
 
 template <typename T>
-ParameterList<T> Lstm<T>::parameters() {
-  ParameterList<T> list;
+void Lstm<T>::append_state(std::vector<StateTensor<T>>& state) {
   for (auto& layer : layers_)
-    for (auto& d : layer.directions) list.insert(list.end(), {&d.weight_ih, &d.weight_hh, &d.bias_ih, &d.bias_hh});
-  return list;
+    for (auto& d : layer.directions)
+      for (Parameter<T>* p : {&d.weight_ih, &d.weight_hh, &d.bias_ih, &d.bias_hh}) append_parameter(state, *p);
+}
+
+template <typename T>
+Shape Lstm<T>::output_shape(const Shape& input) const {
+  if (input.size() != 3 || input[2] != config_.input_size)
+    fail("LSTM '{}': input must be (B, T, {}), got {}", prefix_, config_.input_size, shape_string(input));
+  return {input[0], input[1], output_size()};
 }
 
 template <typename T>
 void Lstm<T>::init_default(HostRandom& random) {
   const double bound = 1.0 / std::sqrt(static_cast<double>(config_.hidden_size));
-  for (auto* p : parameters()) p->init_uniform(random, bound);
+  for (auto* p : this->parameters()) p->init_uniform(random, bound);
 }
 
 template <typename T>
@@ -60,7 +66,6 @@ void Lstm<T>::allocate(size_t batch, size_t steps) {
     }
     layer.output = Tensor<T>(*context_, {batch, steps, output_size()});
     layer.output_grad = Tensor<T>(*context_, {batch, steps, output_size()});
-    layer.dropped = layer.dropout.probability() > 0 ? Tensor<T>(*context_, {batch, steps, output_size()}) : Tensor<T>();
     layer.input_grad = l > 0 ? Tensor<T>(*context_, {batch, steps, output_size()}) : Tensor<T>();
   }
   dh_rec_ = Tensor<T>(*context_, {batch, h});
@@ -101,23 +106,18 @@ void Lstm<T>::forward_direction(Layer& layer, Direction& d, size_t column, const
 }
 
 template <typename T>
-const Tensor<T>& Lstm<T>::forward(const Tensor<T>& x, RandomStream& stream, bool training) {
-  if (x.shape().size() != 3 || x.dim(2) != config_.input_size)
-    fail("LSTM '{}': input must be (B, T, {}), got {}", prefix_, config_.input_size, shape_string(x.shape()));
+const Tensor<T>& Lstm<T>::forward(const Tensor<T>& x, const Pass& pass) {
+  output_shape(x.shape());
   if (x.dim(0) == 0 || x.dim(1) == 0) fail("LSTM '{}': empty input {}", prefix_, shape_string(x.shape()));
   allocate(x.dim(0), x.dim(1));
-  input_ = x;
   const Tensor<T>* input = &x;
   size_t input_size = config_.input_size;
   for (size_t l = 0; l < layers_.size(); ++l) {
     Layer& layer = layers_[l];
+    layer.input = *input;
     for (size_t d = 0; d < directions(); ++d)
       forward_direction(layer, layer.directions[d], d * config_.hidden_size, *input, input_size);
-    input = &layer.output;
-    if (!layer.dropped.empty()) {
-      layer.dropout.forward(layer.output, layer.dropped, stream, training);
-      input = &layer.dropped;
-    }
+    input = layer.dropout.probability() > 0 ? &layer.dropout.forward(layer.output, pass) : &layer.output;
     input_size = output_size();
   }
   return layers_.back().output;
@@ -161,29 +161,30 @@ void Lstm<T>::backward_direction(Layer& layer, Direction& d, size_t column, cons
 }
 
 template <typename T>
-void Lstm<T>::backward(const Tensor<T>& dy, Tensor<T>* dx) {
-  if (input_.empty()) fail("LSTM '{}': backward called before forward", prefix_);
+void Lstm<T>::backward(Tensor<T>& dy, Tensor<T>* dx) {
+  if (layers_.front().input.empty()) fail("LSTM '{}': backward called before forward", prefix_);
   const Shape expected = {batch_, steps_, output_size()};
   if (dy.shape() != expected)
     fail("LSTM '{}': output gradient has shape {}, expected {}", prefix_, shape_string(dy.shape()),
          shape_string(expected));
-  if (dx && dx->shape() != input_.shape())
+  const Tensor<T>& x = layers_.front().input;
+  if (dx && dx->shape() != x.shape())
     fail("LSTM '{}': input gradient has shape {}, the input {}", prefix_, shape_string(dx->shape()),
-         shape_string(input_.shape()));
+         shape_string(x.shape()));
   layers_.back().output_grad.copy_from(dy);
   for (size_t l = layers_.size(); l-- > 0;) {
     Layer& layer = layers_[l];
-    const Tensor<T>& input = l == 0 ? input_ : (layers_[l - 1].dropped.empty() ? layers_[l - 1].output : layers_[l - 1].dropped);
     const size_t input_size = l == 0 ? config_.input_size : output_size();
     Tensor<T>* input_grad = l == 0 ? dx : &layer.input_grad;
     for (size_t d = 0; d < directions(); ++d)
-      backward_direction(layer, layer.directions[d], d * config_.hidden_size, input, input_size, input_grad, d > 0);
+      backward_direction(layer, layer.directions[d], d * config_.hidden_size, layer.input, input_size, input_grad,
+                         d > 0);
     if (l > 0) {
       Layer& below = layers_[l - 1];
-      if (below.dropped.empty())
-        below.output_grad.copy_from(layer.input_grad);
+      if (below.dropout.probability() > 0)
+        below.dropout.backward(layer.input_grad, &below.output_grad);
       else
-        below.dropout.backward(layer.input_grad, below.output_grad);
+        below.output_grad.copy_from(layer.input_grad);
     }
   }
 }

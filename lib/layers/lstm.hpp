@@ -11,9 +11,8 @@
 #include <string>
 #include <vector>
 
-#include "core/philox.hpp"
 #include "layers/dropout.hpp"
-#include "layers/parameter.hpp"
+#include "layers/module.hpp"
 
 namespace magicvo {
 
@@ -26,7 +25,7 @@ struct LstmConfig {
 };
 
 template <typename T>
-class Lstm {
+class Lstm final : public Module<T> {
  public:
   Lstm(Context& context, std::string prefix, const LstmConfig& config);
 
@@ -34,16 +33,15 @@ class Lstm {
   size_t directions() const { return config_.bidirectional ? 2 : 1; }
   size_t output_size() const { return directions() * config_.hidden_size; }
   // In nn.LSTM's order: per layer, weight_ih, weight_hh, bias_ih, bias_hh, then the _reverse ones.
-  ParameterList<T> parameters();
+  void append_state(std::vector<StateTensor<T>>& state) override;
   // PyTorch's default: every parameter ~ U(-1/sqrt(H), 1/sqrt(H)).
-  void init_default(HostRandom& random);
+  void init_default(HostRandom& random) override;
 
-  // x (B, T, I) -> (B, T, D·H), valid until the next forward. Dropout between layers draws from
-  // `stream` in training.
-  const Tensor<T>& forward(const Tensor<T>& x, RandomStream& stream, bool training);
-  // From the gradient of the output (not modified): adds every parameter's gradient, writes dx
-  // (B, T, I) when non-null.
-  void backward(const Tensor<T>& dy, Tensor<T>* dx);
+  Shape output_shape(const Shape& input) const override;  // (B, T, I) -> (B, T, D·H)
+  // Dropout between layers draws from the pass's stream in training.
+  const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) override;
+  // dy is left as it is; dx is (B, T, I).
+  void backward(Tensor<T>& dy, Tensor<T>* dx) override;
 
  private:
   struct Direction {
@@ -52,8 +50,8 @@ class Lstm {
   };
   struct Layer {
     std::vector<Direction> directions;
+    Tensor<T> input;          // what the last forward read: x, or the layer below's (dropped) output
     Tensor<T> output;         // (B, T, D·H)
-    Tensor<T> dropped;        // the next layer's input: dropout(output), when dropout is on
     Tensor<T> output_grad;    // gradient of `output`
     Tensor<T> input_grad;     // gradient of this layer's input (B, T, in), for layers above the first
     Dropout<T> dropout;
@@ -68,7 +66,6 @@ class Lstm {
   LstmConfig config_;
   std::vector<Layer> layers_;
   size_t batch_ = 0, steps_ = 0;
-  Tensor<T> input_;                // the last forward's input
   Tensor<T> dh_rec_, dc_carry_;    // (B, H) scratch of backward through time
 };
 

@@ -8,6 +8,7 @@
 #include <string>
 #include <vector>
 
+#include "layers/batch_norm.hpp"
 #include "layers/conv2d.hpp"
 
 namespace magicvo {
@@ -22,52 +23,51 @@ struct EncoderConfig {
   double width_multiplier = 1.0;  // channels = max(1, round(multiplier * FlowNetS channels))
   bool conv6_1 = false;           // FlowNetS has it; the paper's Table 1 stops at conv6
   bool final_activation = true;   // LeakyReLU after the last layer (FlowNetS: yes)
+  // FlowNetS-BN (DeepVO's encoder): each convolution without bias, then batch norm, then the
+  // LeakyReLU; the norms are named "<layer>.1" (conv1.1.weight, conv1.1.running_mean, ...).
+  bool batch_norm = false;
   EncoderInit init = EncoderInit::kFlowNet;
 };
 
 template <typename T>
-class FlowNetEncoder {
+class FlowNetEncoder final : public Module<T> {
  public:
   FlowNetEncoder(Context& context, const EncoderConfig& config);
 
   const EncoderConfig& config() const { return config_; }
-  size_t layer_count() const { return layers_.size(); }
-  Conv2d<T>& layer(size_t i) { return *layers_[i]; }
+  size_t layer_count() const { return convs_.size(); }
+  Conv2d<T>& layer(size_t i) { return *convs_[i]; }
   const std::string& layer_name(size_t i) const { return names_[i]; }  // "conv3_1"
-  ParameterList<T> parameters();
+  void append_state(std::vector<StateTensor<T>>& state) override { layers_.append_state(state); }
   // The initialisation config().init names, layer by layer from conv1.
-  void init_default(HostRandom& random);
+  void init_default(HostRandom& random) override;
 
-  Shape output_shape(const Shape& input) const;  // (N, 6, H, W) -> (N, C6, H/64, W/64)
+  Shape output_shape(const Shape& input) const override;  // (N, 6, H, W) -> (N, C6, H/64, W/64)
   size_t feature_size(size_t height, size_t width) const;  // C6 * H6 * W6 per image
 
-  // Runs every layer on x (N, C, H, W), keeping each layer's output for backward. The result is
-  // the last layer's output, valid until the next forward.
-  const Tensor<T>& forward(const Tensor<T>& x);
-  // From the gradient of the last output (consumed): adds every parameter's gradient, and writes
-  // dx when non-null (the data's gradient is rarely wanted: conv1 then skips its col2im).
-  void backward(Tensor<T>& dy, Tensor<T>* dx = nullptr, const GradientsReady<T>& ready = {});
-
-  // The outputs of the last forward pass, layer by layer (for kink detection and inspection).
-  const std::vector<Tensor<T>>& activations() const { return outputs_; }
+  // Every layer on x (N, C, H, W); the data's gradient dx is rarely wanted (null: conv1 then skips
+  // its col2im).
+  const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) override;
+  void backward(Tensor<T>& dy, Tensor<T>* dx) override { layers_.backward(dy, dx); }
+  void append_activation_signs(std::vector<uint8_t>& signs) const override { layers_.append_activation_signs(signs); }
+  // Told after each layer's backward, from the last, with that layer's parameters.
+  void set_gradients_ready(GradientsReady<T> ready) { layers_.set_gradients_ready(std::move(ready)); }
 
  private:
-  void allocate(const Shape& input);
+  // For a new input shape: the layers' shared workspace, and which layers keep their column matrices.
+  void configure(const Shape& input);
 
   Context* context_;
   EncoderConfig config_;
   std::vector<std::string> names_;
-  std::vector<std::unique_ptr<Conv2d<T>>> layers_;
+  Sequential<T> layers_;
+  std::vector<Conv2d<T>*> convs_;     // layers_' convolutions
+  std::vector<BatchNorm<T>*> norms_;  // and their batch norms, with config_.batch_norm
   Shape input_shape_;
-  Tensor<T> input_;  // the last forward's input (shares the caller's buffer)
-  std::vector<Tensor<T>> outputs_, gradients_;
-  Tensor<T> workspace_;
-  // Column matrices that forward keeps for backward, layer by layer from conv1 while they fit
-  // kKeptColumnBytes (an empty tensor: rebuilt in backward); valid from a forward to the next
-  // backward, which consumes them.
+  std::shared_ptr<Tensor<T>> workspace_ = std::make_shared<Tensor<T>>();
+  // Forward keeps the column matrices of the layers from conv1 on while they fit kKeptColumnBytes,
+  // so that backward does not build them again.
   static constexpr size_t kKeptColumnBytes = size_t(256) << 20;
-  std::vector<Tensor<T>> kept_cols_;
-  bool kept_cols_valid_ = false;
 };
 
 extern template class FlowNetEncoder<float>;

@@ -17,15 +17,16 @@ EncoderConfig encoder_config(const ModelConfig& config) {
 // `feature_size` for the constructor's initialiser list.
 template <typename T>
 size_t with_memory_checked(Context& context, const ModelConfig& config, size_t feature_size) {
-  const uint64_t h = config.lstm_hidden;
+  const uint64_t h = config.lstm_hidden, directions = config.lstm_bidirectional ? 2 : 1;
   uint64_t parameters = 0;
   for (size_t l = 0; l < config.lstm_layers; ++l) {
-    const uint64_t in = l == 0 ? feature_size : 2 * h;
-    parameters += 2 * (4 * h * in + 4 * h * h + 8 * h);
+    const uint64_t in = l == 0 ? feature_size : directions * h;
+    parameters += directions * (4 * h * in + 4 * h * h + 8 * h);
   }
-  parameters += 2 * h * config.head_hidden + config.head_hidden + kPoseSize * config.head_hidden + kPoseSize;
+  const uint64_t head_in = directions * h, hidden = config.head_hidden;
+  parameters += hidden ? head_in * hidden + hidden + kPoseSize * hidden + kPoseSize : head_in * kPoseSize + kPoseSize;
   context.check_allocation(2 * parameters * sizeof(T),
-                           fmt::format("the model's Bi-LSTM and head ({} parameters, values and gradients)", parameters));
+                           fmt::format("the model's LSTM and head ({} parameters, values and gradients)", parameters));
   return feature_size;
 }
 }  // namespace
@@ -36,30 +37,35 @@ MagicVO<T>::MagicVO(Context& context, const ModelConfig& config)
       config_(config),
       encoder_(context, encoder_config(config)),
       feature_size_(with_memory_checked<T>(context, config, encoder_.feature_size(config.input_height, config.input_width))),
-      lstm_(context, "lstm", LstmConfig{feature_size_, config.lstm_hidden, config.lstm_layers, true, config.lstm_dropout}),
+      lstm_(context, "lstm",
+            LstmConfig{feature_size_, config.lstm_hidden, config.lstm_layers, config.lstm_bidirectional, config.lstm_dropout}),
       head_dropout_(config.head_dropout),
-      head_(context, "fc", 2 * config.lstm_hidden, config.head_hidden) {
+      head_(context, "fc", lstm_.output_size(), config.head_hidden) {
   config_.encoder = encoder_config(config);
 }
 
 template <typename T>
-ParameterList<T> MagicVO<T>::parameters() {
-  ParameterList<T> list = encoder_.parameters();
-  for (auto* p : lstm_.parameters()) list.push_back(p);
-  for (auto* p : head_.parameters()) list.push_back(p);
-  return list;
+void MagicVO<T>::append_state(std::vector<StateTensor<T>>& state) {
+  encoder_.append_state(state);
+  lstm_.append_state(state);
+  head_.append_state(state);
 }
 
 template <typename T>
 size_t MagicVO<T>::parameter_count() {
   size_t count = 0;
-  for (auto* p : parameters()) count += p->value.numel();
+  for (auto* p : this->parameters()) count += p->value.numel();
   return count;
 }
 
 template <typename T>
 void MagicVO<T>::init_default(uint64_t seed) {
   HostRandom random(seed);
+  init_default(random);
+}
+
+template <typename T>
+void MagicVO<T>::init_default(HostRandom& random) {
   encoder_.init_default(random);
   lstm_.init_default(random);
   head_.init_default(random);
@@ -67,20 +73,37 @@ void MagicVO<T>::init_default(uint64_t seed) {
 
 template <typename T>
 void MagicVO<T>::zero_grad() {
-  for (auto* p : parameters()) p->grad.fill(T(0));
+  for (auto* p : this->parameters()) p->grad.fill(T(0));
 }
 
 template <typename T>
-const Tensor<T>& MagicVO<T>::forward(const Tensor<T>& frames, RandomStream& stream, bool training) {
-  const Shape& s = frames.shape();
+Shape MagicVO<T>::output_shape(const Shape& s) const {
   if (s.size() != 5 || s[1] < 2 || s[2] != config_.frame_channels || s[3] != config_.input_height ||
       s[4] != config_.input_width)
     fail("MagicVO: frames must be (B, T+1 >= 2, {}, {}, {}), got {}", config_.frame_channels, config_.input_height,
          config_.input_width, shape_string(s));
+  return {s[0], s[1] - 1, kPoseSize};
+}
+
+template <typename T>
+void MagicVO<T>::set_gradients_ready(GradientsReady<T> ready) {
+  ready_ = ready;
+  encoder_.set_gradients_ready(std::move(ready));
+}
+
+template <typename T>
+void MagicVO<T>::append_activation_signs(std::vector<uint8_t>& signs) const {
+  encoder_.append_activation_signs(signs);
+  head_.append_activation_signs(signs);
+}
+
+template <typename T>
+const Tensor<T>& MagicVO<T>::forward(const Tensor<T>& frames, const Pass& pass) {
+  output_shape(frames.shape());
+  const Shape& s = frames.shape();
   const size_t batch = s[0], steps = s[1] - 1, channels = s[2], area = s[3] * s[4];
   if (batch != batch_ || steps != steps_) {
     pairs_ = Tensor<T>(*context_, {batch * steps, 2 * channels, s[3], s[4]});
-    lstm_dropped_ = Tensor<T>(*context_, {batch, steps, lstm_.output_size()});
     dfeatures_ = Tensor<T>(*context_, {batch, steps, feature_size_});
     dlstm_ = Tensor<T>(*context_, {batch, steps, lstm_.output_size()});
     batch_ = batch;
@@ -92,41 +115,43 @@ const Tensor<T>& MagicVO<T>::forward(const Tensor<T>& frames, RandomStream& stre
     launch(*context_, context_->kernel("model", "stack_pairs", precision_options<T>()),
            cl::NDRange(area, 2 * channels, batch * steps), as_int(batch), as_int(steps),
            as_int(channels), as_int(area), frames, pairs_);
-    features = &encoder_.forward(pairs_);
+    // A frozen encoder runs as in evaluation: its batch norms keep their running statistics.
+    features = &encoder_.forward(pairs_, encoder_frozen_ ? Pass::evaluation() : pass);
   }
   const Tensor<T>* sequence = nullptr;
   {
     ProfiledStage stage(*context_, "lstm forward");
-    sequence = &lstm_.forward(features->reshaped({batch, steps, feature_size_}), stream, training);
+    sequence = &lstm_.forward(features->reshaped({batch, steps, feature_size_}), pass);
   }
   ProfiledStage stage(*context_, "head forward");
-  head_dropout_.forward(*sequence, lstm_dropped_, stream, training);
-  poses_ = head_.forward(lstm_dropped_.reshaped({batch * steps, lstm_.output_size()})).reshaped({batch, steps, kPoseSize});
+  const Tensor<T>& dropped = head_dropout_.forward(*sequence, pass);
+  poses_ = head_.forward(dropped.reshaped({batch * steps, lstm_.output_size()}), pass).reshaped({batch, steps, kPoseSize});
   return poses_;
 }
 
 template <typename T>
-void MagicVO<T>::backward(Tensor<T>& dpose, const GradientsReady<T>& ready) {
+void MagicVO<T>::backward(Tensor<T>& dpose, Tensor<T>* dx) {
   if (batch_ == 0) fail("MagicVO: backward called before forward");
+  if (dx) fail("MagicVO: the frames get no gradient (dx must be null)");
   if (dpose.numel() != batch_ * steps_ * kPoseSize)
     fail("MagicVO: pose gradient {} does not match the poses ({}, {}, 6)", shape_string(dpose.shape()), batch_, steps_);
-  Tensor<T> dhead_input = dlstm_.reshaped({batch_ * steps_, lstm_.output_size()});
   Tensor<T> dhead = dpose.reshaped({batch_ * steps_, kPoseSize});
   {
     ProfiledStage stage(*context_, "head backward");
+    Tensor<T> dhead_input = dlstm_.reshaped({batch_ * steps_, lstm_.output_size()});
     head_.backward(dhead, &dhead_input);
-    if (ready) ready(head_.parameters());
-    head_dropout_.backward(dlstm_, dlstm_);
+    if (ready_) ready_(head_.parameters());
+    head_dropout_.backward(dlstm_, &dlstm_);  // in place
   }
   {
     ProfiledStage stage(*context_, "lstm backward");
     lstm_.backward(dlstm_, encoder_frozen_ ? nullptr : &dfeatures_);
-    if (ready) ready(lstm_.parameters());
+    if (ready_) ready_(lstm_.parameters());
   }
   if (encoder_frozen_) return;
   ProfiledStage stage(*context_, "encoder backward");
   Tensor<T> dencoder = dfeatures_.reshaped(encoder_.output_shape(pairs_.shape()));
-  encoder_.backward(dencoder, nullptr, ready);
+  encoder_.backward(dencoder, nullptr);
 }
 
 template <typename T>

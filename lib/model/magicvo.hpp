@@ -18,16 +18,17 @@ struct ModelConfig {
   size_t input_height = 192, input_width = 640;
   EncoderConfig encoder;      // input_channels is set to 2 * frame_channels
   size_t lstm_hidden = 1000, lstm_layers = 2;
+  bool lstm_bidirectional = true;  // DeepVO's is unidirectional
   double lstm_dropout = 0.5;  // between the LSTM layers
   double head_dropout = 0.5;  // on the Bi-LSTM's output, before the head
-  size_t head_hidden = 128;
+  size_t head_hidden = 128;  // 0: one linear layer to the pose (DeepVO's head)
   // The head predicts standardised motion (see PoseHead); the statistics come from the training
   // split's relative poses and travel in checkpoints.
   bool standardize_pose = false;
 };
 
 template <typename T>
-class MagicVO {
+class MagicVO final : public Module<T> {
  public:
   MagicVO(Context& context, const ModelConfig& config);
 
@@ -37,27 +38,32 @@ class MagicVO {
   FlowNetEncoder<T>& encoder() { return encoder_; }
   Lstm<T>& lstm() { return lstm_; }
   PoseHead<T>& head() { return head_; }
-  ParameterList<T> parameters();
+  void append_state(std::vector<StateTensor<T>>& state) override;
   size_t parameter_count();
   // PyTorch-like defaults (see each layer), drawn from one generator seeded with `seed`, in
   // parameter order.
   void init_default(uint64_t seed);
+  void init_default(HostRandom& random) override;
   void zero_grad();
-  // A frozen encoder keeps its weights: backward stops at its output (and saves its cost).
+  // A frozen encoder keeps its weights and statistics: it runs in evaluation mode, and backward
+  // stops at its output (and saves its cost).
   void set_encoder_frozen(bool frozen) { encoder_frozen_ = frozen; }
 
   // A training step's own buffers, kept with the model so that a step allocates nothing after the
-  // first (lib/model/training_step.cpp sizes them).
+  // first (trainers/training_step.cpp sizes them).
   struct StepBuffers {
     Tensor<T> dpose, loss_terms, control, square_sums;
   };
   StepBuffers& step_buffers() { return step_buffers_; }
 
-  // frames (B, T+1, C, H, W) -> poses (B, T, 6), valid until the next forward.
-  const Tensor<T>& forward(const Tensor<T>& frames, RandomStream& stream, bool training);
-  // From d loss / d pose (consumed): adds every parameter's gradient, telling `ready` module by
-  // module (the head, the Bi-LSTM, the encoder's layers from the last) as their gradients are enqueued.
-  void backward(Tensor<T>& dpose, const GradientsReady<T>& ready = {});
+  Shape output_shape(const Shape& frames) const override;  // (B, T+1, C, H, W) -> (B, T, 6)
+  const Tensor<T>& forward(const Tensor<T>& frames, const Pass& pass) override;
+  // From d loss / d pose: adds every parameter's gradient. The frames get none: dx must be null.
+  void backward(Tensor<T>& dpose, Tensor<T>* dx = nullptr) override;
+  void append_activation_signs(std::vector<uint8_t>& signs) const override;
+  // Told module by module (the head, the Bi-LSTM, the encoder's layers from the last) as their
+  // gradients are enqueued, for data-parallel training's exchange.
+  void set_gradients_ready(GradientsReady<T> ready);
 
  private:
   Context* context_;
@@ -69,7 +75,8 @@ class MagicVO {
   PoseHead<T> head_;
   size_t batch_ = 0, steps_ = 0;
   bool encoder_frozen_ = false;
-  Tensor<T> pairs_, lstm_dropped_, dfeatures_, dlstm_;
+  GradientsReady<T> ready_;
+  Tensor<T> pairs_, dfeatures_, dlstm_;
   Tensor<T> poses_;  // the head's output viewed as (B, T, 6)
   StepBuffers step_buffers_;
 };

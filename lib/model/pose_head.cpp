@@ -10,18 +10,21 @@ namespace magicvo {
 template <typename T>
 PoseHead<T>::PoseHead(Context& context, std::string prefix, size_t in_features, size_t hidden)
     : context_(&context),
-      first_(context, prefix + ".0", in_features, hidden, /*leaky_relu=*/true),
-      second_(context, prefix + ".2", hidden, kPoseSize, /*leaky_relu=*/false) {}
+      hidden_layer_(hidden ? std::make_unique<Linear<T>>(context, prefix + ".0", in_features, hidden, /*leaky_relu=*/true)
+                           : nullptr),
+      output_layer_(context, prefix + (hidden ? ".2" : ".0"), hidden ? hidden : in_features, kPoseSize,
+                    /*leaky_relu=*/false) {}
 
 template <typename T>
-ParameterList<T> PoseHead<T>::parameters() {
-  return {&first_.weight(), &first_.bias(), &second_.weight(), &second_.bias()};
+void PoseHead<T>::append_state(std::vector<StateTensor<T>>& state) {
+  if (hidden_layer_) hidden_layer_->append_state(state);
+  output_layer_.append_state(state);
 }
 
 template <typename T>
 void PoseHead<T>::init_default(HostRandom& random) {
-  first_.init_default(random);
-  second_.init_default(random);
+  if (hidden_layer_) hidden_layer_->init_default(random);
+  output_layer_.init_default(random);
 }
 
 template <typename T>
@@ -46,29 +49,22 @@ void PoseHead<T>::apply_output_affine(Tensor<T>& x, bool add_shift) {
 }
 
 template <typename T>
-const Tensor<T>& PoseHead<T>::forward(const Tensor<T>& x) {
-  if (x.numel() % first_.in_features() != 0)
-    fail("pose head: input {} is not a multiple of {} features", shape_string(x.shape()), first_.in_features());
-  const size_t rows = x.numel() / first_.in_features();
-  if (hidden_.empty() || hidden_.dim(0) != rows) {
-    hidden_ = Tensor<T>(*context_, {rows, first_.out_features()});
-    dhidden_ = Tensor<T>(*context_, {rows, first_.out_features()});
-    pose_ = Tensor<T>(*context_, {rows, kPoseSize});
-  }
-  input_ = x;
-  first_.forward(x, hidden_);
-  second_.forward(hidden_, pose_);
-  if (standardized_) apply_output_affine(pose_, true);
-  return pose_;
+const Tensor<T>& PoseHead<T>::forward(const Tensor<T>& x, const Pass& pass) {
+  output_layer_.forward(hidden_layer_ ? hidden_layer_->forward(x, pass) : x, pass);
+  // In place on the last layer's output: it has no activation, so its backward does not read it.
+  if (standardized_) apply_output_affine(output_layer_.output(), true);
+  return output_layer_.output();
 }
 
 template <typename T>
 void PoseHead<T>::backward(Tensor<T>& dpose, Tensor<T>* dx) {
-  if (input_.empty()) fail("pose head: backward called before forward");
-  // fc.2 has no activation, so its backward does not read pose_ (which holds the affine's output).
   if (standardized_) apply_output_affine(dpose, false);
-  second_.backward(hidden_, pose_, dpose, &dhidden_);
-  first_.backward(input_, hidden_, dhidden_, dx);
+  if (!hidden_layer_) return output_layer_.backward(dpose, dx);
+  const size_t rows = dpose.numel() / kPoseSize;
+  if (dhidden_.numel() != rows * hidden_layer_->out_features())
+    dhidden_ = Tensor<T>(*context_, {rows, hidden_layer_->out_features()});
+  output_layer_.backward(dpose, &dhidden_);
+  hidden_layer_->backward(dhidden_, dx);
 }
 
 template class PoseHead<float>;

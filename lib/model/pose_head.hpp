@@ -1,39 +1,45 @@
 #pragma once
-// The head: two fully connected layers from the Bi-LSTM's output to the 6 numbers of a relative
-// pose, in -> hidden -> LeakyReLU -> 6 (translation x, y, z, then Euler angles). Parameter names
-// follow an nn.Sequential(Linear, LeakyReLU, Linear) called `fc`: fc.0.weight, fc.0.bias,
-// fc.2.weight, fc.2.bias.
+// The head: fully connected layers from the LSTM's output to the 6 numbers of a relative pose
+// (translation x, y, z, then Euler angles). MagicVO's two, in -> hidden -> LeakyReLU -> 6, named as
+// an nn.Sequential(Linear, LeakyReLU, Linear) called `fc` (fc.0.weight, fc.0.bias, fc.2.weight,
+// fc.2.bias); with hidden = 0, DeepVO's one, in -> 6 (fc.0.weight, fc.0.bias).
+#include <memory>
+
 #include "geometry/pose_geometry.hpp"
 #include "layers/linear.hpp"
 
 namespace magicvo {
 
 template <typename T>
-class PoseHead {
+class PoseHead final : public Module<T> {
  public:
   static constexpr size_t kPoseSize = magicvo::kPoseSize;
   PoseHead(Context& context, std::string prefix, size_t in_features, size_t hidden);
 
-  ParameterList<T> parameters();
-  void init_default(HostRandom& random);
-  size_t in_features() const { return first_.in_features(); }
+  void append_state(std::vector<StateTensor<T>>& state) override;
+  void init_default(HostRandom& random) override;
+  size_t in_features() const { return hidden_layer_ ? hidden_layer_->in_features() : output_layer_.in_features(); }
   using PoseArray = PoseVector;
-  // pose = mean + std * fc.2(...); the identity (0, 1) unless set. Every std must be positive.
+  // pose = mean + std * (the last layer's output); the identity (0, 1) unless set. Every std must be positive.
   void set_output_standardization(const PoseArray& mean, const PoseArray& std);
   const PoseArray& output_mean() const { return output_mean_; }
   const PoseArray& output_std() const { return output_std_; }
 
-  // x (N, in) -> (N, 6), valid until the next forward.
-  const Tensor<T>& forward(const Tensor<T>& x);
-  // From the pose gradient (consumed): adds the parameter gradients, writes dx (N, in) when non-null.
-  void backward(Tensor<T>& dpose, Tensor<T>* dx);
-  // The LeakyReLU layer's output of the last forward.
-  const Tensor<T>& hidden() const { return hidden_; }
+  // (..., in) -> (..., 6)
+  Shape output_shape(const Shape& input) const override {
+    return output_layer_.output_shape(hidden_layer_ ? hidden_layer_->output_shape(input) : input);
+  }
+  const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) override;
+  void backward(Tensor<T>& dpose, Tensor<T>* dx) override;
+  void append_activation_signs(std::vector<uint8_t>& signs) const override {
+    if (hidden_layer_) hidden_layer_->append_activation_signs(signs);
+  }
 
  private:
   Context* context_;
-  Linear<T> first_, second_;
-  Tensor<T> input_, hidden_, pose_, dhidden_;
+  std::unique_ptr<Linear<T>> hidden_layer_;  // null without a hidden layer
+  Linear<T> output_layer_;
+  Tensor<T> dhidden_;
   PoseArray output_mean_{0, 0, 0, 0, 0, 0}, output_std_{1, 1, 1, 1, 1, 1};
   bool standardized_ = false;
   Tensor<T> output_shift_, output_scale_;  // on the device, when standardized_

@@ -107,3 +107,38 @@ std::vector<double> lstm_forward(const std::vector<double>& x, size_t batch, siz
 }
 
 }  // namespace magicvo::reference
+
+namespace magicvo::reference {
+
+std::vector<double> batch_norm_forward(const std::vector<double>& x, size_t batch, size_t channels, size_t inner,
+                                       const std::vector<double>& gamma, const std::vector<double>& beta, double eps,
+                                       bool training, const std::vector<double>& running_mean,
+                                       const std::vector<double>& running_var, double slope,
+                                       std::vector<double>* batch_mean, std::vector<double>* batch_var) {
+  std::vector<double> y(x.size()), means(channels), vars(channels);
+  const double count = double(batch * inner);
+  for (size_t c = 0; c < channels; ++c) {
+    double mean = running_mean[c], var = running_var[c];
+    if (training) {
+      double sum = 0, squares = 0;
+      for (size_t n = 0; n < batch; ++n)
+        for (size_t p = 0; p < inner; ++p) sum += x[(n * channels + c) * inner + p];
+      mean = sum / count;
+      for (size_t n = 0; n < batch; ++n)
+        for (size_t p = 0; p < inner; ++p) squares += std::pow(x[(n * channels + c) * inner + p] - mean, 2);
+      var = squares / count;
+    }
+    means[c] = mean, vars[c] = var;
+    for (size_t n = 0; n < batch; ++n)
+      for (size_t p = 0; p < inner; ++p) {
+        const size_t i = (n * channels + c) * inner + p;
+        const double value = gamma[c] * (x[i] - mean) / std::sqrt(var + eps) + beta[c];
+        y[i] = slope > 0 ? leaky_relu(value, slope) : value;
+      }
+  }
+  if (batch_mean) *batch_mean = means;
+  if (batch_var) *batch_var = vars;
+  return y;
+}
+
+}  // namespace magicvo::reference

@@ -50,3 +50,17 @@ std::vector<double> lstm_forward(const std::vector<double>& x, size_t batch, siz
                                  RandomStream* stream);
 
 }  // namespace magicvo::reference
+
+namespace magicvo::reference {
+
+// nn.BatchNorm2d's forward from the definition on x (N, C, inner) row-major, then LeakyReLU when
+// `slope` > 0: the batch's mean and biased variance in training (written to batch_mean, batch_var
+// when given), `running_mean` and `running_var` in evaluation.
+std::vector<double> batch_norm_forward(const std::vector<double>& x, size_t batch, size_t channels, size_t inner,
+                                       const std::vector<double>& gamma, const std::vector<double>& beta, double eps,
+                                       bool training, const std::vector<double>& running_mean,
+                                       const std::vector<double>& running_var, double slope,
+                                       std::vector<double>* batch_mean = nullptr,
+                                       std::vector<double>* batch_var = nullptr);
+
+}  // namespace magicvo::reference

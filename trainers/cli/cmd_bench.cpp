@@ -14,11 +14,11 @@
 #include <thread>
 
 #include "blas/gemm.hpp"
-#include "config/config.hpp"
+#include "trainers/config.hpp"
 #include "core/process.hpp"
 #include "datasets/loader.hpp"
 #include "layers/lstm.hpp"
-#include "model/training_step.hpp"
+#include "trainers/training_step.hpp"
 #include "optim/grad_clip.hpp"
 #include "optim/optimizer.hpp"
 #include "core/error.hpp"
@@ -105,15 +105,14 @@ void bench_encoder(const EncoderBenchOptions& o) {
   for (size_t i = 0; i < encoder.layer_count(); ++i) {
     Conv2d<float>& layer = encoder.layer(i);
     const Shape out = layer.output_shape(shape);
-    Tensor<float> x(context, shape), y(context, out), dy(context, out), dx(context, shape);
-    Tensor<float> workspace(context, {layer.workspace_elements(shape[0], shape[2], shape[3])});
+    Tensor<float> x(context, shape), dy(context, out), dx(context, shape);
     x.fill(0.5f);
     const double forward_flops = 2.0 * element_count(out) * layer.shape().col_rows();
-    const double forward = best_time(context, o.repeats, [&] { layer.forward(x, y, workspace); });
+    const double forward = best_time(context, o.repeats, [&] { layer.forward(x, Pass::evaluation()); });
     const bool input_grad = i > 0;
     const double backward = best_time(context, o.repeats, [&] {
       dy.fill(1.0f);
-      layer.backward(x, y, dy, input_grad ? &dx : nullptr, workspace);
+      layer.backward(dy, input_grad ? &dx : nullptr);
     });
     const double backward_flops = forward_flops * (input_grad ? 2 : 1);
     fmt::print("{:<9} {:<18} {:>16} {:>10.2f} {:>9.1f} {:>10.2f} {:>9.1f}\n", encoder.layer_name(i),
@@ -130,9 +129,9 @@ void bench_encoder(const EncoderBenchOptions& o) {
   Tensor<float> x(context, {o.batch, 6, o.height, o.width});
   Tensor<float> dy(context, encoder.output_shape(x.shape()));
   const double whole = best_time(context, o.repeats, [&] {
-    encoder.forward(x);
+    encoder.forward(x, Pass::evaluation());
     dy.fill(1.0f);
-    encoder.backward(dy);
+    encoder.backward(dy, nullptr);
   });
   fmt::print("whole encoder forward+backward: {:.1f} ms ({:.1f} GF/s), {:.1f} ms per frame pair\n", whole * 1e3,
              (flops_forward + flops_backward) / whole / 1e9, whole * 1e3 / o.batch);
@@ -202,7 +201,7 @@ void bench_lstm(const LstmBenchOptions& o) {
       flops += 2 * 2.0 * batch * 4 * o.hidden * (o.steps * in + (o.steps - 1) * o.hidden);
     }
     RandomStream stream{1, 0};
-    const double forward = best_time(context, o.repeats, [&] { lstm.forward(x, stream, true); });
+    const double forward = best_time(context, o.repeats, [&] { lstm.forward(x, Pass::training_with(stream)); });
     const double backward = best_time(context, o.repeats, [&] { lstm.backward(dy, &dx); });
     fmt::print("{:>3} {:>12.1f} {:>9.1f} {:>12.1f} {:>9.1f} {:>14.1f}\n", batch, forward * 1e3, flops / forward / 1e9,
                backward * 1e3, 2 * flops / backward / 1e9, (forward + backward) * 1e3 / (batch * o.steps));

@@ -7,11 +7,11 @@
 #include <optional>
 
 #include "blas/gemm.hpp"
-#include "config/config.hpp"
+#include "trainers/config.hpp"
 #include "datasets/footage.hpp"
 #include "datasets/preflight.hpp"
 #include "core/error.hpp"
-#include "io/checkpoint.hpp"
+#include "trainers/checkpoint.hpp"
 #include "trainers/cli/commands.hpp"
 #include "trainers/evaluation.hpp"
 #include "trainers/trainer.hpp"

@@ -7,7 +7,7 @@
 
 #include "blas/gemm.hpp"
 #include "blas/gemm_tuning.hpp"
-#include "config/config.hpp"
+#include "trainers/config.hpp"
 #include "trainers/cli/commands.hpp"
 #include "trainers/cli/synthetic_step.hpp"
 #include "trainers/cli/timing.hpp"

@@ -4,9 +4,9 @@
 // would from the epochs; the work of a step does not depend on the rate.
 #include <memory>
 
-#include "config/config.hpp"
+#include "trainers/config.hpp"
 #include "model/magicvo.hpp"
-#include "model/training_step.hpp"
+#include "trainers/training_step.hpp"
 #include "optim/optimizer.hpp"
 
 namespace magicvo::cli {

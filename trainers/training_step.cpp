@@ -1,4 +1,4 @@
-#include "model/training_step.hpp"
+#include "trainers/training_step.hpp"
 
 #include <cmath>
 #include <algorithm>
@@ -27,7 +27,7 @@ const Tensor<T>& loss_and_gradients(MagicVO<T>& model, const Tensor<T>& frames, 
   auto& buffers = model.step_buffers();
   if (frames.empty() && !exchange) fail("training step: no frames");
   if (!frames.empty()) {
-    const Tensor<T>& pose = model.forward(frames, stream, /*training=*/true);
+    const Tensor<T>& pose = model.forward(frames, Pass::training_with(stream));
     if (target.shape() != pose.shape())
       fail("training step: targets have shape {}, the poses {}", shape_string(target.shape()),
            shape_string(pose.shape()));
@@ -41,7 +41,8 @@ const Tensor<T>& loss_and_gradients(MagicVO<T>& model, const Tensor<T>& frames, 
       pose_loss_terms(pose, target, loss.rotation_weight, buffers.dpose, buffers.loss_terms,
                       stream.batch_total ? stream.batch_total * steps : 0);
     }
-    model.backward(buffers.dpose, exchange ? exchange->ready_callback() : GradientsReady<T>{});
+    model.set_gradients_ready(exchange ? exchange->ready_callback() : GradientsReady<T>{});
+    model.backward(buffers.dpose);
   } else {
     exchange->ready(model.parameters());  // a rank without a window adds zeros
   }

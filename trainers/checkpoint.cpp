@@ -1,4 +1,4 @@
-#include "io/checkpoint.hpp"
+#include "trainers/checkpoint.hpp"
 
 #include <fcntl.h>
 #include <unistd.h>
@@ -11,7 +11,7 @@
 #include <filesystem>
 
 #include "core/error.hpp"
-#include "io/parameter_io.hpp"
+#include "io/state_io.hpp"
 
 namespace magicvo {
 
@@ -35,7 +35,7 @@ uint64_t scalar(const Hdf5File& file, const std::string& dataset) {
 template <typename T>
 void write_checkpoint_file(Hdf5File& file, MagicVO<T>& model, Optimizer<T>* optimizer, const TrainingState& state) {
   file.write<int64_t>("/format_version", {1}, {kCheckpointVersion});
-  save_parameters(file, "/model", model.parameters());
+  save_state(file, "/model", model.state());
   // (No flush here or below: HDF5 truncates the file to its end at every flush, undoing the reservation.)
   if (optimizer) {
     file.write_string("/optimizer/type", optimizer->type());
@@ -70,7 +70,7 @@ void write_checkpoint_file(Hdf5File& file, MagicVO<T>& model, Optimizer<T>* opti
 template <typename T>
 uintmax_t checkpoint_bytes(MagicVO<T>& model, Optimizer<T>* optimizer, const TrainingState& state) {
   uintmax_t elements = 0, datasets = 20;
-  for (const auto* p : model.parameters()) elements += p->value.numel(), ++datasets;
+  for (const auto& s : model.state()) elements += s.value->numel(), ++datasets;
   if (optimizer)
     for (const auto& s : optimizer->state()) elements += s.tensor->numel(), ++datasets;
   return elements * sizeof(T) + datasets * 2048 + state.config_text.size() + (uintmax_t(1) << 16);
@@ -177,7 +177,7 @@ template <typename T>
 TrainingState load_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* optimizer) {
   TrainingState state = read_checkpoint_state(path);
   const Hdf5File file(path, Hdf5File::Mode::kRead);
-  load_parameters(file, "/model", model.parameters());
+  load_state(file, "/model", model.state());
   PoseVector pose_mean{0, 0, 0, 0, 0, 0}, pose_std{1, 1, 1, 1, 1, 1};
   if (file.exists("/normalization/pose_mean")) {
     const auto mean = file.read_exactly<double>("/normalization/pose_mean", {kPoseSize});

@@ -1,4 +1,4 @@
-#include "config/config.hpp"
+#include "trainers/config.hpp"
 
 #include <yaml-cpp/yaml.h>
 
@@ -168,12 +168,14 @@ void read_model(const YAML::Node& root, const std::string& source, Config& confi
   m.encoder.width_multiplier = model.number("encoder_width", m.encoder.width_multiplier, 1e-6);
   m.encoder.conv6_1 = model.flag("encoder_conv6_1", m.encoder.conv6_1);
   m.encoder.final_activation = model.flag("encoder_final_activation", m.encoder.final_activation);
+  m.encoder.batch_norm = model.flag("encoder_batch_norm", m.encoder.batch_norm);
   m.encoder.init = model.choice("encoder_init", m.encoder.init);
   m.lstm_hidden = model.count("lstm_hidden", m.lstm_hidden, 1, 1 << 20);
   m.lstm_layers = model.count("lstm_layers", m.lstm_layers, 1, 1024);
+  m.lstm_bidirectional = model.flag("lstm_bidirectional", m.lstm_bidirectional);
   m.lstm_dropout = model.number("lstm_dropout", m.lstm_dropout, 0.0, 0.999);
   m.head_dropout = model.number("head_dropout", m.head_dropout, 0.0, 0.999);
-  m.head_hidden = model.count("head_hidden", m.head_hidden, 1, 1 << 20);
+  m.head_hidden = model.count("head_hidden", m.head_hidden, 0, 1 << 20);
   m.standardize_pose = model.flag("standardize_pose", m.standardize_pose);
   config.seed = model.count("seed", config.seed, 0, UINT64_MAX);
   model.finish();
@@ -307,9 +309,11 @@ std::vector<std::pair<std::string, std::string>> config_values(const Config& c) 
           {"model.encoder_width", number(m.encoder.width_multiplier)},
           {"model.encoder_conv6_1", flag(m.encoder.conv6_1)},
           {"model.encoder_final_activation", flag(m.encoder.final_activation)},
+          {"model.encoder_batch_norm", flag(m.encoder.batch_norm)},
           {"model.encoder_init", name_of(m.encoder.init)},
           {"model.lstm_hidden", std::to_string(m.lstm_hidden)},
           {"model.lstm_layers", std::to_string(m.lstm_layers)},
+          {"model.lstm_bidirectional", flag(m.lstm_bidirectional)},
           {"model.lstm_dropout", number(m.lstm_dropout)},
           {"model.head_dropout", number(m.head_dropout)},
           {"model.head_hidden", std::to_string(m.head_hidden)},

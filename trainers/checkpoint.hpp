@@ -1,7 +1,7 @@
 #pragma once
 // Training checkpoints in HDF5:
 //   /format_version                      int
-//   /model/<parameter name>              every parameter, with its shape
+//   /model/<name>                        the model's named state (parameters and buffers), with shapes
 //   /optimizer/type, /optimizer/steps    and /optimizer/state/<parameter name>/<state name>
 //   /rng/seed, /rng/offset               the dropout stream (RandomStream)
 //   /loader/epoch, /loader/window        the data loader's position

@@ -10,7 +10,7 @@
 
 #include "model/magicvo.hpp"
 #include "runtime/context.hpp"
-#include "model/training_step.hpp"
+#include "trainers/training_step.hpp"
 #include "optim/optimizer.hpp"
 
 namespace magicvo {
