@@ -175,97 +175,121 @@ std::function<std::vector<GradCheckRow>(Context&, bool)> both_precisions(Functio
 
 }  // namespace
 
+namespace {
+
+// Every convolution case through both algorithms (lib/layers/conv2d.hpp), whichever a shape gets by default.
+void add_conv_cases(std::vector<GradCheckCase>& list) {
+  struct ConvCase {
+    Conv2dShape shape;
+    bool leaky;
+    Shape input;
+  };
+  const ConvCase conv_cases[] = {
+      {{3, 4, 7, 2, 3}, true, {2, 3, 11, 13}},  // conv1's geometry
+      {{4, 5, 5, 2, 2}, true, {3, 4, 9, 10}},   // conv2, conv3
+      {{5, 3, 3, 1, 1}, true, {1, 5, 5, 7}},    // conv3_1 ... conv5_1
+      {{3, 6, 3, 2, 1}, false, {2, 3, 8, 8}},   // conv6 without activation
+      {{2, 3, 1, 1, 0}, true, {2, 2, 3, 4}},    // 1x1
+  };
+  for (const ConvAlgorithm algorithm : {ConvAlgorithm::kColumns, ConvAlgorithm::kDirect})
+    for (const auto& c : conv_cases) {
+      const std::string description = fmt::format(
+          "{}x{}/{} pad {}, {}->{} ch, input {}{}, {}", c.shape.kernel, c.shape.kernel, c.shape.stride,
+          c.shape.padding, c.shape.in_channels, c.shape.out_channels, shape_string(c.input),
+          c.leaky ? ", LeakyReLU" : "", name_of(algorithm));
+      list.push_back({"conv", description, both_precisions([c, algorithm](Context& context, auto zero) {
+                        using T = decltype(zero);
+                        return check_conv<T>(context, c.shape, c.leaky, c.input, algorithm, 11 + c.shape.kernel);
+                      })});
+    }
+}
+
+void add_lstm_cases(std::vector<GradCheckCase>& list) {
+  struct LstmCase {
+    LstmConfig config;
+    Shape input;
+  };
+  const LstmCase lstm_cases[] = {
+      {{4, 3, 1, false, 0.0}, {2, 3, 4}},  // one layer, one direction
+      {{5, 3, 2, true, 0.3}, {2, 4, 5}},   // the paper's structure, small: 2 layers, bidirectional, dropout
+      {{3, 2, 1, true, 0.0}, {1, 1, 3}},   // T = 1
+  };
+  for (const auto& c : lstm_cases) {
+    const std::string description =
+        fmt::format("I={} H={} {} layer(s), {}{}, input {}", c.config.input_size, c.config.hidden_size,
+                    c.config.layers, c.config.bidirectional ? "bidirectional" : "unidirectional",
+                    c.config.dropout > 0 ? fmt::format(", dropout {}", c.config.dropout) : "", shape_string(c.input));
+    list.push_back({"lstm", description, both_precisions([c](Context& context, auto zero) {
+                      return check_lstm<decltype(zero)>(context, c.config, c.input, 18 + c.config.layers);
+                    })});
+  }
+}
+
+void add_batch_norm_cases(std::vector<GradCheckCase>& list) {
+  struct NormCase {
+    Shape input;
+    bool leaky, training;
+  };
+  const NormCase norm_cases[] = {
+      {{3, 4, 5, 6}, true, true},   // FlowNetS-BN's norm + LeakyReLU, training
+      {{3, 4, 5, 6}, false, true},  // without the activation
+      {{6, 5}, false, true},        // (N, C): BatchNorm1d's case
+      {{3, 4, 5, 6}, true, false},  // evaluation: the running statistics
+  };
+  for (const auto& c : norm_cases)
+    list.push_back({"batch_norm",
+                    fmt::format("{} channels, input {}{}, {}", c.input[1], shape_string(c.input),
+                                c.leaky ? ", LeakyReLU" : "", c.training ? "training" : "evaluation"),
+                    both_precisions([c](Context& context, auto zero) {
+                      return check_batch_norm<decltype(zero)>(context, c.input, c.leaky, c.training,
+                                                              21 + c.input.size() + c.training);
+                    })});
+}
+
+// The fused activation, the fully connected layers, the head and dropout.
+void add_other_cases(std::vector<GradCheckCase>& list) {
+  list.push_back({"bias_leaky_relu", "bias + LeakyReLU(0.1), (3, 5, 4, 3)", both_precisions([](Context& context, auto zero) {
+                    return check_bias_leaky_relu<decltype(zero)>(context, 12);
+                  })});
+  list.push_back({"linear", "7->5, LeakyReLU, input (4, 7)", both_precisions([](Context& context, auto zero) {
+                    return check_linear<decltype(zero)>(context, true, 14);
+                  })});
+  list.push_back({"linear", "7->5, no activation, input (4, 7)", both_precisions([](Context& context, auto zero) {
+                    return check_linear<decltype(zero)>(context, false, 15);
+                  })});
+  list.push_back({"head", "10->8->LeakyReLU->6, input (2, 3, 10)", both_precisions([](Context& context, auto zero) {
+                    return check_head<decltype(zero)>(context, false, 16);
+                  })});
+  list.push_back({"head", "10->8->LeakyReLU->6, standardised output, input (2, 3, 10)",
+                  both_precisions([](Context& context, auto zero) {
+                    return check_head<decltype(zero)>(context, true, 18);
+                  })});
+  list.push_back({"dropout", "p = 0.4, (3, 17), replayed mask", both_precisions([](Context& context, auto zero) {
+                    return check_dropout<decltype(zero)>(context, 17);
+                  })});
+}
+
+void add_encoder_cases(std::vector<GradCheckCase>& list) {
+  list.push_back({"encoder", "FlowNetS + conv6_1, width 1/32, input (2, 6, 96, 128)",
+                  both_precisions([](Context& context, auto zero) {
+                    return check_encoder<decltype(zero)>(context, false, 13);
+                  })});
+  list.push_back({"encoder", "FlowNetS-BN + conv6_1 (batch norm, training), width 1/32, input (2, 6, 96, 128)",
+                  both_precisions([](Context& context, auto zero) {
+                    return check_encoder<decltype(zero)>(context, true, 14);
+                  })});
+}
+
+}  // namespace
+
 const std::vector<GradCheckCase>& gradient_check_cases() {
   static const std::vector<GradCheckCase> cases = [] {
     std::vector<GradCheckCase> list;
-    struct ConvCase {
-      Conv2dShape shape;
-      bool leaky;
-      Shape input;
-    };
-    const ConvCase conv_cases[] = {
-        {{3, 4, 7, 2, 3}, true, {2, 3, 11, 13}},  // conv1's geometry
-        {{4, 5, 5, 2, 2}, true, {3, 4, 9, 10}},   // conv2, conv3
-        {{5, 3, 3, 1, 1}, true, {1, 5, 5, 7}},    // conv3_1 ... conv5_1
-        {{3, 6, 3, 2, 1}, false, {2, 3, 8, 8}},   // conv6 without activation
-        {{2, 3, 1, 1, 0}, true, {2, 2, 3, 4}},    // 1x1
-    };
-    // Every case through both algorithms (lib/layers/conv2d.hpp), whichever a shape gets by default.
-    for (const ConvAlgorithm algorithm : {ConvAlgorithm::kColumns, ConvAlgorithm::kDirect})
-      for (const auto& c : conv_cases) {
-        const std::string description = fmt::format(
-            "{}x{}/{} pad {}, {}->{} ch, input {}{}, {}", c.shape.kernel, c.shape.kernel, c.shape.stride,
-            c.shape.padding, c.shape.in_channels, c.shape.out_channels, shape_string(c.input),
-            c.leaky ? ", LeakyReLU" : "", name_of(algorithm));
-        list.push_back({"conv", description, both_precisions([c, algorithm](Context& context, auto zero) {
-                          using T = decltype(zero);
-                          return check_conv<T>(context, c.shape, c.leaky, c.input, algorithm, 11 + c.shape.kernel);
-                        })});
-      }
-    list.push_back({"bias_leaky_relu", "bias + LeakyReLU(0.1), (3, 5, 4, 3)",
-                    both_precisions([](Context& context, auto zero) {
-                      return check_bias_leaky_relu<decltype(zero)>(context, 12);
-                    })});
-    list.push_back({"linear", "7->5, LeakyReLU, input (4, 7)", both_precisions([](Context& context, auto zero) {
-                      return check_linear<decltype(zero)>(context, true, 14);
-                    })});
-    list.push_back({"linear", "7->5, no activation, input (4, 7)", both_precisions([](Context& context, auto zero) {
-                      return check_linear<decltype(zero)>(context, false, 15);
-                    })});
-    list.push_back({"head", "10->8->LeakyReLU->6, input (2, 3, 10)", both_precisions([](Context& context, auto zero) {
-                      return check_head<decltype(zero)>(context, false, 16);
-                    })});
-    list.push_back({"head", "10->8->LeakyReLU->6, standardised output, input (2, 3, 10)",
-                    both_precisions([](Context& context, auto zero) {
-                      return check_head<decltype(zero)>(context, true, 18);
-                    })});
-    list.push_back({"dropout", "p = 0.4, (3, 17), replayed mask", both_precisions([](Context& context, auto zero) {
-                      return check_dropout<decltype(zero)>(context, 17);
-                    })});
-    struct LstmCase {
-      LstmConfig config;
-      Shape input;
-    };
-    const LstmCase lstm_cases[] = {
-        {{4, 3, 1, false, 0.0}, {2, 3, 4}},  // one layer, one direction
-        {{5, 3, 2, true, 0.3}, {2, 4, 5}},   // the paper's structure, small: 2 layers, bidirectional, dropout
-        {{3, 2, 1, true, 0.0}, {1, 1, 3}},   // T = 1
-    };
-    for (const auto& c : lstm_cases) {
-      const std::string description =
-          fmt::format("I={} H={} {} layer(s), {}{}, input {}", c.config.input_size, c.config.hidden_size,
-                      c.config.layers, c.config.bidirectional ? "bidirectional" : "unidirectional",
-                      c.config.dropout > 0 ? fmt::format(", dropout {}", c.config.dropout) : "", shape_string(c.input));
-      list.push_back({"lstm", description, both_precisions([c](Context& context, auto zero) {
-                        return check_lstm<decltype(zero)>(context, c.config, c.input, 18 + c.config.layers);
-                      })});
-    }
-    struct NormCase {
-      Shape input;
-      bool leaky, training;
-    };
-    const NormCase norm_cases[] = {
-        {{3, 4, 5, 6}, true, true},    // FlowNetS-BN's norm + LeakyReLU, training
-        {{3, 4, 5, 6}, false, true},   // without the activation
-        {{6, 5}, false, true},         // (N, C): BatchNorm1d's case
-        {{3, 4, 5, 6}, true, false},   // evaluation: the running statistics
-    };
-    for (const auto& c : norm_cases)
-      list.push_back({"batch_norm",
-                      fmt::format("{} channels, input {}{}, {}", c.input[1], shape_string(c.input),
-                                  c.leaky ? ", LeakyReLU" : "", c.training ? "training" : "evaluation"),
-                      both_precisions([c](Context& context, auto zero) {
-                        return check_batch_norm<decltype(zero)>(context, c.input, c.leaky, c.training,
-                                                                21 + c.input.size() + c.training);
-                      })});
-    list.push_back({"encoder", "FlowNetS + conv6_1, width 1/32, input (2, 6, 96, 128)",
-                    both_precisions([](Context& context, auto zero) {
-                      return check_encoder<decltype(zero)>(context, false, 13);
-                    })});
-    list.push_back({"encoder", "FlowNetS-BN + conv6_1 (batch norm, training), width 1/32, input (2, 6, 96, 128)",
-                    both_precisions([](Context& context, auto zero) {
-                      return check_encoder<decltype(zero)>(context, true, 14);
-                    })});
+    add_conv_cases(list);
+    add_other_cases(list);
+    add_lstm_cases(list);
+    add_batch_norm_cases(list);
+    add_encoder_cases(list);
     return list;
   }();
   return cases;
