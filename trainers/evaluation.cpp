@@ -82,6 +82,7 @@ Evaluation evaluate_split(MagicVO<float>& model, const Split& split, const Frame
                           const NormalizationStats& stats, size_t window, size_t batch, const PoseVector& mean,
                           double rotation_weight, Communicator* world) {
   Evaluation out;
+  out.architecture = architecture_name(model.config());
   out.window = window;
   for (const auto& s : split.sequences)
     if (!s.poses) fail("evaluate: sequence {} has no ground truth (use `magicvo predict`)", s.id);
@@ -154,7 +155,7 @@ Evaluation evaluate_split(MagicVO<float>& model, const Split& split, const Frame
 }
 
 std::string format_table(const Evaluation& e) {
-  std::string out = fmt::format("{:<6} | {:>9} {:>9} | {:>9} {:>9} | {:>9} {:>9} | {:>9}\n", "", "MagicVO", "",
+  std::string out = fmt::format("{:<6} | {:>9} {:>9} | {:>9} {:>9} | {:>9} {:>9} | {:>9}\n", "", e.architecture, "",
                                 "zero", "motion", "mean", "motion", "");
   out += fmt::format("{:<6} | {:>9} {:>9} | {:>9} {:>9} | {:>9} {:>9} | {:>9}\n", "Seq.", "t(%)", "r(°/100m)", "t(%)",
                      "r(°/100m)", "t(%)", "r(°/100m)", "segments");
@@ -204,7 +205,7 @@ void write_evaluation(const Evaluation& e, const std::string& folder) {
   fs::create_directories(folder);
   for (const auto& s : e.sequences) {
     write_poses_file((fs::path(folder) / (s.id + ".txt")).string(), s.prediction.poses);
-    Series truth{"ground truth", {}, {}, {40, 40, 40}}, predicted{"MagicVO", {}, {}, {40, 60, 220}};
+    Series truth{"ground truth", {}, {}, {40, 40, 40}}, predicted{e.architecture, {}, {}, {40, 60, 220}};
     for (const auto& p : s.ground_truth) truth.x.push_back(p(0, 3)), truth.y.push_back(p(2, 3));
     for (const auto& p : s.prediction.poses) predicted.x.push_back(p(0, 3)), predicted.y.push_back(p(2, 3));
     PlotOptions trajectory;
@@ -216,7 +217,7 @@ void write_evaluation(const Evaluation& e, const std::string& folder) {
     trajectory.equal_axes = true;
     trajectory.mark_start = true;
     write_plot((fs::path(folder) / (s.id + "_trajectory.png")).string(), {truth, predicted}, trajectory);
-    Series model_t{"MagicVO t (%)", {}, {}, {40, 60, 220}, true}, zero_t{"zero motion t (%)", {}, {}, {150, 150, 150}, true},
+    Series model_t{e.architecture + " t (%)", {}, {}, {40, 60, 220}, true}, zero_t{"zero motion t (%)", {}, {}, {150, 150, 150}, true},
         mean_t{"mean motion t (%)", {}, {}, {60, 160, 60}, true};
     for (const auto& p : s.model.per_length) model_t.x.push_back(p.length), model_t.y.push_back(p.t_percent);
     for (const auto& p : s.zero_motion.per_length) zero_t.x.push_back(p.length), zero_t.y.push_back(p.t_percent);

@@ -49,6 +49,7 @@ struct Evaluation {
   OdometryErrors model, zero_motion, mean_motion;  // over all sequences together
   double loss = 0;                                 // mean over all pairs
   size_t window = 0;
+  std::string architecture = "MagicVO";  // architecture_name of the model, for the table and plots
 };
 
 // A trajectory's x-z plot (equal axes, start marked), as eval draws it but without ground truth.

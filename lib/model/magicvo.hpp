@@ -27,6 +27,12 @@ struct ModelConfig {
   bool standardize_pose = false;
 };
 
+// "DeepVO" for its layout (a batch-norm encoder, a unidirectional LSTM, one linear layer), else
+// "MagicVO": the name tables and plots give the model.
+inline std::string architecture_name(const ModelConfig& config) {
+  return config.encoder.batch_norm && !config.lstm_bidirectional && config.head_hidden == 0 ? "DeepVO" : "MagicVO";
+}
+
 template <typename T>
 class MagicVO final : public Module<T> {
  public:
