@@ -11,7 +11,8 @@ namespace magicvo {
 
 template <typename T>
 ParameterList<T> clipped_parameters(MagicVO<T>& model, const ClipConfig& clip) {
-  return clip.scope == ClipScope::kAll ? model.parameters() : model.lstm().parameters();
+  // A query over the model's named parameters: all of them, or those of the LSTM (named "lstm.").
+  return clip.scope == ClipScope::kAll ? model.parameters() : parameters_with_prefix(model.parameters(), "lstm.");
 }
 
 namespace {
