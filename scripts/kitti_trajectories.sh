@@ -3,13 +3,20 @@
 # folder (KITTI's data_odometry_poses.zip, unpacked: POSES_DIR/00.txt ... 10.txt) as sequences in
 # the KITTI layout, at the demo's size, and, given a checkpoint, scores it on the paper's test
 # sequences (03, 05, 07, 09) beside the zero-motion and mean-motion baselines. These are rendered
-# frames along KITTI's motion, not KITTI's images.
+# frames along KITTI's motion, not KITTI's images. With --train it runs the paper's split as a
+# benchmark: configs/kitti_split.yaml trains on the renders of 00, 02, 04, 06, 08 and 10 (about 20
+# minutes on two CPU cores), and its last checkpoint is scored the same way.
 #   scripts/kitti_trajectories.sh POSES_DIR [CHECKPOINT.h5]
+#   scripts/kitti_trajectories.sh --train POSES_DIR          (into $OUT, default runs/kitti-split)
 #   DATA=data/kitti-rendered WIDTH=192 HEIGHT=64 DEVICE=... scripts/kitti_trajectories.sh ...
 set -euo pipefail
 cd "$(dirname "$0")/.."
-POSES_DIR=${1:?usage: scripts/kitti_trajectories.sh POSES_DIR [CHECKPOINT.h5]}
+USAGE="usage: scripts/kitti_trajectories.sh [--train] POSES_DIR [CHECKPOINT.h5]"
+TRAIN=0
+[ "${1:-}" = "--train" ] && { TRAIN=1; shift; }
+POSES_DIR=${1:?$USAGE}
 CHECKPOINT=${2:-}
+[ "$TRAIN" = 1 ] && [ -n "$CHECKPOINT" ] && { echo "kitti_trajectories: --train makes its own checkpoint; $USAGE" >&2; exit 1; }
 DATA=${DATA:-data/kitti-rendered}
 WIDTH=${WIDTH:-192}
 HEIGHT=${HEIGHT:-64}
@@ -34,6 +41,13 @@ if [ "$(cat "$DATA/.rendered" 2>/dev/null)" != "$RECIPE" ]; then
   echo "$RECIPE" > "$DATA/.rendered"
 fi
 "$MAGICVO" data check --data "$DATA"
+if [ "$TRAIN" = 1 ]; then
+  OUT=${OUT:-runs/kitti-split}
+  [ "$WIDTH" = 192 ] && [ "$HEIGHT" = 64 ] || { echo "kitti_trajectories: --train needs the 192x64 renders configs/kitti_split.yaml reads" >&2; exit 1; }
+  rm -rf "$OUT"
+  "$MAGICVO" train --config configs/kitti_split.yaml --data "$DATA" --out "$OUT" "${DEVICE_ARGS[@]}"
+  CHECKPOINT="$OUT/last.h5"  # the split has no validation sequences, so no best.h5
+fi
 if [ -n "$CHECKPOINT" ]; then
   "$MAGICVO" eval --checkpoint "$CHECKPOINT" --data "$DATA" --sequences 03,05,07,09 \
     --out "$(dirname "$CHECKPOINT")/eval-kitti-trajectories" "${DEVICE_ARGS[@]}"

@@ -66,6 +66,25 @@ TEST(Config, WrittenOutItReadsBackToTheSameValues) {
   EXPECT_EQ(config_values(parse_config(config_to_yaml(odd), "written")), config_values(odd)) << config_to_yaml(odd);
 }
 
+// The paper's split as a benchmark (scripts/kitti_trajectories.sh --train): the demo's model,
+// loss and optimizer exactly, on KITTI's training and test sequences, with no checkpoint chosen
+// by the test sequences.
+TEST(Config, KittiSplitIsTheDemoOnThePapersSequences) {
+  const Config demo = load_config(kConfigs + "demo.yaml"), split = load_config(kConfigs + "kitti_split.yaml");
+  const auto a = config_values(demo), b = config_values(split);
+  ASSERT_EQ(a.size(), b.size());
+  std::set<std::string> differ;
+  for (size_t i = 0; i < a.size(); ++i) {
+    ASSERT_EQ(a[i].first, b[i].first);
+    if (a[i].second != b[i].second) differ.insert(a[i].first);
+  }
+  EXPECT_EQ(differ, (std::set<std::string>{"data.root", "data.train", "data.validate", "data.test", "train.validate",
+                                           "train.time_budget_minutes"}));
+  EXPECT_EQ(parse_sequence_list(split.data.train), (std::vector<std::string>{"00", "02", "04", "06", "08", "10"}));
+  EXPECT_EQ(parse_sequence_list(split.data.test), (std::vector<std::string>{"03", "05", "07", "09"}));
+  EXPECT_FALSE(split.train.validate);
+}
+
 TEST(Config, MistakesAreNamed) {
   EXPECT_NE(error_of([&] { parse_config("model:\n  lstm_hiden: 3\n", "x.yaml"); })
                 .find("x.yaml:2: unknown key 'model.lstm_hiden'"),
@@ -150,7 +169,10 @@ TEST(PoseLoss, MatchesEquationFiveByHand) {
 // rates are 0.1, 0.02 + 0.08 * (1 + cos(pi / 2)) / 2 = 0.06, and 0.02).
 TEST(Optimizers, MatchTheirUpdateRules) {
   Context& context = testing::device();
-  const std::vector<double> p0 = {0.5, -1.0, 2.0, 0.0}, g = {0.1, -0.2, 0.3, 1.0};
+  // 37 elements: two chunks of 16 that kernels/optim.cl updates as vectors, and 5 one by one.
+  constexpr size_t n = 37;
+  std::vector<double> p0(n), g(n);
+  for (size_t i = 0; i < n; ++i) p0[i] = 0.5 * std::sin(1.0 + double(i)), g[i] = 0.3 * std::cos(2.0 * double(i)) + 0.05;
   for (const auto& [schedule_value, schedule] : kLearningRateScheduleNames)
   for (const auto& [type_value, type_name] : kOptimizerTypeNames) {
     const std::string type = type_name;
@@ -166,14 +188,14 @@ TEST(Optimizers, MatchTheirUpdateRules) {
     c.lr_decay = 0.05;
     c.initial_accumulator = 0.1;
     MAGICVO_REQUIRE(context.has_fp64(), "no cl_khr_fp64");
-    Parameter<double> p(context, "w", {4});
+    Parameter<double> p(context, "w", {n});
     p.value.upload(p0);
     p.grad.upload(g);
     auto optimizer = make_optimizer<double>(c, {&p});
-    std::vector<double> want = p0, s1(4, type == "adagrad" ? 0.1 : 0.0), s2(4, 0.0);
+    std::vector<double> want = p0, s1(n, type == "adagrad" ? 0.1 : 0.0), s2(n, 0.0);
     for (int step = 1; step <= 3; ++step) {
       optimizer->step();
-      for (size_t i = 0; i < 4; ++i) {
+      for (size_t i = 0; i < n; ++i) {
         const double grad = g[i] + c.weight_decay * want[i];
         if (type == "adagrad") {
           s1[i] += grad * grad;
@@ -189,7 +211,7 @@ TEST(Optimizers, MatchTheirUpdateRules) {
         }
       }
       const auto got = p.value.download();
-      for (size_t i = 0; i < 4; ++i)
+      for (size_t i = 0; i < n; ++i)
         EXPECT_NEAR(got[i], want[i], 1e-14) << type << " " << schedule << " step " << step << " i " << i;
     }
     EXPECT_EQ(optimizer->steps(), 3u);
