@@ -4,18 +4,29 @@
 // layer's output and no pre-activation copy is kept.
 
 // y = act(y + bias[c]) in place, where act is LeakyReLU(slope) when apply_activation != 0.
-// Dimension 0 runs along one channel's positions and dimension 1 over the (n, c) rows, so the
-// channel is found once per row (a division per element made this pass compute-bound on CPUs).
+// Dimension 0 runs along one channel's positions, 16 per work-item (one vector, or the row's last
+// inner % 16 one by one), and dimension 1 over the (n, c) rows, so the channel is found once per
+// 16 elements (one element per item, with its division, made this pass compute-bound on CPUs).
 kernel void bias_activation_forward(const int rows, const int channels, const int inner, global real* y,
                                     const int y_offset, global const real* bias, const int bias_offset,
                                     const int has_bias, const int apply_activation, const real slope) {
-  const int p = get_global_id(0), row = get_global_id(1);
-  if (p >= inner || row >= rows) return;
-  const int i = y_offset + row * inner + p;
-  real value = y[i];
-  if (has_bias) value += bias[bias_offset + row % channels];
-  if (apply_activation && value < (real)0) value *= slope;
-  y[i] = value;
+  const int p0 = get_global_id(0) * 16, row = get_global_id(1);
+  if (p0 >= inner || row >= rows) return;
+  global real* line = y + y_offset + row * inner;
+  const real b = has_bias ? bias[bias_offset + row % channels] : (real)0;
+  if (p0 + 16 <= inner) {
+    real16 value = vload16(0, line + p0);
+    if (has_bias) value += b;
+    if (apply_activation) value = select(value, value * slope, value < (real16)0);
+    vstore16(value, 0, line + p0);
+  } else {
+    for (int p = p0; p < inner; ++p) {
+      real value = line[p];
+      if (has_bias) value += b;
+      if (apply_activation && value < (real)0) value *= slope;
+      line[p] = value;
+    }
+  }
 }
 
 // dz = dy * act'(.) judged from the output y; dz may alias dy.
@@ -52,10 +63,6 @@ kernel __attribute__((reqd_work_group_size(BIAS_GRAD_GROUP, 1, 1))) void bias_gr
     }
   }
   partial[lid] = sum;
-  barrier(CLK_LOCAL_MEM_FENCE);
-  for (int width = BIAS_GRAD_GROUP / 2; width > 0; width /= 2) {
-    if (lid < width) partial[lid] += partial[lid + width];
-    barrier(CLK_LOCAL_MEM_FENCE);
-  }
+  tree_sum(partial, lid, BIAS_GRAD_GROUP);
   if (lid == 0) db[db_offset + c] += partial[0];
 }

@@ -12,11 +12,7 @@
 // The tree sum of the group's items' values; every item gets the result.
 real group_sum(local real* scratch, const int lid, const real value) {
   scratch[lid] = value;
-  barrier(CLK_LOCAL_MEM_FENCE);
-  for (int width = BN_GROUP / 2; width > 0; width /= 2) {
-    if (lid < width) scratch[lid] += scratch[lid + width];
-    barrier(CLK_LOCAL_MEM_FENCE);
-  }
+  tree_sum(scratch, lid, BN_GROUP);
   const real sum = scratch[0];
   barrier(CLK_LOCAL_MEM_FENCE);
   return sum;

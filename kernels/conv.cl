@@ -138,12 +138,21 @@ kernel void conv_direct_forward(const int channels, const int padded_height, con
 kernel void pad_images(const int planes, const int height, const int width, const int top, const int left,
                        const int padded_height, const int padded_width, global const real* src, const int src_offset,
                        global real* dst, const int dst_offset) {
-  const int w = get_global_id(0), h = get_global_id(1), plane = get_global_id(2);
-  if (w >= padded_width || h >= padded_height || plane >= planes) return;
-  const int sh = h - top, sw = w - left;
-  const bool inside = sh >= 0 && sh < height && sw >= 0 && sw < width;
-  const real value = src[src_offset + (plane * height + clamp(sh, 0, height - 1)) * width + clamp(sw, 0, width - 1)];
-  dst[dst_offset + (plane * padded_height + h) * padded_width + w] = inside ? value : (real)0;
+  // 16 positions of a row per work-item: one item per element ran at PoCL's cost per item.
+  const int w0 = get_global_id(0) * 16, h = get_global_id(1), plane = get_global_id(2);
+  if (w0 >= padded_width || h >= padded_height || plane >= planes) return;
+  const int sh = h - top;
+  global real* out = dst + dst_offset + (plane * padded_height + h) * padded_width;
+  global const real* in = src + src_offset + (plane * height + clamp(sh, 0, height - 1)) * width - left;
+  const int w_end = min(padded_width, w0 + 16);
+  // The chunk's positions over the source row [left, left + width) copy it, the others are zero:
+  // three plain loops, no test per element.
+  const bool row_inside = sh >= 0 && sh < height;
+  const int copy_begin = row_inside ? clamp(left, w0, w_end) : w_end;
+  const int copy_end = row_inside ? clamp(left + width, copy_begin, w_end) : w_end;
+  for (int w = w0; w < copy_begin; ++w) out[w] = (real)0;
+  for (int w = copy_begin; w < copy_end; ++w) out[w] = in[w];
+  for (int w = copy_end; w < w_end; ++w) out[w] = (real)0;
 }
 
 // The weight gradient of one image, for the layers above: partial[image, (c*K + kh)*K + kw, o] =

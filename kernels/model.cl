@@ -1,19 +1,5 @@
-// Model-level kernels: frame-pair stacking, the pose head's output standardisation and the pose loss
+// Model-level kernels: the pose head's output standardisation and the pose loss
 // of the paper's equation 5.
-
-// frames (B, T+1, C, H*W) -> pairs (B*T, 2C, H*W): pair (b, t) holds frame t's channels, then frame t+1's.
-kernel void stack_pairs(const int batch, const int steps, const int channels, const int area,
-                        global const real* frames, const int frames_offset, global real* pairs,
-                        const int pairs_offset) {
-  const int p = get_global_id(0);  // position within the plane
-  const int c = get_global_id(1);  // output channel, 0 .. 2C-1
-  const int n = get_global_id(2);  // pair index b*T + t
-  if (p >= area) return;
-  const int b = n / steps, t = n - (n / steps) * steps;
-  const int frame = t + (c >= channels ? 1 : 0), source_channel = c % channels;
-  pairs[pairs_offset + (n * 2 * channels + c) * area + p] =
-      frames[frames_offset + ((b * (steps + 1) + frame) * channels + source_channel) * area + p];
-}
 
 // Per pair n: loss_terms[n] = |t_hat - t|^2 + w |phi_hat - phi|^2 (pose = x, y, z, then 3 angles),
 // and dpose = d(mean over pairs)/d pose = 2 (pose - target) * (1 or w) / mean_pairs (the pairs of the

@@ -1,7 +1,10 @@
-// Deterministic sum of squares: group g of REDUCE_GROUP work-items sums the g-th of get_num_groups(0)
-// equal contiguous blocks of x, read 16 elements at a time; its items' sums meet in a fixed-shape
-// tree, and the host adds the per-group partial sums in order. The order depends only on n, the
-// group count and the device, so the same gradients give the same bits.
+// Deterministic sums of squares of several tensors on one buffer x in one launch. Tensor k of
+// `tensors` has groups first[k] .. first[k+1] - 1 (table[0 .. tensors]: first groups, counted from
+// `first_group`, the launch's first), its offset in x table[tensors + 1 + 2k] and its size the
+// next entry. Its group b of G sums the b-th of G equal contiguous blocks of it, read 16 elements
+// at a time; its items' sums meet in a fixed-shape tree, and the host adds the per-group partial
+// sums in order. The order depends only on the tensor's size, the group count and the device, so
+// the same gradients give the same bits, in one launch or one per tensor.
 //
 // How an item walks its group's block is the one choice made per device type (-DITEM_CONTIGUOUS
 // on CPU devices): on a GPU neighbouring items read neighbouring vectors (coalesced loads); on a
@@ -14,14 +17,20 @@
 #endif
 
 kernel __attribute__((reqd_work_group_size(REDUCE_GROUP, 1, 1))) void sum_squares(
-    const int n, global const real* x, const int x_offset, global real* partial, const int partial_offset) {
+    const int tensors, const int first_group, global const int* table, global const real* x, global real* partial,
+    const int partial_offset) {
   local real scratch[REDUCE_GROUP];
   const int lid = get_local_id(0);
+  const int g = first_group + get_group_id(0);
+  int k = 0;
+  while (k + 1 < tensors && table[k + 1] <= g) ++k;
+  const int group_in_tensor = g - table[k], groups = table[k + 1] - table[k];
+  const int n = table[tensors + 2 + 2 * k];
+  global const real* base = x + table[tensors + 1 + 2 * k];
   const int vectors = n / 16;
-  const int per_group = (vectors + get_num_groups(0) - 1) / get_num_groups(0);
-  const int begin = get_group_id(0) * per_group;
+  const int per_group = (vectors + groups - 1) / groups;
+  const int begin = group_in_tensor * per_group;
   const int end = min(vectors, begin + per_group);
-  global const real* base = x + x_offset;
   real16 sum = 0;
 #ifdef ITEM_CONTIGUOUS
   const int per_item = (per_group + REDUCE_GROUP - 1) / REDUCE_GROUP;
@@ -38,15 +47,11 @@ kernel __attribute__((reqd_work_group_size(REDUCE_GROUP, 1, 1))) void sum_square
 #endif
   real s = (((sum.s0 + sum.s1) + (sum.s2 + sum.s3)) + ((sum.s4 + sum.s5) + (sum.s6 + sum.s7))) +
            (((sum.s8 + sum.s9) + (sum.sa + sum.sb)) + ((sum.sc + sum.sd) + (sum.se + sum.sf)));
-  if (get_group_id(0) == 0)  // the last n % 16 elements
+  if (group_in_tensor == 0)  // the last n % 16 elements
     for (int i = vectors * 16 + lid; i < n; i += REDUCE_GROUP) s += base[i] * base[i];
   scratch[lid] = s;
-  barrier(CLK_LOCAL_MEM_FENCE);
-  for (int width = REDUCE_GROUP / 2; width > 0; width /= 2) {
-    if (lid < width) scratch[lid] += scratch[lid + width];
-    barrier(CLK_LOCAL_MEM_FENCE);
-  }
-  if (lid == 0) partial[partial_offset + get_group_id(0)] = scratch[0];
+  tree_sum(scratch, lid, REDUCE_GROUP);
+  if (lid == 0) partial[partial_offset + g] = scratch[0];
 }
 
 // A training step's control for the optimizer's kernels (kernels/optim.cl), from the partial sums

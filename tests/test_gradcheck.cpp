@@ -172,8 +172,9 @@ TEST(GradCheckCommand, FailsAndNamesTheLayerWhenABackwardKernelIsBroken) {
 }
 
 TEST(GradCheckCommand, FailsWhenTheBiasGradientKernelIsBroken) {
-  // bias_grad's tree reduction stops one level early, losing half of every channel's sum.
-  const std::string folder = kernel_folder_with("activation", "width > 0; width /= 2", "width > 1; width /= 2");
+  // bias_grad leaves the first image out of every channel's sum.
+  const std::string folder =
+      kernel_folder_with("activation", "for (int n = 0; n < batch; ++n) {", "for (int n = 1; n < batch; ++n) {");
   std::string output;
   const int status = testing::run_command(
       "MAGICVO_KERNEL_DIR=" + folder + " " + MAGICVO_CLI_PATH + " gradcheck --layer bias_leaky_relu", output);

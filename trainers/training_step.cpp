@@ -74,8 +74,8 @@ GradientSquares<T> enqueue_step_control(MagicVO<T>& model, const ParameterList<T
   std::vector<const Tensor<T>*> gradients;
   for (auto* p : parameters) gradients.push_back(&p->grad);
   GradientSquares<T> g;
-  g.squares = enqueue_sums_of_squares(gradients, buffers.square_sums.empty() ? nullptr : &buffers.square_sums);
-  buffers.square_sums = g.squares.partial;
+  g.squares = enqueue_sums_of_squares(gradients, &buffers.square_sums);
+  buffers.square_sums = g.squares;
   if (clip.max_norm > 0) {
     g.clipped = clipped_parameters(model, clip);
     // The clipped set is a run of consecutive parameters (all of them, or the Bi-LSTM's).

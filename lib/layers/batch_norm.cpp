@@ -65,7 +65,8 @@ Shape BatchNorm<T>::output_shape(const Shape& input) const {
 
 template <typename T>
 std::string BatchNorm<T>::options() const {
-  return precision_options<T>() + " -DBN_GROUP=" + std::to_string(context_->reduction_group(kBatchNormGroup));
+  return precision_options<T>() + " -DBN_GROUP=" + std::to_string(context_->reduction_group(kBatchNormGroup)) +
+         context_->item_walk_option();
 }
 
 template <typename T>

@@ -38,6 +38,25 @@ struct Parameter {
 template <typename T>
 using ParameterList = std::vector<Parameter<T>*>;
 
+// Moves the parameters' values and gradients into one buffer each, in list order with no gaps, so
+// that a step's passes over every parameter (zeroing the gradients, their sums of squares, the
+// optimizer) are one launch each instead of one per tensor. Values are kept, gradients zeroed.
+// The old buffers are released before the new ones are allocated (the values wait on the host),
+// so the device's peak stays the model's size.
+template <typename T>
+void pack_parameters(const ParameterList<T>& parameters);
+
+// A run of consecutive list entries whose values, and whose gradients, follow each other on one
+// buffer: after pack_parameters a whole model is one run; separately allocated parameters are one
+// run each. `values` and `gradients` span the run.
+template <typename T>
+struct ParameterRun {
+  size_t begin = 0, end = 0;  // list indices
+  Tensor<T> values, gradients;
+};
+template <typename T>
+std::vector<ParameterRun<T>> contiguous_runs(const ParameterList<T>& parameters);
+
 // Told by a backward pass each time it has enqueued the last addition to some parameters'
 // gradients, so that data-parallel training can start summing them while backward goes on.
 template <typename T>

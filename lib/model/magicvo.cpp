@@ -42,6 +42,7 @@ MagicVO<T>::MagicVO(Context& context, const ModelConfig& config)
       head_dropout_(config.head_dropout),
       head_(context, "fc", lstm_.output_size(), config.head_hidden) {
   config_.encoder = encoder_config(config);
+  pack_parameters(this->parameters());
 }
 
 template <typename T>
@@ -73,7 +74,7 @@ void MagicVO<T>::init_default(HostRandom& random) {
 
 template <typename T>
 void MagicVO<T>::zero_grad() {
-  for (auto* p : this->parameters()) p->grad.fill(T(0));
+  for (auto& run : contiguous_runs(this->parameters())) run.gradients.fill(T(0));  // packed: one run
 }
 
 template <typename T>
@@ -112,9 +113,11 @@ const Tensor<T>& MagicVO<T>::forward(const Tensor<T>& frames, const Pass& pass) 
   const Tensor<T>* features = nullptr;
   {
     ProfiledStage stage(*context_, "encoder forward");
-    launch(*context_, context_->kernel("model", "stack_pairs", precision_options<T>()),
-           cl::NDRange(area, 2 * channels, batch * steps), as_int(batch), as_int(steps),
-           as_int(channels), as_int(area), frames, pairs_);
+    // Pair (b, t) stacks frames t and t+1 of window b, which lie next to each other: one copy each.
+    const size_t pair = 2 * channels * area;
+    for (size_t b = 0; b < batch; ++b)
+      for (size_t t = 0; t < steps; ++t)
+        pairs_.view((b * steps + t) * pair, {pair}).copy_from(frames.view((b * (steps + 1) + t) * channels * area, {pair}));
     // A frozen encoder runs as in evaluation: its batch norms keep their running statistics.
     features = &encoder_.forward(pairs_, encoder_frozen_ ? Pass::evaluation() : pass);
   }

@@ -10,6 +10,7 @@
 #include "layers/lstm.hpp"
 #include "model/flownet_encoder.hpp"
 #include "model/pose_head.hpp"
+#include "optim/grad_clip.hpp"
 
 namespace magicvo {
 
@@ -58,7 +59,8 @@ class MagicVO final : public Module<T> {
   // A training step's own buffers, kept with the model so that a step allocates nothing after the
   // first (trainers/training_step.cpp sizes them).
   struct StepBuffers {
-    Tensor<T> dpose, loss_terms, control, square_sums;
+    Tensor<T> dpose, loss_terms, control;
+    SquareSums<T> square_sums;
   };
   StepBuffers& step_buffers() { return step_buffers_; }
 

@@ -15,27 +15,68 @@ constexpr size_t kMaxGroups = 256;    // fixed per size, so the summation order 
 constexpr size_t kVector = 16;        // elements per load in sum_squares
 }  // namespace
 
+namespace {
+
+// The launches of enqueue_sums_of_squares: runs of consecutive tensors on one buffer, each with
+// its table (kernels/reduce.cl's sum_squares: the tensors' first groups, then their offsets and sizes).
 template <typename T>
-SquareSums<T> enqueue_sums_of_squares(const std::vector<const Tensor<T>*>& tensors, const Tensor<T>* reuse) {
+std::vector<typename SquareSums<T>::Launch> plan_launches(const std::vector<const Tensor<T>*>& tensors,
+                                                          const std::vector<size_t>& first) {
+  std::vector<typename SquareSums<T>::Launch> launches;
+  for (size_t i = 0; i < tensors.size(); ++i) {
+    if (first[i + 1] == first[i]) continue;  // empty
+    if (launches.empty() || tensors[i]->buffer()() != tensors[launches.back().end - 1]->buffer()())
+      launches.push_back({i, i, {}, {}});
+    launches.back().end = i + 1;
+  }
+  for (auto& l : launches) {
+    const size_t count = l.end - l.begin;
+    l.table.assign(1 + 3 * count, 0);
+    for (size_t k = 0; k < count; ++k) {
+      const Tensor<T>& t = *tensors[l.begin + k];
+      l.table[k] = as_int(first[l.begin + k]);
+      l.table[1 + count + 2 * k] = as_int(t.offset());
+      l.table[2 + count + 2 * k] = as_int(t.numel());
+    }
+    l.table[count] = as_int(first[l.end]);
+  }
+  return launches;
+}
+
+}  // namespace
+
+template <typename T>
+SquareSums<T> enqueue_sums_of_squares(const std::vector<const Tensor<T>*>& tensors, const SquareSums<T>* reuse) {
   SquareSums<T> sums;
   sums.first.assign(tensors.size() + 1, 0);
   if (tensors.empty()) return sums;
   Context& context = tensors.front()->context();
   const size_t group = context.reduction_group(kReduceGroup);
-  // Each tensor's partial sums go to its own slice of one buffer: the same groups, the same
-  // kernel and the same host order as one tensor at a time, so the same bits.
+  // Tensor i's groups sum equal blocks of it alone, whichever launch covers it: the groups, the
+  // order and so the bits depend only on the tensor's size.
   for (size_t i = 0; i < tensors.size(); ++i)
     sums.first[i + 1] = sums.first[i] + (tensors[i]->numel() == 0 ? 0 : std::min(kMaxGroups, (tensors[i]->numel() + kVector * group - 1) / (kVector * group)));
   if (sums.first.back() == 0) return sums;
-  sums.partial = reuse && reuse->numel() == sums.first.back() ? *reuse : Tensor<T>(context, {sums.first.back()});
+  sums.launches = plan_launches(tensors, sums.first);
+  const bool same = reuse && reuse->first == sums.first && reuse->launches.size() == sums.launches.size() &&
+                    std::equal(sums.launches.begin(), sums.launches.end(), reuse->launches.begin(),
+                               [](const auto& a, const auto& b) { return a.table == b.table; });
+  if (same) {
+    sums.partial = reuse->partial;
+    for (size_t l = 0; l < sums.launches.size(); ++l) sums.launches[l].table_on_device = reuse->launches[l].table_on_device;
+  } else {
+    sums.partial = Tensor<T>(context, {sums.first.back()});
+    for (auto& l : sums.launches)
+      l.table_on_device = cl::Buffer(context.cl_context(), CL_MEM_READ_ONLY | CL_MEM_COPY_HOST_PTR,
+                                     l.table.size() * sizeof(int), const_cast<int*>(l.table.data()));
+  }
   cl::Kernel& kernel =
       context.kernel("reduce", "sum_squares", precision_options<T>() + " -DREDUCE_GROUP=" + std::to_string(group) +
                          context.item_walk_option());
-  for (size_t i = 0; i < tensors.size(); ++i) {
-    const size_t groups = sums.first[i + 1] - sums.first[i];
-    if (groups == 0) continue;
-    launch_in_groups(context, kernel, cl::NDRange(groups * group), cl::NDRange(group), as_int(tensors[i]->numel()),
-                     *tensors[i], sums.partial.view(sums.first[i], {groups}));
+  for (const auto& l : sums.launches) {
+    const size_t groups = sums.first[l.end] - sums.first[l.begin];
+    launch_in_groups(context, kernel, cl::NDRange(groups * group), cl::NDRange(group), as_int(l.end - l.begin),
+                     as_int(sums.first[l.begin]), l.table_on_device, tensors[l.begin]->buffer(), sums.partial);
   }
   return sums;
 }
@@ -102,7 +143,7 @@ ParameterList<T> parameters_with_prefix(const ParameterList<T>& parameters, cons
 
 #define MAGICVO_INSTANTIATE(T)                                                                      \
   template struct SquareSums<T>;                                                                   \
-  template SquareSums<T> enqueue_sums_of_squares<T>(const std::vector<const Tensor<T>*>&, const Tensor<T>*); \
+  template SquareSums<T> enqueue_sums_of_squares<T>(const std::vector<const Tensor<T>*>&, const SquareSums<T>*); \
   template std::vector<double> tensor_sums<T>(const SquareSums<T>&, const std::vector<T>&);        \
   template double range_sum<T>(const SquareSums<T>&, const std::vector<T>&, size_t, size_t);       \
   template double sum_of_squares<T>(const Tensor<T>&);                                             \

@@ -12,14 +12,23 @@ namespace magicvo {
 
 // The partial sums of squares of several tensors, enqueued and not yet read: tensor i's are
 // partial[first[i] .. first[i + 1] - 1], one per work-group of kernels/reduce.cl's sum_squares.
+// One launch covers every tensor on one buffer (a packed model's gradients: all of them); each
+// launch's table of tensors (kernels/reduce.cl) stays on the device for the next call.
 template <typename T>
 struct SquareSums {
+  struct Launch {
+    size_t begin = 0, end = 0;  // the tensors it covers
+    std::vector<int> table;     // as sum_squares reads it
+    cl::Buffer table_on_device;
+  };
   Tensor<T> partial;
   std::vector<size_t> first;
+  std::vector<Launch> launches;
 };
-// `reuse`, when it has the right size, holds the partial sums instead of a new buffer.
+// `reuse`: the sums of the previous call on the same tensors, whose buffers this call reuses
+// (a training step then allocates and writes nothing).
 template <typename T>
-SquareSums<T> enqueue_sums_of_squares(const std::vector<const Tensor<T>*>& tensors, const Tensor<T>* reuse = nullptr);
+SquareSums<T> enqueue_sums_of_squares(const std::vector<const Tensor<T>*>& tensors, const SquareSums<T>* reuse = nullptr);
 // From the partial sums read back: each tensor's sum, in double, in group order.
 template <typename T>
 std::vector<double> tensor_sums(const SquareSums<T>& sums, const std::vector<T>& partial);

@@ -9,20 +9,6 @@
 
 namespace magicvo {
 
-namespace {
-
-template <typename T>
-std::vector<Tensor<T>> state_like(const ParameterList<T>& parameters, T initial) {
-  std::vector<Tensor<T>> state;
-  for (const auto* p : parameters) {
-    state.emplace_back(p->value.context(), p->value.shape());
-    if (initial != T(0)) state.back().fill(initial);
-  }
-  return state;
-}
-
-}  // namespace
-
 double scheduled_learning_rate(const OptimizerConfig& config, uint64_t step) {
   const double base = config.learning_rate;
   if (config.warmup_steps > 0 && step <= config.warmup_steps) return base * double(step) / double(config.warmup_steps);
@@ -37,24 +23,72 @@ double scheduled_learning_rate(const OptimizerConfig& config, uint64_t step) {
 
 namespace {
 
+// The update kernels' work-items: one per 16 elements (kernels/optim.cl's FOR_EACH_CHUNK).
 template <typename T>
-cl::Kernel& optim_kernel(const Parameter<T>& p, const char* name) {
-  return p.value.context().kernel("optim", name, precision_options<T>());
+size_t chunks(const Tensor<T>& values) {
+  return (values.numel() + 15) / 16;
+}
+
+template <typename T>
+cl::Kernel& optim_kernel(const Tensor<T>& values, const char* name) {
+  return values.context().kernel("optim", name, precision_options<T>());
 }
 
 }  // namespace
 
 template <typename T>
 Optimizer<T>::Optimizer(std::string type, ParameterList<T> parameters)
-    : type_(std::move(type)), parameters_(std::move(parameters)) {
+    : type_(std::move(type)), parameters_(std::move(parameters)), runs_(contiguous_runs(parameters_)) {
   if (!parameters_.empty())
     unit_control_ = Tensor<T>::from_host(parameters_.front()->value.context(), {3}, {T(1), T(1), T(0)});
 }
 
 template <typename T>
+StateBuffers<T> Optimizer<T>::state_like(T initial) const {
+  StateBuffers<T> state;
+  for (const auto& run : runs_) {
+    state.per_run.emplace_back(run.values.context(), run.values.shape());
+    if (initial != T(0)) state.per_run.back().fill(initial);
+  }
+  for (size_t i = 0; i < parameters_.size(); ++i) {
+    const Parameter<T>& p = *parameters_[i];
+    const auto run = std::find_if(runs_.begin(), runs_.end(), [&](const auto& r) { return i >= r.begin && i < r.end; });
+    state.per_parameter.push_back(run == runs_.end() ? Tensor<T>(p.value.context(), p.value.shape())  // empty
+                                                     : state.per_run[size_t(run - runs_.begin())].view(
+                                                           p.value.offset() - run->values.offset(), p.value.shape()));
+  }
+  return state;
+}
+
+namespace {
+
+// The segments of one update: each run of parameters split where the scale index changes.
+template <typename T, typename Segment>
+std::vector<Segment> segments_of(const ParameterList<T>& parameters, const std::vector<ParameterRun<T>>& runs,
+                                 const std::vector<int>& scale_index) {
+  std::vector<Segment> segments;
+  for (size_t r = 0; r < runs.size(); ++r)
+    for (size_t i = runs[r].begin; i < runs[r].end;) {
+      size_t j = i + 1;
+      while (j < runs[r].end && scale_index[j] == scale_index[i]) ++j;
+      Segment s;
+      s.run = r;
+      s.scale_index = scale_index[i];
+      s.values = parameters[i]->value.span_through(parameters[j - 1]->value);
+      s.gradients = parameters[i]->grad.span_through(parameters[j - 1]->grad);
+      s.state_offset = parameters[i]->value.offset() - runs[r].values.offset();
+      segments.push_back(s);
+      i = j;
+    }
+  return segments;
+}
+
+}  // namespace
+
+template <typename T>
 void Optimizer<T>::step() {
   ++steps_;
-  if (!parameters_.empty()) update(unit_control_, std::vector<int>(parameters_.size(), 1));
+  update(unit_control_, segments_of<T, Segment>(parameters_, runs_, std::vector<int>(parameters_.size(), 1)));
 }
 
 template <typename T>
@@ -63,7 +97,7 @@ void Optimizer<T>::step(const Tensor<T>& control, const ParameterList<T>& clippe
   ++steps_;
   std::vector<int> scale_index;
   for (auto* p : parameters_) scale_index.push_back(std::find(clipped.begin(), clipped.end(), p) != clipped.end() ? 0 : 1);
-  update(control, scale_index);
+  update(control, segments_of<T, Segment>(parameters_, runs_, scale_index));
 }
 
 template <typename T>
@@ -78,25 +112,24 @@ template <typename T>
 class Adagrad final : public Optimizer<T> {
  public:
   Adagrad(const OptimizerConfig& c, ParameterList<T> parameters)
-      : Optimizer<T>("adagrad", std::move(parameters)), config_(c), sum_(state_like(this->parameters_, T(c.initial_accumulator))) {}
-  void update(const Tensor<T>& control, const std::vector<int>& scale_index) override {
+      : Optimizer<T>("adagrad", std::move(parameters)), config_(c), sum_(this->state_like(T(c.initial_accumulator))) {}
+  void update(const Tensor<T>& control, const std::vector<typename Optimizer<T>::Segment>& segments) override {
     const T lr_t = T(scheduled_learning_rate(config_, this->steps_) / (1.0 + double(this->steps_ - 1) * config_.lr_decay));
-    for (size_t i = 0; i < this->parameters_.size(); ++i) {
-      Parameter<T>& p = *this->parameters_[i];
-      launch(p.value.context(), optim_kernel(p, "adagrad_step"), cl::NDRange(p.value.numel()),
-             as_int(p.value.numel()), p.value, p.grad, sum_[i], lr_t, T(config_.adagrad_eps), T(config_.weight_decay),
-             control, scale_index[i]);
-    }
+    for (const auto& s : segments)
+      launch(s.values.context(), optim_kernel(s.values, "adagrad_step"), cl::NDRange(chunks(s.values)),
+             as_int(s.values.numel()), s.values, s.gradients, s.state(sum_), lr_t, T(config_.adagrad_eps),
+             T(config_.weight_decay), control, s.scale_index);
   }
   std::vector<OptimizerState<T>> state() override {
     std::vector<OptimizerState<T>> out;
-    for (size_t i = 0; i < sum_.size(); ++i) out.push_back({this->parameters_[i]->name + "/sum", &sum_[i]});
+    for (size_t i = 0; i < this->parameters_.size(); ++i)
+      out.push_back({this->parameters_[i]->name + "/sum", &sum_.per_parameter[i]});
     return out;
   }
 
  private:
   OptimizerConfig config_;
-  std::vector<Tensor<T>> sum_;
+  StateBuffers<T> sum_;
 };
 
 template <typename T>
@@ -105,31 +138,30 @@ class Adam final : public Optimizer<T> {
   Adam(const OptimizerConfig& c, ParameterList<T> parameters)
       : Optimizer<T>("adam", std::move(parameters)),
         config_(c),
-        exp_avg_(state_like(this->parameters_, T(0))),
-        exp_avg_sq_(state_like(this->parameters_, T(0))) {}
-  void update(const Tensor<T>& control, const std::vector<int>& scale_index) override {
+        exp_avg_(this->state_like(T(0))),
+        exp_avg_sq_(this->state_like(T(0))) {}
+  void update(const Tensor<T>& control, const std::vector<typename Optimizer<T>::Segment>& segments) override {
     const double t = double(this->steps_);
     const T step_size = T(scheduled_learning_rate(config_, this->steps_) / (1.0 - std::pow(config_.beta1, t)));
     const T correction2_sqrt = T(std::sqrt(1.0 - std::pow(config_.beta2, t)));
-    for (size_t i = 0; i < this->parameters_.size(); ++i) {
-      Parameter<T>& p = *this->parameters_[i];
-      launch(p.value.context(), optim_kernel(p, "adam_step"), cl::NDRange(p.value.numel()),
-             as_int(p.value.numel()), p.value, p.grad, exp_avg_[i], exp_avg_sq_[i], T(config_.beta1), T(config_.beta2),
-             step_size, correction2_sqrt, T(config_.adam_eps), T(config_.weight_decay), control, scale_index[i]);
-    }
+    for (const auto& s : segments)
+      launch(s.values.context(), optim_kernel(s.values, "adam_step"), cl::NDRange(chunks(s.values)),
+             as_int(s.values.numel()), s.values, s.gradients, s.state(exp_avg_), s.state(exp_avg_sq_),
+             T(config_.beta1), T(config_.beta2), step_size, correction2_sqrt, T(config_.adam_eps),
+             T(config_.weight_decay), control, s.scale_index);
   }
   std::vector<OptimizerState<T>> state() override {
     std::vector<OptimizerState<T>> out;
-    for (size_t i = 0; i < exp_avg_.size(); ++i) {
-      out.push_back({this->parameters_[i]->name + "/exp_avg", &exp_avg_[i]});
-      out.push_back({this->parameters_[i]->name + "/exp_avg_sq", &exp_avg_sq_[i]});
+    for (size_t i = 0; i < this->parameters_.size(); ++i) {
+      out.push_back({this->parameters_[i]->name + "/exp_avg", &exp_avg_.per_parameter[i]});
+      out.push_back({this->parameters_[i]->name + "/exp_avg_sq", &exp_avg_sq_.per_parameter[i]});
     }
     return out;
   }
 
  private:
   OptimizerConfig config_;
-  std::vector<Tensor<T>> exp_avg_, exp_avg_sq_;
+  StateBuffers<T> exp_avg_, exp_avg_sq_;
 };
 
 template <typename T>
@@ -137,29 +169,28 @@ class Sgd final : public Optimizer<T> {
  public:
   Sgd(const OptimizerConfig& c, ParameterList<T> parameters)
       : Optimizer<T>("sgd", std::move(parameters)), config_(c) {
-    if (c.momentum != 0) buffer_ = state_like(this->parameters_, T(0));
+    if (c.momentum != 0) buffer_ = this->state_like(T(0));
   }
-  void update(const Tensor<T>& control, const std::vector<int>& scale_index) override {
+  void update(const Tensor<T>& control, const std::vector<typename Optimizer<T>::Segment>& segments) override {
     const int first = this->steps_ == 1 ? 1 : 0;
     const T lr = T(scheduled_learning_rate(config_, this->steps_));
-    for (size_t i = 0; i < this->parameters_.size(); ++i) {
-      Parameter<T>& p = *this->parameters_[i];
-      const Tensor<T>& buffer = buffer_.empty() ? p.grad : buffer_[i];  // unused without momentum
-      launch(p.value.context(), optim_kernel(p, "sgd_step"), cl::NDRange(p.value.numel()),
-             as_int(p.value.numel()), p.value, p.grad, buffer, lr, T(config_.momentum),
-             T(config_.weight_decay), first, control, scale_index[i]);
+    for (const auto& s : segments) {
+      const Tensor<T> buffer = buffer_.per_run.empty() ? s.gradients : s.state(buffer_);  // unused without momentum
+      launch(s.values.context(), optim_kernel(s.values, "sgd_step"), cl::NDRange(chunks(s.values)),
+             as_int(s.values.numel()), s.values, s.gradients, buffer, lr, T(config_.momentum),
+             T(config_.weight_decay), first, control, s.scale_index);
     }
   }
   std::vector<OptimizerState<T>> state() override {
     std::vector<OptimizerState<T>> out;
-    for (size_t i = 0; i < buffer_.size(); ++i)
-      out.push_back({this->parameters_[i]->name + "/momentum_buffer", &buffer_[i]});
+    for (size_t i = 0; i < buffer_.per_parameter.size(); ++i)
+      out.push_back({this->parameters_[i]->name + "/momentum_buffer", &buffer_.per_parameter[i]});
     return out;
   }
 
  private:
   OptimizerConfig config_;
-  std::vector<Tensor<T>> buffer_;
+  StateBuffers<T> buffer_;
 };
 
 }  // namespace

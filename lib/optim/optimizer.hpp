@@ -53,6 +53,15 @@ struct OptimizerState {
   Tensor<T>* tensor;
 };
 
+// An optimizer's per-parameter state (Adam's moments, Adagrad's sums): one tensor per run of
+// consecutive parameters (layers/parameter.hpp's contiguous_runs; a packed model is one run), and
+// a view of it for each parameter, which checkpoints name.
+template <typename T>
+struct StateBuffers {
+  std::vector<Tensor<T>> per_run;
+  std::vector<Tensor<T>> per_parameter;
+};
+
 template <typename T>
 class Optimizer {
  public:
@@ -73,10 +82,23 @@ class Optimizer {
 
  protected:
   Optimizer(std::string type, ParameterList<T> parameters);
-  // Enqueues step steps_ (already counted) of parameter i with `control` and its scale index.
-  virtual void update(const Tensor<T>& control, const std::vector<int>& scale_index) = 0;
+  // A stretch of consecutive parameters in one run with one scale index: one launch of an
+  // update kernel (a packed model clipped as a whole is one).
+  struct Segment {
+    size_t run = 0;
+    int scale_index = 1;
+    Tensor<T> values, gradients;
+    size_t state_offset = 0;  // of its first element in the run's state
+    Tensor<T> state(const StateBuffers<T>& buffers) const {
+      return buffers.per_run[run].view(state_offset, {values.numel()});
+    }
+  };
+  // Enqueues step steps_ (already counted) of every segment with `control`.
+  virtual void update(const Tensor<T>& control, const std::vector<Segment>& segments) = 0;
+  StateBuffers<T> state_like(T initial) const;
   std::string type_;
   ParameterList<T> parameters_;
+  std::vector<ParameterRun<T>> runs_;
   uint64_t steps_ = 0;
   Tensor<T> unit_control_;  // {1, 1, 0}: unscaled, applied
 };

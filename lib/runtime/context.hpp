@@ -61,7 +61,8 @@ class Context {
   std::pair<cl::NDRange, cl::NDRange> work_shape(const cl::Kernel& kernel, const cl::NDRange& global);
 
   // The build option that picks how a streaming kernel's items walk their share of a long vector
-  // (kernels/reduce.cl, kernels/skinny.cl): " -DITEM_CONTIGUOUS" on a CPU device, where one thread
+  // (kernels/reduce.cl, kernels/skinny.cl) and their trees (kernels/common.cl's tree_sum):
+  // " -DITEM_CONTIGUOUS" on a CPU device, where one thread
   // runs a group's items one after another and contiguous runs stream at the memory's speed;
   // nothing elsewhere, where neighbouring items read neighbouring vectors (coalesced loads).
   const char* item_walk_option() const { return info_.is_cpu ? " -DITEM_CONTIGUOUS" : ""; }

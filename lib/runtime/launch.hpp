@@ -29,6 +29,11 @@ cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, Scalar value) {
   kernel.setArg(index, value);
   return index + 1;
 }
+// A raw buffer (a kernel's table of offsets, a whole buffer whose offsets come in the table).
+inline cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, const cl::Buffer& buffer) {
+  kernel.setArg(index, buffer);
+  return index + 1;
+}
 template <typename T>
 cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, const Tensor<T>& tensor) {
   kernel.setArg(index, tensor.buffer());

@@ -96,6 +96,19 @@ Tensor<T> Tensor<T>::view(size_t offset, Shape shape) const {
 }
 
 template <typename T>
+Tensor<T> Tensor<T>::span_through(const Tensor& last) const {
+  if (empty() || last.empty() || buffer_() != last.buffer_() || last.offset_ < offset_)
+    fail("span of tensors {} and {}: not windows on one buffer in that order", shape_string(shape_),
+         shape_string(last.shape_));
+  return Tensor(context_, buffer_, offset_, {last.offset_ + last.numel() - offset_});
+}
+
+template <typename T>
+bool Tensor<T>::followed_by(const Tensor& next) const {
+  return !empty() && !next.empty() && buffer_() == next.buffer_() && next.offset_ == offset_ + numel();
+}
+
+template <typename T>
 Tensor<T> Tensor<T>::reshaped(Shape shape) const {
   if (element_count(shape) != numel())
     fail("cannot reshape tensor {} to {}: element counts differ", shape_string(shape_), shape_string(shape));

@@ -44,6 +44,11 @@ class Tensor {
   Tensor view(size_t offset, Shape shape) const;
   // The same elements with another shape of the same element count.
   Tensor reshaped(Shape shape) const;
+  // One flat tensor from this tensor's first element to `last`'s last, both windows on one buffer
+  // with `last` starting at or after this one (a run of packed parameters, see layers/parameter.hpp).
+  Tensor span_through(const Tensor& last) const;
+  // Whether `next` starts on this tensor's buffer right after its last element.
+  bool followed_by(const Tensor& next) const;
 
  private:
   Tensor(Context* context, cl::Buffer buffer, size_t offset, Shape shape)
