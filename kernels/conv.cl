@@ -8,44 +8,55 @@
 
 kernel void im2col(const int channels, const int height, const int width, const int out_height, const int out_width,
                    const int images, global const real* x, const int x_offset, global real* col, const int col_offset) {
-  // One work-item per col element, dimension 0 along a row of output positions: the divisions
-  // below are per (row, image), the same for a whole vector of items (a vector division per
-  // element made this pass compute-bound on CPU devices).
-  const int ow = get_global_id(0), oh = get_global_id(1);
+  // 16 output positions of a row per work-item (dimension 0): the divisions below are once per
+  // 16 elements (per element, PoCL ran this pass compute-bound), and the positions that fall in
+  // the padding are found as two ranges, so the copy loop tests nothing per element.
+  const int ow0 = get_global_id(0) * 16, oh = get_global_id(1);
   const int rows = channels * KSIZE * KSIZE;
   const int row = get_global_id(2) % rows;  // (c*K + kh)*K + kw
   const int image = get_global_id(2) / rows;
-  if (ow >= out_width || oh >= out_height || image >= images) return;
+  if (ow0 >= out_width || oh >= out_height || image >= images) return;
   const int kw = row % KSIZE;
   const int kh = (row / KSIZE) % KSIZE;
   const int c = row / (KSIZE * KSIZE);
-  const int h = oh * STRIDE - PAD + kh, w = ow * STRIDE - PAD + kw;
-  real value = 0;
-  if (h >= 0 && h < height && w >= 0 && w < width)
-    value = x[x_offset + ((image * channels + c) * height + h) * width + w];
+  const int h = oh * STRIDE - PAD + kh;
   const int out_area = out_height * out_width;
-  col[col_offset + (row * images + image) * out_area + oh * out_width + ow] = value;
+  global real* out = col + col_offset + (row * images + image) * out_area + oh * out_width;
+  const int ow_end = min(out_width, ow0 + 16);
+  // w = ow*STRIDE - PAD + kw lies in [0, width) for ow in [lo, hi).
+  const int lo_numerator = PAD - kw, hi_numerator = width - 1 + PAD - kw;
+  int lo = lo_numerator > 0 ? (lo_numerator + STRIDE - 1) / STRIDE : 0;
+  int hi = hi_numerator < 0 ? 0 : hi_numerator / STRIDE + 1;
+  if (h < 0 || h >= height) lo = hi = ow_end;
+  lo = clamp(lo, ow0, ow_end);
+  hi = clamp(hi, lo, ow_end);
+  global const real* line = x + x_offset + ((image * channels + c) * height + clamp(h, 0, height - 1)) * width - PAD + kw;
+  for (int ow = ow0; ow < lo; ++ow) out[ow] = (real)0;
+  for (int ow = lo; ow < hi; ++ow) out[ow] = line[ow * STRIDE];
+  for (int ow = hi; ow < ow_end; ++ow) out[ow] = (real)0;
 }
 
 // dx[i, c, h, w] = sum of dcol over every (kh, kw, oh, ow) that im2col read x[i, c, h, w] into,
-// gathered in a fixed order (kh, then kw): one work-item per input element, no atomics,
-// deterministic. Dimension 0 runs over the w of one phase (w = q*STRIDE + phase; the phase is
-// part of dimension 2): then which kh and kw reach an element is the same for a whole vector of
-// items, and their reads of dcol are contiguous (branching per element, and gathering, kept
-// CPU devices from vectorising this pass).
+// gathered in a fixed order (kh, then kw): no atomics, deterministic. Dimension 0 runs over the w
+// of one phase (w = q*STRIDE + phase; the phase is part of dimension 2), 16 of them per
+// work-item: then which kh and kw reach an element is the same for all 16, and their reads of
+// dcol are contiguous (one element per item, with its divisions, ran compute-bound on PoCL).
 kernel void col2im(const int channels, const int height, const int width, const int out_height, const int out_width,
                    const int images, global const real* col, const int col_offset, global real* dx,
                    const int dx_offset) {
-  const int q = get_global_id(0);
+  const int q0 = get_global_id(0) * 16;
   const int h = get_global_id(1);
   const int phase = get_global_id(2) % STRIDE, plane = get_global_id(2) / STRIDE;
   const int c = plane % channels, image = plane / channels;
-  const int w = q * STRIDE + phase;
-  if (w >= width || h >= height || image >= images) return;
+  const int phase_width = (width - phase + STRIDE - 1) / STRIDE;  // the w of this phase
+  if (q0 >= phase_width || h >= height || image >= images) return;
+  const int count = min(16, phase_width - q0);
   const int out_area = out_height * out_width;
   const int row_stride = images * out_area;
   global const real* dcol = col + col_offset + image * out_area;
-  real sum = 0;
+  real sum[16];
+#pragma unroll
+  for (int j = 0; j < 16; ++j) sum[j] = 0;
   for (int kh = 0; kh < KSIZE; ++kh) {
     const int h_numerator = h + PAD - kh;
     if (h_numerator < 0 || h_numerator % STRIDE != 0 || h_numerator / STRIDE >= out_height) continue;
@@ -54,13 +65,17 @@ kernel void col2im(const int channels, const int height, const int width, const 
     for (int kw = 0; kw < KSIZE; ++kw) {
       const int w_numerator = phase + PAD - kw;  // + q*STRIDE: divisible by STRIDE or not for every q alike
       if (w_numerator % STRIDE != 0) continue;
-      const int ow = q + w_numerator / STRIDE;
-      const bool hit = ow >= 0 && ow < out_width;
-      const real value = dcol[((c * KSIZE + kh) * KSIZE + kw) * row_stride + oh * out_width + (hit ? ow : 0)];
-      sum += hit ? value : (real)0;
+      global const real* line = dcol + ((c * KSIZE + kh) * KSIZE + kw) * row_stride + oh * out_width;
+      for (int j = 0; j < count; ++j) {
+        const int ow = q0 + j + w_numerator / STRIDE;
+        const bool hit = ow >= 0 && ow < out_width;
+        const real value = line[hit ? ow : 0];
+        sum[j] += hit ? value : (real)0;
+      }
     }
   }
-  dx[dx_offset + ((image * channels + c) * height + h) * width + w] = sum;
+  global real* out = dx + dx_offset + ((image * channels + c) * height + h) * width + phase;
+  for (int j = 0; j < count; ++j) out[(q0 + j) * STRIDE] = sum[j];
 }
 
 // dst (inner, outer, area) = src (outer, inner, area) with its two leading axes swapped. Between

@@ -135,7 +135,7 @@ template <typename T>
 void Conv2d<T>::im2col(const Tensor<T>& images_in, size_t images, size_t height, size_t width, const Shape& out,
                        Tensor<T>& col) {
   launch(*context_, context_->kernel("conv", "im2col", geometry_options()),
-         cl::NDRange(out[3], out[2], shape_.col_rows() * images), as_int(shape_.in_channels),
+         cl::NDRange((out[3] + 15) / 16, out[2], shape_.col_rows() * images), as_int(shape_.in_channels),
          as_int(height), as_int(width), as_int(out[2]), as_int(out[3]), as_int(images), images_in, col);
 }
 
@@ -356,7 +356,7 @@ void Conv2d<T>::backward_from(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>&
             columns);
     Tensor<T> dx_chunk = dx->view(n0 * image, {m * image});
     launch(*context_, col2im,
-           cl::NDRange((width + shape_.stride - 1) / shape_.stride, height, shape_.in_channels * m * shape_.stride),
+           cl::NDRange(((width + shape_.stride - 1) / shape_.stride + 15) / 16, height, shape_.in_channels * m * shape_.stride),
            as_int(shape_.in_channels), as_int(height), as_int(width), as_int(out[2]), as_int(out[3]), as_int(m), col,
            dx_chunk);
   }
