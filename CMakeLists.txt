@@ -49,6 +49,9 @@ list(FILTER MAGICVO_LIB_SOURCES EXCLUDE REGEX "/lib/api/")
 file(GLOB MAGICVO_TRAINER_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/trainers/*.cpp)
 list(APPEND MAGICVO_LIB_SOURCES ${MAGICVO_TRAINER_SOURCES})
 add_library(magicvo_core ${MAGICVO_LIB_SOURCES} ${MAGICVO_EMBEDDED_KERNELS})
+# host_skinny.cpp's 64-byte vectors never cross a call that is not inlined: GCC's note that passing
+# them changes the ABI without AVX-512 does not apply.
+set_source_files_properties(lib/blas/host_skinny.cpp PROPERTIES COMPILE_OPTIONS -Wno-psabi)
 target_include_directories(magicvo_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/lib ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_definitions(magicvo_core PUBLIC CL_HPP_TARGET_OPENCL_VERSION=120 CL_HPP_MINIMUM_OPENCL_VERSION=120
                            CL_HPP_ENABLE_EXCEPTIONS CL_TARGET_OPENCL_VERSION=120)

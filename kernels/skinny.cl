@@ -5,9 +5,10 @@
 // Every element is a fixed-order sum: the same operands give the same bits on a device.
 // When beta is 0, C is written without being read (BLAS's convention: it may hold anything).
 //
-// Measured on PoCL (2 cores; lib/blas/gemm.cpp routes here): 6 x 4000 x 30720 in 31-39 ms against
-// the host OpenBLAS's 45. A matching kernel for B untransposed (the input gradient, 16 columns
-// per item walking down B) was no faster than OpenBLAS there (61 against 63 ms) and slower
+// lib/blas/gemm.cpp routes here on the CLBlast backend; the host backend (CPU devices) runs
+// blas/host_skinny.hpp instead, which on PoCL's 2 cores took 48-58 ms for 6 x 4000 x 30720 where
+// this kernel took 60-66. A matching kernel for B untransposed (the input gradient, 16 columns
+// per item walking down B) was no faster than OpenBLAS on PoCL (61 against 63 ms) and slower
 // inside the step, so it was not kept.
 
 #ifndef ROWS  // set by lib/blas/gemm.cpp; these defaults let the file build on its own

@@ -210,22 +210,36 @@ TEST(GemmBackend, AutoSettingAndEnvironment) {
             std::string::npos);
 }
 
-// Few rows against a large transposed B (2^20 elements or more): kernels/skinny.cl, which reads B
-// once. Against the Eigen reference within the dot-product bound, with tails in k (not a multiple
-// of 16), padding and offsets, beta 0 over NaNs in C, in both walks of skinny_nt (a CPU
-// device's contiguous runs and a GPU's interleaved vectors), and the same bits twice.
-TEST(Gemm, SkinnyProductsMatchTheReferenceInBothWalks) {
-  const GemmCase cases[] = {{6, 4000, 300, false, true}, {16, 2000, 525, false, true}, {5, 1030, 1031, false, true},
-                            {1, 1024, 1024, false, true}};
-  for (bool cpu_walk : {true, false}) {
+// Few rows against a large B (2^20 elements or more) read B once: on the host backend
+// blas/host_skinny.hpp (B transposed or not), on CLBlast's devices kernels/skinny.cl (B transposed)
+// in both of its walks (a CPU device's contiguous runs and a GPU's interleaved vectors). Through
+// gemm(), against the Eigen reference within the dot-product bound, with tails in k (not a multiple
+// of 16), padding and offsets, beta 0 over NaNs in C, and the same bits twice.
+// $MAGICVO_GEMM_BACKEND (which CI sets for a whole pass) would override the backend under test, so
+// it is cleared for the test's length.
+TEST(Gemm, SkinnyProductsMatchTheReferenceOnEveryPath) {
+  const char* env = std::getenv("MAGICVO_GEMM_BACKEND");
+  const std::string saved = env ? env : "";
+  unsetenv("MAGICVO_GEMM_BACKEND");
+  const GemmCase cases[] = {{6, 4000, 300, false, true},  {16, 2000, 525, false, true}, {5, 1030, 1031, false, true},
+                            {1, 1024, 1024, false, true}, {6, 3001, 350, false, false}, {1, 1030, 1031, false, false},
+                            {16, 1100, 1000, false, false}};
+  struct Path {
+    const char* name;
+    bool is_cpu;
+    GemmBackend backend;
+  };
+  for (const Path& path : {Path{"host", true, GemmBackend::kHost}, Path{"skinny.cl, CPU walk", true, GemmBackend::kClblast},
+                           Path{"skinny.cl, GPU walk", false, GemmBackend::kClblast}}) {
     DeviceEntry entry = testing::device().info();
-    entry.is_cpu = cpu_walk;
+    entry.is_cpu = path.is_cpu;
     Context context(entry);
+    set_gemm_backend(context, path.backend);
     for (const GemmCase& g : cases) {
       for (const auto& [alpha, beta] : {std::pair{1.0f, 0.0f}, std::pair{-0.75f, 1.0f}, std::pair{2.0f, -0.5f}}) {
         const Check check = run_case<float>(g, 3, 7, alpha, beta, 1, 11, context);
         EXPECT_LE(check.max_error_over_bound, 1.0)
-            << g.m << "x" << g.n << "x" << g.k << " tb " << g.transpose_b << " beta " << beta << " cpu walk " << cpu_walk;
+            << g.m << "x" << g.n << "x" << g.k << " tb " << g.transpose_b << " beta " << beta << " on " << path.name;
       }
       // beta = 0: C is written, never read (it may hold NaNs); twice gives the same bits.
       const size_t b_elements = g.n * g.k;
@@ -236,11 +250,12 @@ TEST(Gemm, SkinnyProductsMatchTheReferenceInBothWalks) {
       const auto tb = g.transpose_b ? Transpose::kYes : Transpose::kNo;
       gemm<float>(Transpose::kNo, tb, g.m, g.n, g.k, 1.0f, a, g.k, b, g.transpose_b ? g.k : g.n, 0.0f, c, g.n);
       const auto first = c.download();
-      for (float v : first) ASSERT_TRUE(std::isfinite(v)) << g.m << "x" << g.n << "x" << g.k;
+      for (float v : first) ASSERT_TRUE(std::isfinite(v)) << g.m << "x" << g.n << "x" << g.k << " on " << path.name;
       gemm<float>(Transpose::kNo, tb, g.m, g.n, g.k, 1.0f, a, g.k, b, g.transpose_b ? g.k : g.n, 0.0f, c, g.n);
-      EXPECT_EQ(c.download(), first);
+      EXPECT_EQ(c.download(), first) << g.m << "x" << g.n << "x" << g.k << " on " << path.name;
     }
   }
+  if (!saved.empty()) setenv("MAGICVO_GEMM_BACKEND", saved.c_str(), 1);
 }
 
 }  // namespace

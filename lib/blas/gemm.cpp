@@ -1,6 +1,7 @@
 #include "blas/gemm.hpp"
 
 #include "blas/gemm_tuning.hpp"
+#include "blas/host_skinny.hpp"
 
 #include <cblas.h>
 #include <clblast.h>
@@ -354,6 +355,30 @@ void host_products(WorkerPool& pool, bool ta, bool tb, size_t m, size_t n, size_
   }
 }
 
+// Products with few rows of C against a large B (the Bi-LSTM's input projection, recurrence and
+// input gradient) read B once in a skinny product, where a general GEMM pads the rows to its tiles
+// and packs or re-reads B: on the host backend blas/host_skinny.hpp (float32, B transposed or not),
+// on CLBlast's devices kernels/skinny.cl (B transposed). MAGICVO_SKINNY_GEMM=0 turns them off, to compare.
+enum class Skinny { kNone, kNt, kNn };
+constexpr size_t kSkinnyRows = 16;
+constexpr double kSkinnyMinB = 1 << 20;  // elements of B
+// In the transposed form every column re-reads all of A, so A must stay in a core's cache: measured
+// on PoCL, conv1's weight gradient at the demo's size (A = 16 x 61,440, 3.9 MB) took 18 ms here
+// against OpenBLAS's 8.
+constexpr double kSkinnyMaxABytes = 1 << 20;
+
+bool skinny_enabled() {
+  const char* env = std::getenv("MAGICVO_SKINNY_GEMM");
+  return !(env && std::string(env) == "0");
+}
+
+Skinny skinny_form(bool ta, bool tb, size_t m, size_t n, size_t k, size_t batch, size_t element_bytes) {
+  if (batch != 1 || ta || m > kSkinnyRows || double(n) * double(k) < kSkinnyMinB || !skinny_enabled())
+    return Skinny::kNone;
+  if (!tb) return Skinny::kNn;
+  return double(m) * double(k) * double(element_bytes) <= kSkinnyMaxABytes ? Skinny::kNt : Skinny::kNone;
+}
+
 template <typename T>
 void host_gemm(bool ta, bool tb, size_t m, size_t n, size_t k, T alpha, const Tensor<T>& a, size_t lda, size_t stride_a,
                size_t a_extent, const Tensor<T>& b, size_t ldb, size_t stride_b, size_t b_extent, T beta, Tensor<T>& c,
@@ -390,6 +415,12 @@ void host_gemm(bool ta, bool tb, size_t m, size_t n, size_t k, T alpha, const Te
   T* pc = mc.pointer;
   const T* pa = ma.pointer;
   const T* pb = mb.pointer;
+  if constexpr (std::is_same_v<T, float>) {
+    const size_t parts = double(m) * double(n) * double(k) < kHostParallelWork ? 1 : pool.threads();
+    const Skinny form = host_skinny_available() ? skinny_form(ta, tb, m, n, k, batch, sizeof(T)) : Skinny::kNone;
+    if (form == Skinny::kNt) return host_skinny_nt(pool, parts, m, n, k, alpha, pa, lda, pb, ldb, beta, pc, ldc);
+    if (form == Skinny::kNn) return host_skinny_nn(pool, parts, m, n, k, alpha, pa, lda, pb, ldb, beta, pc, ldc);
+  }
   host_products(pool, ta, tb, m, n, k, alpha, pa, lda, stride_a, pb, ldb, stride_b, beta, pc, ldc, stride_c, batch);
 }
 }  // namespace
@@ -504,20 +535,7 @@ GemmShapeRecording::~GemmShapeRecording() {
   recording = nullptr;
 }
 
-// Products with few rows of C against a large transposed B (the Bi-LSTM's input projection and
-// recurrence): kernels/skinny.cl reads B once, where a general GEMM pads the rows to its tiles and
-// packs or re-reads B. MAGICVO_SKINNY_GEMM=0 turns it off, to compare.
-constexpr size_t kSkinnyRows = 16;
-constexpr double kSkinnyMinB = 1 << 20;  // elements of B
-// Every column re-reads A, so A must stay in a core's cache: measured on PoCL, conv1's weight
-// gradient at the demo's size (A = 16 x 61,440, 3.9 MB) took 18 ms here against OpenBLAS's 8.
-constexpr double kSkinnyMaxABytes = 1 << 20;
-constexpr size_t kSkinnyGroup = 8;       // items per column (1, 8 and 64 measured on PoCL: 8 best)
-
-bool skinny_enabled() {
-  const char* env = std::getenv("MAGICVO_SKINNY_GEMM");
-  return !(env && std::string(env) == "0");
-}
+constexpr size_t kSkinnyGroup = 8;  // items per column of kernels/skinny.cl (1, 8 and 64 measured on PoCL: 8 best)
 
 template <typename T>
 void skinny_gemm_nt(size_t m, size_t n, size_t k, T alpha, const Tensor<T>& a, size_t lda, const Tensor<T>& b,
@@ -543,17 +561,13 @@ void gemm_strided_batched(Transpose transpose_a, Transpose transpose_b, size_t m
   check_operand(routine, "B", b, tb ? n : k, tb ? k : n, ldb, stride_b, batch);
   check_operand(routine, "C", c, m, n, ldc, stride_c, batch);
   Context& context = c.context();
-  if (batch == 1 && !ta && tb && m <= kSkinnyRows && double(n) * double(k) >= kSkinnyMinB &&
-      double(m) * double(k) * sizeof(T) <= kSkinnyMaxABytes && skinny_enabled()) {
-    skinny_gemm_nt(m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
-    return;
-  }
   if (gemm_backend(context) == GemmBackend::kHost) {
     host_gemm(ta, tb, m, n, k, alpha, a, lda, stride_a, (batch - 1) * stride_a + matrix_extent(ta ? k : m, ta ? m : k, lda),
               b, ldb, stride_b, (batch - 1) * stride_b + matrix_extent(tb ? n : k, tb ? k : n, ldb), beta, c, ldc,
               stride_c, (batch - 1) * stride_c + matrix_extent(m, n, ldc), batch);
     return;
   }
+  if (skinny_form(ta, tb, m, n, k, batch, sizeof(T)) == Skinny::kNt) return skinny_gemm_nt(m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
   select_for(context, GemmShape{ta, tb, m, n, k, batch, std::is_same_v<T, double>});  // the parameters it runs
   cl_command_queue queue = context.queue()();
   clblast::StatusCode status;

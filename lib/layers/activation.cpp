@@ -26,7 +26,7 @@ void bias_activation_forward(Tensor<T>& y, const Tensor<T>* bias, size_t channel
   Context& context = y.context();
   const Tensor<T>& bias_arg = bias ? *bias : y;  // any valid buffer when there is no bias
   launch(context, context.kernel("activation", "bias_activation_forward", activation_options<T>(context)),
-         cl::NDRange((inner + 15) / 16, y.numel() / inner), as_int(y.numel() / inner), as_int(channels), as_int(inner), y, bias_arg,
+         cl::NDRange(items_of_16(inner), y.numel() / inner), as_int(y.numel() / inner), as_int(channels), as_int(inner), y, bias_arg,
          bias ? 1 : 0, leaky_relu ? 1 : 0, slope);
 }
 

@@ -135,7 +135,7 @@ template <typename T>
 void Conv2d<T>::im2col(const Tensor<T>& images_in, size_t images, size_t height, size_t width, const Shape& out,
                        Tensor<T>& col) {
   launch(*context_, context_->kernel("conv", "im2col", geometry_options()),
-         cl::NDRange((out[3] + 15) / 16, out[2], shape_.col_rows() * images), as_int(shape_.in_channels),
+         cl::NDRange(items_of_16(out[3]), out[2], shape_.col_rows() * images), as_int(shape_.in_channels),
          as_int(height), as_int(width), as_int(out[2]), as_int(out[3]), as_int(images), images_in, col);
 }
 
@@ -192,7 +192,7 @@ template <typename T>
 void Conv2d<T>::pad_for_direct(const Tensor<T>& images, size_t m, size_t height, size_t width, Tensor<T>& padded) {
   const size_t pad = shape_.padding;
   launch(*context_, context_->kernel("conv", "pad_images", geometry_options()),
-         cl::NDRange((padded_width(width) + 15) / 16, height + 2 * pad, m * shape_.in_channels), as_int(m * shape_.in_channels),
+         cl::NDRange(items_of_16(padded_width(width)), height + 2 * pad, m * shape_.in_channels), as_int(m * shape_.in_channels),
          as_int(height), as_int(width), as_int(pad), as_int(pad), as_int(height + 2 * pad), as_int(padded_width(width)),
          images, padded);
 }
@@ -231,7 +231,7 @@ void Conv2d<T>::input_grad_direct(const Tensor<T>& dz, size_t m, size_t height, 
          cl::NDRange(kk, shape_.in_channels, channels), as_int(channels), as_int(shape_.in_channels), as_int(kk),
          weight_.value, weight_x);
   launch(*context_, context_->kernel("conv", "pad_images", geometry_options()),
-         cl::NDRange((padding.width + 15) / 16, out[2], m * channels), as_int(m * channels), as_int(out[2]), as_int(out[3]), 0,
+         cl::NDRange(items_of_16(padding.width), out[2], m * channels), as_int(m * channels), as_int(out[2]), as_int(out[3]), 0,
          as_int(padding.left), as_int(out[2]), as_int(padding.width), dz, padded);
   launch(*context_, context_->kernel("conv", "conv_direct_input_grad", direct_options(shape_.in_channels)),
          cl::NDRange(shape_.in_channels / direct_vector_width(shape_.in_channels), input_tiles(width),
@@ -356,7 +356,7 @@ void Conv2d<T>::backward_from(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>&
             columns);
     Tensor<T> dx_chunk = dx->view(n0 * image, {m * image});
     launch(*context_, col2im,
-           cl::NDRange(((width + shape_.stride - 1) / shape_.stride + 15) / 16, height, shape_.in_channels * m * shape_.stride),
+           cl::NDRange(items_of_16((width + shape_.stride - 1) / shape_.stride), height, shape_.in_channels * m * shape_.stride),
            as_int(shape_.in_channels), as_int(height), as_int(width), as_int(out[2]), as_int(out[3]), as_int(m), col,
            dx_chunk);
   }

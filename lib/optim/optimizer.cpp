@@ -23,12 +23,6 @@ double scheduled_learning_rate(const OptimizerConfig& config, uint64_t step) {
 
 namespace {
 
-// The update kernels' work-items: one per 16 elements (kernels/optim.cl's FOR_EACH_CHUNK).
-template <typename T>
-size_t chunks(const Tensor<T>& values) {
-  return (values.numel() + 15) / 16;
-}
-
 template <typename T>
 cl::Kernel& optim_kernel(const Tensor<T>& values, const char* name) {
   return values.context().kernel("optim", name, precision_options<T>());
@@ -116,7 +110,7 @@ class Adagrad final : public Optimizer<T> {
   void update(const Tensor<T>& control, const std::vector<typename Optimizer<T>::Segment>& segments) override {
     const T lr_t = T(scheduled_learning_rate(config_, this->steps_) / (1.0 + double(this->steps_ - 1) * config_.lr_decay));
     for (const auto& s : segments)
-      launch(s.values.context(), optim_kernel(s.values, "adagrad_step"), cl::NDRange(chunks(s.values)),
+      launch(s.values.context(), optim_kernel(s.values, "adagrad_step"), cl::NDRange(items_of_16(s.values.numel())),
              as_int(s.values.numel()), s.values, s.gradients, s.state(sum_), lr_t, T(config_.adagrad_eps),
              T(config_.weight_decay), control, s.scale_index);
   }
@@ -145,7 +139,7 @@ class Adam final : public Optimizer<T> {
     const T step_size = T(scheduled_learning_rate(config_, this->steps_) / (1.0 - std::pow(config_.beta1, t)));
     const T correction2_sqrt = T(std::sqrt(1.0 - std::pow(config_.beta2, t)));
     for (const auto& s : segments)
-      launch(s.values.context(), optim_kernel(s.values, "adam_step"), cl::NDRange(chunks(s.values)),
+      launch(s.values.context(), optim_kernel(s.values, "adam_step"), cl::NDRange(items_of_16(s.values.numel())),
              as_int(s.values.numel()), s.values, s.gradients, s.state(exp_avg_), s.state(exp_avg_sq_),
              T(config_.beta1), T(config_.beta2), step_size, correction2_sqrt, T(config_.adam_eps),
              T(config_.weight_decay), control, s.scale_index);
@@ -176,7 +170,7 @@ class Sgd final : public Optimizer<T> {
     const T lr = T(scheduled_learning_rate(config_, this->steps_));
     for (const auto& s : segments) {
       const Tensor<T> buffer = buffer_.per_run.empty() ? s.gradients : s.state(buffer_);  // unused without momentum
-      launch(s.values.context(), optim_kernel(s.values, "sgd_step"), cl::NDRange(chunks(s.values)),
+      launch(s.values.context(), optim_kernel(s.values, "sgd_step"), cl::NDRange(items_of_16(s.values.numel())),
              as_int(s.values.numel()), s.values, s.gradients, buffer, lr, T(config_.momentum),
              T(config_.weight_decay), first, control, s.scale_index);
     }

@@ -19,6 +19,11 @@ inline int as_int(size_t value) {
   return static_cast<int>(value);
 }
 
+// Kernels that give each work-item a run of elements take 16 (one float16 or a row's last few:
+// activation.cl's bias and activation, conv.cl's padding, im2col and col2im, optim.cl's updates),
+// so that PoCL's cost per item is paid once per 16 elements. The work-items for `elements` of them:
+inline size_t items_of_16(size_t elements) { return (elements + 15) / 16; }
+
 namespace detail {
 // Scalars go in as the kernel's types: int, float, double, ulong, uint.
 template <typename Scalar, typename = std::enable_if_t<std::is_arithmetic_v<Scalar>>>
