@@ -360,20 +360,24 @@ void host_products(WorkerPool& pool, bool ta, bool tb, size_t m, size_t n, size_
 // and packs or re-reads B: on the host backend blas/host_skinny.hpp (float32, B transposed or not),
 // on CLBlast's devices kernels/skinny.cl (B transposed). MAGICVO_SKINNY_GEMM=0 turns them off, to compare.
 enum class Skinny { kNone, kNt, kNn };
-constexpr size_t kSkinnyRows = 16;
 constexpr double kSkinnyMinB = 1 << 20;  // elements of B
 // In the transposed form every column re-reads all of A, so A must stay in a core's cache: measured
 // on PoCL, conv1's weight gradient at the demo's size (A = 16 x 61,440, 3.9 MB) took 18 ms here
 // against OpenBLAS's 8.
 constexpr double kSkinnyMaxABytes = 1 << 20;
 
+// Read once: the rule runs on every GEMM call.
 bool skinny_enabled() {
-  const char* env = std::getenv("MAGICVO_SKINNY_GEMM");
-  return !(env && std::string(env) == "0");
+  static const bool enabled = [] {
+    const char* env = std::getenv("MAGICVO_SKINNY_GEMM");
+    return !(env && std::string(env) == "0");
+  }();
+  return enabled;
 }
 
+// At most kHostSkinnyRows rows of C: the host products' limit, and the ROWS kernels/skinny.cl is built for.
 Skinny skinny_form(bool ta, bool tb, size_t m, size_t n, size_t k, size_t batch, size_t element_bytes) {
-  if (batch != 1 || ta || m > kSkinnyRows || double(n) * double(k) < kSkinnyMinB || !skinny_enabled())
+  if (batch != 1 || ta || m > kHostSkinnyRows || double(n) * double(k) < kSkinnyMinB || !skinny_enabled())
     return Skinny::kNone;
   if (!tb) return Skinny::kNn;
   return double(m) * double(k) * double(element_bytes) <= kSkinnyMaxABytes ? Skinny::kNt : Skinny::kNone;

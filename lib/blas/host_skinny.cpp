@@ -8,185 +8,6 @@
 namespace magicvo {
 namespace {
 
-// 64-byte vectors (16 floats, 8 doubles): one AVX-512 register, two AVX2 ones, four SSE ones.
-template <typename T>
-struct Vector {
-  typedef T type __attribute__((vector_size(64)));
-  static constexpr size_t lanes = 64 / sizeof(T);
-};
-template <typename T>
-using Vec = typename Vector<T>::type;
-
-template <typename T>
-[[gnu::always_inline]] inline Vec<T> load(const T* p) {
-  Vec<T> v;
-  __builtin_memcpy(&v, p, sizeof v);
-  return v;
-}
-template <typename T>
-[[gnu::always_inline]] inline void store(T* p, const Vec<T>& v) {
-  __builtin_memcpy(p, &v, sizeof v);
-}
-
-// The lanes' sum as a fixed tree: lane l + half is added to lane l, halving until one is left.
-template <typename T>
-[[gnu::always_inline]] inline T lane_sum(Vec<T> v) {
-  T s[Vector<T>::lanes];
-  __builtin_memcpy(s, &v, sizeof s);
-#pragma GCC unroll 4
-  for (size_t half = Vector<T>::lanes / 2; half > 0; half /= 2)
-#pragma GCC unroll 8
-    for (size_t l = 0; l < half; ++l) s[l] += s[l + half];
-  return s[0];
-}
-
-template <typename T>
-[[gnu::always_inline]] inline T scaled(T sum, T alpha, T beta, const T& c) {
-  return beta == T(0) ? alpha * sum : alpha * sum + beta * c;
-}
-
-// C[i, j] for columns j0..j1: M dot products per row of B, each the lane tree of 64-byte partial sums
-// over k's whole vectors, then the k % lanes tail in order. R rows of B at a time share each load
-// of A (M x R sums in registers); the order of every sum is the same for any R.
-template <typename T, int M, int R>
-[[gnu::always_inline]] inline void nt_rows(size_t j, size_t k, T alpha, const T* a, size_t lda, const T* b,
-                                           size_t ldb, T beta, T* c, size_t ldc) {
-  constexpr size_t L = Vector<T>::lanes;
-  const size_t whole = k / L * L;
-  Vec<T> acc[R][M] = {};
-  for (size_t p = 0; p < whole; p += L) {
-    Vec<T> bv[R];
-#pragma GCC unroll 4
-    for (int r = 0; r < R; ++r) bv[r] = load(b + (j + r) * ldb + p);
-#pragma GCC unroll 16
-    for (int i = 0; i < M; ++i) {
-      const Vec<T> av = load(a + i * lda + p);
-#pragma GCC unroll 4
-      for (int r = 0; r < R; ++r) acc[r][i] += av * bv[r];
-    }
-  }
-#pragma GCC unroll 4
-  for (int r = 0; r < R; ++r) {
-    const T* bj = b + (j + r) * ldb;
-#pragma GCC unroll 16
-    for (int i = 0; i < M; ++i) {
-      T sum = lane_sum<T>(acc[r][i]);
-      for (size_t p = whole; p < k; ++p) sum += a[i * lda + p] * bj[p];
-      c[i * ldc + j + r] = scaled(sum, alpha, beta, c[i * ldc + j + r]);
-    }
-  }
-}
-
-template <typename T, int M>
-[[gnu::always_inline]] inline void nt_columns(size_t j0, size_t j1, size_t k, T alpha, const T* a, size_t lda,
-                                              const T* b, size_t ldb, T beta, T* c, size_t ldc) {
-  constexpr int R = M <= 6 ? 4 : M <= 12 ? 2 : 1;  // M x R sums in registers, at most 24 of AVX-512's 32
-  size_t j = j0;
-  for (; j + R <= j1; j += R) nt_rows<T, M, R>(j, k, alpha, a, lda, b, ldb, beta, c, ldc);
-  for (; j < j1; ++j) nt_rows<T, M, 1>(j, k, alpha, a, lda, b, ldb, beta, c, ldc);
-}
-
-// Rows of B per pass over a thread's columns: the pass streams this many rows side by side, each a
-// long sequential run, while the partial sums wait in the thread's scratch between passes. Measured
-// on the input gradient at the paper's size (6 x 30,720 x 4,000, 2 threads): 1 row 111 ms (the
-// scratch's traffic), 2 rows 66, 4 rows 51-56, 8 rows 53, 16 rows 62, 32 rows 77. Cutting the
-// columns into chunks whose scratch stays in L1 (512 to 2,048 columns) was slower (61-91 ms):
-// the rows' runs get short.
-constexpr size_t kRowsPerPass = 4;
-
-// G vectors of columns starting at `col` (relative to the thread's first column c0), rows j0..j1 of
-// B: M x G partial sums in registers, from and back to the scratch `s` (M rows of `width`), or
-// scaled into C after the last rows. Every element's sum adds the rows in order, whatever the blocking.
-template <typename T, int M, int G>
-[[gnu::always_inline]] inline void nn_block(size_t col, size_t j0, size_t j1, bool first, bool last, size_t width,
-                                            T alpha, const T* a, size_t lda, const T* b, size_t ldb, T beta, T* c,
-                                            size_t ldc, T* s) {
-  constexpr size_t L = Vector<T>::lanes;
-  Vec<T> acc[M][G];
-#pragma GCC unroll 16
-  for (int i = 0; i < M; ++i)
-#pragma GCC unroll 4
-    for (int g = 0; g < G; ++g) acc[i][g] = first ? Vec<T>{} : load(s + i * width + col + g * L);
-  for (size_t j = j0; j < j1; ++j) {
-    Vec<T> bv[G];
-#pragma GCC unroll 4
-    for (int g = 0; g < G; ++g) bv[g] = load(b + j * ldb + col + g * L);
-#pragma GCC unroll 16
-    for (int i = 0; i < M; ++i) {
-      const T aij = a[i * lda + j];
-#pragma GCC unroll 4
-      for (int g = 0; g < G; ++g) acc[i][g] += aij * bv[g];
-    }
-  }
-#pragma GCC unroll 16
-  for (int i = 0; i < M; ++i)
-#pragma GCC unroll 4
-    for (int g = 0; g < G; ++g) {
-      if (!last) {
-        store(s + i * width + col + g * L, acc[i][g]);
-        continue;
-      }
-      T* ci = c + i * ldc + col + g * L;
-      const Vec<T> value = beta == T(0) ? alpha * acc[i][g] : alpha * acc[i][g] + beta * load(ci);
-      store(ci, value);
-    }
-}
-
-// C's columns c0..c1 (c0 a multiple of the lanes): passes of kRowsPerPass rows of B over groups
-// of G vectors of columns, the last columns (fewer than a vector) one by one.
-template <typename T, int M>
-[[gnu::always_inline]] inline void nn_columns(size_t c0, size_t c1, size_t k, T alpha, const T* a, size_t lda,
-                                              const T* b, size_t ldb, T beta, T* c, size_t ldc, T* s) {
-  constexpr size_t L = Vector<T>::lanes;
-  constexpr int G = M <= 6 ? 4 : M <= 12 ? 2 : 1;  // M x G sums in registers, at most 24 of AVX-512's 32
-  const size_t width = c1 - c0, whole = width / L * L;
-  b += c0;
-  c += c0;
-  for (size_t j0 = 0; j0 < k; j0 += kRowsPerPass) {
-    const size_t j1 = std::min(k, j0 + kRowsPerPass);
-    const bool first = j0 == 0, last = j1 == k;
-    size_t col = 0;
-    for (; col + G * L <= whole; col += G * L)
-      nn_block<T, M, G>(col, j0, j1, first, last, width, alpha, a, lda, b, ldb, beta, c, ldc, s);
-    for (; col < whole; col += L) nn_block<T, M, 1>(col, j0, j1, first, last, width, alpha, a, lda, b, ldb, beta, c, ldc, s);
-    for (; col < width; ++col)
-      for (int i = 0; i < M; ++i) {
-        T sum = first ? T(0) : s[i * width + col];
-        for (size_t j = j0; j < j1; ++j) sum += a[i * lda + j] * b[j * ldb + col];
-        if (last)
-          c[i * ldc + col] = scaled(sum, alpha, beta, c[i * ldc + col]);
-        else
-          s[i * width + col] = sum;
-      }
-  }
-}
-
-// The row count as a template argument, so that the sums stay in registers.
-#define MAGICVO_FOR_ROWS(m, call)                                                            \
-  switch (m) {                                                                               \
-    case 1: call(1); break;   case 2: call(2); break;   case 3: call(3); break;   case 4: call(4); break;   \
-    case 5: call(5); break;   case 6: call(6); break;   case 7: call(7); break;   case 8: call(8); break;   \
-    case 9: call(9); break;   case 10: call(10); break; case 11: call(11); break; case 12: call(12); break; \
-    case 13: call(13); break; case 14: call(14); break; case 15: call(15); break; case 16: call(16); break; \
-    default: fail("host skinny product: {} rows, at most {}", m, kHostSkinnyRows);          \
-  }
-
-template <typename T>
-[[gnu::always_inline]] inline void nt_any(size_t m, size_t j0, size_t j1, size_t k, T alpha, const T* a, size_t lda,
-                                          const T* b, size_t ldb, T beta, T* c, size_t ldc) {
-#define MAGICVO_NT(M) nt_columns<T, M>(j0, j1, k, alpha, a, lda, b, ldb, beta, c, ldc)
-  MAGICVO_FOR_ROWS(m, MAGICVO_NT)
-#undef MAGICVO_NT
-}
-
-template <typename T>
-[[gnu::always_inline]] inline void nn_any(size_t m, size_t c0, size_t c1, size_t k, T alpha, const T* a, size_t lda,
-                                          const T* b, size_t ldb, T beta, T* c, size_t ldc, T* s) {
-#define MAGICVO_NN(M) nn_columns<T, M>(c0, c1, k, alpha, a, lda, b, ldb, beta, c, ldc, s)
-  MAGICVO_FOR_ROWS(m, MAGICVO_NN)
-#undef MAGICVO_NN
-}
-
 // The same code for two instruction sets; the CPU's best is chosen once (OpenBLAS does the same).
 // A CPU with neither keeps OpenBLAS for these products (host_skinny_available).
 enum class Isa { kNone, kAvx2, kAvx512 };
@@ -201,29 +22,42 @@ Isa host_isa() {
   return isa;
 }
 
-#define MAGICVO_SKINNY_ISA(suffix, attributes)                                                                      \
-  attributes void nt_##suffix(size_t m, size_t j0, size_t j1, size_t k, float alpha, const float* a, size_t lda,   \
-                              const float* b, size_t ldb, float beta, float* c, size_t ldc) {                      \
-    nt_any<float>(m, j0, j1, k, alpha, a, lda, b, ldb, beta, c, ldc);                                               \
-  }                                                                                                                 \
-  attributes void nn_##suffix(size_t m, size_t c0, size_t c1, size_t k, float alpha, const float* a, size_t lda,   \
-                              const float* b, size_t ldb, float beta, float* c, size_t ldc, float* s) {            \
-    nn_any<float>(m, c0, c1, k, alpha, a, lda, b, ldb, beta, c, ldc, s);                                            \
-  }
-MAGICVO_SKINNY_ISA(avx512, __attribute__((target("avx512f,fma"))))
-MAGICVO_SKINNY_ISA(avx2, __attribute__((target("avx2,fma"))))
-#undef MAGICVO_SKINNY_ISA
+// Each copy of the kernels is compiled under its target, in its own namespace. GCC applies the
+// pragma to the templates defined inside it and so to their instantiations.
+#pragma GCC push_options
+#pragma GCC target("avx512f,fma")
+namespace avx512 {
+#include "blas/host_skinny_kernels.inc"
+}  // namespace avx512
+#pragma GCC pop_options
 
-// Thread `part` of `parts`: columns in whole vectors, the last part to n.
+#pragma GCC push_options
+#pragma GCC target("avx2,fma")
+namespace avx2 {
+#include "blas/host_skinny_kernels.inc"
+}  // namespace avx2
+#pragma GCC pop_options
+
+// Thread `part` of `parts`: columns in whole 64-byte vectors of floats, the last part to n.
 std::pair<size_t, size_t> part_columns(size_t n, size_t part, size_t parts) {
-  constexpr size_t L = Vector<float>::lanes;
+  constexpr size_t L = 64 / sizeof(float);
   const size_t units = (n + L - 1) / L;
   return {std::min(n, units * part / parts * L), std::min(n, units * (part + 1) / parts * L)};
 }
 
-void check_call(const char* which, size_t m) {
+// The frame both products share: check the call, split C's columns over the threads (fixed by n
+// and parts, so each element's sum is the same whatever runs it), and give each non-empty part
+// to `run(c0, c1, isa)`.
+template <typename Run>
+void run_on_columns(const char* which, WorkerPool& pool, size_t parts, size_t m, size_t n, const Run& run) {
   if (m == 0 || m > kHostSkinnyRows) fail("host skinny product ({}): {} rows of C, 1 to {} supported", which, m, kHostSkinnyRows);
-  if (host_isa() == Isa::kNone) fail("host skinny product ({}): this CPU has neither AVX-512 nor AVX2 with FMA", which);
+  const Isa isa = host_isa();
+  if (isa == Isa::kNone) fail("host skinny product ({}): this CPU has neither AVX-512 nor AVX2 with FMA", which);
+  parts = std::min(parts, pool.threads());
+  pool.run(parts, [&](size_t part) {
+    const auto [c0, c1] = part_columns(n, part, parts);
+    if (c0 != c1) run(c0, c1, isa);
+  });
 }
 
 }  // namespace
@@ -232,32 +66,18 @@ bool host_skinny_available() { return host_isa() != Isa::kNone; }
 
 void host_skinny_nt(WorkerPool& pool, size_t parts, size_t m, size_t n, size_t k, float alpha, const float* a,
                     size_t lda, const float* b, size_t ldb, float beta, float* c, size_t ldc) {
-  check_call("nt", m);
-  parts = std::min(parts, pool.threads());
-  pool.run(parts, [&](size_t part) {
-    const auto [j0, j1] = part_columns(n, part, parts);
-    if (j0 == j1) return;
-    if (host_isa() == Isa::kAvx512)
-      nt_avx512(m, j0, j1, k, alpha, a, lda, b, ldb, beta, c, ldc);
-    else
-      nt_avx2(m, j0, j1, k, alpha, a, lda, b, ldb, beta, c, ldc);
+  run_on_columns("nt", pool, parts, m, n, [&](size_t j0, size_t j1, Isa isa) {
+    (isa == Isa::kAvx512 ? avx512::nt : avx2::nt)(m, j0, j1, k, alpha, a, lda, b, ldb, beta, c, ldc);
   });
 }
 
 void host_skinny_nn(WorkerPool& pool, size_t parts, size_t m, size_t n, size_t k, float alpha, const float* a,
                     size_t lda, const float* b, size_t ldb, float beta, float* c, size_t ldc) {
-  check_call("nn", m);
-  parts = std::min(parts, pool.threads());
-  pool.run(parts, [&](size_t part) {
-    const auto [c0, c1] = part_columns(n, part, parts);
-    if (c0 == c1) return;
+  run_on_columns("nn", pool, parts, m, n, [&](size_t c0, size_t c1, Isa isa) {
     // The partial sums between passes: M rows of this part's columns, kept per thread across calls.
     thread_local std::vector<float> scratch;
     if (scratch.size() < m * (c1 - c0)) scratch.resize(m * (c1 - c0));
-    if (host_isa() == Isa::kAvx512)
-      nn_avx512(m, c0, c1, k, alpha, a, lda, b, ldb, beta, c, ldc, scratch.data());
-    else
-      nn_avx2(m, c0, c1, k, alpha, a, lda, b, ldb, beta, c, ldc, scratch.data());
+    (isa == Isa::kAvx512 ? avx512::nn : avx2::nn)(m, c0, c1, k, alpha, a, lda, b, ldb, beta, c, ldc, scratch.data());
   });
 }
 
