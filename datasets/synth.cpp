@@ -41,14 +41,19 @@ struct RoadProfile {
   double cruise_low, cruise_high;  // m/s
   double slow_low, slow_high;      // the slower stretches
   double stop_chance;              // per speed decision
-  double gentle_curvature;         // the largest curvature of a bend (1/m)
+  double crawl_chance;             // per speed decision: a stretch at 1-4 m/s (traffic, a car park)
+  double gentle_curvature;         // the largest curvature of a gentle bend (1/m)
   double turn_chance;              // per steering decision: a right-angle turn at an intersection
+  double bend_chance;              // per steering decision: a sharper bend of 15-60 m radius
   double bumpiness;                // scale of the pitch and roll of the road and the suspension
 };
 
-const RoadProfile kUrban{8.5, 13, 5, 8.5, 0.16, 0.015, 0.22, 1.6};
-const RoadProfile kResidential{9, 15, 5, 9, 0.05, 0.012, 0.12, 1.3};
-const RoadProfile kHighway{20, 26, 14, 20, 0.0, 0.0025, 0.0, 1.0};
+// Bends: KITTI turns at 1-3 degrees per frame at 7-11 m/s as well as at intersections (4.7 % of
+// the frames of 03, 05, 07 and 09; recipe v3, without bends, had none), so the turn rate does not
+// tell the speed.
+const RoadProfile kUrban{8.5, 13, 5, 8.5, 0.16, 0.08, 0.015, 0.2, 0.12, 1.6};
+const RoadProfile kResidential{9, 15, 5, 9, 0.05, 0.04, 0.012, 0.1, 0.15, 1.3};
+const RoadProfile kHighway{20, 26, 14, 20, 0.0, 0.0, 0.0025, 0.0, 0.0, 1.0};
 
 }  // namespace
 
@@ -81,7 +86,9 @@ struct Car {
       const double choice = random.uniform();
       if (choice < road.stop_chance && speed > 2) {
         target_speed = 0;
-        stop_timer = int(random.uniform(20, 60));  // 2-6 s at a light or a junction
+        stop_timer = int(random.uniform(20, 100));  // 2-10 s at a light or a junction
+      } else if (choice < road.stop_chance + road.crawl_chance) {
+        target_speed = random.uniform(1, 4);
       } else {
         target_speed = choice < 0.35 ? random.uniform(road.slow_low, road.slow_high)
                                      : random.uniform(road.cruise_low, road.cruise_high);
@@ -92,26 +99,33 @@ struct Car {
     speed = std::max(0.0, speed + acceleration);
   }
 
-  // Steering: straight stretches, bends, and right-angle turns; yaw rate within ~35 deg/s and
-  // lateral acceleration within ~3.5 m/s^2, curvature changing smoothly.
+  // Steering: straight stretches, gentle and sharper bends, and right-angle turns; yaw rate within
+  // ~35 deg/s and lateral acceleration within ~3.5 m/s^2, curvature changing smoothly.
   void steer() {
     if (turn_left > 0) {
       // Braking first; the arc starts near the turn's speed, and ends early by the angle the
       // curvature's ramp back to straight still adds.
-      const bool arc = speed <= turn_speed + 0.7 || turn_left < kPi / 2 - 1e-9;
-      target_curvature = arc ? turn_sign / turn_radius : 0;
+      in_arc = in_arc || speed <= turn_speed + 0.7;
+      target_curvature = in_arc ? turn_sign / turn_radius : 0;
       const double ramp_down = curvature * curvature * speed * dt / 0.04;
-      if (arc) turn_left -= std::abs(curvature) * speed * dt;
-      if (arc && turn_left <= ramp_down) turn_left = 0, target_curvature = 0, curve_timer = int(random.uniform(30, 80));
+      if (in_arc) turn_left -= std::abs(curvature) * speed * dt;
+      if (in_arc && turn_left <= ramp_down) {
+        turn_left = 0, in_arc = false, target_curvature = 0;
+        curve_timer = int(random.uniform(30, 80));
+      }
     } else if (--curve_timer <= 0) {
       const double choice = random.uniform();
       if (choice < road.turn_chance && speed > 3) {
-        turn_left = kPi / 2;
-        turn_sign = random.uniform() < 0.5 ? -1 : 1;
-        turn_radius = random.uniform(9, 16);
-        turn_speed = random.uniform(3.5, 6.5);
-        target_curvature = 0;
-      } else if (choice < road.turn_chance + 0.45) {
+        // An intersection: a right angle of 7-20 m radius, entered at 2-7.5 m/s.
+        const double radius = random.uniform(7, 20);
+        start_turn(kPi / 2, radius, random.uniform(2, 7.5));
+      } else if (choice < road.turn_chance + road.bend_chance && speed > 3) {
+        // A bend of 20-115 degrees at the speed a lateral acceleration of 2-3.5 m/s^2 allows, or
+        // the car's own if slower.
+        const double angle = random.uniform(0.35, 2.0);
+        const double radius = random.uniform(15, 60);
+        start_turn(angle, radius, std::min(speed, std::sqrt(random.uniform(2, 3.5) * radius)));
+      } else if (choice < road.turn_chance + road.bend_chance + 0.4) {
         target_curvature = 0;
       } else {
         target_curvature = random.uniform(-1, 1) * road.gentle_curvature;
@@ -144,8 +158,17 @@ struct Car {
   double target_speed, curvature = 0, target_curvature = 0;
   double pitch = 0, roll = 0, bump = 0;
   int speed_timer = 0, curve_timer = 0, stop_timer = 0;
-  // A turn at an intersection: brake to the turn's speed, then an arc of a right angle.
+  // A turn (an intersection or a bend): brake to the turn's speed, then an arc of its angle. The
+  // callers draw the arguments one statement at a time: the order of a call's arguments is unspecified.
+  void start_turn(double angle, double radius, double entry_speed) {
+    turn_left = angle;
+    turn_sign = random.uniform() < 0.5 ? -1 : 1;
+    turn_radius = radius;
+    turn_speed = entry_speed;
+    target_curvature = 0;
+  }
   double turn_left = 0, turn_sign = 0, turn_radius = 0, turn_speed = 0;
+  bool in_arc = false;
 };
 
 }  // namespace
@@ -202,6 +225,13 @@ TrajectoryStatistics trajectory_statistics(const std::vector<Pose>& poses, doubl
   s.p95_abs_yaw_rate = percentile(yaw_rates, 0.95);
   s.pitch_rate_std = deviation(pitch_rates);
   s.roll_rate_std = deviation(roll_rates);
+  size_t fast_turning = 0, slow_turning = 0;
+  for (size_t i = 0; i < speeds.size(); ++i) {
+    fast_turning += speeds[i] > 7 && yaw_rates[i] >= 10;
+    slow_turning += speeds[i] >= 0.3 && speeds[i] < 3 && yaw_rates[i] >= 3;
+  }
+  s.fast_turning_fraction = double(fast_turning) / speeds.size();
+  s.slow_turning_fraction = double(slow_turning) / speeds.size();
   return s;
 }
 

@@ -31,6 +31,10 @@ struct TrajectoryStatistics {
   double stopped_fraction = 0;                          // frames below 0.3 m/s
   double mean_abs_yaw_rate = 0, p95_abs_yaw_rate = 0;   // degrees per second
   double pitch_rate_std = 0, roll_rate_std = 0;         // degrees per second
+  // How turning and speed go together (a model that only ever saw turns at one speed takes the
+  // turn rate for the speed): frames turning at 10 deg/s or more while faster than 7 m/s, and at
+  // 3 deg/s or more while slower than 3 m/s (but moving).
+  double fast_turning_fraction = 0, slow_turning_fraction = 0;
 };
 TrajectoryStatistics trajectory_statistics(const std::vector<Pose>& poses, double hz = 10.0);
 

@@ -132,7 +132,8 @@ TEST(Trajectory, GeneratedMotionIsInKittisRanges) {
 
 // Generated motion spans KITTI's: for each figure, the range of twelve generated 2,000-frame
 // trajectories (urban, residential and highway roads) overlaps at least half of the range of the
-// eleven KITTI sequences (the generator before road profiles covered 14 % of KITTI's mean speeds).
+// eleven KITTI sequences (the generator before road profiles covered 14 % of KITTI's mean speeds;
+// recipe v3, before bends and slow driving, none of KITTI's turning above 7 m/s).
 TEST(Trajectory, GeneratedMotionCoversKittisSpread) {
   const std::filesystem::path folder = std::filesystem::path(MAGICVO_SHARED_DIR) / "kitti" / "poses";
   MAGICVO_REQUIRE(std::filesystem::is_directory(folder), folder << " is not there (shared/ is absent)");
@@ -145,6 +146,8 @@ TEST(Trajectory, GeneratedMotionCoversKittisSpread) {
       {"|yaw rate| p95", [](const TrajectoryStatistics& s) { return s.p95_abs_yaw_rate; }},
       {"pitch rate sd", [](const TrajectoryStatistics& s) { return s.pitch_rate_std; }},
       {"roll rate sd", [](const TrajectoryStatistics& s) { return s.roll_rate_std; }},
+      {"turning fast", [](const TrajectoryStatistics& s) { return s.fast_turning_fraction; }},
+      {"turning slowly", [](const TrajectoryStatistics& s) { return s.slow_turning_fraction; }},
   };
   std::vector<TrajectoryStatistics> kitti, generated;
   for (int sequence = 0; sequence <= 10; ++sequence)

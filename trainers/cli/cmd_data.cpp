@@ -36,9 +36,11 @@ void synth(const SynthOptions& o) {
   fmt::print("rendered sequence {} to {}: {} frames of {}x{} in {:.1f} s ({:.1f} ms per frame)\n", o.sequence, o.out,
              poses.size(), o.width, o.height, seconds, 1e3 * seconds / poses.size());
   fmt::print("trajectory: {:.0f} m; speed mean {:.1f}, p95 {:.1f}, max {:.1f} m/s; stopped {:.0f}% of frames; "
-             "|yaw rate| mean {:.1f}, p95 {:.1f} deg/s\n",
+             "|yaw rate| mean {:.1f}, p95 {:.1f} deg/s; turning (10+ deg/s) above 7 m/s {:.1f}%, "
+             "(3+ deg/s) below 3 m/s {:.1f}%\n",
              stats.length_m, stats.mean_speed, stats.p95_speed, stats.max_speed, 100 * stats.stopped_fraction,
-             stats.mean_abs_yaw_rate, stats.p95_abs_yaw_rate);
+             stats.mean_abs_yaw_rate, stats.p95_abs_yaw_rate, 100 * stats.fast_turning_fraction,
+             100 * stats.slow_turning_fraction);
   const auto heights = camera_heights_above_road(poses);
   const auto [low, high] = std::minmax_element(heights.begin(), heights.end());
   fmt::print("camera height above the rendered road: {:.3f} to {:.3f} m\n", *low, *high);
