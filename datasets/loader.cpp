@@ -1,5 +1,6 @@
 #include "datasets/loader.hpp"
 
+#include <algorithm>
 #include <chrono>
 
 #include "core/error.hpp"
@@ -91,6 +92,22 @@ std::shared_ptr<const std::vector<WindowRef>> WindowLoader::epoch_order(uint64_t
   return order_;
 }
 
+PoseVector mirrored_pose(const PoseVector& v) {
+  PoseVector m = v;
+  m[0] = -v[0], m[4] = -v[4], m[5] = -v[5];
+  return m;
+}
+
+bool window_mirrored(uint64_t seed, uint64_t epoch, uint64_t window, double mirror) {
+  if (mirror <= 0) return false;
+  // splitmix64 of the three: a fixed draw per window, whatever order the batches are prepared in.
+  uint64_t z = seed * 0x9E3779B97F4A7C15ull + epoch * 0xBF58476D1CE4E5B9ull + window * 0x94D049BB133111EBull + 0x2545F4914F6CDD1Dull;
+  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+  z ^= z >> 31;
+  return double(z >> 11) * 0x1.0p-53 < mirror;
+}
+
 Batch WindowLoader::prepare(LoaderPosition at) const {
   const auto order_of_epoch = epoch_order(at.epoch);
   const std::vector<WindowRef>& order = *order_of_epoch;
@@ -112,14 +129,20 @@ Batch WindowLoader::prepare(LoaderPosition at) const {
   if (with_poses) batch.targets.resize(batch.batch * steps * kPoseSize);
   for (size_t b = 0; b < batch.batch; ++b) {
     const WindowRef& w = batch.windows[b];
+    const bool mirror = window_mirrored(options_.seed, at.epoch, at.window + share.first + b, options_.mirror);
     for (size_t t = 0; t <= steps; ++t) {
       const auto values = frame(w.sequence, w.start + t);
-      std::copy(values.begin(), values.end(), batch.frames.begin() + (b * (steps + 1) + t) * frame_size);
+      float* out = batch.frames.data() + (b * (steps + 1) + t) * frame_size;
+      std::copy(values.begin(), values.end(), out);
+      if (mirror)
+        for (size_t row = 0; row < kFrameChannels * size_t(size_.height); ++row)
+          std::reverse(out + row * size_.width, out + (row + 1) * size_.width);
     }
     if (!with_poses) continue;
     const auto& poses = *split_->sequences[w.sequence].poses;
     for (size_t t = 0; t < steps; ++t) {
-      const PoseVector v = pose_to_vector(relative_pose(poses[w.start + t], poses[w.start + t + 1]));
+      PoseVector v = pose_to_vector(relative_pose(poses[w.start + t], poses[w.start + t + 1]));
+      if (mirror) v = mirrored_pose(v);
       for (size_t k = 0; k < kPoseSize; ++k) batch.targets[(b * steps + t) * kPoseSize + k] = float(v[k]);
     }
   }

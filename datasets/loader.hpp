@@ -49,7 +49,17 @@ struct LoaderOptions {
   // Data-parallel training: every process walks the same global batches of `batch` windows and
   // loads only its share of each (batch_share in lib/dist/communicator.hpp).
   int shard = 0, shards = 1;
+  // Training augmentation: this share of the windows is mirrored left-right (every frame flipped,
+  // each pair's motion mirrored: tx, yaw and roll change sign). Which ones follows from the seed,
+  // the epoch and the window's place in the epoch, so a resumed or sharded run mirrors the same.
+  double mirror = 0;
 };
+
+// The relative pose a left-right flip of both frames implies: S·T·S with S = diag(-1, 1, 1), in the
+// (tx, ty, tz, rx, ry, rz) form of R = Ry(ry)·Rx(rx)·Rz(rz): (-tx, ty, tz, rx, -ry, -rz).
+PoseVector mirrored_pose(const PoseVector& v);
+// Whether window `window` of `epoch` is mirrored, for a share `mirror` of the windows.
+bool window_mirrored(uint64_t seed, uint64_t epoch, uint64_t window, double mirror);
 
 class WindowLoader {
  public:

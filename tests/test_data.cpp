@@ -226,6 +226,63 @@ TEST(Loader, BatchesCarryFramesAndTargetsAndARestoredPositionContinuesExactly) {
   EXPECT_TRUE(straight[loader.batches_per_epoch() - 1].last_in_epoch);
 }
 
+// Mirroring: a mirrored window's frames are the plain ones flipped left-right, and its targets are
+// the relative pose of the flipped scene, S·T·S with S = diag(-1, 1, 1) computed here with
+// matrices, not the loader's sign rule. Which windows are mirrored is the same for a resumed
+// loader and for two shards of the batch.
+TEST(Loader, MirroredWindowsAreFlippedFramesWithTheMirroredMotion) {
+  auto split = std::make_shared<Split>(open_split(rendered_root().string(), {"00", "01"}, true));
+  const FrameSize size{32, 16};
+  const NormalizationStats stats = compute_stats(split->sequences, size, 1);
+  LoaderOptions options;
+  options.batch = 4;
+  options.steps = 3;
+  options.stride = 2;
+  options.seed = 7;
+  options.prefetch = 0;
+  LoaderOptions mirrored_options = options;
+  mirrored_options.mirror = 0.5;
+  const WindowLoader plain(split, size, stats, options), mirrored(split, size, stats, mirrored_options);
+  Eigen::Matrix4d flip = Eigen::Matrix4d::Identity();
+  flip(0, 0) = -1;
+  const size_t frame_size = 3 * 16 * 32;
+  size_t flipped = 0, kept = 0;
+  for (LoaderPosition at{0, 0}; at.epoch < 2; at = plain.prepare(at).after) {
+    const Batch a = plain.prepare(at), b = mirrored.prepare(at);
+    ASSERT_EQ(a.windows, b.windows);
+    for (size_t w = 0; w < a.batch; ++w) {
+      const bool is_mirrored = window_mirrored(7, at.epoch, at.window + w, 0.5);
+      (is_mirrored ? flipped : kept) += 1;
+      for (size_t t = 0; t <= 3; ++t)
+        for (size_t row = 0; row < 3 * 16; ++row)
+          for (size_t x = 0; x < 32; ++x) {
+            const size_t base = (w * 4 + t) * frame_size + row * 32;
+            ASSERT_EQ(b.frames[base + x], a.frames[base + (is_mirrored ? 31 - x : x)]) << w << " " << t;
+          }
+      const auto& poses = *split->sequences[a.windows[w].sequence].poses;
+      for (size_t t = 0; t < 3; ++t) {
+        const Pose relative = relative_pose(poses[a.windows[w].start + t], poses[a.windows[w].start + t + 1]);
+        const PoseVector expected = pose_to_vector(is_mirrored ? Pose(flip * relative * flip) : relative);
+        for (size_t k = 0; k < 6; ++k) EXPECT_NEAR(b.targets[(w * 3 + t) * 6 + k], expected[k], 1e-6) << w << " " << t << " " << k;
+      }
+    }
+  }
+  EXPECT_GT(flipped, 0u);
+  EXPECT_GT(kept, 0u);
+  // Two shards of the same global batches mirror what one process does.
+  LoaderOptions shard0 = mirrored_options, shard1 = mirrored_options;
+  shard0.shards = shard1.shards = 2;
+  shard1.shard = 1;
+  const WindowLoader first_half(split, size, stats, shard0), second_half(split, size, stats, shard1);
+  for (LoaderPosition at{0, 0}; at.epoch < 1; at = mirrored.prepare(at).after) {
+    const Batch whole = mirrored.prepare(at), h0 = first_half.prepare(at), h1 = second_half.prepare(at);
+    std::vector<float> joined = h0.frames;
+    joined.insert(joined.end(), h1.frames.begin(), h1.frames.end());
+    EXPECT_EQ(joined, whole.frames);
+  }
+  EXPECT_EQ(mirrored_pose(PoseVector{1, 2, 3, 4, 5, 6}), (PoseVector{-1, 2, 3, 4, -5, -6}));
+}
+
 TEST(Loader, ABadImageIsReportedByNext) {
   const fs::path root = damaged_copy("loader");
   std::ofstream(root / "sequences" / "00" / "image_2" / "000007.png") << "broken";

@@ -197,6 +197,7 @@ void read_data(const YAML::Node& root, const std::string& source, Config& config
   d.prefetch = data.count("prefetch", d.prefetch, 0, 1024);
   d.cache_frames = data.flag("cache_frames", d.cache_frames);
   d.stats_every = data.count("stats_every", d.stats_every, 1, 1 << 30);
+  d.mirror = data.number("mirror", d.mirror, 0, 1);
   data.finish();
 }
 
@@ -331,6 +332,7 @@ std::vector<std::pair<std::string, std::string>> config_values(const Config& c) 
           {"data.prefetch", std::to_string(d.prefetch)},
           {"data.cache_frames", flag(d.cache_frames)},
           {"data.stats_every", std::to_string(d.stats_every)},
+          {"data.mirror", fmt::format("{}", d.mirror)},
           {"train.epochs", std::to_string(t.epochs)},
           {"train.max_steps", std::to_string(t.max_steps)},
           {"train.time_budget_minutes", number(t.time_budget_minutes)},

@@ -29,6 +29,7 @@ struct DataConfig {
   size_t prefetch = 4;       // batches prepared ahead on a background thread
   bool cache_frames = false; // keep preprocessed frames in memory (small inputs, small datasets)
   size_t stats_every = 5;    // normalisation statistics from every n-th training frame
+  double mirror = 0;         // share of training windows flipped left-right, their motion mirrored (0: none)
 };
 
 // The training run (trainers/trainer).

@@ -282,7 +282,7 @@ void Trainer::build_model() {
                    trained_.end());
   }
   const LoaderOptions loader_options{d.batch,    d.steps,        d.stride,      config_.seed, d.shuffle,
-                                     d.prefetch, d.cache_frames, world_.rank(), world_.size()};
+                                     d.prefetch, d.cache_frames, world_.rank(), world_.size(), d.mirror};
   loader_ = std::make_unique<WindowLoader>(train_split_, size_, stats_, loader_options,
                                            LoaderPosition{state_.loader_epoch, state_.loader_window});
   // A schedule spans the configured epochs (not --max-steps), so a resumed run follows the same curve.
