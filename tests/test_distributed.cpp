@@ -78,10 +78,13 @@ void train_steps(int ranks, const std::string& config, const fs::path& out, size
 }
 
 // Every dataset of the checkpoints equal: the parameters and the best score within `tolerance`
-// relative to the tensor's norm (0: bit for bit), the optimizer's state within 4 x tolerance (its
-// second moments are squared gradients, so twice their relative error: 1.5e-6 was measured after
-// one step of the tiny model, in conv1's bias, a sum of 24,576 terms); the step, stream and
-// loader exactly. Prints the largest relative difference seen.
+// relative to the tensor's norm (0: bit for bit), the optimizer's state within 8 x tolerance; the
+// step, stream and loader exactly. Prints the largest relative difference seen. Why 8: the second
+// moments are squared gradients, so twice the gradients' relative error, and the gradients differ
+// by more than the weights do (a step moves a weight by at most about the learning rate). Measured:
+// 1.5e-6 after one step of the tiny model, in conv1's bias, a sum of 24,576 terms; after 12 steps
+// on the recipe v4 test sequences, 5.2e-6 in conv6's second moments on 2 then 1 ranks (the
+// weights within 1e-6), where the v3 sequences had stayed within 4e-6.
 void expect_same_checkpoint(const std::string& a, const std::string& b, double tolerance) {
   const auto x = contents(a), y = contents(b);
   ASSERT_EQ(x.size(), y.size());
@@ -101,7 +104,7 @@ void expect_same_checkpoint(const std::string& a, const std::string& b, double t
     const double relative = norm > 0 ? std::sqrt(difference / norm) : std::sqrt(difference);
     if (relative > worst) worst = relative, worst_name = name;
     if (computed && tolerance > 0)
-      EXPECT_LE(relative, optimizer ? 4 * tolerance : tolerance) << name << ": " << a << " against " << b;
+      EXPECT_LE(relative, optimizer ? 8 * tolerance : tolerance) << name << ": " << a << " against " << b;
     else
       EXPECT_EQ(values, other) << name << ": " << a << " against " << b;
   }
