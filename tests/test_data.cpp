@@ -178,10 +178,17 @@ TEST(Windows, ShufflingIsSeededAndDiffersByEpoch) {
   EXPECT_EQ(sorted(a.epoch_order(2)), WindowSampler({200, 150}, 5, 5, 7, false).epoch_order(0));
 }
 
-TEST(Loader, BatchesCarryFramesAndTargetsAndARestoredPositionContinuesExactly) {
+// The loader tests' inputs: both rendered sequences at 32x16, with their normalisation statistics.
+constexpr FrameSize kLoaderSize{32, 16};
+std::pair<std::shared_ptr<Split>, NormalizationStats> loader_inputs() {
   auto split = std::make_shared<Split>(open_split(rendered_root().string(), {"00", "01"}, true));
-  const FrameSize size{32, 16};
-  const NormalizationStats stats = compute_stats(split->sequences, size, 1);
+  const NormalizationStats stats = compute_stats(split->sequences, kLoaderSize, 1);
+  return {split, stats};
+}
+
+TEST(Loader, BatchesCarryFramesAndTargetsAndARestoredPositionContinuesExactly) {
+  const auto [split, stats] = loader_inputs();
+  const FrameSize size = kLoaderSize;
   LoaderOptions options;
   options.batch = 3;
   options.steps = 3;
@@ -231,9 +238,8 @@ TEST(Loader, BatchesCarryFramesAndTargetsAndARestoredPositionContinuesExactly) {
 // matrices, not the loader's sign rule. Which windows are mirrored is the same for a resumed
 // loader and for two shards of the batch.
 TEST(Loader, MirroredWindowsAreFlippedFramesWithTheMirroredMotion) {
-  auto split = std::make_shared<Split>(open_split(rendered_root().string(), {"00", "01"}, true));
-  const FrameSize size{32, 16};
-  const NormalizationStats stats = compute_stats(split->sequences, size, 1);
+  const auto [split, stats] = loader_inputs();
+  const FrameSize size = kLoaderSize;
   LoaderOptions options;
   options.batch = 4;
   options.steps = 3;

@@ -332,7 +332,7 @@ std::vector<std::pair<std::string, std::string>> config_values(const Config& c) 
           {"data.prefetch", std::to_string(d.prefetch)},
           {"data.cache_frames", flag(d.cache_frames)},
           {"data.stats_every", std::to_string(d.stats_every)},
-          {"data.mirror", fmt::format("{}", d.mirror)},
+          {"data.mirror", number(d.mirror)},
           {"train.epochs", std::to_string(t.epochs)},
           {"train.max_steps", std::to_string(t.max_steps)},
           {"train.time_budget_minutes", number(t.time_budget_minutes)},
