@@ -52,7 +52,7 @@ struct RoadProfile {
 // the frames of 03, 05, 07 and 09; recipe v3, without bends, had none), so the turn rate does not
 // tell the speed.
 const RoadProfile kUrban{8.5, 13, 5, 8.5, 0.16, 0.08, 0.015, 0.2, 0.12, 1.6};
-const RoadProfile kResidential{9, 15, 5, 9, 0.05, 0.04, 0.012, 0.1, 0.15, 1.3};
+const RoadProfile kResidential{9, 15, 5, 9, 0.05, 0.04, 0.012, 0.1, 0.2, 1.3};
 const RoadProfile kHighway{20, 26, 14, 20, 0.0, 0.0, 0.0025, 0.0, 0.0, 1.0};
 
 }  // namespace
@@ -63,14 +63,19 @@ namespace {
 // stops, braking for a turn), its steering (straight stretches, bends, right-angle turns) and the
 // road's pitch, roll and bounce. The random draws happen in a fixed order, so a seed is a trajectory.
 struct Car {
-  Car(const RoadProfile& road, HostRandom& random, double surface, double dt)
-      : road(road), random(random), surface(surface), dt(dt),
+  // (x, z) is the rear axle's middle, the point the car turns about; the camera rides
+  // `camera_ahead` metres in front of it, so in a turn it also moves sideways, towards the inside
+  // (KITTI's camera by its ground truth: 0.7-1.0 m, see TrajectoryStatistics). The axle starts
+  // behind the origin, so the camera starts at it.
+  Car(const RoadProfile& road, HostRandom& random, double surface, double camera_ahead, double dt)
+      : road(road), random(random), surface(surface), camera_ahead(camera_ahead), dt(dt), z(-camera_ahead),
         speed(random.uniform(road.slow_low, road.cruise_high)), target_speed(speed) {}
 
   Pose pose() const {
     Pose pose = Pose::Identity();
     pose.topLeftCorner<3, 3>() = rotation_from_euler(pitch, heading, roll);
-    pose.topRightCorner<3, 1>() = Eigen::Vector3d(x, bump, z);
+    pose.topRightCorner<3, 1>() =
+        Eigen::Vector3d(x + camera_ahead * std::sin(heading), bump, z + camera_ahead * std::cos(heading));
     return pose;
   }
 
@@ -81,12 +86,17 @@ struct Car {
     } else if (stop_timer > 0) {
       --stop_timer;
       target_speed = 0;
-      if (stop_timer == 0) target_speed = random.uniform(road.slow_low, road.cruise_high);
+      if (stop_timer == 0) {
+        target_speed = random.uniform(road.slow_low, road.cruise_high);
+        // A stop at a junction: half the time the car turns there as it pulls away (KITTI's
+        // turning below 3 m/s: up to 8.6 % of a sequence's frames).
+        if (random.uniform() < 0.5) start_corner();
+      }
     } else if (--speed_timer <= 0) {
       const double choice = random.uniform();
       if (choice < road.stop_chance && speed > 2) {
         target_speed = 0;
-        stop_timer = int(random.uniform(20, 100));  // 2-10 s at a light or a junction
+        stop_timer = int(random.uniform(20, 80));  // 2-8 s at a light or a junction
       } else if (choice < road.stop_chance + road.crawl_chance) {
         target_speed = random.uniform(1, 4);
       } else {
@@ -100,25 +110,24 @@ struct Car {
   }
 
   // Steering: straight stretches, gentle and sharper bends, and right-angle turns; yaw rate within
-  // ~35 deg/s and lateral acceleration within ~3.5 m/s^2, curvature changing smoothly.
+  // ~43 deg/s and lateral acceleration within ~3.5 m/s^2, curvature changing smoothly.
   void steer() {
     if (turn_left > 0) {
       // Braking first; the arc starts near the turn's speed, and ends early by the angle the
       // curvature's ramp back to straight still adds.
       in_arc = in_arc || speed <= turn_speed + 0.7;
       target_curvature = in_arc ? turn_sign / turn_radius : 0;
-      const double ramp_down = curvature * curvature * speed * dt / 0.04;
+      const double ramp_down = curvature * curvature * speed * dt / (2 * curvature_step());
       if (in_arc) turn_left -= std::abs(curvature) * speed * dt;
       if (in_arc && turn_left <= ramp_down) {
         turn_left = 0, in_arc = false, target_curvature = 0;
         curve_timer = int(random.uniform(30, 80));
+        target_speed = random.uniform(road.slow_low, road.cruise_high);  // out of the turn, it speeds up again
       }
     } else if (--curve_timer <= 0) {
       const double choice = random.uniform();
-      if (choice < road.turn_chance && speed > 3) {
-        // An intersection: a right angle of 7-20 m radius, entered at 2-7.5 m/s.
-        const double radius = random.uniform(7, 20);
-        start_turn(kPi / 2, radius, random.uniform(2, 7.5));
+      if (choice < road.turn_chance && speed > 1.5) {
+        start_corner();
       } else if (choice < road.turn_chance + road.bend_chance && speed > 3) {
         // A bend of 20-115 degrees at the speed a lateral acceleration of 2-3.5 m/s^2 allows, or
         // the car's own if slower.
@@ -132,19 +141,27 @@ struct Car {
       }
       curve_timer = int(random.uniform(20, 80));
     }
-    const double limit = std::min(0.6 / std::max(speed, 0.5), 3.5 / std::max(speed * speed, 0.25));
+    const double limit = std::min(0.75 / std::max(speed, 0.5), 3.5 / std::max(speed * speed, 0.25));
     const double wanted = clamp(target_curvature, -limit, limit);
-    curvature += clamp(wanted - curvature, -0.02 * dt * 10, 0.02 * dt * 10);
+    curvature += clamp(wanted - curvature, -curvature_step(), curvature_step());
   }
+
+  // How far the curvature may change in a frame: a steering rate of 0.2 /m a second, and a yaw
+  // acceleration within 0.5 rad/s^2 (29 deg/s^2; KITTI's 95th percentile in turns: 19-38), so a
+  // turn is entered over a second or two.
+  double curvature_step() const { return std::min(0.2, 0.5 / std::max(speed, 1.0)) * dt; }
 
   // The move over one frame, and pitch and roll from the road and the suspension (AR(1)
   // processes), a little bounce.
   void move() {
-    heading += curvature * speed * dt;
+    // Along the chord of the frame's arc: at half its turn (a step along the new heading would
+    // move the axle sideways as a camera 0.27 m ahead of it does, at 5.4 m/s).
+    const double turn = curvature * speed * dt;
+    x += speed * dt * std::sin(heading + turn / 2);
+    z += speed * dt * std::cos(heading + turn / 2);
+    heading += turn;
     if (heading > kPi) heading -= 2 * kPi;
     if (heading <= -kPi) heading += 2 * kPi;
-    x += speed * dt * std::sin(heading);
-    z += speed * dt * std::cos(heading);
     pitch = 0.97 * pitch + random.uniform(-1, 1) * 0.0028 * surface * road.bumpiness * (0.4 + 0.06 * speed);
     roll = 0.97 * roll + random.uniform(-1, 1) * 0.0019 * surface * road.bumpiness * (0.5 + 0.05 * speed) +
            0.02 * curvature * speed * speed * dt;
@@ -153,13 +170,20 @@ struct Car {
 
   const RoadProfile& road;
   HostRandom& random;
-  const double surface, dt;
-  double x = 0, z = 0, heading = 0, speed;
+  const double surface, camera_ahead, dt;
+  double x = 0, z, heading = 0, speed;
   double target_speed, curvature = 0, target_curvature = 0;
   double pitch = 0, roll = 0, bump = 0;
   int speed_timer = 0, curve_timer = 0, stop_timer = 0;
   // A turn (an intersection or a bend): brake to the turn's speed, then an arc of its angle. The
   // callers draw the arguments one statement at a time: the order of a call's arguments is unspecified.
+  // An intersection: a right angle of 5-14 m radius (KITTI's: 6-16 m, median 9) at the speed a
+  // lateral acceleration of 0.5-3.5 m/s^2 allows (KITTI's median: 2-3), so a tight corner is taken
+  // slowly (3-4 m/s at 30 deg/s and more, as in KITTI 05 and 07, and 2-3 m/s in 07).
+  void start_corner() {
+    const double radius = random.uniform(5, 14);
+    start_turn(kPi / 2, radius, std::min(7.5, std::sqrt(random.uniform(0.5, 3.5) * radius)));
+  }
   void start_turn(double angle, double radius, double entry_speed) {
     turn_left = angle;
     turn_sign = random.uniform() < 0.5 ? -1 : 1;
@@ -179,7 +203,8 @@ std::vector<Pose> generate_car_trajectory(const TrajectoryOptions& o) {
   const double draw = random.uniform();
   const RoadProfile& road = draw < 0.45 ? kUrban : draw < 0.8 ? kResidential : kHighway;
   const double surface = random.uniform(0.6, 1.5);  // how rough this road is: KITTI's pitch rates vary 2.5x
-  Car car(road, random, surface, 1.0 / o.hz);
+  const double drawn_ahead = random.uniform(0.5, 1.5);  // where the camera is mounted: cars differ
+  Car car(road, random, surface, o.camera_ahead_m >= 0 ? o.camera_ahead_m : drawn_ahead, 1.0 / o.hz);
   std::vector<Pose> poses;
   poses.reserve(o.frames);
   for (size_t i = 0; i < o.frames; ++i) {
@@ -232,6 +257,27 @@ TrajectoryStatistics trajectory_statistics(const std::vector<Pose>& poses, doubl
   }
   s.fast_turning_fraction = double(fast_turning) / speeds.size();
   s.slow_turning_fraction = double(slow_turning) / speeds.size();
+  std::vector<double> signed_yaw_rates, yaw_accelerations;
+  size_t corners = 0;
+  for (const auto& v : relative_vectors(poses)) signed_yaw_rates.push_back(v[4] * hz * 180 / kPi);
+  for (size_t i = 0; i < speeds.size(); ++i) {
+    corners += speeds[i] >= 2 && speeds[i] < 5 && yaw_rates[i] >= 25;
+    if (i + 1 < speeds.size() && yaw_rates[i] > 5)
+      yaw_accelerations.push_back(std::abs(signed_yaw_rates[i + 1] - signed_yaw_rates[i]) * hz);
+  }
+  s.corner_fraction = double(corners) / speeds.size();
+  s.p95_yaw_acceleration = yaw_accelerations.empty() ? 0.0 : percentile(yaw_accelerations, 0.95);
+  // A point on the axle moves along the arc's chord, at half the frame's yaw to the side; a
+  // camera d ahead of it moves d * yaw further sideways (to first order).
+  double sum_xy = 0, sum_yy = 0;
+  size_t turning = 0;
+  for (const auto& v : relative_vectors(poses)) {
+    const double yaw = v[4];
+    if (std::abs(yaw) < kPi / 180 || std::sqrt(v[0] * v[0] + v[2] * v[2]) * hz < 2) continue;
+    const double beyond_chord = v[0] - v[2] * std::tan(yaw / 2);
+    sum_xy += beyond_chord * yaw, sum_yy += yaw * yaw, ++turning;
+  }
+  s.camera_ahead_m = turning >= 20 ? sum_xy / sum_yy : std::nan("");
   return s;
 }
 
@@ -486,6 +532,7 @@ class Street {
     double since_last = 1e9;
     for (size_t i = 1; i < all.size(); ++i) {
       since_last += (all[i] - all[i - 1]).norm();
+      along_ += (all[i] - all[i - 1]).norm();
       if (since_last < 9.0) continue;
       since_last = 0;
       const Eigen::Vector2d along = (all[i] - all[i - 1]).normalized();
@@ -562,15 +609,36 @@ class Street {
     return out;
   }
 
-  // The boxes within `radius` of a point, for culling per frame.
-  std::vector<const Box*> boxes_near(const Eigen::Vector3d& point, double radius) const {
-    std::vector<const Box*> out;
+  // The boxes within `radius` of a point (culling per frame), each standing on the ground that
+  // frame `frame` sees. Where KITTI's ground truth drifts in height (a loop closing, a car
+  // standing), the road a box was placed beside is seen from later frames at another height:
+  // placed once, boxes there floated metres above the road, or sank under it.
+  std::vector<Box> boxes_near(size_t frame, const Eigen::Vector3d& point, double radius) const {
+    std::vector<Box> out;
     for (const auto& box : boxes_) {
       const double dx = box.center.x() - point.x(), dz = box.center.z() - point.z();
       const double reach = radius + std::max(box.half.x(), box.half.z());
-      if (dx * dx + dz * dz < reach * reach) out.push_back(&box);
+      if (dx * dx + dz * dz >= reach * reach) continue;
+      out.push_back(box);
+      out.back().center.y() = ground_.height(frame, box.center.x(), box.center.z()) - box.half.y();
     }
     return out;
+  }
+
+  // How far the base of a box within `radius` of `point` lies above or below all of the ground
+  // frame `frame` sees under its footprint (its centre and corners): 0 where every box touches it.
+  double worst_footing(size_t frame, const Eigen::Vector3d& point, double radius) const {
+    double worst = 0;
+    for (const Box& box : boxes_near(frame, point, radius)) {
+      const double base = box.center.y() + box.half.y();
+      double low = ground_.height(frame, box.center.x(), box.center.z()), high = low;
+      for (const auto& corner : corners(box)) {
+        const double h = ground_.height(frame, corner.x(), corner.z());
+        low = std::min(low, h), high = std::max(high, h);
+      }
+      worst = std::max({worst, low - base, base - high});
+    }
+    return worst;
   }
 
  private:
@@ -584,7 +652,9 @@ class Street {
     b.sin_yaw = std::sin(yaw);
   }
 
-  // Keeps a box only if no point of the path comes within `margin` of its footprint.
+  // Keeps a box only if no point of the path comes within `margin` of its footprint, and it does
+  // not stand inside a box placed from another pass of the road (a trajectory that drives a street
+  // twice, as KITTI's loops do, would line it with two sets of buildings through each other).
   void add_if_clear(const Box& b, double margin) {
     const double reach = std::max(b.half.x(), b.half.z()) + margin;
     const int cx = int(std::floor(b.center.x() / kCell)), cz = int(std::floor(b.center.z() / kCell));
@@ -601,7 +671,32 @@ class Street {
           if (std::abs(across) < b.half.x() + margin && std::abs(along) < b.half.z() + margin) return;
         }
       }
+    const int bx = int(std::floor(b.center.x() / kBoxCell)), bz = int(std::floor(b.center.z() / kBoxCell));
+    for (int gx = bx - 1; gx <= bx + 1; ++gx)
+      for (int gz = bz - 1; gz <= bz + 1; ++gz) {
+        auto found = box_grid_.find(key(gx, gz));
+        if (found == box_grid_.end()) continue;
+        for (size_t index : found->second)
+          if (std::abs(placed_at_[index] - along_) > kOtherPass && footprints_overlap(boxes_[index], b)) return;
+      }
+    box_grid_[key(bx, bz)].push_back(boxes_.size());
+    placed_at_.push_back(along_);
     boxes_.push_back(b);
+  }
+
+  // Whether two boxes' footprints (rectangles in x, z) intersect: no separating axis among their edges.
+  static bool footprints_overlap(const Box& a, const Box& b) {
+    auto axes = [](const Box& box) {
+      return std::array<Eigen::Vector2d, 2>{Eigen::Vector2d(box.cos_yaw, -box.sin_yaw), Eigen::Vector2d(box.sin_yaw, box.cos_yaw)};
+    };
+    const auto axes_a = axes(a), axes_b = axes(b);
+    const Eigen::Vector2d d(b.center.x() - a.center.x(), b.center.z() - a.center.z());
+    for (const auto& axis : {axes_a[0], axes_a[1], axes_b[0], axes_b[1]}) {
+      const double reach_a = a.half.x() * std::abs(axis.dot(axes_a[0])) + a.half.z() * std::abs(axis.dot(axes_a[1]));
+      const double reach_b = b.half.x() * std::abs(axis.dot(axes_b[0])) + b.half.z() * std::abs(axis.dot(axes_b[1]));
+      if (std::abs(axis.dot(d)) >= reach_a + reach_b) return false;
+    }
+    return true;
   }
 
   static int64_t key(int gx, int gz) { return (int64_t(gx) << 32) ^ int64_t(uint32_t(gz)); }
@@ -673,6 +768,11 @@ class Street {
   std::vector<Box> boxes_;
   std::vector<Eigen::Vector2d> clearance_points_;
   std::unordered_map<int64_t, std::vector<size_t>> grid_;
+  // Boxes by 40 m cell (wider than any box's reach), and the distance along the path each was placed from.
+  static constexpr double kBoxCell = 40.0, kOtherPass = 60.0;
+  std::unordered_map<int64_t, std::vector<size_t>> box_grid_;
+  std::vector<double> placed_at_;
+  double along_ = 0;
 };
 
 void write_text(const fs::path& path, const std::string& text) {
@@ -709,15 +809,15 @@ cv::Mat render_frame(const Street& street, const Pose& pose, size_t index, int w
   const Eigen::Vector3d origin = pose.topRightCorner<3, 1>();
   // Bin the nearby boxes into screen tiles by their projected bounds, so each ray tests only
   // the few boxes that can cover its pixel.
-  const auto nearby = street.boxes_near(origin, 160.0);
+  const auto nearby = street.boxes_near(index, origin, 160.0);
   constexpr int kTile = 16;
   const int tiles_x = (width + kTile - 1) / kTile, tiles_y = (height + kTile - 1) / kTile;
   std::vector<std::vector<const Box*>> tiles(size_t(tiles_x) * tiles_y);
-  for (const Box* box : nearby) {
+  for (const Box& box : nearby) {
     double u0 = INFINITY, u1 = -INFINITY, v0 = INFINITY, v1 = -INFINITY;
     int in_front = 0;
     bool straddles = false;
-    for (const auto& corner : Street::corners(*box)) {
+    for (const auto& corner : Street::corners(box)) {
       const Eigen::Vector3d c = r.transpose() * (corner - origin);
       if (c.z() < 0.05) {
         straddles = true;
@@ -735,7 +835,7 @@ cv::Mat render_frame(const Street& street, const Pose& pose, size_t index, int w
     const int ty0 = std::max(0, int(std::floor(v0 - 1)) / kTile), ty1 = std::min(tiles_y - 1, int(std::min(v1 + 1, 1e6)) / kTile);
     if (u1 < 0 || v1 < 0 || u0 > width || v0 > height) continue;
     for (int ty = ty0; ty <= ty1; ++ty)
-      for (int tx = tx0; tx <= tx1; ++tx) tiles[size_t(ty) * tiles_x + tx].push_back(box);
+      for (int tx = tx0; tx <= tx1; ++tx) tiles[size_t(ty) * tiles_x + tx].push_back(&box);
   }
   cv::Mat image(height, width, CV_8UC3);
   for (int v = 0; v < height; ++v)
@@ -817,6 +917,14 @@ void render_sequence(const std::string& root, const std::string& id, const std::
   if (failed) fail("rendering sequence {}: {}", id, failure);
 
   write_sequence_files(sequence, root, id, poses, projection);
+}
+
+std::vector<double> object_footing_gaps(const std::vector<Pose>& poses, uint64_t seed, size_t every, double radius) {
+  const Street street(poses, seed);
+  std::vector<double> gaps;
+  for (size_t i = 0; i < poses.size(); i += std::max<size_t>(every, 1))
+    gaps.push_back(street.worst_footing(i, poses[i].topRightCorner<3, 1>(), radius));
+  return gaps;
 }
 
 std::vector<double> camera_heights_above_road(const std::vector<Pose>& poses) {

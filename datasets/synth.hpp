@@ -20,6 +20,7 @@ struct TrajectoryOptions {
   size_t frames = 1000;
   uint64_t seed = 1;
   double hz = 10.0;
+  double camera_ahead_m = -1;  // the camera's distance ahead of the rear axle; < 0: drawn from the seed (0.5-1.5 m)
 };
 
 // Starts at the identity (KITTI's convention), camera axes x right, y down, z forward.
@@ -35,6 +36,16 @@ struct TrajectoryStatistics {
   // turn rate for the speed): frames turning at 10 deg/s or more while faster than 7 m/s, and at
   // 3 deg/s or more while slower than 3 m/s (but moving).
   double fast_turning_fraction = 0, slow_turning_fraction = 0;
+  // Corners: frames turning at 25 deg/s or more at 2-5 m/s (KITTI's intersections, radius 6-10 m).
+  double corner_fraction = 0;
+  // How quickly turns are entered and left: the 95th percentile of the change in yaw rate from
+  // frame to frame (deg/s^2), over frames turning faster than 5 deg/s.
+  double p95_yaw_acceleration = 0;
+  // Where the camera rides relative to the point the car turns about: the sideways motion per
+  // frame beyond the arc's chord, fitted (least squares) as this distance times the frame's yaw,
+  // over frames turning 1 degree or more at 2 m/s or more; NaN with fewer than 20 such frames.
+  // A camera on the rear axle gives 0; KITTI's gives 0.7-1.0 m.
+  double camera_ahead_m = 0;
 };
 TrajectoryStatistics trajectory_statistics(const std::vector<Pose>& poses, double hz = 10.0);
 
@@ -52,6 +63,12 @@ Eigen::Matrix<double, 3, 4> kitti_projection(int width, int height);
 // where the ground follows the trajectory): the ground is the road's height along the trajectory,
 // spread sideways to the nearest point of the road; buildings, poles and cars stand on it.
 std::vector<double> camera_heights_above_road(const std::vector<Pose>& poses);
+
+// How far the objects stand off the road: for every `every`-th frame, the largest distance (m) by
+// which the base of a building, pole or car within `radius` m of its camera lies above or below all
+// of the ground that frame sees under its footprint (centre and corners); 0 where each touches the
+// ground. The street is render_sequence's with this seed.
+std::vector<double> object_footing_gaps(const std::vector<Pose>& poses, uint64_t seed, size_t every, double radius);
 
 // Renders `poses` as sequence `id` under `root` in the KITTI layout: sequences/<id>/image_2/*.png,
 // times.txt, calib.txt, and poses/<id>.txt. Overwrites what is there.

@@ -19,7 +19,7 @@ DEVICE_ARGS=()
 
 # The dataset: rendered once; a marker records how, so a changed recipe renders again.
 # Sequence XX is rendered from seed XX + 1; 04 and 05 are the held-out ones (configs/demo.yaml).
-RECIPE="v4 192x64 train 00-03,06-17 x 800 frames, held out 04-05 x 600 frames, seed = id + 1 (urban, residential and highway roads; bends, slow driving)"
+RECIPE="v5 192x64 train 00-03,06-17 x 800 frames, held out 04-05 x 600 frames, seed = id + 1 (urban, residential and highway roads; bends, slow driving; corners taken slowly, the camera ahead of the axle)"
 if [ "$(cat "$DATA/.rendered" 2>/dev/null)" != "$RECIPE" ]; then
   rm -rf "$DATA"
   for i in $(seq 0 17); do

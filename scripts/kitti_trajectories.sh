@@ -30,7 +30,7 @@ for i in $(seq 0 10); do
 done
 
 # Rendered once per recipe; a marker records how.
-RECIPE="v1 ${WIDTH}x${HEIGHT} KITTI poses 00-10 from $(cd "$POSES_DIR" && pwd), seed = id + 101"
+RECIPE="v2 ${WIDTH}x${HEIGHT} KITTI poses 00-10 from $(cd "$POSES_DIR" && pwd), seed = id + 101"
 if [ "$(cat "$DATA/.rendered" 2>/dev/null)" != "$RECIPE" ]; then
   rm -rf "$DATA"
   for i in $(seq 0 10); do

@@ -440,6 +440,25 @@ TEST(Synth, TheRoadFollowsEveryKittiTrajectoryUpAndDown) {
   fs::remove_all(out);
 }
 
+// Buildings, poles and parked cars stand on the road each frame sees, along every real KITTI
+// trajectory. KITTI's ground truth drifts in height (09 comes back to its start 3.2 m off it, where its loop
+// closes), so boxes placed once at the height of the road beside them floated metres above it,
+// or sank under it, when seen from frames after the drift.
+TEST(Synth, ObjectsStandOnTheRoadEveryFrameSees) {
+  constexpr double kFootingTolerance = 1e-6;  // metres: rounding only
+  const fs::path folder = fs::path(MAGICVO_SHARED_DIR) / "kitti" / "poses";
+  MAGICVO_REQUIRE(fs::exists(folder / "00.txt"), "needs ../shared/kitti/poses (the real KITTI trajectories)");
+  for (int s = 0; s <= 10; ++s) {
+    const std::string id = fmt::format("{:02d}", s);
+    const auto gaps = object_footing_gaps(read_poses_file((folder / (id + ".txt")).string()), s + 101, 10, 60.0);
+    const auto worst = std::max_element(gaps.begin(), gaps.end());
+    std::printf("KITTI %s: the farthest an object stands off the road: %.3g m\n", id.c_str(), *worst);
+    EXPECT_LE(*worst, kFootingTolerance) << "KITTI " << id << ", frame " << 10 * (worst - gaps.begin());
+  }
+  for (double gap : object_footing_gaps(generate_car_trajectory({600, 3, 10.0}), 3, 10, 60.0))
+    EXPECT_LE(gap, kFootingTolerance);
+}
+
 TEST(Config, DataSectionReadsAndChecks) {
   const Config config = parse_config("data:\n  root: /tmp/k\n  steps: 5\n  train: \"00 01\"\n", "d.yaml");
   EXPECT_EQ(config.data.root, "/tmp/k");

@@ -130,6 +130,26 @@ TEST(Trajectory, GeneratedMotionIsInKittisRanges) {
   }
 }
 
+// The camera rides ahead of the rear axle the car turns about, so in a turn it also moves sideways:
+// the statistics' fit finds the distance the generator was given, and 0 for a camera on the axle.
+TEST(Trajectory, CameraAheadOfTheAxleMovesSidewaysInTurns) {
+  for (double ahead : {0.0, 0.6, 1.4}) {
+    const auto poses = generate_car_trajectory({3000, 2, 10.0, ahead});
+    EXPECT_EQ(poses.front(), Pose::Identity()) << ahead;
+    EXPECT_NEAR(trajectory_statistics(poses).camera_ahead_m, ahead, 0.03) << ahead;
+  }
+  // Drawn from the seed otherwise, within 0.5-1.5 m.
+  int told = 0;
+  for (uint64_t seed = 1; seed <= 6; ++seed) {
+    const double drawn = trajectory_statistics(generate_car_trajectory({3000, seed, 10.0})).camera_ahead_m;
+    if (std::isnan(drawn)) continue;  // a highway: too few turns to tell
+    ++told;
+    EXPECT_GE(drawn, 0.45) << seed;
+    EXPECT_LE(drawn, 1.55) << seed;
+  }
+  EXPECT_GE(told, 4);
+}
+
 // Generated motion spans KITTI's: for each figure, the range of twelve generated 2,000-frame
 // trajectories (urban, residential and highway roads) overlaps at least half of the range of the
 // eleven KITTI sequences (the generator before road profiles covered 14 % of KITTI's mean speeds;
@@ -148,6 +168,9 @@ TEST(Trajectory, GeneratedMotionCoversKittisSpread) {
       {"roll rate sd", [](const TrajectoryStatistics& s) { return s.roll_rate_std; }},
       {"turning fast", [](const TrajectoryStatistics& s) { return s.fast_turning_fraction; }},
       {"turning slowly", [](const TrajectoryStatistics& s) { return s.slow_turning_fraction; }},
+      {"corners", [](const TrajectoryStatistics& s) { return s.corner_fraction; }},
+      {"yaw accel p95", [](const TrajectoryStatistics& s) { return s.p95_yaw_acceleration; }},
+      {"camera ahead", [](const TrajectoryStatistics& s) { return s.camera_ahead_m; }},
   };
   std::vector<TrajectoryStatistics> kitti, generated;
   for (int sequence = 0; sequence <= 10; ++sequence)
@@ -157,7 +180,8 @@ TEST(Trajectory, GeneratedMotionCoversKittisSpread) {
   for (const auto& [name, figure] : figures) {
     auto range = [&, f = figure](const std::vector<TrajectoryStatistics>& all) {
       double lo = 1e300, hi = -1e300;
-      for (const auto& s : all) lo = std::min(lo, f(s)), hi = std::max(hi, f(s));
+      for (const auto& s : all)
+        if (std::isfinite(f(s))) lo = std::min(lo, f(s)), hi = std::max(hi, f(s));  // NaN: too few turns to tell
       return std::pair<double, double>{lo, hi};
     };
     const auto [k_lo, k_hi] = range(kitti);
