@@ -175,8 +175,6 @@ struct Car {
   double target_speed, curvature = 0, target_curvature = 0;
   double pitch = 0, roll = 0, bump = 0;
   int speed_timer = 0, curve_timer = 0, stop_timer = 0;
-  // A turn (an intersection or a bend): brake to the turn's speed, then an arc of its angle. The
-  // callers draw the arguments one statement at a time: the order of a call's arguments is unspecified.
   // An intersection: a right angle of 5-14 m radius (KITTI's: 6-16 m, median 9) at the speed a
   // lateral acceleration of 0.5-3.5 m/s^2 allows (KITTI's median: 2-3), so a tight corner is taken
   // slowly (3-4 m/s at 30 deg/s and more, as in KITTI 05 and 07, and 2-3 m/s in 07).
@@ -184,6 +182,8 @@ struct Car {
     const double radius = random.uniform(5, 14);
     start_turn(kPi / 2, radius, std::min(7.5, std::sqrt(random.uniform(0.5, 3.5) * radius)));
   }
+  // A turn (an intersection or a bend): brake to the turn's speed, then an arc of its angle. The
+  // callers draw the arguments one statement at a time: the order of a call's arguments is unspecified.
   void start_turn(double angle, double radius, double entry_speed) {
     turn_left = angle;
     turn_sign = random.uniform() < 0.5 ? -1 : 1;
@@ -625,6 +625,19 @@ class Street {
     return out;
   }
 
+  // How many pairs of boxes placed from passes of the road more than kOtherPass apart stand in
+  // each other.
+  size_t overlapping_passes() const {
+    size_t count = 0;
+    for (size_t i = 0; i < boxes_.size(); ++i)
+      for (size_t j = i + 1; j < boxes_.size(); ++j) {
+        const double dx = boxes_[i].center.x() - boxes_[j].center.x(), dz = boxes_[i].center.z() - boxes_[j].center.z();
+        if (dx * dx + dz * dz > kBoxCell * kBoxCell || std::abs(placed_at_[i] - placed_at_[j]) <= kOtherPass) continue;
+        count += footprints_overlap(boxes_[i], boxes_[j]);
+      }
+    return count;
+  }
+
   // How far the base of a box within `radius` of `point` lies above or below all of the ground
   // frame `frame` sees under its footprint (its centre and corners): 0 where every box touches it.
   double worst_footing(size_t frame, const Eigen::Vector3d& point, double radius) const {
@@ -925,6 +938,10 @@ std::vector<double> object_footing_gaps(const std::vector<Pose>& poses, uint64_t
   for (size_t i = 0; i < poses.size(); i += std::max<size_t>(every, 1))
     gaps.push_back(street.worst_footing(i, poses[i].topRightCorner<3, 1>(), radius));
   return gaps;
+}
+
+size_t objects_inside_other_passes(const std::vector<Pose>& poses, uint64_t seed) {
+  return Street(poses, seed).overlapping_passes();
 }
 
 std::vector<double> camera_heights_above_road(const std::vector<Pose>& poses) {

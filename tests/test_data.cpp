@@ -459,6 +459,18 @@ TEST(Synth, ObjectsStandOnTheRoadEveryFrameSees) {
     EXPECT_LE(gap, kFootingTolerance);
 }
 
+// Where a trajectory drives a street twice (KITTI 00, 05, 06, 07 and 09 close loops), the second
+// pass's buildings, poles and cars do not stand inside the first's.
+TEST(Synth, NoObjectStandsInsideThoseOfAnotherPass) {
+  const fs::path folder = fs::path(MAGICVO_SHARED_DIR) / "kitti" / "poses";
+  MAGICVO_REQUIRE(fs::exists(folder / "07.txt"), "needs ../shared/kitti/poses (the real KITTI trajectories)");
+  for (const char* id : {"05", "07"})
+    EXPECT_EQ(objects_inside_other_passes(read_poses_file((folder / (std::string(id) + ".txt")).string()),
+                                          std::stoi(id) + 101),
+              0u)
+        << "KITTI " << id;
+}
+
 TEST(Config, DataSectionReadsAndChecks) {
   const Config config = parse_config("data:\n  root: /tmp/k\n  steps: 5\n  train: \"00 01\"\n", "d.yaml");
   EXPECT_EQ(config.data.root, "/tmp/k");
