@@ -219,11 +219,13 @@ std::vector<Pose> generate_car_trajectory(const TrajectoryOptions& o) {
 TrajectoryStatistics trajectory_statistics(const std::vector<Pose>& poses, double hz) {
   TrajectoryStatistics s;
   s.length_m = trajectory_length(poses);
-  std::vector<double> speeds, yaw_rates, pitch_rates, roll_rates;
-  for (const auto& v : relative_vectors(poses)) {
+  const auto relatives = relative_vectors(poses);
+  std::vector<double> speeds, signed_yaw_rates, yaw_rates, pitch_rates, roll_rates;
+  for (const auto& v : relatives) {
     speeds.push_back(std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) * hz);
     pitch_rates.push_back(v[3] * hz * 180 / kPi);
-    yaw_rates.push_back(std::abs(v[4]) * hz * 180 / kPi);
+    signed_yaw_rates.push_back(v[4] * hz * 180 / kPi);
+    yaw_rates.push_back(std::abs(signed_yaw_rates.back()));
     roll_rates.push_back(v[5] * hz * 180 / kPi);
   }
   if (speeds.empty()) return s;
@@ -257,9 +259,8 @@ TrajectoryStatistics trajectory_statistics(const std::vector<Pose>& poses, doubl
   }
   s.fast_turning_fraction = double(fast_turning) / speeds.size();
   s.slow_turning_fraction = double(slow_turning) / speeds.size();
-  std::vector<double> signed_yaw_rates, yaw_accelerations;
+  std::vector<double> yaw_accelerations;
   size_t corners = 0;
-  for (const auto& v : relative_vectors(poses)) signed_yaw_rates.push_back(v[4] * hz * 180 / kPi);
   for (size_t i = 0; i < speeds.size(); ++i) {
     corners += speeds[i] >= 2 && speeds[i] < 5 && yaw_rates[i] >= 25;
     if (i + 1 < speeds.size() && yaw_rates[i] > 5)
@@ -271,7 +272,7 @@ TrajectoryStatistics trajectory_statistics(const std::vector<Pose>& poses, doubl
   // camera d ahead of it moves d * yaw further sideways (to first order).
   double sum_xy = 0, sum_yy = 0;
   size_t turning = 0;
-  for (const auto& v : relative_vectors(poses)) {
+  for (const auto& v : relatives) {
     const double yaw = v[4];
     if (std::abs(yaw) < kPi / 180 || std::sqrt(v[0] * v[0] + v[2] * v[2]) * hz < 2) continue;
     const double beyond_chord = v[0] - v[2] * std::tan(yaw / 2);
