@@ -506,10 +506,9 @@ class Street {
     HostRandom random(seed * 0xD1B54A32D192ED03ull + 5);
     // Path samples every ~2 m, for clearance checks.
     std::vector<Eigen::Vector2d> path;
-    std::vector<size_t> path_frames;  // the pose each path sample comes from
-    for (size_t f = 0; f < poses.size(); ++f) {
-      const Eigen::Vector2d p(poses[f](0, 3), poses[f](2, 3));
-      if (path.empty() || (p - path.back()).norm() > 2.0) path.push_back(p), path_frames.push_back(f);
+    for (const auto& pose : poses) {
+      const Eigen::Vector2d p(pose(0, 3), pose(2, 3));
+      if (path.empty() || (p - path.back()).norm() > 2.0) path.push_back(p);
     }
     // Extend the path a little before the start and after the end, so the first and last frames
     // also look down a built street.
@@ -524,9 +523,6 @@ class Street {
     std::vector<Eigen::Vector2d> all(before.rbegin(), before.rend());
     all.insert(all.end(), path.begin(), path.end());
     all.insert(all.end(), after.begin(), after.end());
-    std::vector<size_t> frames(before.size(), 0);
-    frames.insert(frames.end(), path_frames.begin(), path_frames.end());
-    frames.insert(frames.end(), after.size(), poses.size() - 1);
     clearance_points_ = all;
     build_grid();
     // Objects every ~10 m of path on both sides.
@@ -539,13 +535,12 @@ class Street {
       const Eigen::Vector2d along = (all[i] - all[i - 1]).normalized();
       const Eigen::Vector2d across(along.y(), -along.x());  // to the right when looking along
       const double yaw = std::atan2(along.x(), along.y());
-      const size_t frame = frames[i];
       for (double side : {-1.0, 1.0}) {
         if (random.uniform() < 0.85) {  // a building, sometimes a gap
           Box b;
           const double depth = random.uniform(6, 12), length = random.uniform(7, 14), height = random.uniform(5, 18);
           const double offset = random.uniform(7.5, 15) + depth / 2;
-          place(b, ground_.height(frame, all[i].x(), all[i].y()), all[i] + side * offset * across, yaw, depth / 2, height / 2, length / 2);
+          place(b, all[i] + side * offset * across, yaw, depth / 2, height / 2, length / 2);
           b.colour = Eigen::Vector3d(random.uniform(0.35, 0.9), random.uniform(0.3, 0.8), random.uniform(0.25, 0.75));
           b.material = Material::kFacade;
           b.texture_seed = random.next();
@@ -555,14 +550,14 @@ class Street {
         }
         if (random.uniform() < 0.5) {  // a pole by the road
           Box p;
-          place(p, ground_.height(frame, all[i].x(), all[i].y()), all[i] + side * random.uniform(5.0, 6.5) * across, yaw, 0.12, random.uniform(2.5, 4.0), 0.12);
+          place(p, all[i] + side * random.uniform(5.0, 6.5) * across, yaw, 0.12, random.uniform(2.5, 4.0), 0.12);
           p.colour = Eigen::Vector3d(0.75, 0.75, 0.7) * random.uniform(0.5, 1.0);
           p.material = Material::kPole;
           add_if_clear(p, 3.5);
         }
         if (random.uniform() < 0.3) {  // a parked car
           Box c;
-          place(c, ground_.height(frame, all[i].x(), all[i].y()), all[i] + side * random.uniform(3.6, 4.4) * across + random.uniform(-3, 3) * along, yaw, 0.9, 0.75,
+          place(c, all[i] + side * random.uniform(3.6, 4.4) * across + random.uniform(-3, 3) * along, yaw, 0.9, 0.75,
                 2.1);
           c.colour = Eigen::Vector3d(random.uniform(0.05, 0.9), random.uniform(0.05, 0.9), random.uniform(0.05, 0.9));
           c.material = Material::kCar;
@@ -656,10 +651,10 @@ class Street {
   }
 
  private:
-  // Stands a box at `ground` (x, z) on the road's height `base` (y) there.
-  static void place(Box& b, double base, const Eigen::Vector2d& ground, double yaw, double half_across,
-                    double half_height, double half_along) {
-    b.center = Eigen::Vector3d(ground.x(), base - half_height, ground.y());
+  // Puts a box at `ground` (x, z); its height (y) is set per frame, by boxes_near.
+  static void place(Box& b, const Eigen::Vector2d& ground, double yaw, double half_across, double half_height,
+                    double half_along) {
+    b.center = Eigen::Vector3d(ground.x(), -half_height, ground.y());
     b.half = Eigen::Vector3d(half_across, half_height, half_along);
     b.yaw = yaw;
     b.cos_yaw = std::cos(yaw);
