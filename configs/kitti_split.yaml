@@ -2,7 +2,8 @@
 # trajectories 00, 02, 04, 06, 08 and 10 and scored on renders along 03, 05, 07 and 09
 # (scripts/kitti_trajectories.sh --train POSES_DIR makes data/kitti-rendered and runs it). These are
 # rendered frames along KITTI's motion, not KITTI's images. Keys as in configs/demo.yaml; only the
-# data and the length differ.
+# data and the length differ (4 epochs: the demo's until recipe v6, which trains it for 8; the
+# README's split figures are for 4).
 model:
   input_height: 64              # the paper: 192x640; the frames are rendered at this size
   input_width: 192

@@ -51,13 +51,23 @@ struct RoadProfile {
 // Bends: KITTI turns at 1-3 degrees per frame at 7-11 m/s as well as at intersections (4.7 % of
 // the frames of 03, 05, 07 and 09; recipe v3, without bends, had none), so the turn rate does not
 // tell the speed.
-const RoadProfile kUrban{8.5, 13, 5, 8.5, 0.16, 0.08, 0.015, 0.2, 0.12, 1.6};
+const RoadProfile kUrban{8.5, 13, 5, 8.5, 0.16, 0.08, 0.015, 0.25, 0.12, 1.6};
 const RoadProfile kResidential{9, 15, 5, 9, 0.05, 0.04, 0.012, 0.1, 0.2, 1.3};
 const RoadProfile kHighway{20, 26, 14, 20, 0.0, 0.0, 0.0025, 0.0, 0.0, 1.0};
 
 }  // namespace
 
 namespace {
+
+// How the camera sits on the car and the car on the road, drawn per trajectory (radians, and
+// radians per m/s^2). KITTI's ground truth (00-10): the camera looks 1.0-1.2 deg down against the
+// road (03: 0.35 up, 08: 1.8 down), pitches up 0.1-0.3 deg per m/s^2 of acceleration, rolls
+// 0-1.1 deg per m/s^2 out of a turn, and rolls slowly with the road by 1.3-3 deg (sd).
+struct Attitude {
+  double mount_pitch = 0, mount_roll = 0;
+  double squat_per_acceleration = 0, lean_per_acceleration = 0;
+  double camber_std = 0;
+};
 
 // The car of generate_car_trajectory, one frame at a time: its speed (cruising, slow driving,
 // stops, braking for a turn), its steering (straight stretches, bends, right-angle turns) and the
@@ -67,13 +77,15 @@ struct Car {
   // `camera_ahead` metres in front of it, so in a turn it also moves sideways, towards the inside
   // (KITTI's camera by its ground truth: 0.7-1.0 m, see TrajectoryStatistics). The axle starts
   // behind the origin, so the camera starts at it.
-  Car(const RoadProfile& road, HostRandom& random, double surface, double camera_ahead, double dt)
-      : road(road), random(random), surface(surface), camera_ahead(camera_ahead), dt(dt), z(-camera_ahead),
-        speed(random.uniform(road.slow_low, road.cruise_high)), target_speed(speed) {}
+  Car(const RoadProfile& road, HostRandom& random, double surface, double camera_ahead, const Attitude& attitude,
+      double dt)
+      : road(road), random(random), surface(surface), camera_ahead(camera_ahead), attitude(attitude), dt(dt),
+        z(-camera_ahead), speed(random.uniform(road.slow_low, road.cruise_high)), target_speed(speed) {}
 
   Pose pose() const {
     Pose pose = Pose::Identity();
-    pose.topLeftCorner<3, 3>() = rotation_from_euler(pitch, heading, roll);
+    pose.topLeftCorner<3, 3>() = rotation_from_euler(attitude.mount_pitch + pitch + squat, heading,
+                                                     attitude.mount_roll + roll + camber + lean);
     pose.topRightCorner<3, 1>() =
         Eigen::Vector3d(x + camera_ahead * std::sin(heading), bump, z + camera_ahead * std::cos(heading));
     return pose;
@@ -163,17 +175,38 @@ struct Car {
     if (heading > kPi) heading -= 2 * kPi;
     if (heading <= -kPi) heading += 2 * kPi;
     pitch = 0.97 * pitch + random.uniform(-1, 1) * 0.0028 * surface * road.bumpiness * (0.4 + 0.06 * speed);
-    roll = 0.97 * roll + random.uniform(-1, 1) * 0.0019 * surface * road.bumpiness * (0.5 + 0.05 * speed) +
-           0.02 * curvature * speed * speed * dt;
+    roll = 0.97 * roll + random.uniform(-1, 1) * 0.0019 * surface * road.bumpiness * (0.5 + 0.05 * speed);
     bump = 0.9 * bump + random.uniform(-1, 1) * 0.003;
+    // The body on its springs (a 0.3 s lag): it squats as the car speeds up and dives as it
+    // brakes, and leans out of a turn. Until recipe v6 it leaned into turns, 1.1-2.2 deg per m/s^2
+    // (KITTI: outwards, 0-1.1), which a model learnt to read the turn from and KITTI lacks.
+    const double lag = dt / 0.3;
+    squat += lag * (attitude.squat_per_acceleration * (speed - last_speed) / dt - squat);
+    lean += lag * (-attitude.lean_per_acceleration * curvature * speed * speed - lean);
+    last_speed = speed;
+    // The road's camber and crown, which change along the road (KITTI's roll keeps 0.6-0.75 of
+    // itself over 5 s): eased between values drawn every kCamberSpacing metres.
+    travelled += speed * dt;
+    while (travelled > kCamberSpacing) {
+      travelled -= kCamberSpacing;
+      camber_from = camber_to;
+      camber_to = random.uniform(-1, 1) * attitude.camber_std * std::sqrt(3.0);
+    }
+    const double f = travelled / kCamberSpacing;
+    camber = camber_from + (camber_to - camber_from) * f * f * (3 - 2 * f);
   }
 
+  static constexpr double kCamberSpacing = 50.0;
   const RoadProfile& road;
   HostRandom& random;
-  const double surface, camera_ahead, dt;
+  const double surface, camera_ahead;
+  const Attitude attitude;
+  const double dt;
   double x = 0, z, heading = 0, speed;
   double target_speed, curvature = 0, target_curvature = 0;
-  double pitch = 0, roll = 0, bump = 0;
+  double pitch = 0, roll = 0, bump = 0;             // the road's and the suspension's quick motions
+  double squat = 0, lean = 0, last_speed = 0;
+  double camber = 0, camber_from = 0, camber_to = 0, travelled = 0;
   int speed_timer = 0, curve_timer = 0, stop_timer = 0;
   // An intersection: a right angle of 5-14 m radius (KITTI's: 6-16 m, median 9) at the speed a
   // lateral acceleration of 0.5-3.5 m/s^2 allows (KITTI's median: 2-3), so a tight corner is taken
@@ -204,11 +237,24 @@ std::vector<Pose> generate_car_trajectory(const TrajectoryOptions& o) {
   const RoadProfile& road = draw < 0.45 ? kUrban : draw < 0.8 ? kResidential : kHighway;
   const double surface = random.uniform(0.6, 1.5);  // how rough this road is: KITTI's pitch rates vary 2.5x
   const double drawn_ahead = random.uniform(0.5, 1.5);  // where the camera is mounted: cars differ
-  Car car(road, random, surface, o.camera_ahead_m >= 0 ? o.camera_ahead_m : drawn_ahead, 1.0 / o.hz);
+  const double degree = kPi / 180;
+  Attitude attitude;
+  attitude.mount_pitch = random.uniform(-1.6, 0.5) * degree;
+  attitude.mount_roll = random.uniform(-0.5, 1.5) * degree;
+  attitude.squat_per_acceleration = random.uniform(0.05, 0.35) * degree;
+  attitude.lean_per_acceleration = random.uniform(-0.1, 1.0) * degree;
+  attitude.camber_std = random.uniform(0.8, 2.2) * degree;
+  Car car(road, random, surface, o.camera_ahead_m >= 0 ? o.camera_ahead_m : drawn_ahead, attitude, 1.0 / o.hz);
+  car.last_speed = car.speed;
+  car.camber_from = car.camber = random.uniform(-1, 1) * std::sqrt(3.0) * attitude.camber_std;
+  car.camber_to = random.uniform(-1, 1) * std::sqrt(3.0) * attitude.camber_std;
+  // KITTI's poses are the camera's relative to its first: with the camera pitched and rolled on
+  // the car, the level road is tilted in that frame, as it is in KITTI's.
+  const Pose first_inverse = rigid_inverse(car.pose());
   std::vector<Pose> poses;
   poses.reserve(o.frames);
   for (size_t i = 0; i < o.frames; ++i) {
-    poses.push_back(i == 0 ? Pose::Identity() : car.pose());
+    poses.push_back(i == 0 ? Pose::Identity() : Pose(first_inverse * car.pose()));
     car.drive();
     car.steer();
     car.move();
@@ -279,6 +325,37 @@ TrajectoryStatistics trajectory_statistics(const std::vector<Pose>& poses, doubl
     sum_xy += beyond_chord * yaw, sum_yy += yaw * yaw, ++turning;
   }
   s.camera_ahead_m = turning >= 20 ? sum_xy / sum_yy : std::nan("");
+  // The direction of travel over 5 m of path either side, in each moving camera's frame.
+  std::vector<double> along(poses.size(), 0.0);
+  for (size_t i = 1; i < poses.size(); ++i)
+    along[i] = along[i - 1] + (poses[i].topRightCorner<3, 1>() - poses[i - 1].topRightCorner<3, 1>()).norm();
+  std::vector<double> travel_pitch, acceleration;
+  for (size_t i = 1, lo = 0, hi = 0; i + 1 < poses.size(); ++i) {
+    while (along[i] - along[lo] > 5) ++lo;
+    while (hi + 1 < poses.size() && along[hi + 1] - along[i] <= 5) ++hi;
+    if (speeds[i] < 1 || along[hi] - along[lo] < 2) continue;
+    const Eigen::Vector3d travel = poses[i].topLeftCorner<3, 3>().transpose() *
+                                   (poses[hi].topRightCorner<3, 1>() - poses[lo].topRightCorner<3, 1>());
+    travel_pitch.push_back(std::atan2(travel.y(), travel.z()) * 180 / kPi);  // y down: above the axis is up
+    acceleration.push_back((speeds[i] - speeds[i - 1]) * hz);
+  }
+  // The slope of y on x (least squares, both centred); 0 without spread in x.
+  auto slope = [&](const std::vector<double>& x, const std::vector<double>& y) {
+    const double mx = mean(x), my = mean(y);
+    double sxy = 0, sxx = 0;
+    for (size_t i = 0; i < x.size(); ++i) sxy += (x[i] - mx) * (y[i] - my), sxx += (x[i] - mx) * (x[i] - mx);
+    return sxx > 0 ? sxy / sxx : 0.0;
+  };
+  if (!travel_pitch.empty()) {
+    s.pitch_against_travel = mean(travel_pitch);
+    s.pitch_per_acceleration = slope(acceleration, travel_pitch);
+  }
+  std::vector<double> lateral, roll;
+  for (size_t i = 0; i < speeds.size(); ++i) {
+    lateral.push_back(signed_yaw_rates[i] * kPi / 180 * speeds[i]);
+    roll.push_back(euler_from_rotation(poses[i].topLeftCorner<3, 3>()).z() * 180 / kPi);
+  }
+  s.roll_per_lateral_acceleration = slope(lateral, roll);
   return s;
 }
 

@@ -3,7 +3,7 @@
 //
 // A trajectory generator with a car's motion at 10 Hz on an urban, residential or highway road
 // (speeds, stops, bends and right-angle turns at intersections in KITTI's ranges, pitch and roll
-// from the road), and a ray caster that renders a street along any trajectory: textured asphalt
+// from the road, the camera's mounting and the car's springs), and a ray caster that renders a street along any trajectory: textured asphalt
 // on ground that follows the trajectory's rises and falls, building facades with windows at
 // varying distances from the road, poles, parked cars, and sky, seen through a pinhole camera
 // with KITTI's P2 intrinsics (scaled to the
@@ -46,6 +46,13 @@ struct TrajectoryStatistics {
   // over frames turning 1 degree or more at 2 m/s or more; NaN with fewer than 20 such frames.
   // A camera on the rear axle gives 0; KITTI's gives 0.7-1.0 m.
   double camera_ahead_m = 0;
+  // How the camera sits on the car and the car on its springs (degrees, and degrees per m/s^2):
+  // the mean angle of the camera's axis above the direction of travel (over 5 m either side)
+  // while moving; least-squares slopes of that angle on the acceleration along the road (a car
+  // squats as it speeds up), and of the roll on the lateral acceleration (yaw rate times speed:
+  // positive leans into a turn, as the generator's body did until recipe v6; KITTI's leans out).
+  double pitch_against_travel = 0;
+  double pitch_per_acceleration = 0, roll_per_lateral_acceleration = 0;
 };
 TrajectoryStatistics trajectory_statistics(const std::vector<Pose>& poses, double hz = 10.0);
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The README's main job, on a fresh machine: set-up and build, render the default dataset (KITTI
 # layout, generated car trajectories: 16 sequences for training, 04-05 held out), train the demo
-# configuration on the default OpenCL device (PoCL on a CPU-only machine; about 15 minutes on two
+# configuration on the default OpenCL device (PoCL on a CPU-only machine; 12-25 minutes on two
 # cores), evaluate on the held-out sequences and print the Table-2-style result beside the
 # zero-motion and mean-motion baselines. Everything lands in one folder, named at the end.
 #   OUT=runs/demo DEVICE=... POSES=path/to/kitti/poses scripts/demo.sh   (POSES: optional)
@@ -19,7 +19,7 @@ DEVICE_ARGS=()
 
 # The dataset: rendered once; a marker records how, so a changed recipe renders again.
 # Sequence XX is rendered from seed XX + 1; 04 and 05 are the held-out ones (configs/demo.yaml).
-RECIPE="v5 192x64 train 00-03,06-17 x 800 frames, held out 04-05 x 600 frames, seed = id + 1 (urban, residential and highway roads; bends, slow driving; corners taken slowly, the camera ahead of the axle)"
+RECIPE="v6 192x64 train 00-03,06-17 x 800 frames, held out 04-05 x 600 frames, seed = id + 1 (urban, residential and highway roads; bends, slow driving; corners taken slowly, the camera ahead of the axle; its mounting, squat, lean out of turns and the road's camber)"
 if [ "$(cat "$DATA/.rendered" 2>/dev/null)" != "$RECIPE" ]; then
   rm -rf "$DATA"
   for i in $(seq 0 17); do

@@ -150,6 +150,39 @@ TEST(Trajectory, CameraAheadOfTheAxleMovesSidewaysInTurns) {
   EXPECT_GE(told, 4);
 }
 
+// The attitude figures on hand-made trajectories at 10 Hz: a camera 1.2 deg down on a car that
+// pitches up 0.3 deg per m/s^2 as it speeds up and slows down on a level road, and one that rolls
+// 0.8 deg per m/s^2 out of weaving turns at 9 m/s. The fits find what was put in.
+TEST(Trajectory, AttitudeFiguresRecoverTheirMakings) {
+  const double degree = kPi / 180, dt = 0.1;
+  std::vector<Pose> pitching, rolling;
+  double z = 0, x = 0, heading = 0;
+  for (int i = 0; i < 2000; ++i) {
+    const double t = i * dt;
+    const double acceleration = 2 * 0.5 * std::cos(0.5 * t);  // speed 8 + 2 sin(0.5 t)
+    Pose pose = Pose::Identity();
+    pose.topLeftCorner<3, 3>() = rotation_from_euler((-1.2 + 0.3 * acceleration) * degree, 0, 0);
+    pose(2, 3) = z;
+    pitching.push_back(pose);
+    z += (8 + 2 * std::sin(0.5 * (t + dt / 2))) * dt;
+  }
+  for (int i = 0; i < 2000; ++i) {
+    const double curvature = 0.02 * std::sin(0.3 * i * dt), speed = 9;
+    Pose pose = Pose::Identity();
+    pose.topLeftCorner<3, 3>() = rotation_from_euler(0, heading, -0.8 * degree * curvature * speed * speed);
+    pose(0, 3) = x, pose(2, 3) = z;
+    rolling.push_back(pose);
+    x += speed * dt * std::sin(heading), z += speed * dt * std::cos(heading);
+    heading += curvature * speed * dt;
+  }
+  const auto p = trajectory_statistics(pitching), r = trajectory_statistics(rolling);
+  EXPECT_NEAR(p.pitch_against_travel, -1.2, 0.02);
+  EXPECT_NEAR(p.pitch_per_acceleration, 0.3, 0.01);
+  EXPECT_NEAR(p.roll_per_lateral_acceleration, 0.0, 1e-9);  // no turning
+  EXPECT_NEAR(r.roll_per_lateral_acceleration, -0.8, 0.03);
+  EXPECT_NEAR(r.pitch_against_travel, 0.0, 0.02);
+}
+
 // Generated motion spans KITTI's: for each figure, the range of twelve generated 2,000-frame
 // trajectories (urban, residential and highway roads) overlaps at least half of the range of the
 // eleven KITTI sequences (the generator before road profiles covered 14 % of KITTI's mean speeds;
@@ -171,6 +204,9 @@ TEST(Trajectory, GeneratedMotionCoversKittisSpread) {
       {"corners", [](const TrajectoryStatistics& s) { return s.corner_fraction; }},
       {"yaw accel p95", [](const TrajectoryStatistics& s) { return s.p95_yaw_acceleration; }},
       {"camera ahead", [](const TrajectoryStatistics& s) { return s.camera_ahead_m; }},
+      {"pitch vs travel", [](const TrajectoryStatistics& s) { return s.pitch_against_travel; }},
+      {"squat", [](const TrajectoryStatistics& s) { return s.pitch_per_acceleration; }},
+      {"roll per lat acc", [](const TrajectoryStatistics& s) { return s.roll_per_lateral_acceleration; }},
   };
   std::vector<TrajectoryStatistics> kitti, generated;
   for (int sequence = 0; sequence <= 10; ++sequence)

@@ -78,8 +78,9 @@ TEST(Config, KittiSplitIsTheDemoOnThePapersSequences) {
     ASSERT_EQ(a[i].first, b[i].first);
     if (a[i].second != b[i].second) differ.insert(a[i].first);
   }
+  // train.epochs: the demo trains 8 since recipe v6; the split's figures in the README were measured at 4.
   EXPECT_EQ(differ, (std::set<std::string>{"data.root", "data.train", "data.validate", "data.test", "train.validate",
-                                           "train.time_budget_minutes"}));
+                                           "train.time_budget_minutes", "train.epochs"}));
   EXPECT_EQ(parse_sequence_list(split.data.train), (std::vector<std::string>{"00", "02", "04", "06", "08", "10"}));
   EXPECT_EQ(parse_sequence_list(split.data.test), (std::vector<std::string>{"03", "05", "07", "09"}));
   EXPECT_FALSE(split.train.validate);

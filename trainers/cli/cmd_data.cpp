@@ -38,11 +38,13 @@ void synth(const SynthOptions& o) {
   fmt::print("trajectory: {:.0f} m; speed mean {:.1f}, p95 {:.1f}, max {:.1f} m/s; stopped {:.0f}% of frames; "
              "|yaw rate| mean {:.1f}, p95 {:.1f} deg/s; turning (10+ deg/s) above 7 m/s {:.1f}%, "
              "(3+ deg/s) below 3 m/s {:.1f}%, (25+ deg/s) at 2-5 m/s {:.1f}%; yaw acceleration p95 {:.0f} deg/s^2; "
-             "camera {:.2f} m ahead of the axle it turns about\n",
+             "camera {:.2f} m ahead of the axle it turns about, its axis {:.2f} deg above the direction of travel; "
+             "pitch {:.2f} deg per m/s^2 of acceleration, roll {:.2f} per m/s^2 of lateral acceleration\n",
              stats.length_m, stats.mean_speed, stats.p95_speed, stats.max_speed, 100 * stats.stopped_fraction,
              stats.mean_abs_yaw_rate, stats.p95_abs_yaw_rate, 100 * stats.fast_turning_fraction,
              100 * stats.slow_turning_fraction, 100 * stats.corner_fraction, stats.p95_yaw_acceleration,
-             stats.camera_ahead_m);
+             stats.camera_ahead_m, stats.pitch_against_travel, stats.pitch_per_acceleration,
+             stats.roll_per_lateral_acceleration);
   const auto heights = camera_heights_above_road(poses);
   const auto [low, high] = std::minmax_element(heights.begin(), heights.end());
   fmt::print("camera height above the rendered road: {:.3f} to {:.3f} m\n", *low, *high);
