@@ -80,7 +80,11 @@ struct Car {
   Car(const RoadProfile& road, HostRandom& random, double surface, double camera_ahead, const Attitude& attitude,
       double dt)
       : road(road), random(random), surface(surface), camera_ahead(camera_ahead), attitude(attitude), dt(dt),
-        z(-camera_ahead), speed(random.uniform(road.slow_low, road.cruise_high)), target_speed(speed) {}
+        z(-camera_ahead), speed(random.uniform(road.slow_low, road.cruise_high)), target_speed(speed),
+        last_speed(speed) {
+    camber_from = camber = draw_camber();  // already under way
+    camber_to = draw_camber();
+  }
 
   Pose pose() const {
     Pose pose = Pose::Identity();
@@ -190,11 +194,14 @@ struct Car {
     while (travelled > kCamberSpacing) {
       travelled -= kCamberSpacing;
       camber_from = camber_to;
-      camber_to = random.uniform(-1, 1) * attitude.camber_std * std::sqrt(3.0);
+      camber_to = draw_camber();
     }
     const double f = travelled / kCamberSpacing;
     camber = camber_from + (camber_to - camber_from) * f * f * (3 - 2 * f);
   }
+
+  // A camber of the road's spread (uniform, sd camber_std).
+  double draw_camber() { return random.uniform(-1, 1) * std::sqrt(3.0) * attitude.camber_std; }
 
   static constexpr double kCamberSpacing = 50.0;
   const RoadProfile& road;
@@ -205,7 +212,7 @@ struct Car {
   double x = 0, z, heading = 0, speed;
   double target_speed, curvature = 0, target_curvature = 0;
   double pitch = 0, roll = 0, bump = 0;             // the road's and the suspension's quick motions
-  double squat = 0, lean = 0, last_speed = 0;
+  double squat = 0, lean = 0, last_speed;
   double camber = 0, camber_from = 0, camber_to = 0, travelled = 0;
   int speed_timer = 0, curve_timer = 0, stop_timer = 0;
   // An intersection: a right angle of 5-14 m radius (KITTI's: 6-16 m, median 9) at the speed a
@@ -245,9 +252,6 @@ std::vector<Pose> generate_car_trajectory(const TrajectoryOptions& o) {
   attitude.lean_per_acceleration = random.uniform(-0.1, 1.0) * degree;
   attitude.camber_std = random.uniform(0.8, 2.2) * degree;
   Car car(road, random, surface, o.camera_ahead_m >= 0 ? o.camera_ahead_m : drawn_ahead, attitude, 1.0 / o.hz);
-  car.last_speed = car.speed;
-  car.camber_from = car.camber = random.uniform(-1, 1) * std::sqrt(3.0) * attitude.camber_std;
-  car.camber_to = random.uniform(-1, 1) * std::sqrt(3.0) * attitude.camber_std;
   // KITTI's poses are the camera's relative to its first: with the camera pitched and rolled on
   // the car, the level road is tilted in that frame, as it is in KITTI's.
   const Pose first_inverse = rigid_inverse(car.pose());
@@ -262,6 +266,52 @@ std::vector<Pose> generate_car_trajectory(const TrajectoryOptions& o) {
   return poses;
 }
 
+namespace {
+
+double mean(const std::vector<double>& v) {
+  double sum = 0;
+  for (double x : v) sum += x;
+  return sum / v.size();
+}
+
+// The slope of y on x (least squares, both centred); 0 without spread in x.
+double least_squares_slope(const std::vector<double>& x, const std::vector<double>& y) {
+  const double mx = mean(x), my = mean(y);
+  double sxy = 0, sxx = 0;
+  for (size_t i = 0; i < x.size(); ++i) sxy += (x[i] - mx) * (y[i] - my), sxx += (x[i] - mx) * (x[i] - mx);
+  return sxx > 0 ? sxy / sxx : 0.0;
+}
+
+// TrajectoryStatistics' attitude figures, from the speeds (m/s) and signed yaw rates (deg/s) of
+// the relative poses.
+void add_attitude_figures(const std::vector<Pose>& poses, const std::vector<double>& speeds,
+                          const std::vector<double>& signed_yaw_rates, double hz, TrajectoryStatistics& s) {
+  // The direction of travel over 5 m of path either side, in each moving camera's frame.
+  const std::vector<double> along = trajectory_distances(poses);
+  std::vector<double> travel_pitch, acceleration;
+  for (size_t i = 1, lo = 0, hi = 0; i + 1 < poses.size(); ++i) {
+    while (along[i] - along[lo] > 5) ++lo;
+    while (hi + 1 < poses.size() && along[hi + 1] - along[i] <= 5) ++hi;
+    if (speeds[i] < 1 || along[hi] - along[lo] < 2) continue;
+    const Eigen::Vector3d travel = poses[i].topLeftCorner<3, 3>().transpose() *
+                                   (poses[hi].topRightCorner<3, 1>() - poses[lo].topRightCorner<3, 1>());
+    travel_pitch.push_back(std::atan2(travel.y(), travel.z()) * 180 / kPi);  // y down: above the axis is up
+    acceleration.push_back((speeds[i] - speeds[i - 1]) * hz);
+  }
+  if (!travel_pitch.empty()) {
+    s.pitch_against_travel = mean(travel_pitch);
+    s.pitch_per_acceleration = least_squares_slope(acceleration, travel_pitch);
+  }
+  std::vector<double> lateral, roll;
+  for (size_t i = 0; i < speeds.size(); ++i) {
+    lateral.push_back(signed_yaw_rates[i] * kPi / 180 * speeds[i]);
+    roll.push_back(euler_from_rotation(poses[i].topLeftCorner<3, 3>()).z() * 180 / kPi);
+  }
+  s.roll_per_lateral_acceleration = least_squares_slope(lateral, roll);
+}
+
+}  // namespace
+
 TrajectoryStatistics trajectory_statistics(const std::vector<Pose>& poses, double hz) {
   TrajectoryStatistics s;
   s.length_m = trajectory_length(poses);
@@ -275,11 +325,6 @@ TrajectoryStatistics trajectory_statistics(const std::vector<Pose>& poses, doubl
     roll_rates.push_back(v[5] * hz * 180 / kPi);
   }
   if (speeds.empty()) return s;
-  auto mean = [](const std::vector<double>& v) {
-    double sum = 0;
-    for (double x : v) sum += x;
-    return sum / v.size();
-  };
   auto percentile = [](std::vector<double> v, double p) {
     std::sort(v.begin(), v.end());
     return v[std::min(v.size() - 1, size_t(p * (v.size() - 1)))];
@@ -325,37 +370,7 @@ TrajectoryStatistics trajectory_statistics(const std::vector<Pose>& poses, doubl
     sum_xy += beyond_chord * yaw, sum_yy += yaw * yaw, ++turning;
   }
   s.camera_ahead_m = turning >= 20 ? sum_xy / sum_yy : std::nan("");
-  // The direction of travel over 5 m of path either side, in each moving camera's frame.
-  std::vector<double> along(poses.size(), 0.0);
-  for (size_t i = 1; i < poses.size(); ++i)
-    along[i] = along[i - 1] + (poses[i].topRightCorner<3, 1>() - poses[i - 1].topRightCorner<3, 1>()).norm();
-  std::vector<double> travel_pitch, acceleration;
-  for (size_t i = 1, lo = 0, hi = 0; i + 1 < poses.size(); ++i) {
-    while (along[i] - along[lo] > 5) ++lo;
-    while (hi + 1 < poses.size() && along[hi + 1] - along[i] <= 5) ++hi;
-    if (speeds[i] < 1 || along[hi] - along[lo] < 2) continue;
-    const Eigen::Vector3d travel = poses[i].topLeftCorner<3, 3>().transpose() *
-                                   (poses[hi].topRightCorner<3, 1>() - poses[lo].topRightCorner<3, 1>());
-    travel_pitch.push_back(std::atan2(travel.y(), travel.z()) * 180 / kPi);  // y down: above the axis is up
-    acceleration.push_back((speeds[i] - speeds[i - 1]) * hz);
-  }
-  // The slope of y on x (least squares, both centred); 0 without spread in x.
-  auto slope = [&](const std::vector<double>& x, const std::vector<double>& y) {
-    const double mx = mean(x), my = mean(y);
-    double sxy = 0, sxx = 0;
-    for (size_t i = 0; i < x.size(); ++i) sxy += (x[i] - mx) * (y[i] - my), sxx += (x[i] - mx) * (x[i] - mx);
-    return sxx > 0 ? sxy / sxx : 0.0;
-  };
-  if (!travel_pitch.empty()) {
-    s.pitch_against_travel = mean(travel_pitch);
-    s.pitch_per_acceleration = slope(acceleration, travel_pitch);
-  }
-  std::vector<double> lateral, roll;
-  for (size_t i = 0; i < speeds.size(); ++i) {
-    lateral.push_back(signed_yaw_rates[i] * kPi / 180 * speeds[i]);
-    roll.push_back(euler_from_rotation(poses[i].topLeftCorner<3, 3>()).z() * 180 / kPi);
-  }
-  s.roll_per_lateral_acceleration = slope(lateral, roll);
+  add_attitude_figures(poses, speeds, signed_yaw_rates, hz, s);
   return s;
 }
 

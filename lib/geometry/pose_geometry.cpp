@@ -52,6 +52,13 @@ std::vector<Pose> compose_trajectory(const std::vector<PoseVector>& relatives, c
   return poses;
 }
 
+std::vector<double> trajectory_distances(const std::vector<Pose>& poses) {
+  std::vector<double> distance = {0.0};
+  for (size_t i = 1; i < poses.size(); ++i)
+    distance.push_back(distance.back() + (poses[i].topRightCorner<3, 1>() - poses[i - 1].topRightCorner<3, 1>()).norm());
+  return distance;
+}
+
 double trajectory_length(const std::vector<Pose>& poses) {
   double length = 0;
   for (size_t i = 1; i < poses.size(); ++i)

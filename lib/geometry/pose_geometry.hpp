@@ -39,6 +39,8 @@ std::vector<PoseVector> relative_vectors(const std::vector<Pose>& poses);
 std::vector<Pose> compose_trajectory(const std::vector<PoseVector>& relatives, const Pose& start = Pose::Identity());
 
 // Distance travelled: the sum of the translation steps between consecutive poses.
+// The distance along the path to each pose from the first (the devkit's trajectoryDistances).
+std::vector<double> trajectory_distances(const std::vector<Pose>& poses);
 double trajectory_length(const std::vector<Pose>& poses);
 
 }  // namespace magicvo

@@ -16,13 +16,6 @@ namespace {
 constexpr double kLengths[] = {100, 200, 300, 400, 500, 600, 700, 800};
 constexpr size_t kStepSize = 10;
 
-std::vector<double> trajectory_distances(const std::vector<Pose>& poses) {
-  std::vector<double> distance = {0.0};
-  for (size_t i = 1; i < poses.size(); ++i)
-    distance.push_back(distance.back() + (poses[i].topRightCorner<3, 1>() - poses[i - 1].topRightCorner<3, 1>()).norm());
-  return distance;
-}
-
 long last_frame_from_segment_length(const std::vector<double>& distance, size_t first, double length) {
   for (size_t i = first; i < distance.size(); ++i)
     if (distance[i] > distance[first] + length) return long(i);
