@@ -77,14 +77,9 @@ void train_steps(int ranks, const std::string& config, const fs::path& out, size
   ASSERT_EQ(status, 0) << output;
 }
 
-// Every dataset of the checkpoints equal: the parameters and the best score within `tolerance`
-// relative to the tensor's norm (0: bit for bit), the optimizer's state within 8 x tolerance; the
-// step, stream and loader exactly. Prints the largest relative difference seen. Why 8: the second
-// moments are squared gradients, so twice the gradients' relative error, and the gradients differ
-// by more than the weights do (a step moves a weight by at most about the learning rate). Measured:
-// 1.5e-6 after one step of the tiny model, in conv1's bias, a sum of 24,576 terms; after 12 steps
-// on the recipe v4 test sequences, 5.2e-6 in conv6's second moments on 2 then 1 ranks (the
-// weights within 1e-6), where the v3 sequences had stayed within 4e-6.
+// Every dataset of the checkpoints equal: the parameters, the optimizer's state and the best score
+// within `tolerance` relative to the tensor's norm (0: bit for bit); the step, stream and loader
+// exactly. Prints the largest relative difference seen.
 void expect_same_checkpoint(const std::string& a, const std::string& b, double tolerance) {
   const auto x = contents(a), y = contents(b);
   ASSERT_EQ(x.size(), y.size());
@@ -104,7 +99,7 @@ void expect_same_checkpoint(const std::string& a, const std::string& b, double t
     const double relative = norm > 0 ? std::sqrt(difference / norm) : std::sqrt(difference);
     if (relative > worst) worst = relative, worst_name = name;
     if (computed && tolerance > 0)
-      EXPECT_LE(relative, optimizer ? 8 * tolerance : tolerance) << name << ": " << a << " against " << b;
+      EXPECT_LE(relative, tolerance) << name << ": " << a << " against " << b;
     else
       EXPECT_EQ(values, other) << name << ": " << a << " against " << b;
   }
@@ -127,21 +122,46 @@ std::vector<std::string> logged_losses(const fs::path& log) {
   return losses;
 }
 
+// The tests of N ranks against one process are tests of logic (the mean over the global batch,
+// each window's dropout stream, every rank's share summed), so they train in double
+// (train.precision), where the order of a sum cannot decide them. The two sum the batch's
+// gradients in another order (per rank, then across ranks). Reordering a sum of n terms moves it by
+// at most 2 n u sum|terms| (u = 2^-53); the longest sums are conv1's, n = 4 windows x 3 pairs x
+// 32 x 64 = 24,576: 5.5e-12 of sum|terms|, and 5.5e-9 of the gradient for one whose terms cancel
+// to 1/1000 of their magnitudes. Adam turns a gradient's relative error d into at most 2 d lr in
+// the step (m and sqrt(v) carry it once each): over 12 steps 24 d lr = 1.3e-10 per element, against
+// a tensor norm of at least 12 lr (conv1's bias starts at zero and moves about lr a step): 1.1e-8
+// relative, the optimizer's state d = 5.5e-9. Allowing 10x for the steps' own growth of
+// differences: 1e-7. A logic error moves a tensor by 1e-3 or more (the test broken on purpose:
+// see docs/testing.md).
+constexpr double kRanksTolerance = 1e-7;
+
+std::string double_config(const fs::path& folder) { return distributed_config(folder, {{"train.precision", "double"}}); }
+
+// The logged loss and gradient norm: equal to one unit of their sixth significant digit (the log's
+// {:.6g}; the values themselves agree to the tolerance above).
+void expect_same_logged(const std::string& a, const std::string& b, size_t step) {
+  const double x = std::stod(a), y = std::stod(b);
+  const double unit = std::pow(10.0, std::floor(std::log10(std::max(std::abs(x), 1e-300))) - 5);
+  EXPECT_LE(std::abs(x - y), unit * (1 + 1e-9)) << "step " << step << ": " << a << " against " << b;
+}
+
 TEST(Distributed, TwoRanksOfTwoWindowsTrainAsOneProcessOfFour) {
   if (!mpi_available()) GTEST_SKIP() << "no MPI in this build";
   const fs::path out = scratch("equivalence");
-  const std::string config = distributed_config(out);
+  const std::string config = double_config(out);
   // 8 steps: over the end of epoch 1 (5 steps of 4 windows), so its validation runs split too.
   train_steps(1, config, out / "one", 8);
   train_steps(2, config, out / "two", 8);
-  // Float tolerance: the two sum the batch's gradients in a different order (per rank, then
-  // across ranks), so they differ in the last bits, which Adam's steps carry on.
-  expect_same_checkpoint((out / "one/last.h5").string(), (out / "two/last.h5").string(), 1e-6);
+  expect_same_checkpoint((out / "one/last.h5").string(), (out / "two/last.h5").string(), kRanksTolerance);
   const auto one = logged_losses(out / "one/train_log.csv"), two = logged_losses(out / "two/train_log.csv");
   ASSERT_EQ(one.size(), 8u);
   ASSERT_EQ(two.size(), 8u);
-  for (size_t i = 0; i < one.size(); ++i)
-    EXPECT_NEAR(std::stod(one[i]), std::stod(two[i]), 1e-4 * std::stod(one[i])) << "step " << i + 1;
+  for (size_t i = 0; i < one.size(); ++i) {
+    const size_t comma = one[i].find(','), comma2 = two[i].find(',');
+    expect_same_logged(one[i].substr(0, comma), two[i].substr(0, comma2), i + 1);
+    expect_same_logged(one[i].substr(comma + 1), two[i].substr(comma2 + 1), i + 1);
+  }
   // Rank 0 alone writes: one set of logs and checkpoints, and the validation of epoch 1 agrees.
   EXPECT_EQ(read_file(out / "one/validation_log.csv").substr(0, 40), read_file(out / "two/validation_log.csv").substr(0, 40));
 }
@@ -164,15 +184,15 @@ TEST(Distributed, TwoRankRunsRepeatBitForBit) {
 TEST(Distributed, AResumedRunContinuesOnAnotherNumberOfRanks) {
   if (!mpi_available()) GTEST_SKIP() << "no MPI in this build";
   const fs::path out = scratch("resize");
-  const std::string config = distributed_config(out);
+  const std::string config = double_config(out);  // see kRanksTolerance
   train_steps(1, config, out / "straight", 12);
   train_steps(2, config, out / "resized", 6);
   train_steps(1, config, out / "resized", 6, (out / "resized/last.h5").string());
-  expect_same_checkpoint((out / "straight/last.h5").string(), (out / "resized/last.h5").string(), 1e-6);
+  expect_same_checkpoint((out / "straight/last.h5").string(), (out / "resized/last.h5").string(), kRanksTolerance);
   // And the other way: 1 rank, then 3 (a last batch of 4 windows over 3 ranks: 2, 1, 1).
   train_steps(1, config, out / "grown", 6);
   train_steps(3, config, out / "grown", 6, (out / "grown/last.h5").string());
-  expect_same_checkpoint((out / "straight/last.h5").string(), (out / "grown/last.h5").string(), 1e-6);
+  expect_same_checkpoint((out / "straight/last.h5").string(), (out / "grown/last.h5").string(), kRanksTolerance);
 }
 
 // The process of rank `rank` among the children of mpirun `launcher` (Open MPI sets

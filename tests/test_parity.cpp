@@ -5,11 +5,14 @@
 // step. Skipped, with a message, where python3-torch or python3-h5py is not installed.
 //
 // Tolerances (each difference relative to the largest magnitude of the compared tensor):
-//   double: 1e-12 for outputs, loss, gradients and norm, 1e-12 absolute for the updated parameters
-//           (seen: 1e-16, 0, 1.2e-15, 4e-16, 2.7e-14);
-//   float:  1e-4 for gradients, 1e-5 for outputs and loss (seen: 1e-6, 8e-8, 3e-8); the update lr * g / sqrt(g^2) = lr * sign(g)
-//           of Adagrad's first step amplifies float error in tiny gradients, so updated parameters
-//           are compared only where |g| > 1e-3 * max |g|, to 1e-6 absolute.
+//   double: 1e-12 for outputs, loss, gradients and norm; float: 1e-5 for outputs and loss, 1e-4 for
+//   gradients. Two implementations summing n products in another order differ by about
+//   lambda sqrt(n) u sum|terms| (the probabilistic bound of Higham and Mary, lambda ~ 10); the
+//   longest sums here are conv1's weight gradient, n = B T 32 64 = 12,288 positions, so
+//   10 * 111 * u * sum|terms|: 1.2e-13 (double, u = 1.1e-16) and 6.6e-5 (float, u = 6e-8) of
+//   sum|terms|, which the tolerances allow to be up to 8 times (double) and 1.5 times (float) the
+//   tensor's largest value. The parameters after the step are held to a bound of their own, per
+//   element, from Adagrad's sensitivity (see replay).
 // The figures seen are printed.
 #include <gtest/gtest.h>
 
@@ -17,6 +20,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <limits>
 
 #include <fmt/format.h>
 
@@ -104,16 +108,44 @@ void replay(const std::string& path, const ParityRun& run, double output_tol, do
   const double torch_norm = file.read<double>("/grad_norm")[0];
   optimizer->step();
 
-  double worst_param = 0;
+  // The updated parameters, each against a bound of its own. Adagrad's first step from a zero sum
+  // is p' = p - lr * h / (|h| + eps), h = c * g the clipped gradient (c = max_norm / (norm + 1e-6)
+  // when the norm is over max_norm, else 1; 1 outside the clipped set). Its sensitivity to h is
+  // lr * eps / (|h| + eps)^2: nothing for a large gradient, lr / eps (1e8 lr) for one near zero, whose
+  // sign rounding decides (DeepVO's conv biases before batch norm: their true gradient is 0). The
+  // error in h is at most 2 * grad_tol * c * max|g| (the gradient's, checked above to grad_tol of
+  // the tensor's largest, and the coefficient's, the norm's grad_tol). Then the arithmetic: each
+  // side rounds the update lr h / (sqrt(h^2) + eps) six times (c g, the square, the root, + eps, the
+  // division, lr x), 6 u of lr, and the subtraction once, u of |p'| <= |p| + lr; in float the
+  // parameter's load from the float64 file adds u |p|. Both sides: 2 (6 u lr + u (|p| + lr)) + u |p|.
+  // So element i is held to
+  //   2 lr eps grad_tol c max|g| / (c |g_i| + eps)^2 + u (3 |p_i| + 14 lr),
+  // u the unit roundoff of T (float's when it is float: PyTorch's side is float64, its share is less).
+  // A bound from measurements would not do: one machine saw 0.73e-12 where another saw 3.1e-12.
+  const ParameterList<T> in_clip = clipped_parameters(model, clip);
+  const double clip_coefficient =
+      clip.max_norm > 0 && torch_norm > clip.max_norm ? clip.max_norm / (torch_norm + 1e-6) : 1.0;
+  const double u = std::numeric_limits<T>::epsilon() / 2, lr = adagrad.learning_rate, eps = adagrad.adagrad_eps;
+  double worst_param = 0;  // the largest difference as a share of its bound
+  std::string worst_param_name;
   for (auto* p : model.parameters()) {
     const auto after = p->value.download();
+    const auto before = file.read<double>("/params/" + p->name);
     const auto want = file.read<double>("/params_after/" + p->name);
     const auto grad = file.read<double>("/grads/" + p->name);
+    const double c = std::find(in_clip.begin(), in_clip.end(), p) != in_clip.end() ? clip_coefficient : 1.0;
     double grad_scale = 0;
     for (double g : grad) grad_scale = std::max(grad_scale, std::abs(g));
+    size_t failures = 0;
     for (size_t i = 0; i < want.size(); ++i) {
-      if (!std::is_same_v<T, double> && std::abs(grad[i]) <= 1e-3 * grad_scale) continue;
-      worst_param = std::max(worst_param, std::abs(double(after[i]) - want[i]));
+      const double h = c * std::abs(grad[i]);
+      const double bound = 2 * lr * eps * grad_tol * c * grad_scale / ((h + eps) * (h + eps)) +
+                           u * (3 * std::abs(before[i]) + 14 * lr);
+      const double share = std::abs(double(after[i]) - want[i]) / bound;
+      if (share > worst_param) worst_param = share, worst_param_name = p->name;
+      if (share > 1 && failures++ < 3)
+        ADD_FAILURE() << p->name << "[" << i << "] after the step: " << double(after[i]) << " against " << want[i]
+                      << " (gradient " << grad[i] << "), bound " << bound;
     }
   }
   // The batch norms' running statistics after the training pass (DeepVO), relative to their scale.
@@ -124,15 +156,14 @@ void replay(const std::string& path, const ParityRun& run, double output_tol, do
     worst_buffer = std::max(worst_buffer, d);
   }
   const char* precision = std::is_same_v<T, double> ? "double" : "float";
-  std::printf("parity (%s): output %.2e, loss %.2e, worst gradient %.2e (%s), norm %.2e, params after step %.2e, "
-              "buffers %.2e\n",
+  std::printf("parity (%s): output %.2e, loss %.2e, worst gradient %.2e (%s), norm %.2e, params after step %.2f of "
+              "their bound (%s), buffers %.2e\n",
               precision, output_difference, std::abs(loss - torch_loss) / std::abs(torch_loss), worst_grad,
-              worst_name.c_str(), std::abs(norm - torch_norm) / torch_norm, worst_param, worst_buffer);
+              worst_name.c_str(), std::abs(norm - torch_norm) / torch_norm, worst_param, worst_param_name.c_str(),
+              worst_buffer);
   EXPECT_LE(output_difference, output_tol);
   EXPECT_LE(std::abs(loss - torch_loss), output_tol * std::abs(torch_loss));
   EXPECT_LE(std::abs(norm - torch_norm), grad_tol * torch_norm);
-  const double param_tol = std::is_same_v<T, double> ? 1e-12 : 1e-6;
-  EXPECT_LE(worst_param, param_tol);
 
   // The library's training_step gives the same parameters as the steps above.
   MagicVO<T> again(context, run.model);

@@ -213,6 +213,7 @@ void read_train(const YAML::Node& root, const std::string& source, Config& confi
   t.inference_window = train.count("inference_window", t.inference_window, 0, 1 << 20);
   t.pretrained = train.text("pretrained", t.pretrained);
   t.freeze_encoder = train.flag("freeze_encoder", t.freeze_encoder);
+  t.precision = train.choice("precision", t.precision);
   train.finish();
 }
 
@@ -341,6 +342,7 @@ std::vector<std::pair<std::string, std::string>> config_values(const Config& c) 
           {"train.inference_window", std::to_string(t.inference_window)},
           {"train.pretrained", t.pretrained},
           {"train.freeze_encoder", flag(t.freeze_encoder)},
+          {"train.precision", name_of(t.precision)},
           {"loss.rotation_weight", number(c.loss.rotation_weight)},
           {"optimizer.type", name_of(o.type)},
           {"optimizer.learning_rate", number(o.learning_rate)},
@@ -368,7 +370,7 @@ std::vector<std::pair<std::string, std::string>> config_values(const Config& c) 
 std::string config_to_yaml(const Config& config) {
   static const std::set<std::string> text_keys = {"model.encoder_init", "data.root",     "data.camera",
                                                   "data.train",         "data.validate", "data.test",
-                                                  "train.pretrained",   "optimizer.type", "optimizer.schedule",
+                                                  "train.pretrained",   "train.precision",    "optimizer.type", "optimizer.schedule",
                                                   "clip.scope",         "gemm.backend",   "distributed.devices"};
   YAML::Emitter out;
   out << YAML::BeginMap;

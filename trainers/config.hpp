@@ -32,6 +32,15 @@ struct DataConfig {
   double mirror = 0;         // share of training windows flipped left-right, their motion mirrored (0: none)
 };
 
+// The arithmetic a training run computes in. Float is the product; double makes rounding ~1e-9 of
+// float's, so that tests of logic (N ranks against one process, a resume on another number of
+// ranks) are decided by the logic and not by the order of a sum (docs: every layer has a double
+// build, checked against finite differences). A double run writes double checkpoints; eval,
+// predict and the API load them into the float model.
+enum class Precision { kFloat, kDouble };
+inline constexpr EnumNames<Precision, 2> kPrecisionNames{{{Precision::kFloat, "float"}, {Precision::kDouble, "double"}}};
+constexpr const auto& enum_names(Precision) { return kPrecisionNames; }
+
 // The training run (trainers/trainer).
 struct TrainConfig {
   size_t epochs = 10;
@@ -42,6 +51,7 @@ struct TrainConfig {
   size_t inference_window = 0;      // pairs per forward pass when predicting whole sequences (0: data.steps)
   std::string pretrained;           // FlowNetS weights (HDF5, conv1.0.weight ...) for the encoder
   bool freeze_encoder = false;      // keep the encoder's weights fixed
+  Precision precision = Precision::kFloat;  // train.precision: float | double
 };
 
 // Data-parallel training over MPI (lib/dist, trainers/trainer): how the ranks exchange gradients

@@ -32,7 +32,8 @@ LoadedModel load_trained_model(const std::string& checkpoint, const std::string&
   return loaded;
 }
 
-SequencePrediction predict_sequence(MagicVO<float>& model, const KittiSequence& sequence, const FrameSize& size,
+template <typename T>
+SequencePrediction predict_sequence(MagicVO<T>& model, const KittiSequence& sequence, const FrameSize& size,
                                     const NormalizationStats& stats, size_t window, size_t batch) {
   const size_t pairs = sequence.frames() - 1;
   if (pairs == 0) fail("predict: sequence {} has a single frame", sequence.id);
@@ -46,7 +47,7 @@ SequencePrediction predict_sequence(MagicVO<float>& model, const KittiSequence& 
   for (size_t b = 0; b < loader.batches_per_epoch(); ++b) {
     const Batch input = loader.next();
     const Shape shape = {input.batch, steps + 1, kFrameChannels, size.height, size.width};
-    const auto frames = Tensor<float>::from_host(context, shape, input.frames);
+    const auto frames = Tensor<T>::from_host(context, shape, std::vector<T>(input.frames.begin(), input.frames.end()));
     const auto poses = model.forward(frames, Pass::evaluation()).download();
     for (size_t w = 0; w < input.batch; ++w)
       for (size_t t = 0; t < steps; ++t) {
@@ -78,7 +79,8 @@ MotionStatistics motion_statistics(const Split& split) {
   return out;
 }
 
-Evaluation evaluate_split(MagicVO<float>& model, const Split& split, const FrameSize& size,
+template <typename T>
+Evaluation evaluate_split(MagicVO<T>& model, const Split& split, const FrameSize& size,
                           const NormalizationStats& stats, size_t window, size_t batch, const PoseVector& mean,
                           double rotation_weight, Communicator* world) {
   Evaluation out;
@@ -153,6 +155,15 @@ Evaluation evaluate_split(MagicVO<float>& model, const Split& split, const Frame
   out.loss = loss_sum / double(std::max<size_t>(pair_count, 1));
   return out;
 }
+
+template SequencePrediction predict_sequence<float>(MagicVO<float>&, const KittiSequence&, const FrameSize&,
+                                                   const NormalizationStats&, size_t, size_t);
+template SequencePrediction predict_sequence<double>(MagicVO<double>&, const KittiSequence&, const FrameSize&,
+                                                    const NormalizationStats&, size_t, size_t);
+template Evaluation evaluate_split<float>(MagicVO<float>&, const Split&, const FrameSize&, const NormalizationStats&,
+                                          size_t, size_t, const PoseVector&, double, Communicator*);
+template Evaluation evaluate_split<double>(MagicVO<double>&, const Split&, const FrameSize&, const NormalizationStats&,
+                                           size_t, size_t, const PoseVector&, double, Communicator*);
 
 std::string format_table(const Evaluation& e) {
   std::string out = fmt::format("{:<6} | {:>9} {:>9} | {:>9} {:>9} | {:>9} {:>9} | {:>9}\n", "", e.architecture, "",

@@ -25,7 +25,9 @@ struct SequencePrediction {
 // Predicts every pair of a sequence, `window` pairs per forward pass (windows back to back, the
 // last one aligned to the sequence's end; a pair in two windows keeps the first prediction), or
 // the whole sequence in one pass when `window` is 0. `batch` windows go through together.
-SequencePrediction predict_sequence(MagicVO<float>& model, const KittiSequence& sequence, const FrameSize& size,
+// T: the model's arithmetic (float; double in a train.precision: double run's validation).
+template <typename T>
+SequencePrediction predict_sequence(MagicVO<T>& model, const KittiSequence& sequence, const FrameSize& size,
                                     const NormalizationStats& stats, size_t window, size_t batch);
 
 // The mean and standard deviation (population) of each component of the relative poses of the
@@ -72,7 +74,8 @@ LoadedModel load_trained_model(const std::string& checkpoint, const std::string&
 
 // With a distributed `world`, rank r predicts sequences r, r + N, ... and the predictions are
 // gathered: every rank returns the same evaluation.
-Evaluation evaluate_split(MagicVO<float>& model, const Split& split, const FrameSize& size,
+template <typename T>
+Evaluation evaluate_split(MagicVO<T>& model, const Split& split, const FrameSize& size,
                           const NormalizationStats& stats, size_t window, size_t batch, const PoseVector& mean,
                           double rotation_weight, Communicator* world = nullptr);
 

@@ -13,6 +13,7 @@
 #include <fstream>
 #include <optional>
 #include <sstream>
+#include <type_traits>
 
 #include "blas/gemm.hpp"
 #include "trainers/config.hpp"
@@ -57,7 +58,8 @@ class StopOnSignal {
 // FlowNetPytorch's names sit at the top level of a converted file (scripts/convert_flownet.py);
 // decoder keys are ignored. A file of a whole model (scripts/import_torch.py: the Bi-LSTM's and the
 // head's parameters too) starts the whole model from it, for fine-tuning a model trained elsewhere.
-void load_pretrained(MagicVO<float>& model, const std::string& path, bool say) {
+template <typename T>
+void load_pretrained(MagicVO<T>& model, const std::string& path, bool say) {
   const Hdf5File file(path, Hdf5File::Mode::kRead);
   load_state(file, "", model.encoder().state(), /*strict=*/false);
   const bool whole = file.exists("/" + model.lstm().parameters().front()->name) ||
@@ -116,9 +118,10 @@ NormalizationStats shared_stats(Communicator& world, NormalizationStats stats) {
 // The parameters' sums of squares on every rank, compared bit for bit with rank 0's: the ranks
 // apply the same updates to the same values, so any difference is a fault (a device computing
 // wrongly, memory corrupted), and the run stops naming it.
-void check_ranks_agree(Communicator& world, MagicVO<float>& model, uint64_t step) {
-  const ParameterList<float> parameters = model.parameters();
-  std::vector<const Tensor<float>*> values;
+template <typename T>
+void check_ranks_agree(Communicator& world, MagicVO<T>& model, uint64_t step) {
+  const ParameterList<T> parameters = model.parameters();
+  std::vector<const Tensor<T>*> values;
   for (auto* p : parameters) values.push_back(&p->value);
   const std::vector<double> sums = sums_of_squares(values);
   const auto all = world.gather_all(sums.data(), sums.size() * sizeof(double), "comparing the ranks' parameters");
@@ -166,13 +169,14 @@ namespace {
 // One run of `magicvo train`. The constructor sets it up in a fixed order that every rank follows
 // (the collective calls among them); run() is the loop: a step, its log row, the epoch's end
 // (validation and checkpoints), a periodic checkpoint, the ranks' agreement, and whether to stop.
+// T: the arithmetic of the model, its gradients and optimizer state (train.precision).
+template <typename T>
 class Trainer {
  public:
-  explicit Trainer(const TrainOptions& options);
+  Trainer(const TrainOptions& options, Config config);
   TrainResult run();
 
  private:
-  void read_configuration();
   void open_data();
   void build_model();
   void start_or_resume_state();
@@ -199,11 +203,11 @@ class Trainer {
   FrameSize size_;
   NormalizationStats stats_;
   std::optional<Context> context_;
-  std::unique_ptr<MagicVO<float>> model_;
-  ParameterList<float> trained_;
+  std::unique_ptr<MagicVO<T>> model_;
+  ParameterList<T> trained_;
   std::unique_ptr<WindowLoader> loader_;
-  std::unique_ptr<Optimizer<float>> optimizer_;
-  std::unique_ptr<GradientExchange<float>> exchange_;
+  std::unique_ptr<Optimizer<T>> optimizer_;
+  std::unique_ptr<GradientExchange<T>> exchange_;
   std::unique_ptr<RunLogs> logs_;
   TrainResult result_;
   bool terminal_ = false;  // a progress line redrawn in place
@@ -211,8 +215,9 @@ class Trainer {
   uint64_t first_step_ = 0;
 };
 
-Trainer::Trainer(const TrainOptions& options) : o_(options), world_(Communicator::world()), root_(world_.is_root()) {
-  read_configuration();
+template <typename T>
+Trainer<T>::Trainer(const TrainOptions& options, Config config)
+    : o_(options), world_(Communicator::world()), root_(world_.is_root()), config_(std::move(config)) {
   // A resumed run must be the same run: settled before any data is read.
   if (!o_.resume.empty()) {
     state_ = read_checkpoint_state(o_.resume);
@@ -228,20 +233,11 @@ Trainer::Trainer(const TrainOptions& options) : o_(options), world_(Communicator
   terminal_ = root_ && !o_.quiet && ::isatty(STDERR_FILENO);
 }
 
-// The file, then the command line's overrides; nothing is computed before the output folder takes files.
-void Trainer::read_configuration() {
-  config_ = load_config(o_.config);
-  world_.set_timeout(config_.distributed.timeout_seconds);
-  if (!o_.data.empty()) config_.data.root = o_.data;
-  if (!o_.pretrained.empty()) config_.train.pretrained = o_.pretrained;
-  if (o_.freeze_encoder) config_.train.freeze_encoder = true;
-  if (o_.max_steps) config_.train.max_steps = o_.max_steps;
-  if (root_) check_writable(o_.out);
-}
 
 // Every sequence and image header is checked before step 1 (a fingerprint beside the data makes the
 // second run quick). The root goes first, so that the other ranks find its fingerprint and statistics cache.
-void Trainer::open_data() {
+template <typename T>
+void Trainer<T>::open_data() {
   const DataConfig& d = config_.data;
   train_split_ = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.train), true, d.camera));
   motion_ = motion_statistics(*train_split_);
@@ -265,18 +261,21 @@ void Trainer::open_data() {
 
 // The device, the model (pretrained or frozen parts), the loader, the optimizer and, with several
 // ranks, the gradient exchange: each rank's gradients of its share, summed in a fixed order.
-void Trainer::build_model() {
+template <typename T>
+void Trainer<T>::build_model() {
   const DataConfig& d = config_.data;
   const TrainConfig& tc = config_.train;
   context_.emplace(Context::open(device_of_rank(world_, o_.device, config_.distributed.devices)));
   set_gemm_backend(*context_, config_.gemm_backend);
-  model_ = std::make_unique<MagicVO<float>>(*context_, config_.model);
+  if (std::is_same_v<T, double> && !context_->has_fp64())
+    fail("train.precision: double: {} lacks cl_khr_fp64 (train in float on it)", context_->info().name);
+  model_ = std::make_unique<MagicVO<T>>(*context_, config_.model);
   model_->init_default(config_.seed);
   if (!tc.pretrained.empty() && o_.resume.empty()) load_pretrained(*model_, tc.pretrained, root_);
   trained_ = model_->parameters();
   if (tc.freeze_encoder) {  // every parameter but the encoder's, in the model's order
     model_->set_encoder_frozen(true);
-    const ParameterList<float> frozen = model_->encoder().parameters();
+    const ParameterList<T> frozen = model_->encoder().parameters();
     trained_.erase(std::remove_if(trained_.begin(), trained_.end(),
                                   [&](auto* p) { return std::find(frozen.begin(), frozen.end(), p) != frozen.end(); }),
                    trained_.end());
@@ -287,18 +286,19 @@ void Trainer::build_model() {
                                            LoaderPosition{state_.loader_epoch, state_.loader_window});
   // A schedule spans the configured epochs (not --max-steps), so a resumed run follows the same curve.
   config_.optimizer.schedule_steps = tc.epochs * loader_->batches_per_epoch();
-  optimizer_ = make_optimizer<float>(config_.optimizer, trained_);
+  optimizer_ = make_optimizer<T>(config_.optimizer, trained_);
   if (!world_.distributed()) return;
   if (d.batch < size_t(world_.size()))
     fmt::print(stderr, "warning: data.batch = {} is smaller than the {} ranks: some ranks compute nothing\n", d.batch,
                world_.size());
-  exchange_ = std::make_unique<GradientExchange<float>>(
+  exchange_ = std::make_unique<GradientExchange<T>>(
       world_, trained_, ExchangeOptions{size_t(config_.distributed.bucket_mb * 1048576.0), config_.distributed.overlap});
 }
 
 // A resumed run takes its weights, optimizer state and random stream from the checkpoint; a new
 // one standardises the head's output by the training split's motion.
-void Trainer::start_or_resume_state() {
+template <typename T>
+void Trainer<T>::start_or_resume_state() {
   if (!o_.resume.empty()) {
     load_checkpoint(o_.resume, *model_, optimizer_.get());  // with the head's output standardisation
   } else {
@@ -314,7 +314,8 @@ void Trainer::start_or_resume_state() {
   state_.motion_mean = motion_.mean, state_.motion_std = motion_.std;  // so eval needs no training data
 }
 
-void Trainer::announce() const {
+template <typename T>
+void Trainer<T>::announce() const {
   if (world_.distributed())
     fmt::print("rank {} of {} (local {}): {}\n", world_.rank(), world_.size(), world_.local_rank(), context_->info().name);
   const DataConfig& d = config_.data;
@@ -336,14 +337,18 @@ void Trainer::announce() const {
 }
 
 // One optimizer step on the batch; a non-finite loss or gradient stops the run before any update.
-StepResult Trainer::step(const Batch& batch) {
+template <typename T>
+StepResult Trainer<T>::step(const Batch& batch) {
   const size_t steps = config_.data.steps;
   // A rank whose share of this batch is empty (a last batch smaller than the ranks) adds zeros.
   const Shape frame_shape{batch.batch, steps + 1, kFrameChannels, size_.height, size_.width};
-  const Tensor<float> frames =
-      batch.batch ? Tensor<float>::from_host(*context_, frame_shape, batch.frames) : Tensor<float>();
-  const Tensor<float> targets =
-      batch.batch ? Tensor<float>::from_host(*context_, {batch.batch, steps, kPoseSize}, batch.targets) : Tensor<float>();
+  auto on_device = [&](const Shape& shape, const std::vector<float>& values) {
+    if (!batch.batch) return Tensor<T>();
+    if constexpr (std::is_same_v<T, float>) return Tensor<T>::from_host(*context_, shape, values);
+    else return Tensor<T>::from_host(*context_, shape, std::vector<T>(values.begin(), values.end()));
+  };
+  const Tensor<T> frames = on_device(frame_shape, batch.frames);
+  const Tensor<T> targets = on_device({batch.batch, steps, kPoseSize}, batch.targets);
   RandomStream stream = state_.rng;
   if (exchange_) stream.batch_first = batch.first_in_batch, stream.batch_total = batch.global_batch;
   const StepResult result =
@@ -360,7 +365,8 @@ StepResult Trainer::step(const Batch& batch) {
 }
 
 // The step's log row and the progress line (redrawn on a terminal, every 50 steps in a log file).
-void Trainer::log_step(const Batch& batch, const StepResult& step, double step_seconds) {
+template <typename T>
+void Trainer<T>::log_step(const Batch& batch, const StepResult& step, double step_seconds) {
   const DataConfig& d = config_.data;
   const size_t per_epoch = loader_->batches_per_epoch(), epochs = config_.train.epochs;
   const double rate = double(batch.global_batch * d.steps) / step_seconds;
@@ -381,7 +387,8 @@ void Trainer::log_step(const Batch& batch, const StepResult& step, double step_s
 }
 
 // The epoch's end: validation (best.h5 on a new best score), last.h5 and the loss curve.
-void Trainer::end_epoch(const Batch& batch) {
+template <typename T>
+void Trainer<T>::end_epoch(const Batch& batch) {
   state_.epoch = batch.epoch + 1;
   if (terminal_) fmt::print(stderr, "\n");
   if (validation_split_) validate();
@@ -389,7 +396,8 @@ void Trainer::end_epoch(const Batch& batch) {
   logs_->draw_loss_curve((fs::path(o_.out) / "loss.png").string());
 }
 
-void Trainer::validate() {
+template <typename T>
+void Trainer<T>::validate() {
   const TrainConfig& tc = config_.train;
   const size_t window = tc.inference_window ? tc.inference_window : config_.data.steps;
   const Evaluation e = evaluate_split(*model_, *validation_split_, size_, stats_, window, config_.data.batch,
@@ -413,10 +421,11 @@ void Trainer::validate() {
 }
 
 // Only the root writes, and never a checkpoint that could not be resumed from: every weight must be finite.
-void Trainer::save(const std::string& path) {
+template <typename T>
+void Trainer<T>::save(const std::string& path) {
   if (!root_) return;
-  const ParameterList<float> parameters = model_->parameters();
-  std::vector<const Tensor<float>*> values;
+  const ParameterList<T> parameters = model_->parameters();
+  std::vector<const Tensor<T>*> values;
   for (auto* p : parameters) values.push_back(&p->value);
   const std::vector<double> sums = sums_of_squares(values);
   for (size_t i = 0; i < parameters.size(); ++i)
@@ -430,7 +439,8 @@ void Trainer::save(const std::string& path) {
 
 // A signal, the step limit or the time budget. Every rank decides on the root's clock, and stops
 // after the same step when any rank got a signal.
-std::string Trainer::stop_reason() {
+template <typename T>
+std::string Trainer<T>::stop_reason() {
   const TrainConfig& tc = config_.train;
   const bool step_limit = tc.max_steps && state_.step - first_step_ >= tc.max_steps;
   bool out_of_time = tc.time_budget_minutes > 0 && elapsed() > 60 * tc.time_budget_minutes;
@@ -450,7 +460,8 @@ std::string Trainer::stop_reason() {
   return "";
 }
 
-TrainResult Trainer::run() {
+template <typename T>
+TrainResult Trainer<T>::run() {
   announce();
   StopOnSignal signals;
   first_step_ = state_.step;
@@ -481,7 +492,8 @@ TrainResult Trainer::run() {
   return finish();
 }
 
-TrainResult Trainer::finish() {
+template <typename T>
+TrainResult Trainer<T>::finish() {
   result_.steps = state_.step;
   result_.epochs = state_.epoch;
   result_.best_score = state_.best_score;
@@ -493,8 +505,24 @@ TrainResult Trainer::finish() {
   return result_;
 }
 
+// The file, then the command line's overrides; nothing is computed before the output folder takes files.
+Config read_configuration(const TrainOptions& o, Communicator& world) {
+  Config config = load_config(o.config);
+  world.set_timeout(config.distributed.timeout_seconds);
+  if (!o.data.empty()) config.data.root = o.data;
+  if (!o.pretrained.empty()) config.train.pretrained = o.pretrained;
+  if (o.freeze_encoder) config.train.freeze_encoder = true;
+  if (o.max_steps) config.train.max_steps = o.max_steps;
+  if (world.is_root()) check_writable(o.out);
+  return config;
+}
+
 }  // namespace
 
-TrainResult run_training(const TrainOptions& options) { return Trainer(options).run(); }
+TrainResult run_training(const TrainOptions& options) {
+  Config config = read_configuration(options, Communicator::world());
+  if (config.train.precision == Precision::kDouble) return Trainer<double>(options, std::move(config)).run();
+  return Trainer<float>(options, std::move(config)).run();
+}
 
 }  // namespace magicvo

@@ -1,8 +1,10 @@
 #include "blas/host_skinny.hpp"
 
 #include <algorithm>
+#include <cstdlib>
 #include <vector>
 
+#include "core/enum_names.hpp"
 #include "core/error.hpp"
 
 namespace magicvo {
@@ -10,14 +12,23 @@ namespace {
 
 // The same code for two instruction sets; the CPU's best is chosen once (OpenBLAS does the same).
 // A CPU with neither keeps OpenBLAS for these products (host_skinny_available).
+// MAGICVO_HOST_ISA=avx2 or none caps the choice, so one machine runs the code paths of smaller
+// CPUs (the tests' other-CPU lanes, scripts/cpu-paths.sh); a value above the CPU's is refused.
 enum class Isa { kNone, kAvx2, kAvx512 };
+inline constexpr EnumNames<Isa, 3> kIsaNames{{{Isa::kNone, "none"}, {Isa::kAvx2, "avx2"}, {Isa::kAvx512, "avx512"}}};
+constexpr const auto& enum_names(Isa) { return kIsaNames; }
 
 Isa host_isa() {
   static const Isa isa = [] {
     __builtin_cpu_init();
-    if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("fma")) return Isa::kAvx512;
-    if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return Isa::kAvx2;
-    return Isa::kNone;
+    Isa best = Isa::kNone;
+    if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("fma")) best = Isa::kAvx512;
+    else if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) best = Isa::kAvx2;
+    const char* env = std::getenv("MAGICVO_HOST_ISA");
+    if (!env || !*env) return best;
+    const Isa asked = parse_enum<Isa>(env, "MAGICVO_HOST_ISA");
+    if (asked > best) fail("MAGICVO_HOST_ISA={}: this CPU's best is {}", env, name_of(best));
+    return asked;
   }();
   return isa;
 }
