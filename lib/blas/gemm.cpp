@@ -429,6 +429,12 @@ void host_gemm(bool ta, bool tb, size_t m, size_t n, size_t k, T alpha, const Te
 }
 }  // namespace
 
+std::string host_code_paths() {
+  std::string config = openblas_get_config();
+  if (const size_t space = config.find(' ', config.find(' ') + 1); space != std::string::npos) config.resize(space);
+  return fmt::format("{} ({} kernels), skinny products {}", config, openblas_get_corename(), host_skinny_isa());
+}
+
 void set_gemm_backend(Context& context, GemmBackend backend) {
   if (backend == GemmBackend::kHost && !context.info().is_cpu)
     fail("gemm.backend: host needs a CPU OpenCL device ('{}' is not one): its buffers are mapped into host memory",

@@ -32,6 +32,11 @@ void set_gemm_backend(Context& context, GemmBackend backend);
 // The backend GEMMs on `context` use: never kAuto.
 GemmBackend gemm_backend(Context& context);
 
+// The host GEMM's code paths on this CPU, as a user or a CI log needs them to say which ran:
+// "OpenBLAS 0.3.21 ... (Haswell kernels), skinny products avx2" ($OPENBLAS_CORETYPE and
+// $MAGICVO_HOST_ISA choose others; docs/testing.md).
+std::string host_code_paths();
+
 // The name of a CLBlast status code ("kInvalidLeadDimA"), or "status N".
 std::string clblast_status_name(int status);
 

@@ -74,6 +74,7 @@ void run_on_columns(const char* which, WorkerPool& pool, size_t parts, size_t m,
 }  // namespace
 
 bool host_skinny_available() { return host_isa() != Isa::kNone; }
+const char* host_skinny_isa() { return name_of(host_isa()); }
 
 void host_skinny_nt(WorkerPool& pool, size_t parts, size_t m, size_t n, size_t k, float alpha, const float* a,
                     size_t lda, const float* b, size_t ldb, float beta, float* c, size_t ldc) {

@@ -25,6 +25,8 @@ constexpr size_t kHostSkinnyRows = 16;
 
 // False on a CPU without AVX2 and FMA: there OpenBLAS keeps these products.
 bool host_skinny_available();
+// The instruction set the host skinny products run: "avx512", "avx2" or "none" (OpenBLAS instead).
+const char* host_skinny_isa();
 
 // float32 (the training's precision; double, for the gradient checks, stays with OpenBLAS), on up
 // to `parts` of the pool's threads (1: the caller alone).

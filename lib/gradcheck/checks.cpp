@@ -121,15 +121,15 @@ std::vector<GradCheckRow> check_batch_norm(Context& context, Shape input, bool l
 }
 
 template <typename T>
-std::vector<GradCheckRow> check_encoder(Context& context, bool batch_norm, uint64_t seed) {
+std::vector<GradCheckRow> check_encoder(Context& context, bool batch_norm, double width, const Shape& input,
+                                        uint64_t seed) {
   HostRandom random(seed);
   EncoderConfig config;
-  config.width_multiplier = 1.0 / 32;  // channels 2, 4, 8, 8, 16, 16, 16, 16, 32
+  config.width_multiplier = width;
   config.conv6_1 = true;
   config.batch_norm = batch_norm;
   auto encoder = std::make_shared<FlowNetEncoder<T>>(context, config);
   encoder->init_default(random);
-  const Shape input = {2, 6, 96, 128};  // conv6 and conv6_1 see 2x2 maps, so every tap matters
   return check_module<T>("encoder", encoder, random_tensor<T>(context, input, random), seed, 6);
 }
 
@@ -269,14 +269,27 @@ void add_other_cases(std::vector<GradCheckCase>& list) {
                   })});
 }
 
+// At width 1/32 and 96x128, conv6 and conv6_1 see 2x2 maps, so every tap matters (channels 2, 4,
+// 8, 8, 16, 16, 16, 16, 32). encoder_small is the same stack at a sixth of the work (width 1/64:
+// channels 1, 2, 4, 4, 8, 8, 8, 8, 16; conv6 sees 1x2), for simulators such as Oclgrind, where the
+// full case takes more than 15 minutes.
 void add_encoder_cases(std::vector<GradCheckCase>& list) {
+  const Shape full = {2, 6, 96, 128}, small = {1, 6, 64, 128};
   list.push_back({"encoder", "FlowNetS + conv6_1, width 1/32, input (2, 6, 96, 128)",
-                  both_precisions([](Context& context, auto zero) {
-                    return check_encoder<decltype(zero)>(context, false, 13);
+                  both_precisions([full](Context& context, auto zero) {
+                    return check_encoder<decltype(zero)>(context, false, 1.0 / 32, full, 13);
                   })});
   list.push_back({"encoder", "FlowNetS-BN + conv6_1 (batch norm, training), width 1/32, input (2, 6, 96, 128)",
-                  both_precisions([](Context& context, auto zero) {
-                    return check_encoder<decltype(zero)>(context, true, 14);
+                  both_precisions([full](Context& context, auto zero) {
+                    return check_encoder<decltype(zero)>(context, true, 1.0 / 32, full, 14);
+                  })});
+  list.push_back({"encoder_small", "FlowNetS + conv6_1, width 1/64, input (1, 6, 64, 128)",
+                  both_precisions([small](Context& context, auto zero) {
+                    return check_encoder<decltype(zero)>(context, false, 1.0 / 64, small, 15);
+                  })});
+  list.push_back({"encoder_small", "FlowNetS-BN + conv6_1 (batch norm, training), width 1/64, input (1, 6, 64, 128)",
+                  both_precisions([small](Context& context, auto zero) {
+                    return check_encoder<decltype(zero)>(context, true, 1.0 / 64, small, 16);
                   })});
 }
 
@@ -326,6 +339,7 @@ std::string GradCheckReport::failure() const {
 GradCheckReport run_gradient_checks(Context& context, const std::string& layer, bool force_float) {
   GradCheckReport report;
   report.use_double = context.has_fp64() && !force_float;
+  report.fp64_missing = !context.has_fp64() && !force_float;
   for (const auto& c : gradient_check_cases()) {
     if (!layer.empty() && c.layer != layer) continue;
     for (auto& row : c.run(context, report.use_double)) report.rows.emplace_back(&c, row);
@@ -346,6 +360,7 @@ std::string format_gradient_report(const GradCheckReport& report) {
       "{:g} + {:g} * eps * sum|r * y| / h (the difference quotient's round-off)\n",
       report.use_double ? "double" : "float", report.use_double ? d.step : f.step,
       report.use_double ? d.relative : f.relative, report.use_double ? d.absolute : f.absolute, kNoiseFactor);
+  if (report.fp64_missing) out += "double checks: skipped: the device lacks cl_khr_fp64 (the float checks run)\n";
   size_t problem_width = 7, tensor_width = 6;
   for (const auto& [c, row] : report.rows) {
     problem_width = std::max(problem_width, c->description.size());

@@ -25,6 +25,7 @@ std::vector<std::string> gradient_check_layers();
 struct GradCheckReport {
   std::vector<std::pair<const GradCheckCase*, GradCheckRow>> rows;
   bool use_double = false;
+  bool fp64_missing = false;  // double was not asked away (--float): the device lacks cl_khr_fp64
   bool passed() const;
   // "" when every row passed and at least one was conclusive; else what went wrong, with the
   // failed rows named: `magicvo gradcheck` exits non-zero with it.

@@ -53,6 +53,7 @@ Conv2d<T>::Conv2d(Context& context, std::string name, Conv2dShape shape, bool le
       bias_(has_bias ? Parameter<T>(context, name_ + ".bias", {shape.out_channels}) : Parameter<T>()) {
   if (shape.in_channels == 0 || shape.out_channels == 0 || shape.kernel == 0 || shape.stride == 0)
     fail("convolution '{}': invalid shape {}", name_, shape.to_string());
+  set_workspace_limit(kDefaultWorkspaceLimit);
 }
 
 template <typename T>

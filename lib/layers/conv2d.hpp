@@ -7,6 +7,7 @@
 // through one GEMM: per image GEMMs are small (a deep layer has a few output pixels) and each
 // launch costs more than its arithmetic there. No atomics anywhere: the same inputs and workspace
 // size give the same bits on the same device.
+#include <algorithm>
 #include <optional>
 #include <string>
 
@@ -81,7 +82,9 @@ class Conv2d final : public Module<T> {
   // and the images per GEMM follow from its size. Without it the layer has one of its own.
   void share_workspace(std::shared_ptr<Tensor<T>> workspace) { workspace_ = std::move(workspace); }
   // The most elements forward grows the workspace to (at least one image's worth): fewer images per GEMM.
-  void set_workspace_limit(size_t elements) { workspace_limit_ = elements; }
+  // Never more than one buffer on the device may hold (CL_DEVICE_MAX_MEM_ALLOC_SIZE).
+  void set_workspace_limit(size_t elements) { workspace_limit_ = std::min(elements, device_workspace_limit()); }
+  size_t workspace_limit() const { return workspace_limit_; }
   // Keeps forward's whole-batch column matrix for backward, which then does not build it again (a
   // memory-for-time trade the encoder makes within a budget; only when builds_columns).
   void set_keep_columns(bool keep) { keep_columns_ = keep; }
@@ -141,7 +144,10 @@ class Conv2d final : public Module<T> {
   Parameter<T> weight_, bias_;
   Tensor<T> x_, y_;  // the last forward's input (a view of the caller's) and output
   std::shared_ptr<Tensor<T>> workspace_;
-  size_t workspace_limit_ = kDefaultWorkspaceLimit;
+  size_t device_workspace_limit() const {
+    return std::max<size_t>(1, context_->info().max_allocation_bytes / sizeof(T));
+  }
+  size_t workspace_limit_ = kDefaultWorkspaceLimit;  // then clamped to the device's (constructor)
   bool keep_columns_ = false, kept_valid_ = false;
   Tensor<T> kept_col_;
 };

@@ -1,5 +1,7 @@
 #include "layers/parameter.hpp"
 
+#include <algorithm>
+
 #include "core/error.hpp"
 
 namespace magicvo {
@@ -8,26 +10,35 @@ template <typename T>
 void pack_parameters(const ParameterList<T>& parameters) {
   if (parameters.empty()) return;
   Context& context = parameters.front()->value.context();
-  std::vector<std::vector<T>> values;
-  std::vector<Shape> shapes;
+  const uint64_t limit = context.info().max_allocation_bytes;
   size_t total = 0;
   for (auto* p : parameters) {
     if (&p->value.context() != &context) fail("pack_parameters: {} is on another context", p->name);
-    values.push_back(p->value.download());
-    shapes.push_back(p->value.shape());
     total += p->value.numel();
-    p->value = Tensor<T>();
-    p->grad = Tensor<T>();
   }
   context.check_allocation(2 * total * sizeof(T),
                            fmt::format("the packed parameters ({} values and gradients)", total));
-  const Tensor<T> value_arena(context, {total}), grad_arena(context, {total});
-  size_t offset = 0;
-  for (size_t i = 0; i < parameters.size(); ++i) {
-    parameters[i]->value = value_arena.view(offset, shapes[i]);
-    parameters[i]->grad = grad_arena.view(offset, shapes[i]);
-    if (!values[i].empty()) parameters[i]->value.upload(values[i]);
-    offset += values[i].size();
+  std::vector<std::vector<T>> values;
+  std::vector<Shape> shapes;
+  for (auto* p : parameters) {
+    values.push_back(p->value.download());
+    shapes.push_back(p->value.shape());
+    p->value = Tensor<T>();
+    p->grad = Tensor<T>();
+  }
+  // Arenas of consecutive parameters, each within the largest allocation (every parameter fits one,
+  // checked when it was made, so each arena takes at least one).
+  for (size_t begin = 0; begin < parameters.size();) {
+    size_t end = begin, count = 0;
+    while (end < parameters.size() && (limit == 0 || (count + values[end].size()) * sizeof(T) <= limit))
+      count += values[end++].size();
+    const Tensor<T> value_arena(context, {std::max<size_t>(count, 1)}), grad_arena(context, {std::max<size_t>(count, 1)});
+    for (size_t i = begin, offset = 0; i < end; offset += values[i].size(), ++i) {
+      parameters[i]->value = value_arena.view(offset, shapes[i]);
+      parameters[i]->grad = grad_arena.view(offset, shapes[i]);
+      if (!values[i].empty()) parameters[i]->value.upload(values[i]);
+    }
+    begin = end;
   }
 }
 

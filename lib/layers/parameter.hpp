@@ -1,6 +1,7 @@
 #pragma once
 // A trainable tensor with its gradient, named as PyTorch names it (`conv1.0.weight`,
 // `lstm.weight_ih_l0`), so weights move between this library and PyTorch by name.
+#include <algorithm>
 #include <functional>
 #include <string>
 #include <vector>
@@ -18,7 +19,14 @@ struct Parameter {
 
   Parameter() = default;
   Parameter(Context& context, std::string parameter_name, Shape shape)
-      : name(std::move(parameter_name)), value(context, shape), grad(context, shape) {}
+      : name(std::move(parameter_name)), value(context, fitting(context, name, shape)), grad(context, shape) {}
+
+  // The shape, once a buffer of it is known to fit the device: a refusal names the parameter.
+  static const Shape& fitting(const Context& context, const std::string& name, const Shape& shape) {
+    check_single_buffer(context, std::max<size_t>(element_count(shape), 1) * sizeof(T),
+                        "parameter " + name + " " + shape_string(shape));
+    return shape;
+  }
 
   // value ~ N(0, deviation^2), drawn on the host from `random` in element order.
   void init_normal(HostRandom& random, double deviation) {
@@ -42,7 +50,10 @@ using ParameterList = std::vector<Parameter<T>*>;
 // that a step's passes over every parameter (zeroing the gradients, their sums of squares, the
 // optimizer) are one launch each instead of one per tensor. Values are kept, gradients zeroed.
 // The old buffers are released before the new ones are allocated (the values wait on the host),
-// so the device's peak stays the model's size.
+// so the device's peak stays the model's size. Where the whole set is over the device's largest
+// allocation (CL_DEVICE_MAX_MEM_ALLOC_SIZE: a quarter of the memory on many GPUs), consecutive
+// parameters share buffers of at most that size, each a run of its own (contiguous_runs); one
+// parameter over it is refused before anything is allocated, naming it and both sizes.
 template <typename T>
 void pack_parameters(const ParameterList<T>& parameters);
 

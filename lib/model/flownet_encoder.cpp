@@ -71,7 +71,7 @@ void FlowNetEncoder<T>::configure(const Shape& input) {
   size_t workspace = 0, kept_bytes = 0;
   bool keeping = true;
   for (auto* layer : convs_) {
-    workspace = std::max(workspace, layer->workspace_elements(shape[0], shape[2], shape[3]));
+    workspace = std::max(workspace, layer->workspace_elements(shape[0], shape[2], shape[3], layer->workspace_limit()));
     const size_t col_elements = layer->col_elements(shape);
     // A kept column matrix needs the whole batch's product in the workspace. Layers on the direct
     // path build none, and the layers after them may still keep theirs.

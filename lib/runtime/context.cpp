@@ -56,14 +56,32 @@ size_t Context::reduction_group(size_t preferred) const {
   return group;
 }
 
-std::pair<cl::NDRange, cl::NDRange> Context::work_shape(const cl::Kernel& kernel, const cl::NDRange& global) {
+// Asked once per kernel object: its group limit, and whether its local memory fits the device.
+size_t Context::kernel_group_limit(const cl::Kernel& kernel) {
   auto found = kernel_group_limits_.find(kernel());
   if (found == kernel_group_limits_.end()) {
     size_t limit = kernel.getWorkGroupInfo<CL_KERNEL_WORK_GROUP_SIZE>(info_.device);
     if (info_.max_work_group_size) limit = std::min(limit, info_.max_work_group_size);
+    const cl_ulong local = kernel.getWorkGroupInfo<CL_KERNEL_LOCAL_MEM_SIZE>(info_.device);
+    const cl_ulong available = info_.device.getInfo<CL_DEVICE_LOCAL_MEM_SIZE>();
+    if (local > available)
+      fail("OpenCL kernel '{}' needs {} bytes of local memory, over the {} of '{}' (CL_DEVICE_LOCAL_MEM_SIZE)",
+           kernel.getInfo<CL_KERNEL_FUNCTION_NAME>(), local, available, info_.name);
     found = kernel_group_limits_.emplace(kernel(), std::max<size_t>(1, limit)).first;
   }
-  size_t budget = std::min(found->second, kPreferredGroup);
+  return found->second;
+}
+
+void Context::check_group_fits(const cl::Kernel& kernel, size_t items) {
+  const size_t limit = kernel_group_limit(kernel);
+  if (items > limit)
+    fail("OpenCL kernel '{}' needs work-groups of {} items, over its limit of {} on '{}' (CL_KERNEL_WORK_GROUP_SIZE "
+         "and CL_DEVICE_MAX_WORK_GROUP_SIZE)",
+         kernel.getInfo<CL_KERNEL_FUNCTION_NAME>(), items, limit, info_.name);
+}
+
+std::pair<cl::NDRange, cl::NDRange> Context::work_shape(const cl::Kernel& kernel, const cl::NDRange& global) {
+  size_t budget = std::min(kernel_group_limit(kernel), kPreferredGroup);
   const size_t dims = global.dimensions();
   size_t local[3] = {1, 1, 1}, rounded[3] = {1, 1, 1};
   for (size_t d = 0; d < dims; ++d) rounded[d] = global[d];

@@ -59,6 +59,10 @@ class Context {
   // left. No kernel relies on a size that a device might not offer.
   static constexpr size_t kPreferredGroup = 256;
   std::pair<cl::NDRange, cl::NDRange> work_shape(const cl::Kernel& kernel, const cl::NDRange& global);
+  // Fails, naming the kernel and both figures, where work-groups of `items` (a fixed-shape
+  // reduction's) are over the compiled kernel's limit (CL_KERNEL_WORK_GROUP_SIZE, and the device's)
+  // or its local memory over the device's (CL_KERNEL_LOCAL_MEM_SIZE against CL_DEVICE_LOCAL_MEM_SIZE).
+  void check_group_fits(const cl::Kernel& kernel, size_t items);
 
   // The build option that picks how a streaming kernel's items walk their share of a long vector
   // (kernels/reduce.cl, kernels/skinny.cl) and their trees (kernels/common.cl's tree_sum):
@@ -98,6 +102,7 @@ class Context {
   cl::Program build(const std::string& name, const std::string& source, const std::string& options) const;
 
  private:
+  size_t kernel_group_limit(const cl::Kernel& kernel);  // the smaller of the kernel's and the device's, cached
   DeviceEntry info_;
   cl::Context context_;
   cl::CommandQueue queue_;

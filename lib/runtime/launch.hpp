@@ -52,6 +52,8 @@ cl_uint set_kernel_arg(cl::Kernel& kernel, cl_uint index, const Tensor<T>& tenso
 template <typename... Args>
 void launch_in_groups(Context& context, cl::Kernel& kernel, const cl::NDRange& global, const cl::NDRange& local,
                       const Args&... args) {
+  if (local.dimensions())
+    context.check_group_fits(kernel, local[0] * std::max<size_t>(1, local[1]) * std::max<size_t>(1, local[2]));
   try {
     cl_uint index = 0;
     ((index = detail::set_kernel_arg(kernel, index, args)), ...);

@@ -19,6 +19,14 @@ std::string shape_string(const Shape& shape) {
   return out + ")";
 }
 
+void check_single_buffer(const Context& context, uint64_t bytes, const std::string& what) {
+  const uint64_t limit = context.info().max_allocation_bytes;
+  if (bytes > limit)
+    fail("{} needs {} bytes ({:.1f} MiB), over the largest buffer '{}' allows ({} bytes, {:.1f} MiB: "
+         "CL_DEVICE_MAX_MEM_ALLOC_SIZE); a smaller model, batch or input size would fit",
+         what, bytes, double(bytes) / (1 << 20), context.info().name, limit, double(limit) / (1 << 20));
+}
+
 template <typename T>
 Tensor<T>::Tensor(Context& context, Shape shape) : context_(&context), shape_(std::move(shape)) {
   if constexpr (std::is_same_v<T, double>) {
@@ -26,9 +34,7 @@ Tensor<T>::Tensor(Context& context, Shape shape) : context_(&context), shape_(st
       fail("double-precision tensor requested on '{}', which lacks cl_khr_fp64", context.info().name);
   }
   const size_t bytes = std::max<size_t>(numel(), 1) * sizeof(T);
-  if (bytes > context.info().max_allocation_bytes)
-    fail("tensor {} needs {} bytes, over the device's largest allocation ({} bytes on '{}')", shape_string(shape_),
-         bytes, context.info().max_allocation_bytes, context.info().name);
+  check_single_buffer(context, bytes, "tensor " + shape_string(shape_));
   context.check_allocation(bytes, "tensor " + shape_string(shape_));
   try {
     buffer_ = cl::Buffer(context.cl_context(), CL_MEM_READ_WRITE, bytes);

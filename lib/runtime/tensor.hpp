@@ -14,6 +14,10 @@ namespace magicvo {
 using Shape = std::vector<size_t>;
 size_t element_count(const Shape& shape);
 std::string shape_string(const Shape& shape);  // "(2, 3, 4)"
+// Fails, naming `what` and both sizes, where `bytes` are more than one buffer on the device may hold
+// (CL_DEVICE_MAX_MEM_ALLOC_SIZE: a quarter of the memory, or 1 GiB, on many GPUs), before anything
+// is allocated.
+void check_single_buffer(const Context& context, uint64_t bytes, const std::string& what);
 
 template <typename T>
 class Tensor {

@@ -1,6 +1,7 @@
 // `magicvo devices`: every OpenCL platform and device, and which one a run would use.
 #include <fmt/format.h>
 
+#include "blas/gemm.hpp"
 #include "runtime/device.hpp"
 #include "trainers/cli/commands.hpp"
 
@@ -21,6 +22,7 @@ void add_devices_command(CLI::App& app) {
     fmt::print("{}", format_device_table(devices));
     const DeviceEntry& chosen = choose_device(devices, device_spec_from(*spec));
     fmt::print("selected: {} {}\n", chosen.index_label(), chosen.name);
+    fmt::print("host GEMM on CPU devices: {}\n", host_code_paths());
   });
 }
 
