@@ -10,6 +10,7 @@ PACKAGES=(
   libclblast-dev libeigen3-dev libopencv-dev libhdf5-dev
   googletest libgtest-dev libcli11-dev libfmt-dev nlohmann-json3-dev libyaml-cpp-dev libopenblas-dev
   openmpi-bin libopenmpi-dev   # data-parallel training (mpirun -np N magicvo train)
+  oclgrind                     # the second OpenCL implementation, which checks every access (scripts/oclgrind.sh)
   python3-torch python3-h5py python3-numpy python3-yaml python3-venv  # PyTorch parity, export, `bench step`'s baseline
 )
 

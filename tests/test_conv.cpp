@@ -67,6 +67,7 @@ struct ConvCase {
   Conv2dShape shape;
   bool leaky;
   size_t batch, height, width;
+  bool bias = true;  // FlowNetS-BN's convolutions have none (the batch norm's beta stands for it)
 };
 
 // Odd sizes, stride 1 and 2, batch 1 and 3, every kernel size of the encoder.
@@ -75,6 +76,9 @@ const ConvCase kConvCases[] = {
     {{5, 3, 3, 1, 1}, true, 1, 5, 7},    {{5, 3, 3, 1, 1}, false, 3, 6, 3},  {{3, 6, 3, 2, 1}, false, 1, 8, 8},
     {{2, 3, 1, 1, 0}, true, 3, 3, 4},    {{6, 8, 3, 2, 1}, true, 2, 1, 1},   {{2, 2, 5, 1, 0}, true, 1, 7, 9},  {{3, 16, 7, 2, 3}, true, 3, 12, 29},
     {{2, 12, 5, 2, 2}, false, 1, 9, 11},
+    // FlowNetS-BN's: no bias, no activation; conv5_1's 3x3 on 2x4 maps, and a strided one.
+    {{32, 32, 3, 1, 1}, false, 6, 2, 4, false}, {{32, 64, 3, 2, 1}, false, 6, 2, 4, false},
+    {{4, 8, 5, 2, 2}, false, 3, 9, 10, false},
 };
 
 // Both ways of computing forward and the weight gradient, whatever a shape would get by default.
@@ -88,7 +92,7 @@ void check_conv_case(const ConvCase& c, ConvAlgorithm algorithm, size_t images_p
   Context& context = testing::device();
   const Conv2dShape& s = c.shape;
   HostRandom random(42 + s.kernel * 10 + c.batch);
-  Conv2d<T> conv(context, "conv", s, c.leaky);
+  Conv2d<T> conv(context, "conv", s, c.leaky, c.bias);
   conv.set_algorithm(algorithm);
   conv.init_default(random);
   const Shape input = {c.batch, s.in_channels, c.height, c.width};
@@ -100,7 +104,7 @@ void check_conv_case(const ConvCase& c, ConvAlgorithm algorithm, size_t images_p
   Array4 xr(c.batch, s.in_channels, c.height, c.width);
   xr.data = as_double(x_values);
   const auto weight = as_double(conv.weight().value.download());
-  const auto bias = as_double(conv.bias().value.download());
+  const auto bias = c.bias ? as_double(conv.bias().value.download()) : std::vector<double>(s.out_channels, 0.0);
   const Array4 want = reference::conv2d_forward(xr, weight, bias, s, c.leaky, kLeakyReluSlope);
   const Array4 magnitude = reference::conv2d_forward(absolute(xr), absolute(weight), absolute(bias), s, false, 0);
   const std::string label = s.to_string() + " " + name_of(algorithm) + " batch " + std::to_string(c.batch) +
@@ -113,7 +117,7 @@ void check_conv_case(const ConvCase& c, ConvAlgorithm algorithm, size_t images_p
   auto dy = Tensor<T>::from_host(context, y.shape(), dy_values);
   Tensor<T> dx(context, input);
   conv.weight().grad.fill(T(0));
-  conv.bias().grad.fill(T(0));
+  if (c.bias) conv.bias().grad.fill(T(0));
   conv.backward(dy, &dx);
   Array4 yr(want.n, want.c, want.h, want.w), dyr(want.n, want.c, want.h, want.w);
   yr.data = y_values;
@@ -126,8 +130,9 @@ void check_conv_case(const ConvCase& c, ConvAlgorithm algorithm, size_t images_p
   expect_close(as_double(dx.download()), grads.dx.data, bound.dx.data, tolerance_factor<T>(terms), label + " dx");
   expect_close(as_double(conv.weight().grad.download()), grads.dweight, bound.dweight, tolerance_factor<T>(terms),
                label + " dweight");
-  expect_close(as_double(conv.bias().grad.download()), grads.dbias, bound.dbias, tolerance_factor<T>(terms),
-               label + " dbias");
+  if (c.bias)
+    expect_close(as_double(conv.bias().grad.download()), grads.dbias, bound.dbias, tolerance_factor<T>(terms),
+                 label + " dbias");
 }
 
 TEST(Conv2d, ForwardAndBackwardMatchTheReferenceInFloat) {

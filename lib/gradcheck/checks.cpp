@@ -122,7 +122,7 @@ std::vector<GradCheckRow> check_batch_norm(Context& context, Shape input, bool l
 
 template <typename T>
 std::vector<GradCheckRow> check_encoder(Context& context, bool batch_norm, double width, const Shape& input,
-                                        uint64_t seed) {
+                                        uint64_t seed, size_t probes) {
   HostRandom random(seed);
   EncoderConfig config;
   config.width_multiplier = width;
@@ -130,7 +130,7 @@ std::vector<GradCheckRow> check_encoder(Context& context, bool batch_norm, doubl
   config.batch_norm = batch_norm;
   auto encoder = std::make_shared<FlowNetEncoder<T>>(context, config);
   encoder->init_default(random);
-  return check_module<T>("encoder", encoder, random_tensor<T>(context, input, random), seed, 6);
+  return check_module<T>("encoder", encoder, random_tensor<T>(context, input, random), seed, probes);
 }
 
 template <typename T>
@@ -270,26 +270,23 @@ void add_other_cases(std::vector<GradCheckCase>& list) {
 }
 
 // At width 1/32 and 96x128, conv6 and conv6_1 see 2x2 maps, so every tap matters (channels 2, 4,
-// 8, 8, 16, 16, 16, 16, 32). encoder_small is the same stack at a sixth of the work (width 1/64:
-// channels 1, 2, 4, 4, 8, 8, 8, 8, 16; conv6 sees 1x2), for simulators such as Oclgrind, where the
-// full case takes more than 15 minutes.
+// 8, 8, 16, 16, 16, 16, 32). encoder_small is the same stack at a fraction of the work (width 1/64:
+// channels 1, 2, 4, 4, 8, 8, 8, 8, 16; input 64x64, so conv6 sees 1x1; 2 points a tensor), for
+// simulators such as Oclgrind, where the full case takes more than 15 minutes. Without batch
+// norm: over one window and 1x1 maps its statistics would see a single value.
 void add_encoder_cases(std::vector<GradCheckCase>& list) {
-  const Shape full = {2, 6, 96, 128}, small = {1, 6, 64, 128};
+  const Shape full = {2, 6, 96, 128}, small = {1, 6, 64, 64};
   list.push_back({"encoder", "FlowNetS + conv6_1, width 1/32, input (2, 6, 96, 128)",
                   both_precisions([full](Context& context, auto zero) {
-                    return check_encoder<decltype(zero)>(context, false, 1.0 / 32, full, 13);
+                    return check_encoder<decltype(zero)>(context, false, 1.0 / 32, full, 13, 6);
                   })});
   list.push_back({"encoder", "FlowNetS-BN + conv6_1 (batch norm, training), width 1/32, input (2, 6, 96, 128)",
                   both_precisions([full](Context& context, auto zero) {
-                    return check_encoder<decltype(zero)>(context, true, 1.0 / 32, full, 14);
+                    return check_encoder<decltype(zero)>(context, true, 1.0 / 32, full, 14, 6);
                   })});
-  list.push_back({"encoder_small", "FlowNetS + conv6_1, width 1/64, input (1, 6, 64, 128)",
+  list.push_back({"encoder_small", "FlowNetS + conv6_1, width 1/64, input (1, 6, 64, 64), 2 points a tensor",
                   both_precisions([small](Context& context, auto zero) {
-                    return check_encoder<decltype(zero)>(context, false, 1.0 / 64, small, 15);
-                  })});
-  list.push_back({"encoder_small", "FlowNetS-BN + conv6_1 (batch norm, training), width 1/64, input (1, 6, 64, 128)",
-                  both_precisions([small](Context& context, auto zero) {
-                    return check_encoder<decltype(zero)>(context, true, 1.0 / 64, small, 16);
+                    return check_encoder<decltype(zero)>(context, false, 1.0 / 64, small, 15, 2);
                   })});
 }
 

@@ -43,6 +43,9 @@ class Context {
   const cl::Context& cl_context() const { return context_; }
   cl::CommandQueue& queue() { return queue_; }
   bool has_fp64() const { return info_.fp64; }
+  // Whether a host write to part of a buffer must rewrite the whole buffer: on Oclgrind, whose
+  // memory checks mistrack partial writes (Tensor::upload).
+  bool writes_whole_buffers() const { return info_.platform_name.find("Oclgrind") != std::string::npos; }
   void finish() { queue_.finish(); }
 
   // The program built from the embedded kernels/<name>.cl with `options`, built on first use.

@@ -1,5 +1,7 @@
 #include "runtime/tensor.hpp"
 
+#include <cstring>
+
 #include <algorithm>
 
 #include "core/error.hpp"
@@ -63,8 +65,19 @@ void Tensor<T>::upload(const std::vector<T>& values) {
   if (values.size() != numel())
     fail("upload of {} values into tensor of shape {} ({} elements)", values.size(), shape_string(shape_), numel());
   if (values.empty()) return;
-  context_->queue().enqueueWriteBuffer(buffer_, CL_TRUE, offset_ * sizeof(T), values.size() * sizeof(T),
-                                       values.data());
+  const size_t bytes = values.size() * sizeof(T);
+  if (const size_t whole = buffer_.getInfo<CL_MEM_SIZE>(); context_->writes_whole_buffers() && bytes < whole) {
+    // Oclgrind 21.10 takes the rest of a buffer as uninitialised after a host write to part of it
+    // (and after some copies into part of it), so its memory checks then report every later read
+    // (docs/testing.md; the reproduction: tests/scripts/oclgrind_partial_write.c). There the whole
+    // buffer is read, patched and written back: slow, and only on that simulator.
+    std::vector<unsigned char> all(whole);
+    context_->queue().enqueueReadBuffer(buffer_, CL_TRUE, 0, whole, all.data());
+    std::memcpy(all.data() + offset_ * sizeof(T), values.data(), bytes);
+    context_->queue().enqueueWriteBuffer(buffer_, CL_TRUE, 0, whole, all.data());
+    return;
+  }
+  context_->queue().enqueueWriteBuffer(buffer_, CL_TRUE, offset_ * sizeof(T), bytes, values.data());
 }
 
 template <typename T>
@@ -88,6 +101,11 @@ void Tensor<T>::copy_from(const Tensor& other) {
   if (other.numel() != numel())
     fail("copy of tensor {} into tensor {}: element counts differ", shape_string(other.shape_), shape_string(shape_));
   if (numel() == 0) return;
+  if (context_->writes_whole_buffers()) {  // Oclgrind mistracks copies into part of a buffer (see upload)
+    launch(*context_, context_->kernel("elementwise", "scale", precision_options<T>()), cl::NDRange(numel()),
+           as_int(numel()), T(1), other, *this);  // 1 x is x, exactly
+    return;
+  }
   context_->queue().enqueueCopyBuffer(other.buffer_, buffer_, other.offset_ * sizeof(T), offset_ * sizeof(T),
                                       numel() * sizeof(T));
 }

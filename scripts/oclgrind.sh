@@ -1,0 +1,69 @@
+#!/usr/bin/env bash
+# The second OpenCL implementation: Oclgrind (Debian's `oclgrind`), a simulator that checks every
+# work-item's memory accesses. Under `oclgrind --data-races --check-api` (and --uninitialized where
+# its reports are diagnosed, below):
+#   - every layer's gradient check, in double (encoder_small for the encoder: the full case takes
+#     over 15 minutes there);
+#   - a tiny model's training steps, a resume, eval and predict;
+#   - the training steps once more with a small GPU's limits (--max-wgsize 64, --local-mem-size 16384).
+# Each run writes its own log; the lane fails if a log holds anything (a report) or a run fails.
+# Oclgrind presents itself as a GPU, so gemm.backend auto takes CLBlast there, as on a GPU.
+# --uninitialized: clean for bias_leaky_relu, linear, head and dropout. For the rest docs/testing.md
+# lists what it reports and why it is not on yet: Oclgrind 21.10's plugin aborts on LLVM's `freeze`
+# instruction (im2col and others; the convolutions then compute garbage), and reports in lstm,
+# batch_norm and conv kernels that are not diagnosed yet.
+# Usage: scripts/oclgrind.sh [build dir]; MAGICVO_OCLGRIND_LOGS=DIR keeps the logs there.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BUILD_DIR=${1:-${MAGICVO_BUILD_DIR:-build}}
+MAGICVO=$(realpath "$BUILD_DIR/magicvo")
+command -v oclgrind >/dev/null || { echo "oclgrind: not installed (apt-get install oclgrind)" >&2; exit 1; }
+work=$(mktemp -d "${TMPDIR:-/tmp}/magicvo-oclgrind.XXXXXX")
+trap 'rm -rf "$work"' EXIT
+logs=${MAGICVO_OCLGRIND_LOGS:-$work/logs}
+mkdir -p "$logs"
+checks=(--data-races --check-api)
+failed=0
+
+# run NAME [--uninitialized] [--limits] command...: the command under Oclgrind, its output in
+# NAME.out, Oclgrind's reports in NAME.log.
+run() {
+  local name=$1; shift
+  local extra=()
+  while [ "${1:-}" = --uninitialized ] || [ "${1:-}" = --limits ]; do
+    if [ "$1" = --limits ]; then extra+=(--max-wgsize 64 --local-mem-size 16384); else extra+=(--uninitialized); fi
+    shift
+  done
+  local start=$SECONDS
+  if ! oclgrind "${checks[@]}" "${extra[@]}" --log "$logs/$name.log" "$@" > "$logs/$name.out" 2>&1; then
+    echo "oclgrind: $name FAILED (exit status; its output: $logs/$name.out)"; tail -20 "$logs/$name.out"; failed=1
+  elif [ -s "$logs/$name.log" ]; then
+    echo "oclgrind: $name: Oclgrind reported (see $logs/$name.log):"; head -40 "$logs/$name.log"; failed=1
+  else
+    echo "oclgrind: $name: clean ($((SECONDS - start)) s${extra[*]:+, ${extra[*]}})"
+  fi
+}
+
+# Oclgrind's device is its only one: select it by name.
+export MAGICVO_DEVICE=Oclgrind
+for layer in $("$MAGICVO" gradcheck --help | sed -n 's/.*check only this layer (\(.*\)).*/\1/p' | tr -d ,); do
+  [ "$layer" = encoder ] && continue  # encoder_small stands for it
+  case $layer in
+    bias_leaky_relu|linear|head|dropout) run "gradcheck-$layer" --uninitialized "$MAGICVO" gradcheck --layer "$layer" ;;
+    *) run "gradcheck-$layer" "$MAGICVO" gradcheck --layer "$layer" ;;
+  esac
+done
+
+# A tiny model: two short sequences, two steps, a resume for two more, eval and predict.
+data=$work/data
+"$MAGICVO" synth -o "$data" -s 00 -n 16 --seed 1 --width 128 --height 64 >/dev/null
+"$MAGICVO" synth -o "$data" -s 01 -n 10 --seed 2 --width 128 --height 64 >/dev/null
+config=$work/tiny.yaml
+sed -e "s|root: data/tiny.*|root: $data|" -e 's/^  epochs: .*//' configs/tiny.yaml > "$config"
+run train "$MAGICVO" train --quiet --config "$config" --out "$work/run" --max-steps 2
+run resume "$MAGICVO" train --quiet --config "$config" --out "$work/run" --max-steps 2 --resume "$work/run/last.h5"
+run eval "$MAGICVO" eval --checkpoint "$work/run/last.h5" --sequences 01 --out "$work/eval"
+run predict "$MAGICVO" predict --checkpoint "$work/run/last.h5" --sequence "$data/sequences/01" --out "$work/01.txt"
+run train-small-gpu --limits "$MAGICVO" train --quiet --config "$config" --out "$work/run-small" --max-steps 2
+
+[ $failed = 0 ] && echo "oclgrind: every run clean" || { echo "oclgrind: FAILED"; exit 1; }
