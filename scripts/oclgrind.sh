@@ -46,7 +46,12 @@ run() {
 
 # Oclgrind's device is its only one: select it by name.
 export MAGICVO_DEVICE=Oclgrind
-for layer in $("$MAGICVO" gradcheck --help | sed -n 's/.*check only this layer (\(.*\)).*/\1/p' | tr -d ,); do
+layers=$("$MAGICVO" gradcheck --help | sed -n 's/.*check only this layer (\(.*\)).*/\1/p' | tr -d ,)
+case " $layers " in
+  *" encoder_small "*) ;;
+  *) echo "oclgrind: FAILED: no layer list in \`magicvo gradcheck --help\` (found '$layers')" >&2; exit 1 ;;
+esac
+for layer in $layers; do
   [ "$layer" = encoder ] && continue  # encoder_small stands for it
   case $layer in
     bias_leaky_relu|linear|head|dropout) run "gradcheck-$layer" --uninitialized "$MAGICVO" gradcheck --layer "$layer" ;;
@@ -59,7 +64,7 @@ data=$work/data
 "$MAGICVO" synth -o "$data" -s 00 -n 16 --seed 1 --width 128 --height 64 >/dev/null
 "$MAGICVO" synth -o "$data" -s 01 -n 10 --seed 2 --width 128 --height 64 >/dev/null
 config=$work/tiny.yaml
-sed -e "s|root: data/tiny.*|root: $data|" -e 's/^  epochs: .*//' configs/tiny.yaml > "$config"
+sed -e "s|root: data/tiny.*|root: $data|" configs/tiny.yaml > "$config"
 run train "$MAGICVO" train --quiet --config "$config" --out "$work/run" --max-steps 2
 run resume "$MAGICVO" train --quiet --config "$config" --out "$work/run" --max-steps 2 --resume "$work/run/last.h5"
 run eval "$MAGICVO" eval --checkpoint "$work/run/last.h5" --sequences 01 --out "$work/eval"

@@ -131,8 +131,9 @@ std::vector<std::string> logged_losses(const fs::path& log) {
 // to 1/1000 of their magnitudes. Adam turns a gradient's relative error d into at most 2 d lr in
 // the step (m and sqrt(v) carry it once each): over 12 steps 24 d lr = 1.3e-10 per element, against
 // a tensor norm of at least 12 lr (conv1's bias starts at zero and moves about lr a step): 1.1e-8
-// relative, the optimizer's state d = 5.5e-9. Allowing 10x for the steps' own growth of
-// differences: 1e-7. A logic error moves a tensor by 1e-3 or more (the test broken on purpose:
+// relative; the optimizer's state carries d (m) and 2d (v) = 1.1e-8. A margin of 10x for the
+// steps' own growth of differences (a changed weight changes the next gradients; not derived):
+// 1e-7. A logic error moves a tensor by 1e-3 or more (the test broken on purpose:
 // see docs/testing.md).
 constexpr double kRanksTolerance = 1e-7;
 

@@ -128,6 +128,7 @@ void replay(const std::string& path, const ParityRun& run, double output_tol, do
   const double u = std::numeric_limits<T>::epsilon() / 2, lr = adagrad.learning_rate, eps = adagrad.adagrad_eps;
   double worst_param = 0;  // the largest difference as a share of its bound
   std::string worst_param_name;
+  size_t undecided = 0;  // elements whose bound is 2 lr or more: any two updates agree that well, rounding decides
   for (auto* p : model.parameters()) {
     const auto after = p->value.download();
     const auto before = file.read<double>("/params/" + p->name);
@@ -141,6 +142,7 @@ void replay(const std::string& path, const ParityRun& run, double output_tol, do
       const double h = c * std::abs(grad[i]);
       const double bound = 2 * lr * eps * grad_tol * c * grad_scale / ((h + eps) * (h + eps)) +
                            u * (3 * std::abs(before[i]) + 14 * lr);
+      if (bound >= 2 * lr) ++undecided;
       const double share = std::abs(double(after[i]) - want[i]) / bound;
       if (share > worst_param) worst_param = share, worst_param_name = p->name;
       if (share > 1 && failures++ < 3)
@@ -157,10 +159,10 @@ void replay(const std::string& path, const ParityRun& run, double output_tol, do
   }
   const char* precision = std::is_same_v<T, double> ? "double" : "float";
   std::printf("parity (%s): output %.2e, loss %.2e, worst gradient %.2e (%s), norm %.2e, params after step %.2f of "
-              "their bound (%s), buffers %.2e\n",
+              "their bound (%s; %zu elements with a gradient so near zero that rounding decides), buffers %.2e\n",
               precision, output_difference, std::abs(loss - torch_loss) / std::abs(torch_loss), worst_grad,
               worst_name.c_str(), std::abs(norm - torch_norm) / torch_norm, worst_param, worst_param_name.c_str(),
-              worst_buffer);
+              undecided, worst_buffer);
   EXPECT_LE(output_difference, output_tol);
   EXPECT_LE(std::abs(loss - torch_loss), output_tol * std::abs(torch_loss));
   EXPECT_LE(std::abs(norm - torch_norm), grad_tol * torch_norm);

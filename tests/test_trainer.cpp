@@ -76,6 +76,32 @@ TEST(Trainer, ResumingGivesBitwiseTheSameRun) {
   EXPECT_EQ(lines, 1u + 14u);
 }
 
+// train.precision: double trains the model in double (its checkpoint holds values that float cannot
+// represent) and the checkpoint loads into the float model eval and predict use, each value rounded
+// to float once (within float's unit roundoff of itself).
+TEST(Trainer, ADoubleRunsCheckpointLoadsIntoTheFloatModel) {
+  MAGICVO_REQUIRE(testing::device().has_fp64(), "no cl_khr_fp64");
+  const fs::path out = scratch("double-precision");
+  const std::string config = config_with(out, "double", {{"train.precision", "double"}, {"train.validate", "false"}});
+  train((out / "double").string(), 3, "", config);
+  const auto stored = contents((out / "double/last.h5").string());
+  const LoadedModel loaded = load_trained_model((out / "double/last.h5").string(), "");
+  EXPECT_EQ(loaded.config.train.precision, Precision::kDouble);
+  size_t compared = 0, beyond_float = 0;
+  for (auto* p : loaded.model->parameters()) {
+    const auto& want = stored.at("/model/" + p->name);
+    const auto got = p->value.download();
+    ASSERT_EQ(got.size(), want.size()) << p->name;
+    for (size_t i = 0; i < got.size(); ++i) {
+      EXPECT_LE(std::abs(double(got[i]) - want[i]), 6e-8 * std::abs(want[i])) << p->name << "[" << i << "]";
+      beyond_float += double(float(want[i])) != want[i];
+    }
+    compared += got.size();
+  }
+  EXPECT_EQ(compared, 84122u);
+  EXPECT_GT(beyond_float, compared / 2) << "the checkpoint holds float values: the run was not in double";
+}
+
 // The logs keep their loss columns in memory for the curve. A resumed run's logs keep the rows up
 // to the checkpoint's step (train_log) and epoch (validation_log), in the files and in the curve,
 // and continue from there: a row a killed run wrote after its checkpoint is not repeated.

@@ -133,14 +133,14 @@ Evaluation evaluate_split(MagicVO<T>& model, const Split& split, const FrameSize
                                       compose_trajectory(std::vector<PoseVector>(pairs, mean), e.ground_truth.front()));
     // The loss of eq. 5 by the kernel training uses, over the whole sequence.
     auto flat = [](const std::vector<PoseVector>& motions) {
-      std::vector<float> values;
+      std::vector<T> values;
       for (const auto& v : motions) values.insert(values.end(), v.begin(), v.end());
       return values;
     };
     Context& context = model.context();
-    const auto predicted = Tensor<float>::from_host(context, {pairs, kPoseSize}, flat(e.prediction.relatives));
-    const auto truth = Tensor<float>::from_host(context, {pairs, kPoseSize}, flat(relative_vectors(e.ground_truth)));
-    Tensor<float> unused_gradient(context, {pairs, kPoseSize});
+    const auto predicted = Tensor<T>::from_host(context, {pairs, kPoseSize}, flat(e.prediction.relatives));
+    const auto truth = Tensor<T>::from_host(context, {pairs, kPoseSize}, flat(relative_vectors(e.ground_truth)));
+    Tensor<T> unused_gradient(context, {pairs, kPoseSize});
     e.loss = pose_loss(predicted, truth, rotation_weight, unused_gradient);
     loss_sum += e.loss * double(pairs);
     pair_count += pairs;

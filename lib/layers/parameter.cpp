@@ -16,8 +16,6 @@ void pack_parameters(const ParameterList<T>& parameters) {
     if (&p->value.context() != &context) fail("pack_parameters: {} is on another context", p->name);
     total += p->value.numel();
   }
-  context.check_allocation(2 * total * sizeof(T),
-                           fmt::format("the packed parameters ({} values and gradients)", total));
   std::vector<std::vector<T>> values;
   std::vector<Shape> shapes;
   for (auto* p : parameters) {
@@ -26,12 +24,17 @@ void pack_parameters(const ParameterList<T>& parameters) {
     p->value = Tensor<T>();
     p->grad = Tensor<T>();
   }
+  // After the old buffers are released: the peak stays the model's size.
+  context.check_allocation(2 * total * sizeof(T),
+                           fmt::format("the packed parameters ({} values and gradients)", total));
   // Arenas of consecutive parameters, each within the largest allocation (every parameter fits one,
   // checked when it was made, so each arena takes at least one).
   for (size_t begin = 0; begin < parameters.size();) {
     size_t end = begin, count = 0;
-    while (end < parameters.size() && (limit == 0 || (count + values[end].size()) * sizeof(T) <= limit))
+    while (end < parameters.size() && (count + values[end].size()) * sizeof(T) <= limit)
       count += values[end++].size();
+    if (end == begin)  // not reached: Parameter's constructor refuses a tensor over the limit
+      fail("pack_parameters: {} does not fit one buffer of {} bytes", parameters[begin]->name, limit);
     const Tensor<T> value_arena(context, {std::max<size_t>(count, 1)}), grad_arena(context, {std::max<size_t>(count, 1)});
     for (size_t i = begin, offset = 0; i < end; offset += values[i].size(), ++i) {
       parameters[i]->value = value_arena.view(offset, shapes[i]);

@@ -78,6 +78,7 @@ void FlowNetEncoder<T>::configure(const Shape& input) {
     const bool builds_columns = layer->builds_columns(shape[2], shape[3]);
     if (builds_columns)
       keeping = keeping && kept_bytes + col_elements * sizeof(T) <= kKeptColumnBytes &&
+                col_elements * sizeof(T) <= context_->info().max_allocation_bytes &&
                 layer->product_elements(shape) <= workspace;
     const bool keep = keeping && builds_columns;
     layer->set_keep_columns(keep);

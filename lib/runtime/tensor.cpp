@@ -66,7 +66,8 @@ void Tensor<T>::upload(const std::vector<T>& values) {
     fail("upload of {} values into tensor of shape {} ({} elements)", values.size(), shape_string(shape_), numel());
   if (values.empty()) return;
   const size_t bytes = values.size() * sizeof(T);
-  if (const size_t whole = buffer_.getInfo<CL_MEM_SIZE>(); context_->writes_whole_buffers() && bytes < whole) {
+  if (context_->writes_whole_buffers() && bytes < buffer_.getInfo<CL_MEM_SIZE>()) {
+    const size_t whole = buffer_.getInfo<CL_MEM_SIZE>();
     // Oclgrind 21.10 takes the rest of a buffer as uninitialised after a host write to part of it
     // (and after some copies into part of it), so its memory checks then report every later read
     // (docs/testing.md; the reproduction: tests/scripts/oclgrind_partial_write.c). There the whole
