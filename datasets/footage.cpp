@@ -11,6 +11,7 @@
 #include <sstream>
 
 #include "core/error.hpp"
+#include "io/output_file.hpp"
 
 namespace magicvo {
 
@@ -62,7 +63,7 @@ cv::Mat cropped(const cv::Mat& frame, const std::optional<Crop>& crop, const std
 
 std::string write_frame(const cv::Mat& frame, const std::string& folder, size_t index) {
   const std::string path = (fs::path(folder) / fmt::format("{:06d}.png", index)).string();
-  if (!cv::imwrite(path, frame)) fail("{}: cannot write the frame", path);
+  write_image(path, frame, "frame", false);  // the run's own copy of its input: no fsync
   return path;
 }
 

@@ -9,6 +9,8 @@
 #include <sstream>
 
 #include "core/error.hpp"
+#include "io/input_file.hpp"
+#include "io/output_file.hpp"
 
 namespace magicvo {
 
@@ -36,6 +38,7 @@ std::vector<std::string> tokens_of(const std::string& line) {
 }  // namespace
 
 std::vector<Pose> read_poses_file(const std::string& path, size_t expected) {
+  check_regular_input(path, "poses file");
   std::ifstream file(path);
   if (!file) fail("{}: cannot open the poses file", path);
   std::vector<Pose> poses;
@@ -68,14 +71,10 @@ std::vector<Pose> read_poses_file(const std::string& path, size_t expected) {
 }
 
 void write_poses_file(const std::string& path, const std::vector<Pose>& poses) {
-  const fs::path parent = fs::path(path).parent_path();
-  if (!parent.empty()) fs::create_directories(parent);
-  std::ofstream file(path);
-  if (!file) fail("{}: cannot write the poses file", path);
-  for (const auto& pose : poses) {
-    for (int i = 0; i < 12; ++i) file << fmt::format("{:.9e}", pose(i / 4, i % 4)) << (i == 11 ? '\n' : ' ');
-  }
-  if (!file) fail("{}: writing failed", path);
+  std::string text;
+  for (const auto& pose : poses)
+    for (int i = 0; i < 12; ++i) text += fmt::format("{:.9e}{}", pose(i / 4, i % 4), i == 11 ? '\n' : ' ');
+  write_file(path, text, "poses file");
 }
 
 void check_sequence_id(const std::string& id) {

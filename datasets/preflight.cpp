@@ -1,5 +1,7 @@
 #include "datasets/preflight.hpp"
 
+#include <unistd.h>
+
 #include <opencv2/imgcodecs.hpp>
 
 #include <array>
@@ -7,6 +9,8 @@
 #include <fstream>
 
 #include "core/error.hpp"
+#include "io/input_file.hpp"
+#include "io/output_file.hpp"
 
 namespace magicvo {
 
@@ -27,6 +31,7 @@ void mix(uint64_t& hash, const void* data, size_t size) {
 }  // namespace
 
 ImageHeader read_image_header(const std::string& path) {
+  check_regular_input(path, "image");  // a FIFO named like a frame would block the check for ever
   std::ifstream file(path, std::ios::binary);
   if (!file) fail("{}: cannot open the image", path);
   std::array<unsigned char, 33> head{};
@@ -101,7 +106,8 @@ size_t preflight_images(const std::vector<KittiSequence>& sequences, const std::
              first.height, first.channels, first.bit_depth);
     }
   }
-  std::ofstream(record) << expected << "\n";  // best effort: a read-only dataset is checked every time
+  if (::access(record.parent_path().c_str(), W_OK) == 0)  // a read-only dataset is checked every time
+    write_file(record.string(), expected + "\n", "image check record", false);
   return read;
 }
 

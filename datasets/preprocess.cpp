@@ -1,5 +1,7 @@
 #include "datasets/preprocess.hpp"
 
+#include <unistd.h>
+
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -9,6 +11,7 @@
 #include <fstream>
 
 #include "core/error.hpp"
+#include "io/output_file.hpp"
 
 namespace magicvo {
 
@@ -98,14 +101,9 @@ NormalizationStats cached_stats(const std::string& root, const std::vector<Kitti
   const NormalizationStats stats = compute_stats(sequences, size, every);
   nlohmann::json json = {{"mean", stats.mean}, {"std", stats.std}, {"frames", stats.frames},
                          {"size", {size.height, size.width}}};
-  // Written to a temporary name, then renamed: a reader never sees half a file.
-  const std::string temporary = path + ".tmp";
-  {
-    std::ofstream file(temporary);
-    if (!file) return stats;  // a read-only dataset folder: use the numbers without caching them
-    file << json.dump(2) << "\n";
-  }
-  std::filesystem::rename(temporary, path);
+  if (::access(std::filesystem::path(path).parent_path().c_str(), W_OK) != 0)
+    return stats;  // a read-only dataset folder: the numbers are used without caching them
+  write_file(path, json.dump(2) + "\n", "statistics cache");
   return stats;
 }
 

@@ -14,6 +14,7 @@
 #include <unordered_map>
 
 #include "core/error.hpp"
+#include "io/output_file.hpp"
 #include "core/math.hpp"
 #include "core/random.hpp"
 #include "datasets/kitti.hpp"
@@ -876,12 +877,7 @@ class Street {
   double along_ = 0;
 };
 
-void write_text(const fs::path& path, const std::string& text) {
-  std::ofstream file(path);
-  if (!file) fail("{}: cannot write", path.string());
-  file << text;
-  if (!file) fail("{}: writing failed", path.string());
-}
+void write_text(const fs::path& path, const std::string& text) { write_file(path.string(), text, "dataset file"); }
 
 }  // namespace
 
@@ -1003,7 +999,7 @@ void render_sequence(const std::string& root, const std::string& id, const std::
       try {
         const cv::Mat image = render_frame(street, poses[i], i, options.width, options.height, projection, ss);
         const std::string path = (images / fmt::format("{:06d}.png", i)).string();
-        if (!cv::imwrite(path, image)) fail("{}: cannot write the image", path);
+        write_image(path, image, "frame", false);  // a render can be made again: no fsync per frame
       } catch (const std::exception& error) {
         std::lock_guard<std::mutex> lock(failure_mutex);
         failure = error.what();

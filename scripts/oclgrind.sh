@@ -51,24 +51,41 @@ case " $layers " in
   *" encoder_small "*) ;;
   *) echo "oclgrind: FAILED: no layer list in \`magicvo gradcheck --help\` (found '$layers')" >&2; exit 1 ;;
 esac
-for layer in $layers; do
-  [ "$layer" = encoder ] && continue  # encoder_small stands for it
-  case $layer in
-    bias_leaky_relu|linear|head|dropout) run "gradcheck-$layer" --uninitialized "$MAGICVO" gradcheck --layer "$layer" ;;
-    *) run "gradcheck-$layer" "$MAGICVO" gradcheck --layer "$layer" ;;
-  esac
-done
+# Oclgrind simulates on one thread, so the runs go in two queues side by side, one per core: the
+# gradient checks and the small-GPU training in one, the tiny model's train, resume, eval and
+# predict (each needs the one before) in the other. Each queue prints its own lines, then they
+# are shown in order.
+gradient_checks() {
+  for layer in $layers; do
+    [ "$layer" = encoder ] && continue  # encoder_small stands for it
+    case $layer in
+      bias_leaky_relu|linear|head|dropout) run "gradcheck-$layer" --uninitialized "$MAGICVO" gradcheck --layer "$layer" ;;
+      *) run "gradcheck-$layer" "$MAGICVO" gradcheck --layer "$layer" ;;
+    esac
+  done
+  run train-small-gpu --limits "$MAGICVO" train --quiet --config "$config" --out "$work/run-small" --max-steps 2
+  return $failed
+}
 
 # A tiny model: two short sequences, two steps, a resume for two more, eval and predict.
+training_runs() {
+  run train "$MAGICVO" train --quiet --config "$config" --out "$work/run" --max-steps 2
+  run resume "$MAGICVO" train --quiet --config "$config" --out "$work/run" --max-steps 2 --resume "$work/run/last.h5"
+  run eval "$MAGICVO" eval --checkpoint "$work/run/last.h5" --sequences 01 --out "$work/eval"
+  run predict "$MAGICVO" predict --checkpoint "$work/run/last.h5" --sequence "$data/sequences/01" --out "$work/01.txt"
+  return $failed
+}
+
 data=$work/data
 "$MAGICVO" synth -o "$data" -s 00 -n 16 --seed 1 --width 128 --height 64 >/dev/null
 "$MAGICVO" synth -o "$data" -s 01 -n 10 --seed 2 --width 128 --height 64 >/dev/null
 config=$work/tiny.yaml
 sed -e "s|root: data/tiny.*|root: $data|" configs/tiny.yaml > "$config"
-run train "$MAGICVO" train --quiet --config "$config" --out "$work/run" --max-steps 2
-run resume "$MAGICVO" train --quiet --config "$config" --out "$work/run" --max-steps 2 --resume "$work/run/last.h5"
-run eval "$MAGICVO" eval --checkpoint "$work/run/last.h5" --sequences 01 --out "$work/eval"
-run predict "$MAGICVO" predict --checkpoint "$work/run/last.h5" --sequence "$data/sequences/01" --out "$work/01.txt"
-run train-small-gpu --limits "$MAGICVO" train --quiet --config "$config" --out "$work/run-small" --max-steps 2
-
+start=$SECONDS
+gradient_checks > "$work/queue-checks.txt" 2>&1 & checks_pid=$!
+training_runs > "$work/queue-training.txt" 2>&1 & training_pid=$!
+wait $checks_pid || failed=1
+wait $training_pid || failed=1
+cat "$work/queue-checks.txt" "$work/queue-training.txt"
+echo "oclgrind: both queues done in $((SECONDS - start)) s"
 [ $failed = 0 ] && echo "oclgrind: every run clean" || { echo "oclgrind: FAILED"; exit 1; }

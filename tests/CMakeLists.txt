@@ -8,12 +8,17 @@ add_library(magicvo_test_support STATIC ${MAGICVO_TEST_SUPPORT_SOURCES})
 target_include_directories(magicvo_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/support)
 target_link_libraries(magicvo_test_support PUBLIC magicvo_core GTest::gtest)
 
+# The write-failing shim (LD_PRELOAD) that the output tests put under the commands.
+add_library(magicvo_fail_writes SHARED support/fail_writes.c)
+target_link_libraries(magicvo_fail_writes PRIVATE ${CMAKE_DL_LIBS})
+
 file(GLOB MAGICVO_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
 add_executable(magicvo_tests ${MAGICVO_TEST_SOURCES})
 target_link_libraries(magicvo_tests PRIVATE magicvo_test_support GTest::gtest_main)
 # Tests that run the command-line program find it here; shared/ (beside the project) is optional.
 target_compile_definitions(magicvo_tests PRIVATE MAGICVO_CLI_PATH="$<TARGET_FILE:magicvo>"
                            MAGICVO_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+                           MAGICVO_FAIL_WRITES_SHIM="$<TARGET_FILE:magicvo_fail_writes>"
                            MAGICVO_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared"
                            MAGICVO_MPIEXEC="$<$<BOOL:${MAGICVO_WITH_MPI}>:${MPIEXEC_EXECUTABLE}>"
                            # The install test: cmake --install this build, and build a program against it.
@@ -22,7 +27,7 @@ target_compile_definitions(magicvo_tests PRIVATE MAGICVO_CLI_PATH="$<TARGET_FILE
                            MAGICVO_EXE_LINKER_FLAGS="${CMAKE_EXE_LINKER_FLAGS}")
 # The install test installs the shared library of the API too.
 add_dependencies(magicvo_tests magicvo_api)
-add_dependencies(magicvo_tests magicvo)
+add_dependencies(magicvo_tests magicvo magicvo_fail_writes)
 # One process per test keeps a failing case from hiding the rest; the device is opened per process.
 # A user's `magicvo tune` file does not reach the tests: they run with the devices' defaults
 # (the tuning tests write files of their own).

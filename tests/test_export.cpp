@@ -61,6 +61,7 @@ TEST(Export, PyTorchAndOnnxPredictASequenceAsMagicvoDoes) {
     Hdf5File file((work / "frames.h5").string(), Hdf5File::Mode::kCreate);
     file.write<float>("/frames", {images.size(), 3, size.height, size.width}, frames);
     file.write<int64_t>("/window", {1}, {int64_t(loaded.default_window())});
+    file.close();
   }
   KittiSequence sequence;
   sequence.id = "01";

@@ -254,6 +254,7 @@ TEST(ParameterIo, MismatchesAreListedByName) {
     Hdf5File file(path, Hdf5File::Mode::kCreate);
     file.write<float>("/params/fc.0.weight", {3, 4}, std::vector<float>(12, 1.0f));
     file.write<float>("/params/extra", {1}, {0.0f});
+    file.close();
   }
   PoseHead<float> head(context, "fc", 4, 5);
   const Hdf5File file(path, Hdf5File::Mode::kRead);

@@ -1,16 +1,13 @@
 #include "trainers/checkpoint.hpp"
 
-#include <fcntl.h>
-#include <unistd.h>
 
 #include <algorithm>
-#include <cerrno>
-#include <cstring>
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
 
 #include "core/error.hpp"
+#include "io/output_file.hpp"
 #include "io/state_io.hpp"
 
 namespace magicvo {
@@ -18,14 +15,6 @@ namespace magicvo {
 namespace fs = std::filesystem;
 
 namespace {
-
-void fsync_path(const std::string& path, bool directory) {
-  const int fd = ::open(path.c_str(), directory ? O_RDONLY | O_DIRECTORY : O_RDONLY);
-  if (fd < 0) fail("checkpoint: cannot open {} to sync it", path);
-  const int status = ::fsync(fd);
-  ::close(fd);
-  if (status != 0) fail("checkpoint: fsync of {} failed", path);
-}
 
 template <typename T>
 uint64_t scalar(const Hdf5File& file, const std::string& dataset) {
@@ -36,7 +25,6 @@ template <typename T>
 void write_checkpoint_file(Hdf5File& file, MagicVO<T>& model, Optimizer<T>* optimizer, const TrainingState& state) {
   file.write<int64_t>("/format_version", {1}, {kCheckpointVersion});
   save_state(file, "/model", model.state());
-  // (No flush here or below: HDF5 truncates the file to its end at every flush, undoing the reservation.)
   if (optimizer) {
     file.write_string("/optimizer/type", optimizer->type());
     file.write<uint64_t>("/optimizer/steps", {1}, {optimizer->steps()});
@@ -61,10 +49,9 @@ void write_checkpoint_file(Hdf5File& file, MagicVO<T>& model, Optimizer<T>* opti
     file.write<double>("/motion/std", {kPoseSize}, {state.motion_std->begin(), state.motion_std->end()});
   }
   file.write_string("/config", state.config_text);
-  file.close();
 }
 
-// The bytes a checkpoint takes, at most: its tensors, HDF5's metadata (an object header and a group
+// The bytes a checkpoint takes, at most (the memory HDF5 reserves for it): its tensors, HDF5's metadata (an object header and a group
 // entry per dataset, well under 2 KiB each: 86 KB in all for the tiny test model's 42 tensors and
 // 20 small datasets), and the configuration's text.
 template <typename T>
@@ -82,55 +69,34 @@ template <typename T>
 void save_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* optimizer, const TrainingState& state) {
   const fs::path target(path);
   const fs::path folder = target.has_parent_path() ? target.parent_path() : fs::path(".");
-  fs::create_directories(folder);
-  const std::string temporary = (folder / ("." + target.filename().string() + ".tmp-" + std::to_string(::getpid()))).string();
-  // The space is reserved before HDF5 writes a byte: an empty HDF5 file, grown with
-  // posix_fallocate to what the checkpoint needs. HDF5 then writes inside blocks the file owns, so
-  // a disk that fills up meanwhile cannot fail the write half-way (HDF5 1.10 could not close such a
-  // file, and crashed at exit); a disk without the space is refused here, the previous checkpoint
-  // unchanged.
-  const uintmax_t needed = checkpoint_bytes(model, optimizer, state);
-  std::error_code space_error;
-  const fs::space_info space = fs::space(folder, space_error);
-  if (!space_error && space.available < needed)  // before HDF5 touches the disk at all
-    fail("checkpoint {}: not written: {:.1f} MiB free on the file system of {}, a checkpoint needs about {:.1f} MiB; "
-         "the previous checkpoint is unchanged",
-         path, double(space.available) / (1 << 20), folder.string(), double(needed) / (1 << 20));
-  auto discard = [&] {
-    std::error_code ignored;
-    fs::remove(temporary, ignored);
-  };
+  // The file is built in memory (HDF5 never writes to the disk itself), then written through the
+  // checked output path: to a temporary of this process, synced, renamed over the target. A
+  // failure anywhere (HDF5, OpenCL, memory, a disk that fills up) leaves no partial file and the
+  // previous checkpoint as it was.
+  std::vector<unsigned char> image;
   try {
-    Hdf5File(temporary, Hdf5File::Mode::kCreate).close();
-  } catch (...) {
-    discard();
-    throw;
-  }
-  const int fd = ::open(temporary.c_str(), O_RDWR);
-  const int reserved = fd < 0 ? errno : ::posix_fallocate(fd, 0, off_t(needed));
-  if (fd >= 0) ::close(fd);
-  if (reserved != 0) {
-    discard();
-    fail("checkpoint {}: not written: cannot reserve {:.1f} MiB on the file system of {} ({}); the previous checkpoint "
-         "is unchanged",
-         path, double(needed) / (1 << 20), folder.string(), std::strerror(reserved));
-  }
-  try {
-    Hdf5File file(temporary, Hdf5File::Mode::kAppend);
+    Hdf5File file(path, Hdf5File::Mode::kCreate, checkpoint_bytes(model, optimizer, state));
     write_checkpoint_file(file, model, optimizer, state);
-  } catch (const std::exception& error) {  // an HDF5 or OpenCL failure, or memory: never a partial file
-    discard();
+    image = file.take_image();
+  } catch (const std::exception& error) {
     fail("{}; checkpoint {} not written, the previous one is unchanged", error.what(), path);
   }
-  fsync_path(temporary, false);
-  // Keep the previous checkpoint: a hard link to it survives the rename below.
+  fs::create_directories(folder);
+  std::error_code space_error;
+  const fs::space_info space = fs::space(folder, space_error);
+  if (!space_error && space.available < image.size())  // said before a byte is written
+    fail("checkpoint {}: not written: {:.1f} MiB free on the file system of {}, the checkpoint takes {:.1f} MiB; "
+         "the previous checkpoint is unchanged",
+         path, double(space.available) / (1 << 20), folder.string(), double(image.size()) / (1 << 20));
+  OutputFile out(path, "checkpoint");
+  out.write(image.data(), image.size());
+  // Keep the previous checkpoint: a hard link to it survives the rename.
   const std::string previous = (folder / (target.stem().string() + ".prev" + target.extension().string())).string();
-  if (fs::exists(target)) {
+  out.commit([&] {
+    if (!fs::exists(target)) return;
     fs::remove(previous);
     fs::create_hard_link(target, previous);
-  }
-  fs::rename(temporary, target);
-  fsync_path(folder.string(), true);
+  });
 }
 
 TrainingState read_checkpoint_state(const std::string& path) {

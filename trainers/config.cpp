@@ -16,6 +16,7 @@
 #include "core/error.hpp"
 #include "datasets/kitti.hpp"
 #include "datasets/preprocess.hpp"
+#include "io/input_file.hpp"
 
 namespace magicvo {
 
@@ -49,8 +50,10 @@ class Section {
  public:
   Section(const YAML::Node& root, const std::string& source, std::string name)
       : source_(source), name_(std::move(name)) {
-    if (root.IsMap() && root[name_]) node_ = root[name_];
-    if (node_.IsNull()) return;
+    if (!root.IsMap() || !root[name_]) return;  // the section is absent: every key takes its default
+    node_ = root[name_];
+    if (node_.IsNull())  // `model:` with nothing under it: its keys' defaults are not what was meant
+      fail("config {}: section '{}' is empty: give its keys, or remove the line", where(source_, node_), name_);
     if (!node_.IsMap()) fail("config {}: '{}' must be a mapping of keys to values", where(source_, node_), name_);
     keys_ = keys_of(node_, source_, name_);
   }
@@ -145,7 +148,12 @@ class Section {
   YAML::Node get(const char* key) {
     used_.insert(key);
     const auto found = keys_.find(key);
-    return found == keys_.end() || found->second.IsNull() ? YAML::Node(YAML::NodeType::Undefined) : found->second;
+    if (found == keys_.end()) return YAML::Node(YAML::NodeType::Undefined);
+    // `batch:` or `batch: ~` would take the default: say so instead.
+    if (found->second.IsNull())
+      fail("config {}: {}.{} has no value (give one, or remove the key to take the default)",
+           where(source_, found->second), name_, key);
+    return found->second;
   }
   std::string scalar(const YAML::Node& value, const char* key, const char* kind) const {
     if (!value.IsScalar()) fail("config {}: {}.{} must be {}", where(source_, value), name_, key, kind);
@@ -271,18 +279,25 @@ void read_distributed(const YAML::Node& root, const std::string& source, Config&
 }  // namespace
 
 Config parse_config(const std::string& text, const std::string& source) {
-  YAML::Node root;
+  std::vector<YAML::Node> documents;
   try {
-    root = YAML::Load(text);
+    documents = YAML::LoadAll(text);
   } catch (const YAML::Exception& error) {
     fail("config {}:{}:{}: not valid YAML: {}", source, error.mark.line + 1, error.mark.column + 1, error.msg);
   }
-  if (!root.IsNull() && !root.IsMap()) fail("config {}: the file must be a mapping of sections (model:, data:, ...)", source);
+  // A reader of the first document alone would drop the rest without a word.
+  if (documents.size() > 1)
+    fail("config {}: {} YAML documents (a second begins at line {}); a config is one document", source,
+         documents.size(), documents[1].Mark().line + 1);
+  const YAML::Node root = documents.empty() ? YAML::Node() : documents.front();
+  // An empty file, comments only or a bare `---` would otherwise train the paper-size model.
+  if (root.IsNull() || (root.IsMap() && root.size() == 0))
+    fail("config {}: no settings in it (empty, or comments only); start from one of configs/*.yaml", source);
+  if (!root.IsMap()) fail("config {}: the file must be a mapping of sections (model:, data:, ...)", source);
   const std::set<std::string> sections = {"model", "data", "train", "loss", "optimizer", "clip", "gemm", "distributed"};
-  if (root.IsMap())
-    for (const auto& [name, node] : keys_of(root, source, ""))
-      if (!sections.count(name))
-        fail("config {}: unknown section '{}' (known: clip, data, distributed, gemm, loss, model, optimizer, train)", where(source, node),
+  for (const auto& [name, node] : keys_of(root, source, ""))
+    if (!sections.count(name))
+      fail("config {}: unknown section '{}' (known: clip, data, distributed, gemm, loss, model, optimizer, train)", where(source, node),
              name);
 
   Config config;
@@ -416,11 +431,9 @@ std::vector<ConfigChange> config_changes(const Config& before, const Config& aft
 }
 
 Config load_config(const std::string& path) {
-  std::ifstream file(path);
-  if (!file) fail("config {}: cannot open the file", path);
-  std::ostringstream text;
-  text << file.rdbuf();
-  return parse_config(text.str(), path);
+  // A regular file of at most 1 MiB (the configs here are 2 KB): a FIFO or /dev/zero is refused
+  // instead of blocking or reading without end.
+  return parse_config(read_text_file(path, "config", size_t(1) << 20), path);
 }
 
 }  // namespace magicvo

@@ -10,6 +10,7 @@
 
 #include "blas/gemm.hpp"
 #include "core/error.hpp"
+#include "io/output_file.hpp"
 #include "trainers/checkpoint.hpp"
 #include "trainers/plot.hpp"
 
@@ -239,9 +240,7 @@ void write_evaluation(const Evaluation& e, const std::string& folder) {
     errors.y_label = "t (%)";
     write_plot((fs::path(folder) / (s.id + "_errors.png")).string(), {model_t, zero_t, mean_t}, errors);
   }
-  std::ofstream json(fs::path(folder) / "results.json");
-  json << evaluation_json(e) << "\n";
-  if (!json) fail("{}/results.json: writing failed", folder);
+  write_file((fs::path(folder) / "results.json").string(), evaluation_json(e) + "\n", "results");
 }
 
 }  // namespace magicvo

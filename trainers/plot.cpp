@@ -10,6 +10,7 @@
 #include <fmt/format.h>
 
 #include "core/error.hpp"
+#include "io/output_file.hpp"
 
 namespace magicvo {
 
@@ -95,9 +96,7 @@ void write_plot(const std::string& path, const std::vector<Series>& series, cons
     legend_y += 22;
   }
   if (o.mark_start) cv::putText(image, "o = start", {left + plot_w - 242, legend_y}, font, 0.45, ink, 1, cv::LINE_AA);
-  const std::string temporary = path + ".tmp.png";
-  if (!cv::imwrite(temporary, image)) fail("{}: cannot write the plot", path);
-  std::filesystem::rename(temporary, path);
+  write_image(path, image, "plot");
 }
 
 }  // namespace magicvo

@@ -8,6 +8,7 @@
 #include <sstream>
 
 #include "core/error.hpp"
+#include "io/output_file.hpp"
 #include "trainers/plot.hpp"
 
 namespace magicvo {
@@ -44,13 +45,9 @@ std::vector<std::string> keep_rows_up_to(const std::string& path, size_t column,
     kept.push_back(line);
   }
   in.close();
-  const std::string temporary = path + ".tmp";
-  {
-    std::ofstream out(temporary, std::ios::trunc);
-    out << header << "\n";
-    for (const auto& row : kept) out << row << "\n";
-  }
-  fs::rename(temporary, path);
+  std::string text = header + "\n";
+  for (const auto& row : kept) text += row + "\n";
+  write_file(path, text, "log");
   return kept;
 }
 
@@ -67,12 +64,11 @@ RunLogs::RunLogs(const std::string& folder, bool writes, const Position* resumed
     for (const auto& row : keep_rows_up_to(validation_path, 0, resumed_at->epoch))
       curves_.validation_steps.push_back(field(row, 1)), curves_.validation_losses.push_back(field(row, 2));
   }
-  train_.open(train_path, continued ? std::ios::app : std::ios::trunc);
-  validation_.open(validation_path, continued ? std::ios::app : std::ios::trunc);
-  if (!train_ || !validation_) fail("{}: cannot write the logs", folder);
+  train_ = AppendFile(train_path, !continued, "training log");
+  validation_ = AppendFile(validation_path, !continued, "validation log");
   if (!continued) {
-    train_ << kTrainHeader << "\n";
-    validation_ << kValidationHeader << "\n";
+    train_.append(std::string(kTrainHeader) + "\n");
+    validation_.append(std::string(kValidationHeader) + "\n");
   }
 }
 
@@ -80,18 +76,16 @@ void RunLogs::add(const StepRow& r) {
   if (!writes_) return;
   curves_.train_steps.push_back(double(r.step));
   curves_.train_losses.push_back(r.loss);
-  train_ << fmt::format("{},{},{:.6g},{:.6g},{:.3f},{:.3f},{:.6g}\n", r.step, r.epoch, r.loss, r.grad_norm,
-                        r.pairs_per_second, r.seconds, r.learning_rate);
-  train_.flush();
+  train_.append(fmt::format("{},{},{:.6g},{:.6g},{:.3f},{:.3f},{:.6g}\n", r.step, r.epoch, r.loss, r.grad_norm,
+                            r.pairs_per_second, r.seconds, r.learning_rate));
 }
 
 void RunLogs::add(const ValidationRow& r) {
   if (!writes_) return;
   curves_.validation_steps.push_back(double(r.step));
   curves_.validation_losses.push_back(r.loss);
-  validation_ << fmt::format("{},{},{:.6g},{:.6g},{:.6g},{:.6g}\n", r.epoch, r.step, r.loss, r.t_rel_percent,
-                             r.r_rel_deg_per_100m, r.ate_m);
-  validation_.flush();
+  validation_.append(fmt::format("{},{},{:.6g},{:.6g},{:.6g},{:.6g}\n", r.epoch, r.step, r.loss, r.t_rel_percent,
+                                 r.r_rel_deg_per_100m, r.ate_m));
 }
 
 void RunLogs::draw_loss_curve(const std::string& png) const {

@@ -6,6 +6,8 @@
 // curve shows the whole run and no row written after the checkpoint by a killed run repeats.
 #include <cstdint>
 #include <fstream>
+
+#include "io/output_file.hpp"
 #include <string>
 #include <vector>
 
@@ -42,7 +44,7 @@ class RunLogs {
 
  private:
   bool writes_;
-  std::ofstream train_, validation_;
+  AppendFile train_, validation_;
   LossCurves curves_;
 };
 

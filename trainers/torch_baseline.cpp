@@ -5,15 +5,12 @@
 #include <fstream>
 
 #include "core/error.hpp"
+#include "io/output_file.hpp"
 
 namespace magicvo {
 
 std::string torch_magicvo_arguments(const Config& config, size_t batch, size_t steps, const std::string& yaml_path) {
-  {
-    std::ofstream file(yaml_path, std::ios::trunc);
-    file << config_to_yaml(config);
-    if (!file) fail("{}: cannot write the configuration for scripts/torch_magicvo.py", yaml_path);
-  }
+  write_file(yaml_path, config_to_yaml(config), "configuration for scripts/torch_magicvo.py", false);
   return fmt::format("--config {} --batch {} --steps {}", yaml_path, batch, steps);
 }
 

@@ -7,6 +7,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cerrno>
 #include <cstring>
 #include <csignal>
 #include <filesystem>
@@ -19,6 +20,7 @@
 #include "trainers/config.hpp"
 #include "datasets/preflight.hpp"
 #include "core/error.hpp"
+#include "io/output_file.hpp"
 #include "dist/communicator.hpp"
 #include "dist/gradient_exchange.hpp"
 #include "trainers/checkpoint.hpp"
@@ -26,6 +28,7 @@
 #include "geometry/pose_geometry.hpp"
 #include "optim/grad_clip.hpp"
 #include "trainers/evaluation.hpp"
+#include "trainers/run_folder.hpp"
 #include "trainers/run_logs.hpp"
 
 namespace magicvo {
@@ -89,21 +92,6 @@ void compare_with_checkpoint(const Config& config, const TrainingState& state, c
   fmt::print("resuming {} with a changed configuration:{}{}{}\n", o.resume, allowed,
              refused.empty() ? "" : "\naccepted by --allow-config-change:" + refused,
              new_curve ? "\n(the cosine schedule now spans the new number of epochs: its curve changes from here)" : "");
-}
-
-// Nothing is computed before the output folder is known to take files.
-void check_writable(const std::string& folder) {
-  std::error_code error;
-  fs::create_directories(folder, error);
-  if (error) fail("output folder {}: cannot create it ({})", folder, error.message());
-  const fs::path probe = fs::path(folder) / (".magicvo-write-test-" + std::to_string(::getpid()));
-  {
-    std::ofstream file(probe);
-    file << "x";
-    file.close();
-    if (!file) fail("output folder {}: cannot write files there", folder);
-  }
-  fs::remove(probe, error);
 }
 
 // The root's statistics on every rank (read from the root's cache file or computed, they must be
@@ -505,22 +493,33 @@ TrainResult Trainer<T>::finish() {
   return result_;
 }
 
-// The file, then the command line's overrides; nothing is computed before the output folder takes files.
+// The file, then the command line's overrides.
 Config read_configuration(const TrainOptions& o, Communicator& world) {
+  if (!o.resume.empty() && !o.pretrained.empty())
+    fail("--pretrained {} with --resume {}: a resumed run's weights, the encoder's included, come from its "
+         "checkpoint; --pretrained starts a new run",
+         o.pretrained, o.resume);
   Config config = load_config(o.config);
   world.set_timeout(config.distributed.timeout_seconds);
   if (!o.data.empty()) config.data.root = o.data;
   if (!o.pretrained.empty()) config.train.pretrained = o.pretrained;
   if (o.freeze_encoder) config.train.freeze_encoder = true;
   if (o.max_steps) config.train.max_steps = o.max_steps;
-  if (world.is_root()) check_writable(o.out);
   return config;
 }
 
 }  // namespace
 
 TrainResult run_training(const TrainOptions& options) {
-  Config config = read_configuration(options, Communicator::world());
+  Communicator& world = Communicator::world();
+  Config config = read_configuration(options, world);
+  // Nothing is computed before the root owns the output folder, for the whole run.
+  std::optional<RunFolder> folder;
+  if (world.is_root())
+    folder.emplace(options.out,
+                   options.resume.empty() ? std::nullopt
+                                          : std::optional<uint64_t>(read_checkpoint_state(options.resume).step),
+                   options.resume, options.overwrite);
   if (config.train.precision == Precision::kDouble) return Trainer<double>(options, std::move(config)).run();
   return Trainer<float>(options, std::move(config)).run();
 }

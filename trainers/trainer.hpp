@@ -20,6 +20,7 @@ struct TrainOptions {
   bool freeze_encoder = false;
   size_t max_steps = 0;    // overrides train.max_steps when non-zero
   bool quiet = false;      // no progress line
+  bool overwrite = false;  // a new run may replace the run in `out` (trainers/run_folder.hpp)
   // Resuming with a configuration that differs from the checkpoint's in a key outside
   // kResumableKeys (the model, the data's shape and split, the seed, the optimizer) is refused
   // unless this is set; every difference is printed either way.

@@ -6,6 +6,8 @@
 #include <cmath>
 
 #include "core/error.hpp"
+#include "io/input_file.hpp"
+#include "io/output_file.hpp"
 
 namespace magicvo {
 
@@ -39,13 +41,18 @@ const QuietErrors quiet_errors;  // HDF5 would print its error stack on stderr; 
 
 }  // namespace
 
-Hdf5File::Hdf5File(const std::string& path, Mode mode) : path_(path) {
+Hdf5File::Hdf5File(const std::string& path, Mode mode, size_t expected_bytes) : path_(path), mode_(mode) {
+  if (mode == Mode::kRead) check_regular_input(path, "HDF5 file");
   try {
-    const unsigned flags = mode == Mode::kRead ? H5F_ACC_RDONLY : mode == Mode::kAppend ? H5F_ACC_RDWR : H5F_ACC_TRUNC;
-    file_ = std::make_unique<H5::H5File>(path, flags);
+    if (mode == Mode::kRead) {
+      file_ = std::make_unique<H5::H5File>(path, H5F_ACC_RDONLY);
+    } else {
+      H5::FileAccPropList access;
+      access.setCore(std::max<size_t>(expected_bytes, size_t(1) << 20), false);  // memory only
+      file_ = std::make_unique<H5::H5File>(path, H5F_ACC_TRUNC, H5::FileCreatPropList::DEFAULT, access);
+    }
   } catch (const H5::Exception& error) {
-    rethrow(path,
-            mode == Mode::kCreate ? "cannot create" : "cannot open (missing, or not HDF5)", error);
+    rethrow(path, mode == Mode::kCreate ? "cannot create" : "cannot open (not HDF5, or damaged)", error);
   }
 }
 
@@ -162,26 +169,38 @@ void Hdf5File::write_string(const std::string& dataset, const std::string& value
   }
 }
 
+std::vector<unsigned char> Hdf5File::take_image() {
+  if (!file_ || mode_ != Mode::kCreate) fail("HDF5 file {}: not a file being created", path_);
+  std::vector<unsigned char> image;
+  try {
+    file_->flush(H5F_SCOPE_GLOBAL);  // the superblock's end-of-file address is written at a flush
+    const ssize_t size = H5Fget_file_image(file_->getId(), nullptr, 0);
+    if (size < 0) fail("HDF5 file {}: cannot take its image", path_);
+    image.resize(size_t(size));
+    if (H5Fget_file_image(file_->getId(), image.data(), image.size()) != size)
+      fail("HDF5 file {}: cannot take its image", path_);
+    file_->close();  // in memory only: nothing here touches the disk
+  } catch (const H5::Exception& error) {
+    rethrow(path_, "taking its image", error);
+  }
+  file_.reset();
+  return image;
+}
+
 void Hdf5File::close() {
   if (!file_) return;
+  if (mode_ == Mode::kCreate) {
+    const std::vector<unsigned char> image = take_image();
+    write_file(path_, std::string_view(reinterpret_cast<const char*>(image.data()), image.size()), "HDF5 file");
+    return;
+  }
   try {
     file_->close();
   } catch (const H5::Exception& error) {
-    // HDF5 1.10 crashes when a file whose close failed is closed again (as H5File's destructor
-    // would): the handle is abandoned. HDF5's exit handler still meets it and may crash then, so
-    // checkpoints reserve their space first, and a close does not fail on a full disk.
-    (void)file_.release();
+    file_.reset();
     rethrow(path_, "closing", error);
   }
   file_.reset();
-}
-
-void Hdf5File::flush() {
-  try {
-    file_->flush(H5F_SCOPE_GLOBAL);
-  } catch (const H5::Exception& error) {
-    rethrow(path_, "flushing", error);
-  }
 }
 
 template <typename T>

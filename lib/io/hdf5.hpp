@@ -17,8 +17,12 @@ namespace magicvo {
 
 class Hdf5File {
  public:
-  enum class Mode { kRead, kCreate, kAppend };  // kCreate truncates; kAppend opens an HDF5 file to add to it
-  Hdf5File(const std::string& path, Mode mode);
+  // kRead opens a file on disk. kCreate builds the file in memory (HDF5's core driver), and it
+  // reaches the disk only at close(), whole, through the checked output path (io/output_file.hpp):
+  // HDF5 itself never writes to the disk, so a failing write cannot leave HDF5 with a handle it
+  // can neither close nor abandon. `expected_bytes` sizes the memory it grows by.
+  enum class Mode { kRead, kCreate };
+  Hdf5File(const std::string& path, Mode mode, size_t expected_bytes = 0);
   ~Hdf5File();
   Hdf5File(Hdf5File&&) noexcept;
   Hdf5File& operator=(Hdf5File&&) noexcept;
@@ -41,14 +45,17 @@ class Hdf5File {
   template <typename T>
   void write(const std::string& dataset, const Shape& shape, const std::vector<T>& values);
   void write_string(const std::string& dataset, const std::string& value);
-  void flush();
-  // Flushes and closes the file now; an Error when that fails (the handle is then abandoned:
-  // HDF5 cannot close a file twice).
+  // Closes the file; a created one is first written to its path (an Error names the path and the
+  // reason when that fails, and the path keeps what it held).
   void close();
+  // A created file's bytes, the file then closed without writing it (a checkpoint writes them
+  // itself, keeping its previous one).
+  std::vector<unsigned char> take_image();
 
  private:
   void ensure_groups(const std::string& dataset);
   std::string path_;
+  Mode mode_;
   std::unique_ptr<H5::H5File> file_;
 };
 

@@ -12,6 +12,7 @@
 #include "datasets/preflight.hpp"
 #include "core/error.hpp"
 #include "trainers/checkpoint.hpp"
+#include "io/output_file.hpp"
 #include "trainers/cli/commands.hpp"
 #include "trainers/evaluation.hpp"
 #include "trainers/trainer.hpp"
@@ -33,11 +34,14 @@ void add_train_command(CLI::App& app) {
   train->add_option("--pretrained", t->pretrained, "FlowNetS encoder weights, HDF5 (scripts/convert_flownet.py)")
       ->check(CLI::ExistingFile);
   train->add_flag("--freeze-encoder", t->freeze_encoder, "keep the encoder's weights fixed");
-  train->add_option("--max-steps", t->max_steps, "stop after this many steps (with a checkpoint)")
+  train->add_option("--max-steps", t->max_steps, "stop after this many steps (with a checkpoint); 0: no limit")
       ->check(CLI::NonNegativeNumber);
   train->add_flag("--allow-config-change", t->allow_config_change,
                   "resume even where the configuration differs from the checkpoint's in the model, data or optimizer");
   train->add_flag("--quiet,-q", t->quiet, "no progress line");
+  train->add_flag("--overwrite", t->overwrite,
+                  "start over in an --out that holds a run (its checkpoints and logs are removed), or resume an older "
+                  "checkpoint over a newer run there");
   train->callback([t] { run_training(*t); });
 }
 
@@ -76,11 +80,22 @@ void add_eval_command(CLI::App& app) {
              e->checkpoint, d.train, d.root, error.what());
       }
     }
+    const std::string out = e->out.empty() ? (fs::path(e->checkpoint).parent_path() / "eval").string() : e->out;
+    // Before any work: no file eval writes may be one it reads (`--out <root>/poses` would replace
+    // the ground truth with the estimate, and the next eval would score it against itself).
+    std::vector<NamedPath> inputs = {{"the checkpoint", e->checkpoint}}, outputs;
+    for (const auto& s : split.sequences) {
+      inputs.push_back({"the ground truth of " + s.id, (fs::path(d.root) / "poses" / (s.id + ".txt")).string()});
+      for (const auto& image : s.images) inputs.push_back({"a frame of " + s.id, image});
+      for (const char* suffix : {".txt", "_trajectory.png", "_errors.png"})
+        outputs.push_back({"eval's output", (fs::path(out) / (s.id + suffix)).string()});
+    }
+    outputs.push_back({"eval's output", (fs::path(out) / "results.json").string()});
+    check_outputs_apart(inputs, outputs);
     const size_t window = e->window >= 0 ? size_t(e->window) : loaded.default_window();
     const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
     const Evaluation evaluation = evaluate_split(*loaded.model, split, size, loaded.stats, window, d.batch,
                                                  baseline, loaded.config.loss.rotation_weight);
-    const std::string out = e->out.empty() ? (fs::path(e->checkpoint).parent_path() / "eval").string() : e->out;
     write_evaluation(evaluation, out);
     fmt::print("{} on {} (inference window {}):\n{}", e->checkpoint, d.root,
                window == 0 ? std::string("whole sequence") : fmt::format("{} pairs", window), format_table(evaluation));
@@ -149,14 +164,27 @@ void add_predict_command(CLI::App& app) {
                          footage.decoded, footage.source_fps,
                          p->fps > 0 ? fmt::format("{:g} fps", p->fps) : std::string("every frame"));
     }
+    const std::string plot =
+        !p->plot.empty() ? p->plot
+                         : (fs::path(p->out).parent_path() / (fs::path(p->out).stem().string() + "_trajectory.png")).string();
+    // Before any work: neither output may be an input (the checkpoint, a frame, the video, the
+    // sequence's ground truth) or the other output.
+    std::vector<NamedPath> inputs = {{"the checkpoint", p->checkpoint}};
+    if (!p->video.empty()) inputs.push_back({"the video", p->video});
+    for (const auto& image : p->images.empty() ? sequence.images : image_files_in(p->images))
+      inputs.push_back({"a frame", image});
+    if (!p->sequence.empty()) {
+      const fs::path root = fs::path(sequence.directory).parent_path().parent_path();
+      inputs.push_back({"the sequence's ground truth", (root / "poses" / (sequence.id + ".txt")).string()});
+      inputs.push_back({"the sequence's times", (fs::path(sequence.directory) / "times.txt").string()});
+      inputs.push_back({"the sequence's calibration", (fs::path(sequence.directory) / "calib.txt").string()});
+    }
+    check_outputs_apart(inputs, {{"--out", p->out}, {"--plot", plot}});
     const DataConfig& d = loaded.config.data;
     const size_t window = p->window >= 0 ? size_t(p->window) : loaded.default_window();
     const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
     const auto prediction = predict_sequence(*loaded.model, sequence, size, loaded.stats, window, d.batch);
     write_poses_file(p->out, prediction.poses);
-    const std::string plot =
-        !p->plot.empty() ? p->plot
-                         : (fs::path(p->out).parent_path() / (fs::path(p->out).stem().string() + "_trajectory.png")).string();
     write_trajectory_plot(plot, prediction.poses, fmt::format("{}: predicted by {}", sequence.id, p->checkpoint));
     fmt::print("{} poses of {} written to {} ({:.1f} m), the x-z plot to {}\n", prediction.poses.size(), what, p->out,
                trajectory_length(prediction.poses), plot);

@@ -1,11 +1,38 @@
 // `magicvo`: the command-line front end. Errors of any layer reach here as exceptions; they are
 // printed with what failed and the program exits non-zero.
+#include <cmath>
 #include <cstdio>
+#include <cstdlib>
+#include <string>
 
 #include "core/error.hpp"
 #include "dist/communicator.hpp"
+#include "io/output_file.hpp"
 #include "runtime/opencl.hpp"
 #include "trainers/cli/commands.hpp"
+
+namespace {
+
+// Every floating-point option of every command refuses NaN and infinity: CLI11 reads "nan" and
+// "inf" as numbers, and its range checks let NaN through (`tune --minutes nan` never stopped).
+// Applied by the options' type, so an option added later is covered too.
+void refuse_non_finite_numbers(CLI::App& app) {
+  const CLI::Validator finite(
+      [](std::string& text) {
+        char* end = nullptr;
+        const double value = std::strtod(text.c_str(), &end);
+        if (end != text.c_str() && *end == '\0' && !std::isfinite(value))
+          return "must be a finite number, got '" + text + "'";
+        return std::string();
+      },
+      "", "finite number");
+  for (CLI::Option* option : app.get_options())
+    if (option->get_type_name().find("FLOAT") != std::string::npos)
+      option->transform(finite);  // first, before any range check (whose message prints 300 digits)
+  for (CLI::App* command : app.get_subcommands([](CLI::App*) { return true; })) refuse_non_finite_numbers(*command);
+}
+
+}  // namespace
 
 int main(int argc, char** argv) {
   CLI::App app{"MagicVO-CL: train and evaluate MagicVO visual odometry on any OpenCL device", "magicvo"};
@@ -17,6 +44,7 @@ int main(int argc, char** argv) {
   magicvo::cli::add_metrics_command(app);
   magicvo::cli::add_train_commands(app);
   magicvo::cli::add_tune_command(app);
+  refuse_non_finite_numbers(app);
   // Under mpirun, `train` and `bench ranks` share the work; any other command would run once per
   // rank, over the same files.
   const std::string command = argc > 1 ? argv[1] : "", sub = argc > 2 ? argv[2] : "";
@@ -39,5 +67,6 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "error: %s\n", error.what());
     return 1;
   }
-  return 0;
+  // What the command printed must have reached standard output (a full disk, /dev/full).
+  return magicvo::flush_standard_output() ? 0 : 1;
 }

@@ -1,0 +1,337 @@
+// The checked output path, inputs that are never overwritten, and a run folder with one owner
+// (issue 33). The commands run in child processes; the write failures come from a shim
+// (support/fail_writes.c, LD_PRELOAD) that fails the creation, a write after N bytes, or the close
+// of the files whose path names the file under test, as a disk that fills up or goes away would.
+#include <gtest/gtest.h>
+#include <sys/file.h>
+#include <sys/stat.h>
+
+#include <fstream>
+
+#include "io/input_file.hpp"
+#include "datasets/kitti.hpp"
+#include "datasets/preflight.hpp"
+#include "io/output_file.hpp"
+#include "test_support.hpp"
+#include "trainer_support.hpp"
+#include "trainers/checkpoint.hpp"
+#include "trainers/config.hpp"
+
+namespace magicvo {
+namespace {
+
+// A tiny run's checkpoint (two steps), made once per test process.
+const std::string& checkpoint() {
+  static const std::string path = [] {
+    const fs::path out = scratch("outputs-run");
+    std::string output;
+    const int status = testing::run_command(fmt::format("{} train --quiet --config {} --data {} --out {} --max-steps 2",
+                                                        MAGICVO_CLI_PATH, kTinyConfig, dataset(), out.string()),
+                                            output);
+    if (status != 0) throw Error("the tiny run failed: " + output);
+    return (out / "last.h5").string();
+  }();
+  return path;
+}
+
+struct Result {
+  int status;
+  std::string output;
+};
+
+// `magicvo <arguments>`, with the files whose path contains `fail_path` failing `at` (create,
+// write after `after` bytes, close); no shim when `fail_path` is empty.
+Result magicvo(const std::string& arguments, const std::string& fail_path = "", const std::string& at = "",
+               size_t after = 0, int open_index = 0) {
+  std::string environment;
+  if (!fail_path.empty())
+    // ASan (scripts/asan.sh) wants its runtime first in the library list; the shim goes first.
+    environment = fmt::format(
+        "LD_PRELOAD={} MAGICVO_FAIL_PATH={} MAGICVO_FAIL_AT={} MAGICVO_FAIL_AFTER={} {} "
+        "ASAN_OPTIONS=\"${{ASAN_OPTIONS:+$ASAN_OPTIONS:}}verify_asan_link_order=0\" ",
+        MAGICVO_FAIL_WRITES_SHIM, fail_path, at, after, open_index ? fmt::format("MAGICVO_FAIL_OPEN={}", open_index) : "");
+  Result result;
+  result.status = testing::run_command(environment + MAGICVO_CLI_PATH + std::string(" ") + arguments, result.output);
+  return result;
+}
+
+std::vector<std::string> temporaries_in(const fs::path& folder) {
+  std::vector<std::string> found;
+  for (const auto& entry : fs::recursive_directory_iterator(folder))
+    if (entry.path().filename().string().find(".tmp-") != std::string::npos) found.push_back(entry.path().string());
+  return found;
+}
+
+void write_text(const fs::path& path, const std::string& text) {
+  fs::create_directories(path.parent_path());
+  std::ofstream(path) << text;
+}
+
+// One output kind failed at creation, after `after` bytes, and at close: each time the command
+// exits 1 (no signal) naming the file, leaves no temporary, and the file there keeps its contents.
+void expect_each_failure_is_clean(const std::string& arguments, const fs::path& target, const fs::path& folder,
+                                  size_t after) {
+  const std::string previous = "the previous file\n";
+  for (const char* at : {"create", "write", "close"}) {
+    SCOPED_TRACE(std::string("failing at ") + at + ": " + target.string());
+    write_text(target, previous);
+    const Result r = magicvo(arguments, target.filename().string(), at, after);
+    EXPECT_EQ(r.status, 1) << r.output;  // an error, not a crash (-1) and not a silent 0
+    EXPECT_NE(r.output.find(target.string()), std::string::npos) << "the path is named:\n" << r.output;
+    EXPECT_NE(r.output.find(at == std::string("close") ? "Input/output error" : "No space left on device"),
+              std::string::npos)
+        << "the system's reason is given:\n" << r.output;
+    EXPECT_EQ(temporaries_in(folder), std::vector<std::string>{});
+    EXPECT_EQ(read_file(target), previous) << "the file there is unchanged";
+  }
+}
+
+TEST(Outputs, APosesFileThatCannotBeWrittenFailsTheCommandAndKeepsThePreviousOne) {
+  const fs::path out = scratch("fail-poses");
+  const std::string sequence = dataset() + "/sequences/01";
+  expect_each_failure_is_clean(fmt::format("predict --checkpoint {} --sequence {} --out {}/p.txt --plot {}/p.png",
+                                           checkpoint(), sequence, out.string(), out.string()),
+                               out / "p.txt", out, 1000);
+  // The plot, written after the poses.
+  expect_each_failure_is_clean(fmt::format("predict --checkpoint {} --sequence {} --out {}/q.txt --plot {}/q.png",
+                                           checkpoint(), sequence, out.string(), out.string()),
+                               out / "q.png", out, 2000);
+}
+
+TEST(Outputs, EvalsTrajectoriesAndResultsThatCannotBeWrittenFailTheCommand) {
+  const fs::path out = scratch("fail-eval");
+  const std::string arguments =
+      fmt::format("eval --checkpoint {} --data {} --sequences 01 --out {}", checkpoint(), dataset(), out.string());
+  expect_each_failure_is_clean(arguments, out / "01.txt", out, 1000);
+  expect_each_failure_is_clean(arguments, out / "results.json", out, 100);
+}
+
+// A checkpoint is built in memory and written by the checked path: a failure mid-save is an error
+// naming it (before, a failing HDF5 write left a handle open and the process died with SIGSEGV in
+// HDF5's exit handler), the previous last.h5 stays whole and loads.
+TEST(Outputs, ACheckpointThatCannotBeWrittenKeepsThePreviousOneWhole) {
+  const fs::path out = scratch("fail-checkpoint");
+  const fs::path run = out / "run";
+  fs::create_directories(run);
+  fs::copy_file(checkpoint(), run / "start.h5");
+  std::string error;
+  for (const char* at : {"create", "write", "close"}) {
+    SCOPED_TRACE(std::string("failing at ") + at);
+    fs::copy_file(checkpoint(), run / "last.h5", fs::copy_options::overwrite_existing);
+    const Result r = magicvo(fmt::format("train --quiet --config {} --data {} --out {} --max-steps 4 --resume {}",
+                                         kTinyConfig, dataset(), run.string(), (run / "start.h5").string()),
+                             "last.h5", at, 65536);
+    EXPECT_EQ(r.status, 1) << r.output;
+    EXPECT_NE(r.output.find("checkpoint " + (run / "last.h5").string() + ": not written"), std::string::npos)
+        << r.output;
+    EXPECT_EQ(temporaries_in(run), std::vector<std::string>{});
+    EXPECT_EQ(read_checkpoint_state((run / "last.h5").string()).step, 2u) << "the previous checkpoint, whole";
+  }
+}
+
+// The training log is appended row by row: a row that cannot be written stops the run naming the
+// log (before, the run went on and exited 0 with rows missing).
+TEST(Outputs, ATrainingLogThatCannotBeWrittenStopsTheRun) {
+  const fs::path out = scratch("fail-log");
+  for (const char* at : {"create", "write"}) {
+    SCOPED_TRACE(std::string("failing at ") + at);
+    const fs::path run = out / at;
+    const Result r = magicvo(fmt::format("train --quiet --config {} --data {} --out {} --max-steps 3", kTinyConfig,
+                                         dataset(), run.string()),
+                             "train_log.csv", at, 100);
+    EXPECT_EQ(r.status, 1) << r.output;
+    EXPECT_NE(r.output.find("training log " + (run / "train_log.csv").string()), std::string::npos) << r.output;
+    EXPECT_NE(r.output.find("No space left on device"), std::string::npos) << r.output;
+  }
+}
+
+TEST(Outputs, StandardOutputThatCannotBeWrittenFailsTheCommand) {
+  std::string output;
+  const int status = testing::run_command("{ " + std::string(MAGICVO_CLI_PATH) + " devices >/dev/full; }", output);
+  EXPECT_EQ(status, 1) << output;
+  EXPECT_NE(output.find("error: writing standard output failed"), std::string::npos) << output;
+}
+
+// Unit level: a commit that fails leaves nothing; an uncommitted file leaves nothing; a file is
+// never half there.
+TEST(Outputs, AnOutputFileIsWrittenWholeOrNotAtAll) {
+  const fs::path out = scratch("output-file");
+  const std::string path = (out / "a.txt").string();
+  write_file(path, "one\n");
+  EXPECT_EQ(read_file(path), "one\n");
+  {
+    OutputFile file(path);
+    file.write(std::string_view("two, never committed\n"));
+    EXPECT_TRUE(fs::exists(file.temporary()));
+  }
+  EXPECT_EQ(read_file(path), "one\n");
+  EXPECT_EQ(temporaries_in(out), std::vector<std::string>{});
+  fs::create_directories(out / "folder");
+  EXPECT_NE(testing::error_of([&] { write_file((out / "folder").string(), "x"); }).find("that is a folder"),
+            std::string::npos);
+  // Stale temporaries: one of a process that has ended is removed, this process's is kept.
+  const pid_t child = fork();
+  if (child == 0) _exit(0);
+  waitpid(child, nullptr, 0);
+  write_text(temporary_name(path, child), "left by a killed writer");
+  write_text(temporary_name(path, ::getpid()), "mine");
+  EXPECT_EQ(remove_stale_temporaries(out.string()), std::vector<std::string>{temporary_name(path, child)});
+  EXPECT_TRUE(fs::exists(temporary_name(path, ::getpid())));
+}
+
+// --- Inputs are never overwritten ------------------------------------------------------------
+
+TEST(Inputs, NoOutputOfPredictOrEvalMayBeAnInput) {
+  const fs::path out = scratch("inputs-sacred");
+  const std::string root = dataset(), sequence = root + "/sequences/01", truth = root + "/poses/01.txt";
+  const std::string truth_before = read_file(truth), frame = sequence + "/image_2/000003.png";
+  const std::string frame_before = read_file(frame);
+  struct Case {
+    std::string arguments, expected;
+  };
+  const std::vector<Case> cases = {
+      {fmt::format("predict --checkpoint {} --sequence {} --out {}/p.txt --plot {}/p.txt", checkpoint(), sequence,
+                   out.string(), out.string()),
+       "--out and --plot are one file"},
+      {fmt::format("predict --checkpoint {} --sequence {} --out {}", checkpoint(), sequence, truth),
+       "is the sequence's ground truth"},
+      {fmt::format("predict --checkpoint {} --sequence {} --out {}/p.txt --plot {}", checkpoint(), sequence,
+                   out.string(), frame),
+       "is a frame"},
+      {fmt::format("predict --checkpoint {} --sequence {} --out {}/p.txt --plot {}", checkpoint(), sequence,
+                   out.string(), checkpoint()),
+       "is the checkpoint"},
+      {fmt::format("eval --checkpoint {} --data {} --sequences 01 --out {}/poses", checkpoint(), root, root),
+       "is the ground truth of 01"},
+  };
+  for (const auto& c : cases) {
+    SCOPED_TRACE(c.arguments);
+    const Result r = magicvo(c.arguments);
+    EXPECT_EQ(r.status, 1) << r.output;
+    EXPECT_NE(r.output.find(c.expected), std::string::npos) << r.output;
+  }
+  EXPECT_EQ(read_file(truth), truth_before);
+  EXPECT_EQ(read_file(frame), frame_before);
+  EXPECT_FALSE(fs::exists(out / "p.txt"));
+}
+
+// Where a file is expected, a FIFO, a folder or a device is refused by name instead of blocking
+// or reading without end; a config has a size limit.
+TEST(Inputs, OnlyRegularFilesAreReadWhereAFileIsExpected) {
+  const fs::path out = scratch("inputs-regular");
+  const std::string fifo = (out / "fifo").string();
+  ASSERT_EQ(::mkfifo(fifo.c_str(), 0644), 0);
+  EXPECT_NE(testing::error_of([&] { load_config(fifo); }).find("config " + fifo + ": is a FIFO"), std::string::npos);
+  EXPECT_NE(testing::error_of([&] { load_config("/dev/zero"); }).find("is a character device"), std::string::npos);
+  EXPECT_NE(testing::error_of([&] { read_poses_file(out.string()); }).find("is a folder"), std::string::npos);
+  EXPECT_NE(testing::error_of([&] { read_image_header(fifo); }).find("image " + fifo + ": is a FIFO"),
+            std::string::npos);
+  write_text(out / "big.yaml", "model:\n  seed: 1\n" + std::string(size_t(1) << 20, '#'));
+  EXPECT_NE(testing::error_of([&] { load_config((out / "big.yaml").string()); }).find("larger than 1024 KiB"),
+            std::string::npos);
+  // The commands: no hang (run_command would wait for ever), an error naming the FIFO.
+  const Result metrics = magicvo(fmt::format("metrics --gt {} --est {}", fifo, fifo));
+  EXPECT_EQ(metrics.status, 1) << metrics.output;
+  EXPECT_NE(metrics.output.find("is a FIFO"), std::string::npos) << metrics.output;
+}
+
+// An empty config, a second YAML document and keys without values are refused by name: each used
+// to train with defaults (an empty file: the paper-size model, a 2.3 GB checkpoint).
+TEST(Inputs, AConfigWithoutSettingsOrWithDroppedTextIsRefused) {
+  struct Case {
+    std::string text, expected;
+  };
+  const std::vector<Case> cases = {
+      {"", "no settings in it"},
+      {"---\n", "no settings in it"},
+      {"# only a comment\n", "no settings in it"},
+      {"model:\n", "section 'model' is empty"},
+      {"data:\n  batch:\n", "data.batch has no value"},
+      {"data:\n  batch: ~\n", "data.batch has no value"},
+      {"data:\n  batch: 2\n---\ndata:\n  batch: 3\n", "2 YAML documents"},
+      {"data:\n  batch: 2\n...\ntrain:\n  epochs: 3\n", "2 YAML documents"},
+  };
+  for (const auto& c : cases) {
+    SCOPED_TRACE(c.text);
+    EXPECT_NE(testing::error_of([&] { parse_config(c.text, "c.yaml"); }).find("config c.yaml"), std::string::npos);
+    EXPECT_NE(testing::error_of([&] { parse_config(c.text, "c.yaml"); }).find(c.expected), std::string::npos)
+        << testing::error_of([&] { parse_config(c.text, "c.yaml"); });
+  }
+  const Result r = magicvo("train --config /dev/null --out /tmp/never");
+  EXPECT_EQ(r.status, 1) << r.output;
+  EXPECT_NE(r.output.find("config /dev/null: is a character device"), std::string::npos) << r.output;
+}
+
+// Every floating-point option refuses NaN and infinity (CLI11 read them as numbers).
+TEST(Inputs, NonFiniteNumbersAreRefusedByEveryOption) {
+  for (const std::string arguments : {"tune --minutes nan", "predict --out y --fps inf",
+                                      "bench encoder --width-multiplier nan"}) {
+    SCOPED_TRACE(arguments);
+    const Result r = magicvo(arguments);
+    EXPECT_NE(r.status, 0) << r.output;
+    EXPECT_NE(r.output.find("must be a finite number"), std::string::npos) << r.output;
+  }
+}
+
+// --- A run folder has one owner ----------------------------------------------------------------
+
+TEST(RunFolder, ASecondTrainingIntoTheSameFolderIsRefusedNamingTheHolder) {
+  const fs::path run = scratch("run-lock");
+  const std::string lock = (run / ".lock").string();
+  const int fd = ::open(lock.c_str(), O_RDWR | O_CREAT, 0644);
+  ASSERT_GE(fd, 0);
+  ASSERT_EQ(::flock(fd, LOCK_EX | LOCK_NB), 0);  // as a training would: this process holds it
+  const std::string pid = std::to_string(::getpid()) + "\n";
+  ASSERT_EQ(::write(fd, pid.data(), pid.size()), ssize_t(pid.size()));
+  const Result r = magicvo(fmt::format("train --quiet --config {} --data {} --out {} --max-steps 1", kTinyConfig,
+                                       dataset(), run.string()));
+  ::close(fd);
+  EXPECT_EQ(r.status, 1) << r.output;
+  EXPECT_NE(r.output.find(fmt::format("another training is writing there (PID {} holds", ::getpid())),
+            std::string::npos)
+      << r.output;
+  EXPECT_FALSE(fs::exists(run / "train_log.csv"));
+}
+
+TEST(RunFolder, ARunIsNotReplacedWithoutOverwriteNorCutByAnOlderResume) {
+  const fs::path out = scratch("run-owner");
+  const fs::path run = out / "run";
+  const std::string train = fmt::format("train --quiet --config {} --data {} --out {}", kTinyConfig, dataset(),
+                                        run.string());
+  ASSERT_EQ(magicvo(train + " --max-steps 2").status, 0);
+  fs::copy_file(run / "last.h5", out / "step2.h5");
+  ASSERT_EQ(magicvo(train + " --max-steps 2 --resume " + (run / "last.h5").string()).status, 0);  // to step 4
+  const std::string log_before = read_file(run / "train_log.csv");
+
+  const Result fresh = magicvo(train + " --max-steps 1");
+  EXPECT_EQ(fresh.status, 1) << fresh.output;
+  EXPECT_NE(fresh.output.find("holds a training run"), std::string::npos) << fresh.output;
+  EXPECT_NE(fresh.output.find("--overwrite"), std::string::npos) << fresh.output;
+
+  const Result older = magicvo(train + " --max-steps 2 --resume " + (out / "step2.h5").string());
+  EXPECT_EQ(older.status, 1) << older.output;
+  EXPECT_NE(older.output.find("holds a run at step 4, newer than --resume"), std::string::npos) << older.output;
+  EXPECT_EQ(read_file(run / "train_log.csv"), log_before) << "the newer run's log is not cut";
+  EXPECT_EQ(read_checkpoint_state((run / "last.h5").string()).step, 4u);
+
+  // A killed writer's temporary is removed when the folder is next taken, and that is said.
+  const pid_t child = fork();
+  if (child == 0) _exit(0);
+  waitpid(child, nullptr, 0);
+  write_text(temporary_name((run / "last.h5").string(), child), std::string(4096, 'x'));
+  const Result over = magicvo(train + " --max-steps 1 --overwrite");
+  EXPECT_EQ(over.status, 0) << over.output;
+  EXPECT_NE(over.output.find("a temporary file left by a process that no longer runs"), std::string::npos)
+      << over.output;
+  EXPECT_NE(over.output.find("--overwrite: removed " + (run / "last.h5").string()), std::string::npos) << over.output;
+  EXPECT_EQ(read_checkpoint_state((run / "last.h5").string()).step, 1u);
+  EXPECT_EQ(temporaries_in(run), std::vector<std::string>{});
+
+  const Result both = magicvo(train + " --max-steps 2 --resume " + (run / "last.h5").string() + " --pretrained " +
+                              (out / "step2.h5").string());
+  EXPECT_EQ(both.status, 1) << both.output;
+  EXPECT_NE(both.output.find("--pretrained starts a new run"), std::string::npos) << both.output;
+}
+
+}  // namespace
+}  // namespace magicvo
