@@ -2,6 +2,7 @@
 
 #include <opencv2/imgcodecs.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
@@ -104,6 +105,7 @@ KittiSequence open_sequence(const std::string& root, const std::string& id, bool
     if (entry.path().extension() == ".png") names.push_back(entry.path().filename().string());
   std::sort(names.begin(), names.end());
   if (names.empty()) fail("{}: no PNG images", image_dir.string());
+  if (names.size() < 2) fail("{}: one image: a sequence needs two frames to make a pair", image_dir.string());
   for (size_t i = 0; i < names.size(); ++i) {
     const std::string expected = fmt::format("{:06d}.png", i);
     if (names[i] != expected)
@@ -121,6 +123,9 @@ KittiSequence open_sequence(const std::string& root, const std::string& id, bool
     if (tokens.empty()) continue;
     if (tokens.size() != 1) fail("{}:{}: one timestamp a line, found {} fields", times_path, number, tokens.size());
     s.times.push_back(parse_number(tokens[0], times_path, number, 1));
+    if (s.times.size() > 1 && !(s.times.back() > s.times[s.times.size() - 2]))
+      fail("{}:{}: timestamp {} does not follow the one before ({}): times must increase", times_path, number,
+           tokens[0], s.times[s.times.size() - 2]);
   }
   if (s.times.size() != s.images.size())
     fail("{}: {} timestamps for {} images", times_path, s.times.size(), s.images.size());
@@ -153,12 +158,16 @@ KittiSequence open_sequence(const std::string& root, const std::string& id, bool
 }
 
 void check_images(const KittiSequence& sequence) {
+  int channels = 0, depth = 0;
   for (const auto& path : sequence.images) {
     const cv::Mat image = cv::imread(path, cv::IMREAD_UNCHANGED);
     if (image.empty()) fail("{}: cannot decode the image (unreadable or truncated PNG)", path);
-    if (image.cols != sequence.width || image.rows != sequence.height)
-      fail("{}: image is {}x{}, the sequence's first is {}x{}", path, image.cols, image.rows, sequence.width,
-           sequence.height);
+    if (channels == 0) channels = image.channels(), depth = image.depth();
+    // What the trainer's pre-flight (read_image_header) refuses, `data check` refuses too.
+    if (image.cols != sequence.width || image.rows != sequence.height || image.channels() != channels ||
+        image.depth() != depth)
+      fail("{}: image is {}x{} with {} channel(s); the sequence's first ({}) is {}x{} with {}", path, image.cols,
+           image.rows, image.channels(), sequence.images.front(), sequence.width, sequence.height, channels);
   }
 }
 
@@ -189,6 +198,11 @@ std::vector<std::string> parse_sequence_list(const std::string& text) {
     }
   }
   if (ids.empty()) fail("sequence list '{}' names no sequence", text);
+  // A sequence named twice would count twice (in training, twice the windows; in eval, twice the score).
+  std::vector<std::string> sorted = ids;
+  std::sort(sorted.begin(), sorted.end());
+  if (const auto twice = std::adjacent_find(sorted.begin(), sorted.end()); twice != sorted.end())
+    fail("sequence list '{}': sequence {} is named twice", text, *twice);
   return ids;
 }
 

@@ -16,9 +16,14 @@ namespace fs = std::filesystem;
 
 namespace {
 
+// A counter of the checkpoint (step, epoch, stream offset): a whole number up to 2^53, which every
+// count a run can reach stays below, so a damaged or hand-edited value is refused by name.
 template <typename T>
 uint64_t scalar(const Hdf5File& file, const std::string& dataset) {
-  return file.read_exactly<T>(dataset, {1})[0];
+  const uint64_t value = file.read_exactly<T>(dataset, {1})[0];
+  if (value > (uint64_t(1) << 53) && dataset != "/rng/seed")
+    fail("checkpoint {}: {} = {} is beyond any run's count (at most 2^53)", file.path(), dataset, value);
+  return value;
 }
 
 template <typename T>
@@ -172,7 +177,13 @@ TrainingState load_checkpoint(const std::string& path, MagicVO<T>& model, Optimi
                                 shape_string(s.tensor->shape()));
     }
     if (!problems.empty()) fail("checkpoint {}: optimizer state does not match:{}", path, problems);
-    for (const auto& s : optimizer->state()) read_tensor(file, "/optimizer/state/" + s.name, *s.tensor);
+    for (const auto& s : optimizer->state()) {
+      // Adagrad's sums and Adam's second moments are sums of squares: a negative one would give NaN
+      // steps later (a square root of it), far from this file.
+      const bool squares = s.name.size() >= 4 && (s.name.compare(s.name.size() - 4, 4, "/sum") == 0 ||
+                                                  s.name.find("/exp_avg_sq") != std::string::npos);
+      read_tensor(file, "/optimizer/state/" + s.name, *s.tensor, squares ? Values::kNonNegative : Values::kFinite);
+    }
     optimizer->set_steps(scalar<uint64_t>(file, "/optimizer/steps"));
   }
   return state;

@@ -17,6 +17,7 @@
 
 #include "blas/gemm.hpp"
 #include "core/error.hpp"
+#include "io/output_file.hpp"
 
 namespace magicvo {
 
@@ -311,25 +312,8 @@ std::vector<DeviceGemmTuning> read_gemm_tuning(const std::string& path) {
   return entries;
 }
 
-namespace {
-
-// Creates the file's folder and opens its temporary for writing; an Error names what failed.
-std::ofstream open_partial(const std::string& path) {
-  const std::filesystem::path target(path);
-  std::error_code error;
-  if (target.has_parent_path()) std::filesystem::create_directories(target.parent_path(), error);
-  std::ofstream out(path + ".partial", std::ios::trunc);
-  if (!out)
-    fail("GEMM tuning file {}: {} cannot be written{}", path, path + ".partial",
-         error ? " (creating its folder: " + error.message() + ")" : "");
-  return out;
-}
-
-}  // namespace
-
 void check_gemm_tuning_writable(const std::string& path) {
-  open_partial(path).close();
-  std::filesystem::remove(path + ".partial");
+  OutputFile probe(path, "GEMM tuning file");  // its temporary is created, then removed uncommitted
 }
 
 void write_gemm_tuning(const std::string& path, const DeviceGemmTuning& entry) {
@@ -338,15 +322,7 @@ void write_gemm_tuning(const std::string& path, const DeviceGemmTuning& entry) {
     if (!(other.platform == entry.platform && other.device == entry.device && other.driver == entry.driver))
       devices.push_back(to_json(other));
   devices.push_back(to_json(entry));
-  {
-    std::ofstream out = open_partial(path);
-    out << nlohmann::json{{"format", kFormat}, {"devices", devices}}.dump(2) << "\n";
-    out.close();
-    if (!out) fail("GEMM tuning file {}: writing {}.partial failed", path, path);
-  }
-  std::error_code error;
-  std::filesystem::rename(path + ".partial", path, error);
-  if (error) fail("GEMM tuning file {}: renaming {}.partial into place failed: {}", path, path, error.message());
+  write_file(path, nlohmann::json{{"format", kFormat}, {"devices", devices}}.dump(2) + "\n", "GEMM tuning file");
 }
 
 std::vector<std::pair<GemmShape, size_t>> shape_counts(const std::vector<GemmShape>& sequence) {

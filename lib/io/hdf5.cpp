@@ -83,6 +83,15 @@ Shape Hdf5File::shape_of(const std::string& dataset) const {
   }
 }
 
+bool Hdf5File::holds_floats(const std::string& dataset) const {
+  if (!exists(dataset)) fail("HDF5 file {}: no dataset '{}'", path_, dataset);
+  try {
+    return file_->openDataSet(dataset).getTypeClass() == H5T_FLOAT;
+  } catch (const H5::Exception& error) {
+    rethrow(path_, "reading the type of '" + dataset + "'", error);
+  }
+}
+
 std::vector<std::string> Hdf5File::list(const std::string& group) const {
   if (group != "/" && !exists(group)) fail("HDF5 file {}: no group '{}'", path_, group);
   try {
@@ -209,14 +218,22 @@ void write_tensor(Hdf5File& file, const std::string& dataset, const Tensor<T>& t
 }
 
 template <typename T>
-void read_tensor(const Hdf5File& file, const std::string& dataset, Tensor<T>& tensor) {
+void read_tensor(const Hdf5File& file, const std::string& dataset, Tensor<T>& tensor, Values allowed) {
+  // Weights and optimizer state are floating point: integers would be converted without a word.
+  if (!file.holds_floats(dataset))
+    fail("HDF5 file {}: dataset '{}' does not hold floating-point values (weights and optimizer state do)",
+         file.path(), dataset);
   const std::vector<T> values = file.read_exactly<T>(dataset, tensor.shape());
   // Weights, optimizer state, pretrained encoders: a NaN or infinity loaded here would surface
   // steps later as a non-finite loss, or as `nan` poses, far from its cause.
-  for (size_t i = 0; i < values.size(); ++i)
+  for (size_t i = 0; i < values.size(); ++i) {
     if (!std::isfinite(values[i]))
       fail("HDF5 file {}: dataset '{}' holds a non-finite value ({} at element {} of {})", file.path(), dataset,
            values[i], i, shape_string(tensor.shape()));
+    if (allowed == Values::kNonNegative && values[i] < 0)
+      fail("HDF5 file {}: dataset '{}' holds a negative value ({} at element {}): it is a sum of squares",
+           file.path(), dataset, values[i], i);
+  }
   tensor.upload(values);
 }
 
@@ -233,7 +250,7 @@ MAGICVO_INSTANTIATE(uint8_t)
 #undef MAGICVO_INSTANTIATE
 template void write_tensor<float>(Hdf5File&, const std::string&, const Tensor<float>&);
 template void write_tensor<double>(Hdf5File&, const std::string&, const Tensor<double>&);
-template void read_tensor<float>(const Hdf5File&, const std::string&, Tensor<float>&);
-template void read_tensor<double>(const Hdf5File&, const std::string&, Tensor<double>&);
+template void read_tensor<float>(const Hdf5File&, const std::string&, Tensor<float>&, Values);
+template void read_tensor<double>(const Hdf5File&, const std::string&, Tensor<double>&, Values);
 
 }  // namespace magicvo

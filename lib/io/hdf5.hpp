@@ -30,6 +30,8 @@ class Hdf5File {
   const std::string& path() const { return path_; }
   bool exists(const std::string& object) const;  // a dataset or group at that path
   Shape shape_of(const std::string& dataset) const;
+  // Whether a dataset stores floating-point values (not integers or text).
+  bool holds_floats(const std::string& dataset) const;
   // Names directly under `group` ("/" for the root), sorted.
   std::vector<std::string> list(const std::string& group) const;
 
@@ -62,8 +64,10 @@ class Hdf5File {
 // Device tensor <-> dataset helpers.
 template <typename T>
 void write_tensor(Hdf5File& file, const std::string& dataset, const Tensor<T>& tensor);
-// Fills `tensor` from a dataset of exactly its shape, whose every value must be finite.
+// Fills `tensor` from a floating-point dataset of exactly its shape, whose every value must be
+// finite (and not negative, for sums of squares).
+enum class Values { kFinite, kNonNegative };
 template <typename T>
-void read_tensor(const Hdf5File& file, const std::string& dataset, Tensor<T>& tensor);
+void read_tensor(const Hdf5File& file, const std::string& dataset, Tensor<T>& tensor, Values allowed = Values::kFinite);
 
 }  // namespace magicvo

@@ -79,6 +79,19 @@ OdometryErrors evaluate_odometry(const std::vector<Pose>& gt, const std::vector<
     est_positions.col(i) = est[i].topRightCorner<3, 1>();
     gt_positions.col(i) = gt[i].topRightCorner<3, 1>();
   }
+  if (alignment == Alignment::kSimilarity) {
+    // Sim(3) against a trajectory that does not move scales the estimate to a point: ATE 0 m, a
+    // perfect score for any estimate (and a static estimate divides by zero). 1 mm of RMS spread
+    // is far below any camera motion the metrics are for.
+    const auto spread = [](const Eigen::Matrix3Xd& p) {
+      return std::sqrt((p.colwise() - p.rowwise().mean()).colwise().squaredNorm().mean());
+    };
+    if (spread(gt_positions) < 1e-3 || spread(est_positions) < 1e-3)
+      fail("ATE with Sim(3) alignment: the {} does not move (its positions spread {:.2g} m about their mean), so the "
+           "scale is undefined and the ATE would read 0; use SE(3) or no alignment",
+           spread(gt_positions) < 1e-3 ? "ground truth" : "estimate",
+           std::min(spread(gt_positions), spread(est_positions)));
+  }
   if (alignment != Alignment::kNone) {
     const Eigen::Matrix4d transform = Eigen::umeyama(est_positions, gt_positions, alignment == Alignment::kSimilarity);
     est_positions = (transform.topLeftCorner<3, 3>() * est_positions).colwise() + transform.topRightCorner<3, 1>();

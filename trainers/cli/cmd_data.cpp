@@ -19,9 +19,17 @@ struct SynthOptions {
   size_t frames = 1000;
   uint64_t seed = 1;
   int width = 1241, height = 376, supersample = 0;
+  bool force = false;
 };
 
-void synth(const SynthOptions& o) {
+void synth(SynthOptions o) {
+  // A number as every other command reads it (`7` is sequence 07, as in `--sequences 7`).
+  if (!o.sequence.empty() && o.sequence.size() <= 6 && o.sequence.find_first_not_of("0123456789") == std::string::npos)
+    o.sequence = parse_sequence_list(o.sequence).front();
+  const std::filesystem::path existing = std::filesystem::path(o.out) / "sequences" / o.sequence;
+  if (std::filesystem::exists(existing) && !o.force)
+    fail("synth: {} exists: rendering sequence {} again would replace its frames and poses; pass --force to do so",
+         existing.string(), o.sequence);
   const auto start = std::chrono::steady_clock::now();
   std::vector<Pose> poses;
   if (!o.poses_file.empty()) {
@@ -80,6 +88,7 @@ void add_data_commands(CLI::App& app) {
   synth_command->add_option("--sequence,-s", synth_options->sequence, "sequence id, e.g. 00");
   synth_command->add_option("--frames,-n", synth_options->frames, "frames (at 10 Hz)")->check(CLI::Range(2, 100000));
   synth_command->add_option("--seed", synth_options->seed, "trajectory and scene seed");
+  synth_command->add_flag("--force", synth_options->force, "replace the sequence if it exists");
   synth_command->add_option("--poses", synth_options->poses_file,
                             "render along this KITTI poses file instead of a generated trajectory (first --frames)")
       ->check(CLI::ExistingFile);

@@ -1,9 +1,11 @@
 // `magicvo`: the command-line front end. Errors of any layer reach here as exceptions; they are
 // printed with what failed and the program exits non-zero.
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <string>
+#include <vector>
 
 #include "core/error.hpp"
 #include "dist/communicator.hpp"
@@ -32,6 +34,39 @@ void refuse_non_finite_numbers(CLI::App& app) {
   for (CLI::App* command : app.get_subcommands([](CLI::App*) { return true; })) refuse_non_finite_numbers(*command);
 }
 
+// Levenshtein distance, for "did you mean".
+size_t edit_distance(const std::string& a, const std::string& b) {
+  std::vector<size_t> row(b.size() + 1);
+  for (size_t j = 0; j <= b.size(); ++j) row[j] = j;
+  for (size_t i = 1; i <= a.size(); ++i) {
+    size_t diagonal = row[0];
+    row[0] = i;
+    for (size_t j = 1; j <= b.size(); ++j) {
+      const size_t above = row[j];
+      row[j] = std::min({row[j] + 1, row[j - 1] + 1, diagonal + (a[i - 1] != b[j - 1])});
+      diagonal = above;
+    }
+  }
+  return row[b.size()];
+}
+
+// CLI11 answers an unknown command with "A subcommand is required": name the word instead, with
+// the commands there are and the nearest one.
+bool known_command(CLI::App& app, const std::string& word) {
+  if (word.empty() || word[0] == '-') return true;  // an option: CLI11 says what it thinks of it
+  std::string names, nearest;
+  size_t best = std::string::npos;
+  for (CLI::App* command : app.get_subcommands([](CLI::App*) { return true; })) {
+    if (command->get_name() == word) return true;
+    names += (names.empty() ? "" : ", ") + command->get_name();
+    const size_t distance = edit_distance(word, command->get_name());
+    if (distance < best) best = distance, nearest = command->get_name();
+  }
+  std::fprintf(stderr, "error: unknown command '%s'%s (the commands: %s; magicvo --help says more)\n", word.c_str(),
+               best <= 2 ? (", did you mean '" + nearest + "'?").c_str() : "", names.c_str());
+  return false;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -45,6 +80,7 @@ int main(int argc, char** argv) {
   magicvo::cli::add_train_commands(app);
   magicvo::cli::add_tune_command(app);
   refuse_non_finite_numbers(app);
+  if (argc > 1 && !known_command(app, argv[1])) return 2;
   // Under mpirun, `train` and `bench ranks` share the work; any other command would run once per
   // rank, over the same files.
   const std::string command = argc > 1 ? argv[1] : "", sub = argc > 2 ? argv[2] : "";

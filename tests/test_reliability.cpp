@@ -1,21 +1,27 @@
-// The checked output path, inputs that are never overwritten, and a run folder with one owner
-// (issue 33). The commands run in child processes; the write failures come from a shim
+// Reliability (issue 33): the checked output path, inputs that are never overwritten, a run folder
+// with one owner, and bad input refused by name. The commands run in child processes; the write failures come from a shim
 // (support/fail_writes.c, LD_PRELOAD) that fails the creation, a write after N bytes, or the close
 // of the files whose path names the file under test, as a disk that fills up or goes away would.
 #include <gtest/gtest.h>
 #include <sys/file.h>
 #include <sys/stat.h>
 
+#include <opencv2/imgcodecs.hpp>
+
 #include <fstream>
 
 #include "io/input_file.hpp"
 #include "datasets/kitti.hpp"
 #include "datasets/preflight.hpp"
+#include "io/hdf5.hpp"
 #include "io/output_file.hpp"
+#include "metrics/kitti_metrics.hpp"
 #include "test_support.hpp"
 #include "trainer_support.hpp"
 #include "trainers/checkpoint.hpp"
 #include "trainers/config.hpp"
+#include "model/magicvo.hpp"
+#include "optim/optimizer.hpp"
 
 namespace magicvo {
 namespace {
@@ -271,6 +277,125 @@ TEST(Inputs, NonFiniteNumbersAreRefusedByEveryOption) {
     EXPECT_NE(r.status, 0) << r.output;
     EXPECT_NE(r.output.find("must be a finite number"), std::string::npos) << r.output;
   }
+}
+
+// A sequence named twice counted twice (`--sequences 01,01`, `data.train: [00, 00]`).
+TEST(Inputs, ASequenceNamedTwiceIsRefused) {
+  EXPECT_NE(testing::error_of([] { parse_sequence_list("01,01"); }).find("sequence 01 is named twice"),
+            std::string::npos);
+  EXPECT_NE(testing::error_of([] { parse_sequence_list("00-03 2"); }).find("sequence 02 is named twice"),
+            std::string::npos);
+  EXPECT_EQ(parse_sequence_list("00-02,05").size(), 4u);
+}
+
+// `data check` refuses what the trainer refuses: a grayscale frame among colour ones, times that
+// go backwards, a sequence of one frame (each passed before).
+TEST(Inputs, DataCheckRefusesWhatTheTrainerRefuses) {
+  const fs::path out = scratch("data-check");
+  auto copy = [&](const std::string& name) {
+    const fs::path root = out / name;
+    fs::create_directories(root / "sequences");
+    fs::create_directories(root / "poses");
+    fs::copy(fs::path(dataset()) / "sequences" / "01", root / "sequences" / "01", fs::copy_options::recursive);
+    fs::copy_file(fs::path(dataset()) / "poses" / "01.txt", root / "poses" / "01.txt");
+    return root;
+  };
+  const fs::path gray = copy("gray");
+  const cv::Mat frame = cv::imread((gray / "sequences/01/image_2/000004.png").string(), cv::IMREAD_GRAYSCALE);
+  cv::imwrite((gray / "sequences/01/image_2/000004.png").string(), frame);
+  const fs::path backwards = copy("backwards");
+  std::string times = read_file(backwards / "sequences/01/times.txt");
+  times.replace(0, times.find('\n'), "5.0");  // frame 0 after frame 1
+  write_text(backwards / "sequences/01/times.txt", times);
+  const fs::path single = copy("single");
+  for (const auto& entry : fs::directory_iterator(single / "sequences/01/image_2"))
+    if (entry.path().filename() != "000000.png") fs::remove(entry.path());
+  write_text(single / "sequences/01/times.txt", "0.0\n");
+  std::string pose = read_file(single / "poses/01.txt");
+  write_text(single / "poses/01.txt", pose.substr(0, pose.find('\n') + 1));
+  const std::vector<std::pair<fs::path, std::string>> cases = {
+      {gray, "000004.png: image is 128x64 with 1 channel(s)"},
+      {backwards, "times.txt:2: timestamp"},
+      {single, "one image: a sequence needs two frames to make a pair"}};
+  for (const auto& [root, expected] : cases) {
+    const Result r = magicvo("data check --data " + root.string());
+    EXPECT_EQ(r.status, 1) << r.output;
+    EXPECT_NE(r.output.find(expected), std::string::npos) << r.output;
+  }
+}
+
+// synth over an existing sequence needs --force, and `--sequence 7` is sequence 07, as
+// `--sequences 7` reads it elsewhere.
+TEST(Inputs, SynthNeitherReplacesASequenceUnaskedNorNamesItOtherwise) {
+  const fs::path out = scratch("synth-force");
+  const std::string synth = "synth --out " + out.string() + " --frames 3 --width 32 --height 16 --sequence 7";
+  ASSERT_EQ(magicvo(synth).status, 0);
+  EXPECT_TRUE(fs::exists(out / "sequences" / "07" / "image_2" / "000002.png"));
+  const std::string before = read_file(out / "poses" / "07.txt");
+  const Result again = magicvo(synth + " --seed 9");
+  EXPECT_EQ(again.status, 1) << again.output;
+  EXPECT_NE(again.output.find("pass --force"), std::string::npos) << again.output;
+  EXPECT_EQ(read_file(out / "poses" / "07.txt"), before);
+  EXPECT_EQ(magicvo(synth + " --seed 9 --force").status, 0);
+}
+
+// Checkpoint and weight files are checked on load: floating-point weights only, counters in range,
+// sums of squares not negative (an int32 weight was converted, step 2^63 resumed, a negative
+// Adagrad sum loaded and gave NaN five steps later).
+TEST(Inputs, CheckpointStateIsCheckedOnLoad) {
+  const fs::path out = scratch("checkpoint-state");
+  {
+    Hdf5File file((out / "ints.h5").string(), Hdf5File::Mode::kCreate);
+    file.write<int32_t>("/w", {2}, {1, 2});
+    file.close();
+  }
+  Tensor<float> tensor(testing::device(), {2});
+  EXPECT_NE(testing::error_of([&] { read_tensor(Hdf5File((out / "ints.h5").string(), Hdf5File::Mode::kRead), "/w", tensor); })
+                .find("does not hold floating-point values"),
+            std::string::npos);
+
+  const Config config = load_config(kTinyConfig);
+  MagicVO<float> model(testing::device(), config.model);
+  OptimizerConfig optimizer_config = config.optimizer;
+  optimizer_config.schedule_steps = 100;
+  auto optimizer = make_optimizer<float>(optimizer_config, model.parameters());
+  TrainingState state = load_checkpoint<float>(checkpoint(), model, optimizer.get());
+  TrainingState far = state;
+  far.step = uint64_t(1) << 63;
+  save_checkpoint<float>((out / "far.h5").string(), model, optimizer.get(), far);
+  EXPECT_NE(testing::error_of([&] { read_checkpoint_state((out / "far.h5").string()); })
+                .find("/train/step = 9223372036854775808 is beyond any run's count"),
+            std::string::npos);
+  auto sums = optimizer->state();
+  ASSERT_FALSE(sums.empty());
+  auto values = sums[0].tensor->download();
+  values[1] = -1.0f;
+  sums[0].tensor->upload(values);
+  save_checkpoint<float>((out / "negative.h5").string(), model, optimizer.get(), state);
+  EXPECT_NE(testing::error_of([&] { load_checkpoint<float>((out / "negative.h5").string(), model, optimizer.get()); })
+                .find("holds a negative value (-1 at element 1): it is a sum of squares"),
+            std::string::npos);
+}
+
+// Sim(3) against a trajectory that does not move scaled the estimate to a point: ATE 0.000 m.
+TEST(Inputs, SimilarityAlignmentAgainstAStaticTrajectoryIsRefused) {
+  const std::vector<Pose> still(20, Pose::Identity());
+  std::vector<Pose> moving = still;
+  for (size_t i = 0; i < moving.size(); ++i) moving[i](2, 3) = double(i);
+  EXPECT_NE(testing::error_of([&] { evaluate_odometry(still, moving, Alignment::kSimilarity); })
+                .find("the ground truth does not move"),
+            std::string::npos);
+  EXPECT_NE(testing::error_of([&] { evaluate_odometry(moving, still, Alignment::kSimilarity); })
+                .find("the estimate does not move"),
+            std::string::npos);
+  EXPECT_EQ(testing::error_of([&] { evaluate_odometry(moving, moving, Alignment::kSimilarity); }), "");
+}
+
+// `magicvo trian` said only "A subcommand is required".
+TEST(Inputs, AnUnknownCommandIsNamedWithTheNearestOne) {
+  const Result r = magicvo("trian --config x");
+  EXPECT_EQ(r.status, 2) << r.output;
+  EXPECT_NE(r.output.find("unknown command 'trian', did you mean 'train'?"), std::string::npos) << r.output;
 }
 
 // --- A run folder has one owner ----------------------------------------------------------------
