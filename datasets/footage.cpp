@@ -76,7 +76,7 @@ std::vector<std::string> image_files_in(const std::string& folder) {
   if (!fs::is_directory(folder, error)) fail("--images {}: not a folder", folder);
   std::vector<std::string> names;
   for (const auto& entry : fs::directory_iterator(folder)) {
-    if (!entry.is_regular_file()) continue;
+    if (!entry.is_regular_file() || entry.path().filename().string().front() == '.') continue;  // hidden files too
     std::string extension = entry.path().extension().string();
     std::transform(extension.begin(), extension.end(), extension.begin(), [](unsigned char c) { return std::tolower(c); });
     if (extensions.count(extension)) names.push_back(entry.path().filename().string());

@@ -4,6 +4,7 @@
 #include <chrono>
 
 #include "core/error.hpp"
+#include "core/process.hpp"
 #include "dist/communicator.hpp"
 
 namespace magicvo {
@@ -51,6 +52,19 @@ WindowLoader::WindowLoader(std::shared_ptr<const Split> split, FrameSize size, N
   if (start.window >= sampler_.windows_per_epoch())
     fail("loader: position {} of epoch {} is past the epoch's {} windows (a checkpoint of another split?)",
          start.window, start.epoch, sampler_.windows_per_epoch());
+  if (options_.cache_frames) {
+    // The cache grows to every frame of the split during the first epoch: refused now if the host
+    // cannot hold it (it used to fill the memory half-way through an epoch, and the device's
+    // allocations, host memory too on a CPU device, then failed inside PoCL).
+    uint64_t frames = 0;
+    for (const auto& s : split_->sequences) frames += s.frames();
+    const uint64_t bytes = frames * kFrameChannels * size_.width * size_.height * sizeof(float);
+    const uint64_t available = host_available_bytes();
+    if (available > 0 && bytes > available)
+      fail("data.cache_frames: true would keep {} frames of {}x{} in memory, {:.1f} GiB; the host has {:.1f} GiB "
+           "available (set data.cache_frames: false, or a smaller input size)",
+           frames, size_.width, size_.height, double(bytes) / (1 << 30), double(available) / (1 << 30));
+  }
   if (options_.prefetch > 0) worker_ = std::thread([this] { run(); });
 }
 

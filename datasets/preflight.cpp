@@ -63,6 +63,19 @@ ImageHeader read_image_header(const std::string& path) {
   return {image.cols, image.rows, image.channels(), image.depth() == CV_16U ? 16 : 8};
 }
 
+size_t check_frames_match(const std::vector<std::string>& images) {
+  if (images.empty()) return 0;
+  const ImageHeader first = read_image_header(images.front());
+  for (size_t i = 1; i < images.size(); ++i) {  // each file read once, the first above
+    const ImageHeader header = read_image_header(images[i]);
+    if (!(header == first))
+      fail("{}: image is {}x{} with {} channel(s) of {} bits; the sequence's first ({}) is {}x{} with {} of {} bits",
+           images[i], header.width, header.height, header.channels, header.bit_depth, images.front(), first.width,
+           first.height, first.channels, first.bit_depth);
+  }
+  return images.size();
+}
+
 size_t preflight_images(const std::vector<KittiSequence>& sequences, const std::string& cache_folder) {
   uint64_t fingerprint = 0xcbf29ce484222325ull;
   std::string ids;
@@ -92,20 +105,7 @@ size_t preflight_images(const std::vector<KittiSequence>& sequences, const std::
     if (stored == expected) return 0;
   }
   size_t read = 0;
-  for (const auto& s : sequences) {
-    if (s.images.empty()) continue;
-    const ImageHeader first = read_image_header(s.images.front());
-    ++read;
-    for (size_t i = 1; i < s.images.size(); ++i) {  // each file read once, the first above
-      const std::string& path = s.images[i];
-      const ImageHeader header = read_image_header(path);
-      ++read;
-      if (!(header == first))
-        fail("{}: image is {}x{} with {} channel(s) of {} bits; the sequence's first ({}) is {}x{} with {} of {} bits",
-             path, header.width, header.height, header.channels, header.bit_depth, s.images.front(), first.width,
-             first.height, first.channels, first.bit_depth);
-    }
-  }
+  for (const auto& s : sequences) read += check_frames_match(s.images);
   if (::access(record.parent_path().c_str(), W_OK) == 0)  // a read-only dataset is checked every time
     write_file(record.string(), expected + "\n", "image check record", false);
   return read;

@@ -28,6 +28,11 @@ ImageHeader read_image_header(const std::string& path);
 
 // Checks every image of `sequences`; returns how many headers were read (0 when the fingerprint in
 // `cache_folder` matched). The fingerprint file is written when the folder is writable.
+// Every frame's header equal to the first's (size, channels, bit depth), each file read once;
+// returns how many were read. Frames of another size would be resized into the model's input
+// without a word, and their motion with them.
+size_t check_frames_match(const std::vector<std::string>& images);
+
 size_t preflight_images(const std::vector<KittiSequence>& sequences, const std::string& cache_folder);
 
 }  // namespace magicvo

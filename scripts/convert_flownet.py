@@ -16,10 +16,14 @@ left out.
 usage: convert_flownet.py INPUT.pth[.tar] OUTPUT.h5 [--eps 1e-5 | --keep-batch-norm]
 """
 import argparse
+import os
 import sys
 
 import h5py
 import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from checked_output import check_finite, fail, output_file, positive_number  # noqa: E402
 
 ENCODER = ["conv1", "conv2", "conv3", "conv3_1", "conv4", "conv4_1", "conv5", "conv5_1", "conv6", "conv6_1"]
 
@@ -28,17 +32,25 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("input")
     p.add_argument("output")
-    p.add_argument("--eps", type=float, default=1e-5, help="BatchNorm2d's eps (PyTorch's default), for folding")
+    p.add_argument("--eps", type=positive_number, default=1e-5, help="BatchNorm2d's eps (PyTorch's default), for folding")
     p.add_argument("--keep-batch-norm", action="store_true",
                    help="keep the batch norm (for model.encoder_batch_norm: true) instead of folding it")
     a = p.parse_args()
-    checkpoint = torch.load(a.input, map_location="cpu")
+    try:
+        checkpoint = torch.load(a.input, map_location="cpu")
+    except (OSError, RuntimeError, EOFError) as error:
+        fail(f"{a.input}: cannot read it as a PyTorch checkpoint ({error})")
     state = checkpoint.get("state_dict", checkpoint) if isinstance(checkpoint, dict) else None
     if not isinstance(state, dict):
         sys.exit(f"{a.input}: not a FlowNetPytorch checkpoint (no state_dict)")
     state = {k[len("module."):] if k.startswith("module.") else k: v for k, v in state.items()}
+    for name, value in state.items():
+        if any(name.startswith(layer + ".") for layer in ENCODER) and hasattr(value, "dtype"):
+            check_finite(name, value, a.input)
+            if name.endswith("running_var") and bool((value < 0).any()):
+                fail(f"{a.input}: {name} holds a negative variance; nothing written")
     written = []
-    with h5py.File(a.output, "w") as out:
+    with output_file(a.output) as temporary, h5py.File(temporary, "w") as out:
         for layer in ENCODER:
             weight = state.get(f"{layer}.0.weight")
             if weight is None:

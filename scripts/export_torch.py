@@ -26,6 +26,7 @@ import yaml
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import torch_magicvo  # noqa: E402
+from checked_output import check_finite, fail, output_file  # noqa: E402
 
 
 def load_checkpoint(path):
@@ -69,14 +70,19 @@ def main():
     p.add_argument("--window", type=int, default=0, help="ONNX: pairs per window (default: the checkpoint's data.steps)")
     a = p.parse_args()
     model, config = load_checkpoint(a.checkpoint)
-    torch.save({"config": config, "state_dict": model.state_dict()}, a.out)
+    for name, value in model.state_dict().items():
+        check_finite(name, value, a.checkpoint)
+    with output_file(a.out) as temporary:
+        torch.save({"config": config, "state_dict": model.state_dict()}, temporary)
     count = sum(v.numel() for v in model.parameters())
     print(f"{a.out}: {count} parameters and the normalisation of {a.checkpoint}")
     if a.onnx:
         steps = a.window or int(config["data"]["steps"])
         m = config["model"]
         frames = torch.rand(1, steps + 1, 3, int(m["input_height"]), int(m["input_width"]))
-        torch.onnx.export(model, (frames,), a.onnx, input_names=["frames"], output_names=["poses"], opset_version=14)
+        with output_file(a.onnx) as temporary:
+            torch.onnx.export(model, (frames,), temporary, input_names=["frames"], output_names=["poses"],
+                              opset_version=14)
         print(f"{a.onnx}: frames (1, {steps + 1}, 3, {m['input_height']}, {m['input_width']}) in [0, 1] -> poses (1, {steps}, 6)")
 
 

@@ -10,10 +10,14 @@ The input normalisation and pose statistics are not imported: training here comp
 own data. Needs Debian's python3-torch and python3-h5py.
 """
 import argparse
+import os
 import sys
 
 import h5py
 import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from checked_output import check_finite, fail, output_file  # noqa: E402
 
 BUFFERS = ("input_mean", "input_std", "pose_mean", "pose_std")
 
@@ -23,7 +27,10 @@ def main():
     p.add_argument("state_dict", help="a .pt file")
     p.add_argument("out", help="the HDF5 file to write")
     a = p.parse_args()
-    saved = torch.load(a.state_dict, map_location="cpu")
+    try:
+        saved = torch.load(a.state_dict, map_location="cpu")
+    except (OSError, RuntimeError, EOFError) as error:
+        fail(f"{a.state_dict}: cannot read it as a PyTorch file ({error})")
     state = saved["state_dict"] if isinstance(saved, dict) and "state_dict" in saved else saved
     if not isinstance(state, dict) or not state:
         sys.exit(f"{a.state_dict}: no state_dict in it")
@@ -31,7 +38,9 @@ def main():
     for required in ("conv1.0.weight", "lstm.weight_ih_l0", "fc.0.weight"):
         if required not in names:
             sys.exit(f"{a.state_dict}: no {required}: not a state_dict of scripts/torch_magicvo.py's MagicVO")
-    with h5py.File(a.out, "w") as f:
+    for name in names:
+        check_finite(name, state[name], a.state_dict)
+    with output_file(a.out) as temporary, h5py.File(temporary, "w") as f:
         for name in names:
             f[name] = state[name].detach().to(torch.float32).numpy()
     print(f"{a.out}: {len(names)} tensors ({sum(state[n].numel() for n in names)} parameters); "

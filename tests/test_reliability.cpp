@@ -12,7 +12,9 @@
 
 #include "io/input_file.hpp"
 #include "datasets/kitti.hpp"
+#include "datasets/loader.hpp"
 #include "datasets/preflight.hpp"
+#include "core/process.hpp"
 #include "io/hdf5.hpp"
 #include "io/output_file.hpp"
 #include "metrics/kitti_metrics.hpp"
@@ -396,6 +398,139 @@ TEST(Inputs, AnUnknownCommandIsNamedWithTheNearestOne) {
   const Result r = magicvo("trian --config x");
   EXPECT_EQ(r.status, 2) << r.output;
   EXPECT_NE(r.output.find("unknown command 'trian', did you mean 'train'?"), std::string::npos) << r.output;
+}
+
+// Frames of another size among --images were resized without a word; a hidden `.000005.png`
+// counted as a frame.
+TEST(Inputs, PredictTakesFramesOfOneSizeAndNoHiddenFiles) {
+  const fs::path out = scratch("predict-images");
+  const fs::path images = out / "images";
+  fs::copy(fs::path(dataset()) / "sequences" / "01" / "image_2", images, fs::copy_options::recursive);
+  fs::copy_file(images / "000005.png", images / ".000005.png");
+  const std::string predict = fmt::format("predict --checkpoint {} --images {} --out {}/p.txt", checkpoint(),
+                                          images.string(), out.string());
+  const Result fine = magicvo(predict);
+  ASSERT_EQ(fine.status, 0) << fine.output;
+  EXPECT_NE(fine.output.find("40 images of"), std::string::npos) << "the hidden file is not a frame:\n" << fine.output;
+  cv::imwrite((images / "000007.png").string(), cv::Mat(63, 127, CV_8UC3, cv::Scalar(9, 9, 9)));
+  const Result odd = magicvo(predict);
+  EXPECT_EQ(odd.status, 1) << odd.output;
+  EXPECT_NE(odd.output.find("000007.png: image is 127x63"), std::string::npos) << odd.output;
+}
+
+// --pretrained with a training checkpoint gets the hint to resume it; datasets of a weights file
+// that the model has no place for are listed, not dropped unsaid.
+TEST(Inputs, PretrainedFilesAreSaidForWhatTheyHold) {
+  const fs::path out = scratch("pretrained-hint");
+  const std::string train = fmt::format("train --quiet --config {} --data {} --max-steps 1", kTinyConfig, dataset());
+  const Result checkpoint_as_weights =
+      magicvo(train + " --out " + (out / "a").string() + " --pretrained " + checkpoint());
+  EXPECT_EQ(checkpoint_as_weights.status, 1) << checkpoint_as_weights.output;
+  EXPECT_NE(checkpoint_as_weights.output.find("a training checkpoint (it has /format_version and /model): continue its "
+                                              "run with --resume"),
+            std::string::npos)
+      << checkpoint_as_weights.output;
+  const Config config = load_config(kTinyConfig);
+  MagicVO<float> model(testing::device(), config.model);
+  load_checkpoint<float>(checkpoint(), model, nullptr);
+  {
+    Hdf5File file((out / "encoder.h5").string(), Hdf5File::Mode::kCreate);
+    for (const auto& s : model.encoder().state()) write_tensor(file, "/" + s.name, *s.value);
+    file.write<float>("/deconv5.0.weight", {2}, {0.5f, 0.5f});
+    file.close();
+  }
+  const Result extra = magicvo("train --config " + kTinyConfig + " --data " + dataset() + " --max-steps 1 --out " +
+                               (out / "b").string() + " --pretrained " + (out / "encoder.h5").string());
+  EXPECT_EQ(extra.status, 0) << extra.output;
+  EXPECT_NE(extra.output.find("1 dataset(s) not in the model, not loaded: deconv5.0.weight"), std::string::npos)
+      << extra.output;
+}
+
+// One process ignored `distributed.devices` (mpirun refused the same config).
+TEST(Inputs, OneProcessUsesTheConfiguredDeviceListAsRankZeroWould) {
+  const fs::path out = scratch("devices-one");
+  const std::string config = config_with(out, "devices", {{"distributed.devices", "\"99:99\""}});
+  const Result r = magicvo(fmt::format("train --quiet --config {} --data {} --out {} --max-steps 1", config, dataset(),
+                                       (out / "run").string()));
+  EXPECT_EQ(r.status, 1) << r.output;
+  EXPECT_NE(r.output.find("99:99"), std::string::npos) << r.output;
+}
+
+// bench memory's arrays were allocated whatever the host had: 16 GiB OOM-killed a 24 GiB machine.
+TEST(Inputs, BenchMemoryRefusesWhatTheHostCannotHold) {
+  const uint64_t available = host_available_bytes();
+  ASSERT_GT(available, 0u);
+  const uint64_t megabytes = std::min<uint64_t>(16384, available >> 20);  // 2 to 9 arrays of all of it
+  const Result r = magicvo(fmt::format("bench memory --megabytes {}", megabytes));
+  EXPECT_EQ(r.status, 1) << r.output;
+  EXPECT_NE(r.output.find("of host memory"), std::string::npos) << r.output;
+}
+
+// A frame cache the host cannot hold is refused before the first frame; a CPU device's memory
+// is checked against what the host has available, not the most of the RAM that PoCL reports.
+TEST(Inputs, MemoryTheHostCannotGiveIsRefusedByName) {
+  const uint64_t available = host_available_bytes();
+  ASSERT_GT(available, 0u);
+  auto split = std::make_shared<const Split>(open_split(dataset(), {"00"}, true));
+  LoaderOptions options;
+  options.cache_frames = true;
+  options.prefetch = 0;
+  // 60 frames of 3 floats a pixel: a side of sqrt(available / 60 / 12) would just fit; twice it does not.
+  const size_t side = size_t(2 * std::sqrt(double(available) / 60.0 / 12.0)) + 1;
+  EXPECT_NE(testing::error_of([&] { WindowLoader loader(split, {side, side}, NormalizationStats{}, options); })
+                .find("data.cache_frames: true would keep 60 frames"),
+            std::string::npos);
+  options.cache_frames = false;
+  EXPECT_EQ(testing::error_of([&] { WindowLoader loader(split, {side, side}, NormalizationStats{}, options); }), "");
+  if (testing::device().info().is_cpu) {
+    EXPECT_LE(testing::device().info().global_memory_bytes, available + (uint64_t(1) << 30));
+    EXPECT_NE(testing::error_of([&] { testing::device().check_allocation(available + (uint64_t(2) << 30), "a plan"); })
+                  .find("a CPU device: the host's memory available when it opened"),
+              std::string::npos);
+  }
+}
+
+// The Python scripts wrote NaN weights, a negative running_var or `--eps nan` with exit status 0,
+// and left half-written outputs; now they refuse by name and write whole files or none.
+TEST(Inputs, TheConversionScriptsRefuseNonFiniteWeightsAndWriteWholeFiles) {
+  const fs::path out = scratch("scripts");
+  const std::string python = "/usr/bin/python3";
+  std::string output;
+  MAGICVO_REQUIRE(testing::run_command(python + " -c 'import torch, h5py'", output) == 0,
+                  "Debian's python3-torch and python3-h5py are needed: " + output);
+  const std::string scripts = std::string(MAGICVO_SOURCE_DIR) + "/scripts";
+  ASSERT_EQ(testing::run_command(fmt::format(
+                "{} -c \"import torch; n = float('nan'); "
+                "torch.save({{'conv1.0.weight': torch.tensor([[n]]), 'lstm.weight_ih_l0': torch.ones(2), "
+                "'fc.0.weight': torch.ones(2)}}, '{}/nan.pt'); "
+                "torch.save({{'state_dict': {{'conv1.0.weight': torch.ones(2, 6, 7, 7), 'conv1.1.weight': torch.ones(2), "
+                "'conv1.1.bias': torch.ones(2), 'conv1.1.running_mean': torch.ones(2), "
+                "'conv1.1.running_var': torch.tensor([1.0, -1.0])}}}}, '{}/negative.pth')\"",
+                python, out.string(), out.string()),
+            output),
+            0)
+      << output;
+  struct Case {
+    std::string command, output_file, expected;
+  };
+  const std::vector<Case> cases = {
+      {fmt::format("{} {}/import_torch.py {}/nan.pt {}/a.h5", python, scripts, out.string(), out.string()), "a.h5",
+       "conv1.0.weight holds 1 non-finite value(s)"},
+      {fmt::format("{} {}/convert_flownet.py {}/negative.pth {}/b.h5", python, scripts, out.string(), out.string()),
+       "b.h5", "conv1.1.running_var holds a negative variance"},
+      {fmt::format("{} {}/convert_flownet.py {}/negative.pth {}/c.h5 --eps nan", python, scripts, out.string(),
+                   out.string()),
+       "c.h5", "must be a finite number above zero"},
+  };
+  for (const auto& c : cases) {
+    SCOPED_TRACE(c.command);
+    const int status = testing::run_command(c.command, output);
+    EXPECT_NE(status, 0) << output;
+    EXPECT_NE(output.find(c.expected), std::string::npos) << output;
+    EXPECT_EQ(output.find("Traceback"), std::string::npos) << output;
+    EXPECT_FALSE(fs::exists(out / c.output_file));
+  }
+  EXPECT_EQ(temporaries_in(out), std::vector<std::string>{});
 }
 
 // --- A run folder has one owner ----------------------------------------------------------------

@@ -13,6 +13,7 @@
 #include <filesystem>
 #include <fstream>
 #include <optional>
+#include <set>
 #include <sstream>
 #include <type_traits>
 
@@ -64,6 +65,10 @@ class StopOnSignal {
 template <typename T>
 void load_pretrained(MagicVO<T>& model, const std::string& path, bool say) {
   const Hdf5File file(path, Hdf5File::Mode::kRead);
+  if (file.exists("/format_version") && file.exists("/model"))
+    fail("--pretrained {}: a training checkpoint (it has /format_version and /model): continue its run with --resume "
+         "{}; --pretrained takes weights by name, as scripts/convert_flownet.py and import_torch.py write them",
+         path, path);
   load_state(file, "", model.encoder().state(), /*strict=*/false);
   const bool whole = file.exists("/" + model.lstm().parameters().front()->name) ||
                      file.exists("/" + model.head().parameters().front()->name);
@@ -71,7 +76,19 @@ void load_pretrained(MagicVO<T>& model, const std::string& path, bool say) {
     load_state(file, "", model.lstm().state(), /*strict=*/false);
     load_state(file, "", model.head().state(), /*strict=*/false);
   }
-  if (say) fmt::print("{}: {} loaded\n", path, whole ? "every parameter (the encoder, the Bi-LSTM, the head)" : "the encoder");
+  // What the file holds beside the model's tensors (FlowNetS's decoder) is said, not dropped unsaid.
+  std::set<std::string> used;
+  for (const auto& s : model.state()) used.insert(s.name);
+  std::vector<std::string> unused;
+  for (const auto& name : file.list("/"))
+    if (!used.count(name)) unused.push_back(name);
+  if (say) {
+    fmt::print("{}: {} loaded\n", path, whole ? "every parameter (the encoder, the Bi-LSTM, the head)" : "the encoder");
+    if (!unused.empty())
+      fmt::print("{}: {} dataset(s) not in the model, not loaded: {}{}\n", path, unused.size(),
+                 fmt::join(unused.begin(), unused.begin() + std::min<size_t>(unused.size(), 6), ", "),
+                 unused.size() > 6 ? ", ..." : "");
+  }
 }
 
 // A resumed run is the same run: its configuration is compared with the checkpoint's, key by key.
@@ -138,13 +155,13 @@ std::string format_duration(double seconds) {
 // The device of this rank: see trainer.hpp.
 std::string device_of_rank(const Communicator& world, const std::string& option, const std::string& configured) {
   std::string spec = device_spec_from(option);
-  if (!world.distributed()) return spec;
-  if (spec.empty()) spec = configured;
+  if (spec.empty()) spec = configured;  // one process too: it runs where rank 0 would (and refuses what it would)
   std::vector<std::string> listed;
   std::stringstream items(spec);
   for (std::string item; std::getline(items, item, ',');)
     if (!item.empty()) listed.push_back(item);
-  if (!listed.empty()) return listed[size_t(world.local_rank()) % listed.size()];
+  if (!listed.empty()) return listed[world.distributed() ? size_t(world.local_rank()) % listed.size() : 0];
+  if (!world.distributed()) return spec;
   const std::vector<DeviceEntry> devices = enumerate_devices();
   std::vector<std::string> gpus;
   for (const auto& entry : devices)

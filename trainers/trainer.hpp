@@ -38,7 +38,7 @@ struct TrainResult {
 class Communicator;
 // The device of this rank: the local rank's entry of a comma-separated list (--device, else
 // $MAGICVO_DEVICE, else `configured`: distributed.devices), else the local rank's GPU among those
-// of the machine, else the first device. In a world of one: --device or $MAGICVO_DEVICE as given.
+// of the machine, else the first device. In a world of one: the list's first entry (rank 0's), else the default.
 std::string device_of_rank(const Communicator& world, const std::string& option, const std::string& configured = "");
 
 // Throws Error for bad input and for non-finite values (after saying which step and tensor).

@@ -10,6 +10,7 @@
 #include "trainers/config.hpp"
 #include "core/error.hpp"
 #include "datasets/kitti.hpp"
+#include "datasets/preflight.hpp"
 #include "geometry/pose_geometry.hpp"
 #include "metrics/kitti_metrics.hpp"
 #include "runtime/device.hpp"
@@ -110,6 +111,8 @@ namespace {
 // trajectory composed from the identity.
 SequencePrediction predict_frames(LoadedModel& loaded, const std::vector<std::string>& images, int window) {
   if (images.size() < 2) fail("predict: {} frame(s); a sequence needs at least two", images.size());
+  if (window < -1) fail("predict: window {}: give -1 (the checkpoint's default), 0 (the whole sequence) or pairs", window);
+  check_frames_match(images);
   KittiSequence sequence;
   sequence.id = "frames";
   sequence.images = images;

@@ -10,6 +10,7 @@
 #include <sstream>
 
 #include "core/error.hpp"
+#include "core/process.hpp"
 #include "runtime/kernel_sources.hpp"
 
 namespace magicvo {
@@ -26,6 +27,12 @@ Context::Context(const DeviceEntry& device) : info_(device) {
   } catch (const cl::Error& error) {
     fail("opening OpenCL device {} ('{}'): {}", info_.index_label(), info_.name, describe(error));
   }
+  // A CPU device's memory is the host's, shared with this process's own data: PoCL reports most of
+  // the machine's RAM whatever is in use, and an allocation past what the host has left failed
+  // inside PoCL (an assertion), not here. Allocations are checked against what is available now.
+  if (info_.is_cpu)
+    if (const uint64_t available = host_available_bytes(); available > 0 && available < info_.global_memory_bytes)
+      info_.global_memory_bytes = available;
   ++open_contexts;
 }
 
@@ -116,9 +123,11 @@ const cl::Buffer& Context::scratch(size_t bytes) {
 void Context::check_allocation(uint64_t bytes, const std::string& what) const {
   const uint64_t total = info_.global_memory_bytes;
   if (total > 0 && *allocated_ + bytes > total)
-    fail("{} needs {:.1f} MiB of device memory; {:.1f} MiB are already in use and '{}' has {:.1f} MiB in all "
+    fail("{} needs {:.1f} MiB of device memory; {:.1f} MiB are already in use and '{} has {:.1f} MiB in all "
          "(a smaller model, batch or input size would fit)",
-         what, double(bytes) / (1 << 20), double(*allocated_) / (1 << 20), info_.name, double(total) / (1 << 20));
+         what, double(bytes) / (1 << 20), double(*allocated_) / (1 << 20),
+         info_.name + (info_.is_cpu ? "' (a CPU device: the host's memory available when it opened)" : "'"),
+         double(total) / (1 << 20));
 }
 
 namespace {

@@ -423,6 +423,17 @@ struct MemoryBenchOptions {
 void bench_memory(const MemoryBenchOptions& o) {
   Context context = Context::open(o.device);
   const size_t n = o.megabytes * (size_t(1) << 20) / sizeof(float);
+  // Two host arrays, and on the device x, y, the parameter's value and gradient, Adam's two
+  // moments and Adagrad's sums: nine arrays. A CPU device's memory is the host's.
+  const uint64_t host_bytes = uint64_t(2 + (context.info().is_cpu ? 7 : 0)) * n * sizeof(float);
+  const uint64_t available = host_available_bytes();
+  if (available > 0 && host_bytes > available)
+    fail("bench memory --megabytes {}: needs {:.1f} GiB of host memory ({} arrays of {} MiB{}), {:.1f} GiB are "
+         "available; ask for at most {} MiB",
+         o.megabytes, double(host_bytes) / (1 << 30), context.info().is_cpu ? 9 : 2, o.megabytes,
+         context.info().is_cpu ? ", the CPU device's among them" : "", double(available) / (1 << 30),
+         available / (context.info().is_cpu ? 9 : 2) >> 20);
+  context.check_allocation(7 * uint64_t(n) * sizeof(float), fmt::format("bench memory's 7 device arrays of {} MiB", o.megabytes));
   const unsigned threads = std::max(1u, std::thread::hardware_concurrency());
   fmt::print("device: {}; {} MiB float32 arrays; best of {} runs; {} host threads\n", context.info().name,
              o.megabytes, o.repeats, threads);

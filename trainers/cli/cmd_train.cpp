@@ -152,7 +152,9 @@ void add_predict_command(CLI::App& app) {
       preflight_images({sequence}, root.string());
       what = "sequence " + id;
     } else if (!p->images.empty()) {
-      const Footage footage = crop_images(image_files_in(p->images), frames_folder.string(), crop);
+      const std::vector<std::string> images = image_files_in(p->images);
+      check_frames_match(images);  // frames of another size would be resized without a word
+      const Footage footage = crop_images(images, frames_folder.string(), crop);
       sequence.id = fs::path(p->images).filename().string();
       sequence.images = footage.images;
       what = fmt::format("{} images of {}", footage.images.size(), p->images);
