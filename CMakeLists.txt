@@ -64,6 +64,14 @@ if(MAGICVO_WITH_MPI)
 endif()
 message(STATUS "MagicVO: data-parallel training over MPI: ${MAGICVO_WITH_MPI}")
 
+# The heavy headers most sources include, compiled once per target (two cores build the tree, the
+# ASan tree too, in every CI run).
+option(MAGICVO_PRECOMPILED_HEADERS "precompile the common heavy headers" ON)
+if(MAGICVO_PRECOMPILED_HEADERS)
+  target_precompile_headers(magicvo_core PRIVATE <vector> <string> <memory> <functional> <map> <fmt/format.h>
+                            <Eigen/Core> <Eigen/Geometry> <opencv2/core.hpp> "${CMAKE_CURRENT_SOURCE_DIR}/lib/runtime/opencl.hpp")
+endif()
+
 # Its symbols stay inside the shared library below: only the public API is exported.
 set_target_properties(magicvo_core PROPERTIES CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
 

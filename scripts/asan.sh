@@ -22,4 +22,7 @@ export LSAN_OPTIONS="suppressions=$PWD/scripts/lsan.supp:print_suppressions=0"
 # The first 5 of Resume.RandomKills' 20 seeded kill moments: ASan looks for memory errors in the
 # save and resume paths, which 5 kills run through; the 20 at ASan's speed took 179 s of the pass.
 export MAGICVO_RANDOM_KILLS=${MAGICVO_RANDOM_KILLS:-5}
-ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" "$@"
+# Not under ASan: the sweeps whose host code every other test runs too and whose point is the
+# numbers, which the Release passes check: the 24 GEMM shapes against Eigen (the GEMM dispatch is
+# Gemm.*'s under ASan) and the PyTorch parity steps (the training step is Trainer.*'s).
+ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" -E '^(Shapes/GemmShapes|PyTorchParity)\.' "$@"

@@ -4,8 +4,8 @@
 # its reports are diagnosed, below):
 #   - every layer's gradient check, in double (encoder_small for the encoder: the full case takes
 #     over 15 minutes there);
-#   - a tiny model's training steps, a resume, eval and predict;
-#   - the training steps once more with a small GPU's limits (--max-wgsize 64, --local-mem-size 16384).
+#   - a tiny model's training steps with a small GPU's limits (--max-wgsize 64,
+#     --local-mem-size 16384), a resume without them, and eval.
 # Each run writes its own log; the lane fails if a log holds anything (a report) or a run fails.
 # Oclgrind presents itself as a GPU, so gemm.backend auto takes CLBlast there, as on a GPU.
 # --uninitialized: clean for bias_leaky_relu, linear, head and dropout. For the rest docs/testing.md
@@ -51,10 +51,10 @@ case " $layers " in
   *" encoder_small "*) ;;
   *) echo "oclgrind: FAILED: no layer list in \`magicvo gradcheck --help\` (found '$layers')" >&2; exit 1 ;;
 esac
-# Oclgrind simulates on one thread, so the runs go in two queues side by side, one per core: the
-# gradient checks and the small-GPU training in one, the tiny model's train, resume, eval and
-# predict (each needs the one before) in the other. Each queue prints its own lines, then they
-# are shown in order.
+# The runs go in two queues side by side, each about half of the time: the gradient checks in one;
+# in the other the tiny model's training with a small GPU's limits, its resume without them, and
+# eval (each needs the one before). Eval's forward passes are predict's too (predict_sequence), so
+# predict is not run again here. Each queue prints its own lines, then they are shown in order.
 gradient_checks() {
   for layer in $layers; do
     [ "$layer" = encoder ] && continue  # encoder_small stands for it
@@ -63,16 +63,15 @@ gradient_checks() {
       *) run "gradcheck-$layer" "$MAGICVO" gradcheck --layer "$layer" ;;
     esac
   done
-  run train-small-gpu --limits "$MAGICVO" train --quiet --config "$config" --out "$work/run-small" --max-steps 2
   return $failed
 }
 
-# A tiny model: two short sequences, two steps, a resume for two more, eval and predict.
+# A tiny model: two short sequences, two steps with a small GPU's limits (work-groups of at most
+# 64, 16 KiB of local memory), a resume for two more without them, eval.
 training_runs() {
-  run train "$MAGICVO" train --quiet --config "$config" --out "$work/run" --max-steps 2
+  run train-small-gpu --limits "$MAGICVO" train --quiet --config "$config" --out "$work/run" --max-steps 2
   run resume "$MAGICVO" train --quiet --config "$config" --out "$work/run" --max-steps 2 --resume "$work/run/last.h5"
   run eval "$MAGICVO" eval --checkpoint "$work/run/last.h5" --sequences 01 --out "$work/eval"
-  run predict "$MAGICVO" predict --checkpoint "$work/run/last.h5" --sequence "$data/sequences/01" --out "$work/01.txt"
   return $failed
 }
 

@@ -15,6 +15,10 @@ target_link_libraries(magicvo_fail_writes PRIVATE ${CMAKE_DL_LIBS})
 file(GLOB MAGICVO_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
 add_executable(magicvo_tests ${MAGICVO_TEST_SOURCES})
 target_link_libraries(magicvo_tests PRIVATE magicvo_test_support GTest::gtest_main)
+if(MAGICVO_PRECOMPILED_HEADERS)
+  target_precompile_headers(magicvo_tests PRIVATE <gtest/gtest.h> <vector> <string> <filesystem> <fmt/format.h>
+                            <Eigen/Core> <opencv2/core.hpp> "${PROJECT_SOURCE_DIR}/lib/runtime/opencl.hpp")
+endif()
 # Tests that run the command-line program find it here; shared/ (beside the project) is optional.
 target_compile_definitions(magicvo_tests PRIVATE MAGICVO_CLI_PATH="$<TARGET_FILE:magicvo>"
                            MAGICVO_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
