@@ -102,7 +102,10 @@ KittiSequence open_sequence(const std::string& root, const std::string& id, bool
 
   std::vector<std::string> names;
   for (const auto& entry : fs::directory_iterator(image_dir))
-    if (entry.path().extension() == ".png") names.push_back(entry.path().filename().string());
+    if (entry.path().extension() == ".png") {
+      check_regular_input(entry.path().string(), "image");  // a FIFO named as a frame would block its read
+      names.push_back(entry.path().filename().string());
+    }
   std::sort(names.begin(), names.end());
   if (names.empty()) fail("{}: no PNG images", image_dir.string());
   if (names.size() < 2) fail("{}: one image: a sequence needs two frames to make a pair", image_dir.string());

@@ -279,6 +279,11 @@ TEST(Inputs, NonFiniteNumbersAreRefusedByEveryOption) {
     EXPECT_NE(r.status, 0) << r.output;
     EXPECT_NE(r.output.find("must be a finite number"), std::string::npos) << r.output;
   }
+  // A finite number out of range is named with the rule, not CLI11's 300-digit upper bound.
+  const Result negative = magicvo("predict --out y --fps -1");
+  EXPECT_NE(negative.status, 0) << negative.output;
+  EXPECT_NE(negative.output.find("--fps: must be 0 or more, got -1"), std::string::npos) << negative.output;
+  EXPECT_EQ(negative.output.find("179769"), std::string::npos) << negative.output;
 }
 
 // A sequence named twice counted twice (`--sequences 01,01`, `data.train: [00, 00]`).
@@ -315,7 +320,11 @@ TEST(Inputs, DataCheckRefusesWhatTheTrainerRefuses) {
   write_text(single / "sequences/01/times.txt", "0.0\n");
   std::string pose = read_file(single / "poses/01.txt");
   write_text(single / "poses/01.txt", pose.substr(0, pose.find('\n') + 1));
+  const fs::path fifo = copy("fifo");
+  fs::remove(fifo / "sequences/01/image_2/000006.png");
+  ASSERT_EQ(::mkfifo((fifo / "sequences/01/image_2/000006.png").c_str(), 0644), 0);
   const std::vector<std::pair<fs::path, std::string>> cases = {
+      {fifo, "000006.png: is a FIFO"},  // it blocked `data check` for ever
       {gray, "000004.png: image is 128x64 with 1 channel(s)"},
       {backwards, "times.txt:2: timestamp"},
       {single, "one image: a sequence needs two frames to make a pair"}};

@@ -627,29 +627,29 @@ void add_bench_command(CLI::App& app) {
   auto options = std::make_shared<Options>();
   add_device_option(*gemm_command, options->device);
   gemm_command->add_option("--repeats", options->repeats, "timed runs per figure (the best is kept)")
-      ->check(CLI::PositiveNumber);
+      ->check(positive());
   gemm_command->callback([options] { bench_gemm(options->device, options->repeats); });
 
   auto* encoder_command = bench->add_subcommand("encoder", "FlowNetS encoder forward and backward, per layer");
   auto encoder_options = std::make_shared<EncoderBenchOptions>();
   add_device_option(*encoder_command, encoder_options->device);
-  encoder_command->add_option("--repeats", encoder_options->repeats, "timed runs per figure")->check(CLI::PositiveNumber);
-  encoder_command->add_option("--batch", encoder_options->batch, "frame pairs per pass")->check(CLI::PositiveNumber);
-  encoder_command->add_option("--height", encoder_options->height, "input height")->check(CLI::PositiveNumber);
-  encoder_command->add_option("--width", encoder_options->width, "input width")->check(CLI::PositiveNumber);
+  encoder_command->add_option("--repeats", encoder_options->repeats, "timed runs per figure")->check(positive());
+  encoder_command->add_option("--batch", encoder_options->batch, "frame pairs per pass")->check(positive());
+  encoder_command->add_option("--height", encoder_options->height, "input height")->check(positive());
+  encoder_command->add_option("--width", encoder_options->width, "input width")->check(positive());
   encoder_command->add_option("--width-multiplier", encoder_options->width_multiplier, "channel multiplier")
-      ->check(CLI::PositiveNumber);
+      ->check(positive());
   encoder_command->callback([encoder_options] { bench_encoder(*encoder_options); });
 
   auto* lstm_command = bench->add_subcommand("lstm", "Bi-LSTM forward and backward at the paper's size");
   auto lstm_options = std::make_shared<LstmBenchOptions>();
   add_device_option(*lstm_command, lstm_options->device);
-  lstm_command->add_option("--repeats", lstm_options->repeats, "timed runs per figure")->check(CLI::PositiveNumber);
+  lstm_command->add_option("--repeats", lstm_options->repeats, "timed runs per figure")->check(positive());
   lstm_command->add_option("--input", lstm_options->input, "input features (30720 = 1024x3x10)")
-      ->check(CLI::PositiveNumber);
-  lstm_command->add_option("--hidden", lstm_options->hidden, "units per direction")->check(CLI::PositiveNumber);
-  lstm_command->add_option("--layers", lstm_options->layers, "stacked layers")->check(CLI::PositiveNumber);
-  lstm_command->add_option("--steps", lstm_options->steps, "sequence length T")->check(CLI::PositiveNumber);
+      ->check(positive());
+  lstm_command->add_option("--hidden", lstm_options->hidden, "units per direction")->check(positive());
+  lstm_command->add_option("--layers", lstm_options->layers, "stacked layers")->check(positive());
+  lstm_command->add_option("--steps", lstm_options->steps, "sequence length T")->check(positive());
   lstm_command->add_option("--batch", lstm_options->batches, "batch sizes to measure")->delimiter(',');
   lstm_command->callback([lstm_options] { bench_lstm(*lstm_options); });
 
@@ -657,9 +657,9 @@ void add_bench_command(CLI::App& app) {
   auto step_options = std::make_shared<StepBenchOptions>();
   add_device_option(*step_command, step_options->device);
   step_command->add_option("--config,-c", step_options->config, "model configuration")->check(CLI::ExistingFile);
-  step_command->add_option("--batch", step_options->batch, "windows per step")->check(CLI::PositiveNumber);
-  step_command->add_option("--steps", step_options->steps, "frame pairs per window (T)")->check(CLI::PositiveNumber);
-  step_command->add_option("--repeats", step_options->repeats, "timed runs")->check(CLI::PositiveNumber);
+  step_command->add_option("--batch", step_options->batch, "windows per step")->check(positive());
+  step_command->add_option("--steps", step_options->steps, "frame pairs per window (T)")->check(positive());
+  step_command->add_option("--repeats", step_options->repeats, "timed runs")->check(positive());
   step_command->add_option("--torch-script", step_options->torch_script, "scripts/torch_magicvo.py");
   step_command->add_flag("--no-torch", step_options->skip_torch, "do not run the PyTorch baseline");
   step_command->add_flag("--json", step_options->json, "print one JSON object instead of the table");
@@ -674,8 +674,8 @@ void add_bench_command(CLI::App& app) {
   ranks_command->add_option("--batch", ranks_options->batch, "global batch (default: data.batch)");
   ranks_command->add_option("--steps", ranks_options->steps, "frame pairs per window (default: data.steps)");
   ranks_command->add_option("--bucket-mb", ranks_options->bucket_mb, "gradients per exchange (default: distributed.bucket_mb)")
-      ->check(CLI::PositiveNumber);
-  ranks_command->add_option("--repeats", ranks_options->repeats, "timed steps per mode")->check(CLI::PositiveNumber);
+      ->check(positive());
+  ranks_command->add_option("--repeats", ranks_options->repeats, "timed steps per mode")->check(positive());
   ranks_command->add_flag("--json", ranks_options->json, "print one JSON object instead of the table");
   ranks_command->callback([ranks_options] { bench_ranks(*ranks_options); });
 
@@ -683,7 +683,7 @@ void add_bench_command(CLI::App& app) {
   auto memory_options = std::make_shared<MemoryBenchOptions>();
   add_device_option(*memory_command, memory_options->device);
   memory_command->add_option("--megabytes", memory_options->megabytes, "array size in MiB")->check(CLI::Range(1, 16384));
-  memory_command->add_option("--repeats", memory_options->repeats, "timed runs")->check(CLI::PositiveNumber);
+  memory_command->add_option("--repeats", memory_options->repeats, "timed runs")->check(positive());
   memory_command->callback([memory_options] { bench_memory(*memory_options); });
 
   auto* data_command = bench->add_subcommand("data", "The data loader: preparation time and the wait with prefetching");

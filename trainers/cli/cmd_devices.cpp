@@ -1,6 +1,9 @@
 // `magicvo devices`: every OpenCL platform and device, and which one a run would use.
 #include <fmt/format.h>
 
+#include <cstdlib>
+#include <string>
+
 #include "blas/gemm.hpp"
 #include "runtime/device.hpp"
 #include "trainers/cli/commands.hpp"
@@ -24,6 +27,27 @@ void add_devices_command(CLI::App& app) {
     fmt::print("selected: {} {}\n", chosen.index_label(), chosen.name);
     fmt::print("host GEMM on CPU devices: {}\n", host_code_paths());
   });
+}
+
+namespace {
+CLI::Validator number_check(const char* rule, bool (*holds)(double)) {
+  return CLI::Validator(
+      [rule, holds](std::string& text) {
+        char* end = nullptr;
+        const double value = std::strtod(text.c_str(), &end);
+        if (end == text.c_str() || *end != '\0') return std::string();  // not a number: CLI11's conversion says so
+        return holds(value) ? std::string() : std::string("must be ") + rule + ", got " + text;
+      },
+      "", rule);
+}
+}  // namespace
+
+CLI::Validator not_negative() {
+  return number_check("0 or more", [](double value) { return value >= 0; });
+}
+
+CLI::Validator positive() {
+  return number_check("above 0", [](double value) { return value > 0; });
 }
 
 }  // namespace magicvo::cli

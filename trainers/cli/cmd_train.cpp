@@ -35,7 +35,7 @@ void add_train_command(CLI::App& app) {
       ->check(CLI::ExistingFile);
   train->add_flag("--freeze-encoder", t->freeze_encoder, "keep the encoder's weights fixed");
   train->add_option("--max-steps", t->max_steps, "stop after this many steps (with a checkpoint); 0: no limit")
-      ->check(CLI::NonNegativeNumber);
+      ->check(not_negative());
   train->add_flag("--allow-config-change", t->allow_config_change,
                   "resume even where the configuration differs from the checkpoint's in the model, data or optimizer");
   train->add_flag("--quiet,-q", t->quiet, "no progress line");
@@ -58,7 +58,7 @@ void add_eval_command(CLI::App& app) {
   eval->add_option("--out,-o", e->out, "folder for XX.txt, plots and results.json (default: <checkpoint folder>/eval)");
   eval->add_option("--window", e->window,
                    "pairs per forward pass; 0: the whole sequence at once (default: train.inference_window, else T)")
-      ->check(CLI::NonNegativeNumber);
+      ->check(not_negative());
   add_device_option(*eval, e->device);
   eval->callback([e] {
     LoadedModel loaded = load_trained_model(e->checkpoint, e->device);
@@ -120,12 +120,12 @@ void add_predict_command(CLI::App& app) {
   sequence_option->excludes(images_option)->excludes(video_option);
   images_option->excludes(video_option);
   predict->add_option("--fps", p->fps, "video: frames per second to take (KITTI's rate, 10, by default; 0: every frame)")
-      ->check(CLI::NonNegativeNumber);
+      ->check(not_negative());
   predict->add_option("--crop", p->crop, "x,y,width,height: the part of each frame the model sees (images, video)");
   predict->add_option("--out,-o", p->out, "the poses file to write")->required();
   predict->add_option("--plot", p->plot, "the x-z plot (default: beside --out, <name>_trajectory.png)");
   predict->add_option("--window", p->window, "pairs per forward pass; 0: the whole sequence")
-      ->check(CLI::NonNegativeNumber);
+      ->check(not_negative());
   add_device_option(*predict, p->device);
   predict->callback([p] {
     if (p->sequence.empty() + p->images.empty() + p->video.empty() != 2)

@@ -78,8 +78,8 @@ void add_tune_command(CLI::App& app) {
   command->add_option("--config,-c", o->config, "model configuration (its model and data sections)")
       ->check(CLI::ExistingFile);
   command->add_option("--minutes", o->minutes, "time for the whole search")->check(CLI::Range(0.0, 1e4));
-  command->add_option("--batch", o->batch, "windows per step (default: the config's)")->check(CLI::PositiveNumber);
-  command->add_option("--steps", o->steps, "frame pairs per window (default: the config's)")->check(CLI::PositiveNumber);
+  command->add_option("--batch", o->batch, "windows per step (default: the config's)")->check(positive());
+  command->add_option("--steps", o->steps, "frame pairs per window (default: the config's)")->check(positive());
   command->add_option("--candidates", o->candidates, "at most this many sets per shape class (default: no limit)");
   command->add_option("--seed", o->seed, "order of the random search");
   command->add_option("--output,-o", o->output, "tuning file (default: " + gemm_tuning_file() + ")");
