@@ -86,11 +86,11 @@ OdometryErrors evaluate_odometry(const std::vector<Pose>& gt, const std::vector<
     const auto spread = [](const Eigen::Matrix3Xd& p) {
       return std::sqrt((p.colwise() - p.rowwise().mean()).colwise().squaredNorm().mean());
     };
-    if (spread(gt_positions) < 1e-3 || spread(est_positions) < 1e-3)
+    const double gt_spread = spread(gt_positions), est_spread = spread(est_positions);
+    if (gt_spread < 1e-3 || est_spread < 1e-3)
       fail("ATE with Sim(3) alignment: the {} does not move (its positions spread {:.2g} m about their mean), so the "
            "scale is undefined and the ATE would read 0; use SE(3) or no alignment",
-           spread(gt_positions) < 1e-3 ? "ground truth" : "estimate",
-           std::min(spread(gt_positions), spread(est_positions)));
+           gt_spread < 1e-3 ? "ground truth" : "estimate", gt_spread < 1e-3 ? gt_spread : est_spread);
   }
   if (alignment != Alignment::kNone) {
     const Eigen::Matrix4d transform = Eigen::umeyama(est_positions, gt_positions, alignment == Alignment::kSimilarity);

@@ -139,8 +139,8 @@ ssize_t writev(int fd, const struct iovec* parts, int count) {
 
 static int fails_at_close(int fd) { return fd >= 0 && fd < kMaxFd && failing[fd] && mode_is("close"); }
 
-int fsync(int fd) {
-  REAL(fsync, int, (int));
+// fsync and fdatasync: EIO on a failing descriptor, else the next definition's answer.
+static int sync_or_fail(int fd, int (*real)(int)) {
   if (fails_at_close(fd)) {
     errno = EIO;
     return -1;
@@ -148,13 +148,14 @@ int fsync(int fd) {
   return real(fd);
 }
 
+int fsync(int fd) {
+  REAL(fsync, int, (int));
+  return sync_or_fail(fd, real);
+}
+
 int fdatasync(int fd) {
   REAL(fdatasync, int, (int));
-  if (fails_at_close(fd)) {
-    errno = EIO;
-    return -1;
-  }
-  return real(fd);
+  return sync_or_fail(fd, real);
 }
 
 int close(int fd) {
