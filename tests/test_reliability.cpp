@@ -75,18 +75,19 @@ void write_text(const fs::path& path, const std::string& text) {
   std::ofstream(path) << text;
 }
 
-// One output kind failed at creation, after `after` bytes, and at close: each time the command
+// One output kind failed at creation, after `after` bytes, at fsync and at close: each time the command
 // exits 1 (no signal) naming the file, leaves no temporary, and the file there keeps its contents.
 void expect_each_failure_is_clean(const std::string& arguments, const fs::path& target, const fs::path& folder,
                                   size_t after) {
   const std::string previous = "the previous file\n";
-  for (const char* at : {"create", "write", "close"}) {
+  for (const char* at : {"create", "write", "fsync", "close"}) {
     SCOPED_TRACE(std::string("failing at ") + at + ": " + target.string());
     write_text(target, previous);
     const Result r = magicvo(arguments, target.filename().string(), at, after);
     EXPECT_EQ(r.status, 1) << r.output;  // an error, not a crash (-1) and not a silent 0
     EXPECT_NE(r.output.find(target.string()), std::string::npos) << "the path is named:\n" << r.output;
-    EXPECT_NE(r.output.find(at == std::string("close") ? "Input/output error" : "No space left on device"),
+    const bool io_error = at == std::string("fsync") || at == std::string("close");
+    EXPECT_NE(r.output.find(io_error ? "Input/output error" : "No space left on device"),
               std::string::npos)
         << "the system's reason is given:\n" << r.output;
     EXPECT_EQ(temporaries_in(folder), std::vector<std::string>{});
@@ -123,7 +124,7 @@ TEST(Outputs, ACheckpointThatCannotBeWrittenKeepsThePreviousOneWhole) {
   fs::create_directories(run);
   fs::copy_file(checkpoint(), run / "start.h5");
   std::string error;
-  for (const char* at : {"create", "write", "close"}) {
+  for (const char* at : {"create", "write", "fsync", "close"}) {
     SCOPED_TRACE(std::string("failing at ") + at);
     fs::copy_file(checkpoint(), run / "last.h5", fs::copy_options::overwrite_existing);
     const Result r = magicvo(fmt::format("train --quiet --config {} --data {} --out {} --max-steps 4 --resume {}",

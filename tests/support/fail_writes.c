@@ -3,7 +3,8 @@
 //   MAGICVO_FAIL_AT=create  the open that would create or truncate the file fails (ENOSPC);
 //   MAGICVO_FAIL_AT=write   writes succeed for MAGICVO_FAIL_AFTER bytes (default 0), then fail
 //                           (ENOSPC), the last one short where it crosses the limit;
-//   MAGICVO_FAIL_AT=close   fsync and close fail (EIO; the descriptor is still closed).
+//   MAGICVO_FAIL_AT=fsync   fsync and fdatasync fail (EIO);
+//   MAGICVO_FAIL_AT=close   close fails (EIO; the descriptor is still closed).
 // MAGICVO_FAIL_OPEN=K fails only the K-th matching open (1-based; default every one), so that a
 // run's first checkpoint is written and its second fails. Whatever else the process writes is
 // untouched.
@@ -137,11 +138,11 @@ ssize_t writev(int fd, const struct iovec* parts, int count) {
   return total;
 }
 
-static int fails_at_close(int fd) { return fd >= 0 && fd < kMaxFd && failing[fd] && mode_is("close"); }
+static int fails_at(int fd, const char* mode) { return fd >= 0 && fd < kMaxFd && failing[fd] && mode_is(mode); }
 
 // fsync and fdatasync: EIO on a failing descriptor, else the next definition's answer.
 static int sync_or_fail(int fd, int (*real)(int)) {
-  if (fails_at_close(fd)) {
+  if (fails_at(fd, "fsync")) {
     errno = EIO;
     return -1;
   }
@@ -160,7 +161,7 @@ int fdatasync(int fd) {
 
 int close(int fd) {
   REAL(close, int, (int));
-  const int fail = fails_at_close(fd);
+  const int fail = fails_at(fd, "close");
   if (fd >= 0 && fd < kMaxFd) failing[fd] = 0;
   const int status = real(fd);
   if (fail) {
