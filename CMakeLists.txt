@@ -1,5 +1,5 @@
 cmake_minimum_required(VERSION 3.18)
-project(magicvo_cl VERSION 0.1.0 LANGUAGES C CXX)
+project(magicvo_cl VERSION 0.4.0 LANGUAGES C CXX)
 
 set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
@@ -7,7 +7,7 @@ if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
 endif()
 add_compile_options(-Wall -Wextra)
-# The core is linked into the shared library of the public API too.
+# The layers are linked into the shared library of the public API too.
 set(CMAKE_POSITION_INDEPENDENT_CODE ON)
 include(GNUInstallDirs)
 
@@ -42,42 +42,68 @@ add_custom_command(
   DEPENDS ${MAGICVO_KERNEL_SOURCES} ${CMAKE_CURRENT_SOURCE_DIR}/cmake/EmbedKernels.cmake
   COMMENT "Embedding OpenCL kernels" VERBATIM)
 
-# --- The library: runtime, tensors, GEMM, layers (lib/), data (datasets/), training and evaluation (trainers/).
-file(GLOB_RECURSE MAGICVO_LIB_SOURCES CONFIGURE_DEPENDS
-     ${CMAKE_CURRENT_SOURCE_DIR}/lib/*.cpp ${CMAKE_CURRENT_SOURCE_DIR}/datasets/*.cpp)
-list(FILTER MAGICVO_LIB_SOURCES EXCLUDE REGEX "/lib/api/")
-file(GLOB MAGICVO_TRAINER_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/trainers/*.cpp)
-list(APPEND MAGICVO_LIB_SOURCES ${MAGICVO_TRAINER_SOURCES})
-add_library(magicvo_core ${MAGICVO_LIB_SOURCES} ${MAGICVO_EMBEDDED_KERNELS})
+# --- The library, in three layers, bottom to top: lib/ (runtime, tensors, GEMM, layers, model,
+# optimizers, files, metrics, ranks), datasets/ (KITTI layout, rendering, loaders), trainers/
+# (configuration, training, evaluation). Each layer's target has only its own folder and the layers
+# below on its include path, so an upward include (lib/ including datasets/..., datasets/ including
+# trainers/...) does not compile. lib/ is included as "core/...", "layers/..."; the upper layers by
+# their folder's name ("datasets/kitti.hpp"), through an include root in the build tree that holds
+# nothing but a link to that one folder (the repository root would expose every layer).
+set(MAGICVO_LAYER_INCLUDE_ROOT ${CMAKE_CURRENT_BINARY_DIR}/layer_include)
+function(magicvo_layer_include_root layer)
+  file(MAKE_DIRECTORY ${MAGICVO_LAYER_INCLUDE_ROOT}/${layer})
+  file(CREATE_LINK ${CMAKE_CURRENT_SOURCE_DIR}/${layer} ${MAGICVO_LAYER_INCLUDE_ROOT}/${layer}/${layer} SYMBOLIC)
+endfunction()
+magicvo_layer_include_root(datasets)
+magicvo_layer_include_root(trainers)
+
+file(GLOB_RECURSE MAGICVO_LIB_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/lib/*.cpp)
+add_library(magicvo_lib STATIC ${MAGICVO_LIB_SOURCES} ${MAGICVO_EMBEDDED_KERNELS})
 # host_skinny.cpp's 64-byte vectors never cross a call that is not inlined: GCC's note that passing
 # them changes the ABI without AVX-512 does not apply.
 set_source_files_properties(lib/blas/host_skinny.cpp PROPERTIES COMPILE_OPTIONS -Wno-psabi)
-target_include_directories(magicvo_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/lib ${CMAKE_CURRENT_SOURCE_DIR})
-target_compile_definitions(magicvo_core PUBLIC CL_HPP_TARGET_OPENCL_VERSION=120 CL_HPP_MINIMUM_OPENCL_VERSION=120
+target_include_directories(magicvo_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/lib)
+target_compile_definitions(magicvo_lib PUBLIC CL_HPP_TARGET_OPENCL_VERSION=120 CL_HPP_MINIMUM_OPENCL_VERSION=120
                            CL_HPP_ENABLE_EXCEPTIONS CL_TARGET_OPENCL_VERSION=120)
-target_include_directories(magicvo_core PRIVATE ${HDF5_INCLUDE_DIRS})
-target_link_libraries(magicvo_core PUBLIC OpenCL::OpenCL clblast Eigen3::Eigen fmt::fmt ${OpenCV_LIBS}
-                      PRIVATE ${HDF5_LIBRARIES} yaml-cpp PkgConfig::OPENBLAS)
+target_include_directories(magicvo_lib PRIVATE ${HDF5_INCLUDE_DIRS})
+target_link_libraries(magicvo_lib PUBLIC OpenCL::OpenCL clblast Eigen3::Eigen fmt::fmt ${OpenCV_LIBS}
+                      PRIVATE ${HDF5_LIBRARIES} PkgConfig::OPENBLAS)
+configure_file(cmake/build_options.hpp.in ${CMAKE_CURRENT_BINARY_DIR}/generated/build_options.hpp)
+target_include_directories(magicvo_lib PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/generated)
 if(MAGICVO_WITH_MPI)
-  target_compile_definitions(magicvo_core PRIVATE MAGICVO_WITH_MPI)
-  target_link_libraries(magicvo_core PRIVATE MPI::MPI_C)
+  target_link_libraries(magicvo_lib PRIVATE MPI::MPI_C)
 endif()
 message(STATUS "MagicVO: data-parallel training over MPI: ${MAGICVO_WITH_MPI}")
 
-# The heavy headers most sources include, compiled once per target (two cores build the tree, the
-# ASan tree too, in every CI run).
-option(MAGICVO_PRECOMPILED_HEADERS "precompile the common heavy headers" ON)
-if(MAGICVO_PRECOMPILED_HEADERS)
-  target_precompile_headers(magicvo_core PRIVATE <vector> <string> <memory> <functional> <map> <fmt/format.h>
-                            <Eigen/Core> <Eigen/Geometry> <opencv2/core.hpp> "${CMAKE_CURRENT_SOURCE_DIR}/lib/runtime/opencl.hpp")
-endif()
+file(GLOB MAGICVO_DATASETS_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/datasets/*.cpp)
+add_library(magicvo_datasets STATIC ${MAGICVO_DATASETS_SOURCES})
+target_include_directories(magicvo_datasets PUBLIC ${MAGICVO_LAYER_INCLUDE_ROOT}/datasets)
+target_link_libraries(magicvo_datasets PUBLIC magicvo_lib)
 
-# Its symbols stay inside the shared library below: only the public API is exported.
-set_target_properties(magicvo_core PROPERTIES CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
+file(GLOB MAGICVO_TRAINERS_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/trainers/*.cpp)
+add_library(magicvo_trainers STATIC ${MAGICVO_TRAINERS_SOURCES})
+target_include_directories(magicvo_trainers PUBLIC ${MAGICVO_LAYER_INCLUDE_ROOT}/trainers)
+target_link_libraries(magicvo_trainers PUBLIC magicvo_datasets PRIVATE yaml-cpp)
+
+# Their symbols stay inside the shared library below: only the public API is exported.
+# The heavy headers most sources include are compiled once, in lib/, and reused by the layers above
+# (two cores build the tree, the ASan tree too, in every CI run).
+option(MAGICVO_PRECOMPILED_HEADERS "precompile the common heavy headers" ON)
+foreach(layer magicvo_lib magicvo_datasets magicvo_trainers)
+  set_target_properties(${layer} PROPERTIES CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
+  if(MAGICVO_PRECOMPILED_HEADERS)
+    if(layer STREQUAL magicvo_lib)
+      target_precompile_headers(magicvo_lib PRIVATE <vector> <string> <memory> <functional> <map> <fmt/format.h>
+                                <Eigen/Core> <Eigen/Geometry> <opencv2/core.hpp> "${CMAKE_CURRENT_SOURCE_DIR}/lib/runtime/opencl.hpp")
+    else()
+      target_precompile_headers(${layer} REUSE_FROM magicvo_lib)
+    endif()
+  endif()
+endforeach()
 
 # --- The installable library: the public API (include/magicvo/magicvo.hpp) over the core, as
 # libmagicvo.so, exported as MagicVO::magicvo.
-file(GLOB MAGICVO_API_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/lib/api/*.cpp)
+file(GLOB MAGICVO_API_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/api/*.cpp)
 add_library(magicvo_api SHARED ${MAGICVO_API_SOURCES})
 set_target_properties(magicvo_api PROPERTIES OUTPUT_NAME magicvo EXPORT_NAME magicvo VERSION ${PROJECT_VERSION}
                       SOVERSION ${PROJECT_VERSION_MAJOR}.${PROJECT_VERSION_MINOR}
@@ -86,14 +112,14 @@ target_compile_definitions(magicvo_api PRIVATE MAGICVO_VERSION="${PROJECT_VERSIO
 target_include_directories(magicvo_api PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
                            $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_compile_features(magicvo_api PUBLIC cxx_std_17)
-target_link_libraries(magicvo_api PRIVATE magicvo_core)
+target_link_libraries(magicvo_api PRIVATE magicvo_trainers)
 target_link_options(magicvo_api PRIVATE "LINKER:--version-script=${CMAKE_CURRENT_SOURCE_DIR}/cmake/magicvo_api.map")
 set_property(TARGET magicvo_api APPEND PROPERTY LINK_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cmake/magicvo_api.map)
 
 # --- The command-line program.
 file(GLOB MAGICVO_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/trainers/cli/*.cpp)
 add_executable(magicvo ${MAGICVO_CLI_SOURCES})
-target_link_libraries(magicvo PRIVATE magicvo_core CLI11::CLI11)
+target_link_libraries(magicvo PRIVATE magicvo_trainers CLI11::CLI11)
 # Defaults that point into the source tree (configs, the PyTorch baseline script); each has an option.
 target_compile_definitions(magicvo PRIVATE MAGICVO_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 

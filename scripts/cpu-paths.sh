@@ -9,17 +9,17 @@
 #   no-avx2  OpenBLAS's Sandybridge kernels (AVX without FMA), PoCL compiling for plain x86-64
 #            (SSE2), skinny products off (OpenBLAS computes them): a CPU without AVX2 or FMA.
 # Usage: scripts/cpu-paths.sh [ctest arguments]; MAGICVO_CPU_PATHS="avx2 no-avx2" picks lanes.
-# By default a lane runs the tests whose figures come from these libraries: the kernels, layers,
-# GEMMs, gradient checks, optimizers, the model's steps, PyTorch parity, the device limits and the
-# two tests of N ranks against one process. MAGICVO_CPU_PATHS_ALL=1 runs the whole suite (what
+# By default a lane runs the tests whose figures come from these libraries, labelled cpu_paths
+# (tests/test_properties.cmake): the kernels, layers, GEMMs, gradient checks, optimizers, the
+# model's steps, PyTorch parity, the device limits and the two tests of N ranks against one process. MAGICVO_CPU_PATHS_ALL=1 runs the whole suite (what
 # surrounds the model, data, metrics, the CLI, the kills of a run: host code in double, or runs
 # of one path compared with each other).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BUILD_DIR=${MAGICVO_BUILD_DIR:-build}
 lanes=${MAGICVO_CPU_PATHS:-"avx2 no-avx2"}
-select='^(Gemm|Shapes/GemmShapes|GemmBackend|HostSkinny|Conv2d|FlowNetEncoder|Lstm|BatchNorm|Dropout|Linear|PoseHead|PoseLoss|GradCheck|GradClip|Optimizers|Reductions|ParameterPacking|PyTorchParity|MagicVOModel|DeviceLimits|Elementwise|Tensor|Launch)\.|^Distributed\.(TwoRanksOfTwoWindows|AResumedRun)'
-[ "${MAGICVO_CPU_PATHS_ALL:-0}" = 1 ] && select='.'
+select=(-L cpu_paths)
+[ "${MAGICVO_CPU_PATHS_ALL:-0}" = 1 ] && select=()
 cache_root=$(mktemp -d "${TMPDIR:-/tmp}/magicvo-cpu-paths.XXXXXX")
 trap 'rm -rf "$cache_root"' EXIT
 for lane in $lanes; do
@@ -45,5 +45,5 @@ for lane in $lanes; do
   env "${paths[@]}" POCL_CACHE_DIR="$cache_root/$lane" "$BUILD_DIR"/magicvo devices | grep '^host GEMM' \
     | sed "s/^/cpu-paths: $lane: ${paths[*]}: /"
   env "${paths[@]}" POCL_CACHE_DIR="$cache_root/$lane" \
-    ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" -R "$select" -E "$lane_exclude" "$@"
+    ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" "${select[@]}" -E "$lane_exclude" "$@"
 done

@@ -6,7 +6,7 @@ include(GoogleTest)
 file(GLOB MAGICVO_TEST_SUPPORT_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/support/*.cpp)
 add_library(magicvo_test_support STATIC ${MAGICVO_TEST_SUPPORT_SOURCES})
 target_include_directories(magicvo_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/support)
-target_link_libraries(magicvo_test_support PUBLIC magicvo_core GTest::gtest)
+target_link_libraries(magicvo_test_support PUBLIC magicvo_trainers GTest::gtest)
 
 # The write-failing shim (LD_PRELOAD) that the output tests put under the commands.
 add_library(magicvo_fail_writes SHARED support/fail_writes.c)
@@ -27,7 +27,7 @@ target_compile_definitions(magicvo_tests PRIVATE MAGICVO_CLI_PATH="$<TARGET_FILE
                            MAGICVO_MPIEXEC="$<$<BOOL:${MAGICVO_WITH_MPI}>:${MPIEXEC_EXECUTABLE}>"
                            # The install test: cmake --install this build, and build a program against it.
                            MAGICVO_CMAKE="${CMAKE_COMMAND}" MAGICVO_BUILD_DIR="${CMAKE_BINARY_DIR}"
-                           MAGICVO_CXX_COMPILER="${CMAKE_CXX_COMPILER}" MAGICVO_CXX_FLAGS="${CMAKE_CXX_FLAGS}"
+                           MAGICVO_PROJECT_VERSION="${PROJECT_VERSION}" MAGICVO_CXX_COMPILER="${CMAKE_CXX_COMPILER}" MAGICVO_CXX_FLAGS="${CMAKE_CXX_FLAGS}"
                            MAGICVO_EXE_LINKER_FLAGS="${CMAKE_EXE_LINKER_FLAGS}")
 # The install test installs the shared library of the API too.
 add_dependencies(magicvo_tests magicvo_api)
@@ -39,4 +39,5 @@ gtest_discover_tests(magicvo_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900
                      ENVIRONMENT "MAGICVO_GEMM_TUNING_FILE=${CMAKE_CURRENT_BINARY_DIR}/no-gemm-tuning.json")
 # The longest tests start first (ctest runs the highest COST first): a fresh checkout has no cost
 # data from earlier runs, and a two-minute test drawn last leaves one core idle while it runs.
-set_property(DIRECTORY APPEND PROPERTY TEST_INCLUDE_FILES ${CMAKE_CURRENT_SOURCE_DIR}/test_costs.cmake)
+set_property(DIRECTORY APPEND PROPERTY TEST_INCLUDE_FILES ${CMAKE_CURRENT_SOURCE_DIR}/test_properties.cmake)
+

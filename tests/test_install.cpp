@@ -153,7 +153,9 @@ int main(int, char** argv) {
                                 out.string()),
                     output), 0)
         << output;
-    EXPECT_TRUE(std::regex_search(output, std::regex("MagicVO-CL 0\\.1\\.\\d+ on .*: 40 poses written"))) << output;
+    // The version the program reports is the build's (CMakeLists.txt's project version).
+    EXPECT_NE(output.find("MagicVO-CL " MAGICVO_PROJECT_VERSION " on "), std::string::npos) << output;
+    EXPECT_NE(output.find(": 40 poses written"), std::string::npos) << output;
     const std::string expected = read_file(work / "magicvo_predict.txt");
     EXPECT_EQ(std::count(expected.begin(), expected.end(), '\n'), 40);
     EXPECT_EQ(read_file(out), expected) << program;

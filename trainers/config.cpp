@@ -166,114 +166,192 @@ class Section {
   std::set<std::string> used_;
 };
 
-// model: the network's sizes and initialisation, and the seed.
-void read_model(const YAML::Node& root, const std::string& source, Config& config) {
-  Section model(root, source, "model");
-  ModelConfig& m = config.model;
-  m.frame_channels = model.count("frame_channels", m.frame_channels, kFrameChannels, kFrameChannels);  // RGB frames
-  m.input_height = model.count("input_height", m.input_height, 1, 16384);
-  m.input_width = model.count("input_width", m.input_width, 1, 16384);
-  m.encoder.width_multiplier = model.number("encoder_width", m.encoder.width_multiplier, 1e-6);
-  m.encoder.conv6_1 = model.flag("encoder_conv6_1", m.encoder.conv6_1);
-  m.encoder.final_activation = model.flag("encoder_final_activation", m.encoder.final_activation);
-  m.encoder.batch_norm = model.flag("encoder_batch_norm", m.encoder.batch_norm);
-  m.encoder.init = model.choice("encoder_init", m.encoder.init);
-  m.lstm_hidden = model.count("lstm_hidden", m.lstm_hidden, 1, 1 << 20);
-  m.lstm_layers = model.count("lstm_layers", m.lstm_layers, 1, 1024);
-  m.lstm_bidirectional = model.flag("lstm_bidirectional", m.lstm_bidirectional);
-  m.lstm_dropout = model.number("lstm_dropout", m.lstm_dropout, 0.0, 0.999);
-  m.head_dropout = model.number("head_dropout", m.head_dropout, 0.0, 0.999);
-  m.head_hidden = model.count("head_hidden", m.head_hidden, 0, 1 << 20);
-  m.standardize_pose = model.flag("standardize_pose", m.standardize_pose);
-  config.seed = model.count("seed", config.seed, 0, UINT64_MAX);
-  model.finish();
+// Whether a resumed run may change a key without becoming a different run (config_changes): its
+// length and budget, how often it saves and validates, the learning rate, where the data is and
+// how it is loaded, how ranks exchange. The model, the data's shape and split, the seed and the
+// rest of the optimizer make another run.
+enum class Resume { kFixed, kMayChange };
+constexpr Resume kFixed = Resume::kFixed, kMayChange = Resume::kMayChange;
+
+constexpr uint64_t kWholeNumberLimit = uint64_t(1) << 53;  // the largest count a double holds exactly
+
+// Every key of a configuration, once: its dotted name, the field it sets, its kind and range, and
+// whether a resume may change it. Reading (parse_config), printing (config_values), writing YAML
+// (config_to_yaml) and the resume comparison (config_changes) all walk this table; a new key is
+// one line here and its field in config.hpp. `Keys` is a visitor with count, number, flag, text,
+// names and choice; C is Config or const Config. The order is the order written and printed.
+template <typename C, typename Keys>
+void for_each_key(C& c, Keys&& keys) {
+  // model: the network's sizes and initialisation, and the seed.
+  keys.count("model.frame_channels", c.model.frame_channels, kFixed, kFrameChannels, kFrameChannels);  // RGB frames
+  keys.count("model.input_height", c.model.input_height, kFixed, 1, 16384);
+  keys.count("model.input_width", c.model.input_width, kFixed, 1, 16384);
+  keys.number("model.encoder_width", c.model.encoder.width_multiplier, kFixed, 1e-6);
+  keys.flag("model.encoder_conv6_1", c.model.encoder.conv6_1, kFixed);
+  keys.flag("model.encoder_final_activation", c.model.encoder.final_activation, kFixed);
+  keys.flag("model.encoder_batch_norm", c.model.encoder.batch_norm, kFixed);
+  keys.choice("model.encoder_init", c.model.encoder.init, kFixed);
+  keys.count("model.lstm_hidden", c.model.lstm_hidden, kFixed, 1, 1 << 20);
+  keys.count("model.lstm_layers", c.model.lstm_layers, kFixed, 1, 1024);
+  keys.flag("model.lstm_bidirectional", c.model.lstm_bidirectional, kFixed);
+  keys.number("model.lstm_dropout", c.model.lstm_dropout, kFixed, 0.0, 0.999);
+  keys.number("model.head_dropout", c.model.head_dropout, kFixed, 0.0, 0.999);
+  keys.count("model.head_hidden", c.model.head_hidden, kFixed, 0, 1 << 20);
+  keys.flag("model.standardize_pose", c.model.standardize_pose, kFixed);
+  keys.count("model.seed", c.seed, kFixed, 0, UINT64_MAX);
+  // data: where the sequences are and how they are cut into windows.
+  keys.text("data.root", c.data.root, kMayChange);
+  keys.text("data.camera", c.data.camera, kFixed, {"image_0", "image_1", "image_2", "image_3"});
+  keys.names("data.train", c.data.train, kFixed);
+  keys.names("data.validate", c.data.validate, kFixed);
+  keys.names("data.test", c.data.test, kFixed);
+  keys.count("data.steps", c.data.steps, kFixed, 1, 1 << 20);
+  keys.count("data.stride", c.data.stride, kFixed, 1, 1 << 20);
+  keys.count("data.batch", c.data.batch, kFixed, 1, 1 << 20);
+  keys.flag("data.shuffle", c.data.shuffle, kFixed);
+  keys.count("data.prefetch", c.data.prefetch, kMayChange, 0, 1024);
+  keys.flag("data.cache_frames", c.data.cache_frames, kMayChange);
+  keys.count("data.stats_every", c.data.stats_every, kFixed, 1, 1 << 30);
+  keys.number("data.mirror", c.data.mirror, kFixed, 0, 1);
+  // train: the run's length, checkpoints, validation and pretrained weights.
+  keys.count("train.epochs", c.train.epochs, kMayChange, 1, 1 << 30);
+  keys.count("train.max_steps", c.train.max_steps, kMayChange);
+  keys.number("train.time_budget_minutes", c.train.time_budget_minutes, kMayChange, 0.0);
+  keys.count("train.checkpoint_every", c.train.checkpoint_every, kMayChange, 1);
+  keys.flag("train.validate", c.train.validate, kMayChange);
+  keys.count("train.inference_window", c.train.inference_window, kMayChange, 0, 1 << 20);
+  keys.text("train.pretrained", c.train.pretrained, kMayChange);
+  keys.flag("train.freeze_encoder", c.train.freeze_encoder, kFixed);
+  keys.choice("train.precision", c.train.precision, kFixed);
+  // loss: the rotation's weight (eq. 5).
+  keys.number("loss.rotation_weight", c.loss.rotation_weight, kFixed, 0.0);
+  // optimizer: the update rule and its schedule.
+  keys.choice("optimizer.type", c.optimizer.type, kFixed);
+  keys.number("optimizer.learning_rate", c.optimizer.learning_rate, kMayChange, 1e-12);
+  keys.number("optimizer.weight_decay", c.optimizer.weight_decay, kFixed, 0.0);
+  keys.number("optimizer.lr_decay", c.optimizer.lr_decay, kFixed, 0.0);
+  keys.choice("optimizer.schedule", c.optimizer.schedule, kFixed);
+  keys.count("optimizer.warmup_steps", c.optimizer.warmup_steps, kFixed, 0, uint64_t(1) << 40);
+  keys.number("optimizer.final_fraction", c.optimizer.final_fraction, kFixed, 0.0, 1.0);
+  keys.number("optimizer.initial_accumulator", c.optimizer.initial_accumulator, kFixed, 0.0);
+  keys.number("optimizer.adagrad_eps", c.optimizer.adagrad_eps, kFixed, 0.0);
+  keys.number("optimizer.beta1", c.optimizer.beta1, kFixed, 0.0, 0.999999);
+  keys.number("optimizer.beta2", c.optimizer.beta2, kFixed, 0.0, 0.999999);
+  keys.number("optimizer.adam_eps", c.optimizer.adam_eps, kFixed, 0.0);
+  keys.number("optimizer.momentum", c.optimizer.momentum, kFixed, 0.0, 0.999999);
+  // clip: the gradient's norm; gemm: the GEMM backend.
+  keys.number("clip.max_norm", c.clip.max_norm, kFixed, 0.0);
+  keys.choice("clip.scope", c.clip.scope, kFixed);
+  keys.choice("gemm.backend", c.gemm_backend, kMayChange);
+  // distributed: how ranks exchange gradients and watch each other.
+  keys.number("distributed.bucket_mb", c.distributed.bucket_mb, kMayChange, 0.001, 1 << 20);
+  keys.flag("distributed.overlap", c.distributed.overlap, kMayChange);
+  keys.count("distributed.check_every", c.distributed.check_every, kMayChange);
+  keys.number("distributed.timeout_seconds", c.distributed.timeout_seconds, kMayChange, 1.0);
+  keys.text("distributed.devices", c.distributed.devices, kMayChange);
 }
 
-// data: where the sequences are and how they are cut into windows.
-void read_data(const YAML::Node& root, const std::string& source, Config& config) {
-  Section data(root, source, "data");
-  DataConfig& d = config.data;
-  d.root = data.text("root", d.root);
-  d.camera = data.text("camera", d.camera, {"image_0", "image_1", "image_2", "image_3"});
-  d.train = data.names("train", d.train);
-  d.validate = data.names("validate", d.validate);
-  d.test = data.names("test", d.test);
-  d.steps = data.count("steps", d.steps, 1, 1 << 20);
-  d.stride = data.count("stride", d.stride, 1, 1 << 20);
-  d.batch = data.count("batch", d.batch, 1, 1 << 20);
-  d.shuffle = data.flag("shuffle", d.shuffle);
-  d.prefetch = data.count("prefetch", d.prefetch, 0, 1024);
-  d.cache_frames = data.flag("cache_frames", d.cache_frames);
-  d.stats_every = data.count("stats_every", d.stats_every, 1, 1 << 30);
-  d.mirror = data.number("mirror", d.mirror, 0, 1);
-  data.finish();
+std::pair<std::string, std::string> split_key(const std::string& dotted) {
+  const size_t dot = dotted.find('.');
+  return {dotted.substr(0, dot), dotted.substr(dot + 1)};
 }
 
-// train: the run's length, checkpoints, validation and pretrained weights.
-void read_train(const YAML::Node& root, const std::string& source, Config& config) {
-  Section train(root, source, "train");
-  TrainConfig& t = config.train;
-  t.epochs = train.count("epochs", t.epochs, 1, 1 << 30);
-  t.max_steps = train.count("max_steps", t.max_steps);
-  t.time_budget_minutes = train.number("time_budget_minutes", t.time_budget_minutes, 0.0);
-  t.checkpoint_every = train.count("checkpoint_every", t.checkpoint_every, 1);
-  t.validate = train.flag("validate", t.validate);
-  t.inference_window = train.count("inference_window", t.inference_window, 0, 1 << 20);
-  t.pretrained = train.text("pretrained", t.pretrained);
-  t.freeze_encoder = train.flag("freeze_encoder", t.freeze_encoder);
-  t.precision = train.choice("precision", t.precision);
-  train.finish();
+// Collects the sections, in the table's order.
+struct SectionNames {
+  std::vector<std::string> sections;
+  void add(const char* dotted) {
+    const std::string section = split_key(dotted).first;
+    if (std::find(sections.begin(), sections.end(), section) == sections.end()) sections.push_back(section);
+  }
+  template <typename T, typename... Range>
+  void count(const char* k, T&, Resume, Range...) { add(k); }
+  template <typename... Range>
+  void number(const char* k, double&, Resume, Range...) { add(k); }
+  void flag(const char* k, bool&, Resume) { add(k); }
+  void text(const char* k, std::string&, Resume, const std::set<std::string>& = {}) { add(k); }
+  void names(const char* k, std::string&, Resume) { add(k); }
+  template <typename E>
+  void choice(const char* k, E&, Resume) { add(k); }
+};
+
+std::vector<std::string> section_names() {
+  SectionNames collect;
+  Config scratch;
+  for_each_key(scratch, collect);
+  return collect.sections;
 }
 
-// optimizer: the update rule and its schedule.
-void read_optimizer(const YAML::Node& root, const std::string& source, Config& config) {
-  Section optimizer(root, source, "optimizer");
-  OptimizerConfig& o = config.optimizer;
-  o.type = optimizer.choice("type", o.type);
-  o.learning_rate = optimizer.number("learning_rate", o.learning_rate, 1e-12);
-  o.weight_decay = optimizer.number("weight_decay", o.weight_decay, 0.0);
-  o.lr_decay = optimizer.number("lr_decay", o.lr_decay, 0.0);
-  o.schedule = optimizer.choice("schedule", o.schedule);
-  o.warmup_steps = optimizer.count("warmup_steps", o.warmup_steps, 0, uint64_t(1) << 40);
-  o.final_fraction = optimizer.number("final_fraction", o.final_fraction, 0.0, 1.0);
-  o.initial_accumulator = optimizer.number("initial_accumulator", o.initial_accumulator, 0.0);
-  o.adagrad_eps = optimizer.number("adagrad_eps", o.adagrad_eps, 0.0);
-  o.beta1 = optimizer.number("beta1", o.beta1, 0.0, 0.999999);
-  o.beta2 = optimizer.number("beta2", o.beta2, 0.0, 0.999999);
-  o.adam_eps = optimizer.number("adam_eps", o.adam_eps, 0.0);
-  o.momentum = optimizer.number("momentum", o.momentum, 0.0, 0.999999);
-  optimizer.finish();
-}
+// Reads each key of the table from its section (a key that is absent keeps its default).
+struct Reader {
+  const YAML::Node& root;
+  const std::string& source;
+  std::map<std::string, Section> sections;
 
-// loss: the rotation's weight (eq. 5).
-void read_loss(const YAML::Node& root, const std::string& source, Config& config) {
-  Section loss(root, source, "loss");
-  config.loss.rotation_weight = loss.number("rotation_weight", config.loss.rotation_weight, 0.0);
-  loss.finish();
-}
+  Section& section_of(const std::string& name) {
+    auto found = sections.find(name);
+    if (found == sections.end()) found = sections.emplace(name, Section(root, source, name)).first;
+    return found->second;
+  }
+  template <typename T>
+  void count(const char* dotted, T& field, Resume, uint64_t low = 0, uint64_t high = kWholeNumberLimit) {
+    const auto [section, key] = split_key(dotted);
+    field = T(section_of(section).count(key.c_str(), field, low, high));
+  }
+  void number(const char* dotted, double& field, Resume, double low = -INFINITY, double high = INFINITY) {
+    const auto [section, key] = split_key(dotted);
+    field = section_of(section).number(key.c_str(), field, low, high);
+  }
+  void flag(const char* dotted, bool& field, Resume) {
+    const auto [section, key] = split_key(dotted);
+    field = section_of(section).flag(key.c_str(), field);
+  }
+  void text(const char* dotted, std::string& field, Resume, const std::set<std::string>& allowed = {}) {
+    const auto [section, key] = split_key(dotted);
+    field = section_of(section).text(key.c_str(), field, allowed);
+  }
+  void names(const char* dotted, std::string& field, Resume) {
+    const auto [section, key] = split_key(dotted);
+    field = section_of(section).names(key.c_str(), field);
+  }
+  template <typename E>
+  void choice(const char* dotted, E& field, Resume) {
+    const auto [section, key] = split_key(dotted);
+    field = section_of(section).choice(key.c_str(), field);
+  }
+};
 
-// clip: and gemm:, a key or two each.
-void read_clip_and_gemm(const YAML::Node& root, const std::string& source, Config& config) {
-  Section clip(root, source, "clip");
-  config.clip.max_norm = clip.number("max_norm", config.clip.max_norm, 0.0);
-  config.clip.scope = clip.choice("scope", config.clip.scope);
-  clip.finish();
+// How a key's value is written: numbers and flags bare, everything else quoted text.
+enum class Written { kBare, kText };
+// One key's value as text, with how it is written and whether a resume may change it.
+struct KeyValue {
+  std::string dotted, value;
+  Written written;
+  Resume resume;
+  bool sequence_list;
+};
 
-  Section gemm(root, source, "gemm");
-  config.gemm_backend = gemm.choice("backend", config.gemm_backend);
-  gemm.finish();
-}
+// Collects the table's values as text, in its order.
+struct KeyPrinter {
+  std::vector<KeyValue> values;
+  template <typename T, typename... Range>
+  void count(const char* k, const T& v, Resume r, Range...) { values.push_back({k, std::to_string(v), Written::kBare, r, false}); }
+  template <typename... Range>
+  void number(const char* k, const double& v, Resume r, Range...) {
+    values.push_back({k, fmt::format("{}", v), Written::kBare, r, false});
+  }
+  void flag(const char* k, const bool& v, Resume r) { values.push_back({k, v ? "true" : "false", Written::kBare, r, false}); }
+  void text(const char* k, const std::string& v, Resume r, const std::set<std::string>& = {}) {
+    values.push_back({k, v, Written::kText, r, false});
+  }
+  void names(const char* k, const std::string& v, Resume r) { values.push_back({k, v, Written::kText, r, true}); }
+  template <typename E>
+  void choice(const char* k, const E& v, Resume r) { values.push_back({k, std::string(name_of(v)), Written::kText, r, false}); }
+};
 
-// distributed: how ranks exchange gradients and watch each other.
-void read_distributed(const YAML::Node& root, const std::string& source, Config& config) {
-  Section distributed(root, source, "distributed");
-  DistributedConfig& dc = config.distributed;
-  dc.bucket_mb = distributed.number("bucket_mb", dc.bucket_mb, 0.001, 1 << 20);
-  dc.overlap = distributed.flag("overlap", dc.overlap);
-  dc.check_every = distributed.count("check_every", dc.check_every, 0);
-  dc.timeout_seconds = distributed.number("timeout_seconds", dc.timeout_seconds, 1.0);
-  dc.devices = distributed.text("devices", dc.devices);
-  distributed.finish();
+std::vector<KeyValue> key_values(const Config& config) {
+  KeyPrinter print;
+  for_each_key(config, print);
+  return std::move(print.values);
 }
 
 }  // namespace
@@ -294,114 +372,47 @@ Config parse_config(const std::string& text, const std::string& source) {
   if (root.IsNull() || (root.IsMap() && root.size() == 0))
     fail("config {}: no settings in it (empty, or comments only); start from one of configs/*.yaml", source);
   if (!root.IsMap()) fail("config {}: the file must be a mapping of sections (model:, data:, ...)", source);
-  const std::set<std::string> sections = {"model", "data", "train", "loss", "optimizer", "clip", "gemm", "distributed"};
+  const std::vector<std::string> sections = section_names();
   for (const auto& [name, node] : keys_of(root, source, ""))
-    if (!sections.count(name))
-      fail("config {}: unknown section '{}' (known: clip, data, distributed, gemm, loss, model, optimizer, train)", where(source, node),
-             name);
+    if (std::find(sections.begin(), sections.end(), name) == sections.end()) {
+      std::vector<std::string> known = sections;
+      std::sort(known.begin(), known.end());
+      std::string list;
+      for (const auto& k : known) list += (list.empty() ? "" : ", ") + k;
+      fail("config {}: unknown section '{}' (known: {})", where(source, node), name, list);
+    }
 
   Config config;
   config.source = source;
   config.text = text;
-  read_model(root, source, config);
-  read_data(root, source, config);
-  read_train(root, source, config);
-  read_loss(root, source, config);
-  read_optimizer(root, source, config);
-  read_clip_and_gemm(root, source, config);
-  read_distributed(root, source, config);
+  Reader reader{root, source, {}};
+  for_each_key(config, reader);
+  for (const auto& name : sections) reader.section_of(name).finish();
   return config;
 }
 
-std::vector<std::pair<std::string, std::string>> config_values(const Config& c) {
-  auto number = [](double v) { return fmt::format("{}", v); };
-  auto flag = [](bool v) { return std::string(v ? "true" : "false"); };
-  const ModelConfig& m = c.model;
-  const DataConfig& d = c.data;
-  const TrainConfig& t = c.train;
-  const OptimizerConfig& o = c.optimizer;
-  return {{"model.frame_channels", std::to_string(m.frame_channels)},
-          {"model.input_height", std::to_string(m.input_height)},
-          {"model.input_width", std::to_string(m.input_width)},
-          {"model.encoder_width", number(m.encoder.width_multiplier)},
-          {"model.encoder_conv6_1", flag(m.encoder.conv6_1)},
-          {"model.encoder_final_activation", flag(m.encoder.final_activation)},
-          {"model.encoder_batch_norm", flag(m.encoder.batch_norm)},
-          {"model.encoder_init", name_of(m.encoder.init)},
-          {"model.lstm_hidden", std::to_string(m.lstm_hidden)},
-          {"model.lstm_layers", std::to_string(m.lstm_layers)},
-          {"model.lstm_bidirectional", flag(m.lstm_bidirectional)},
-          {"model.lstm_dropout", number(m.lstm_dropout)},
-          {"model.head_dropout", number(m.head_dropout)},
-          {"model.head_hidden", std::to_string(m.head_hidden)},
-          {"model.standardize_pose", flag(m.standardize_pose)},
-          {"model.seed", std::to_string(c.seed)},
-          {"data.root", d.root},
-          {"data.camera", d.camera},
-          {"data.train", d.train},
-          {"data.validate", d.validate},
-          {"data.test", d.test},
-          {"data.steps", std::to_string(d.steps)},
-          {"data.stride", std::to_string(d.stride)},
-          {"data.batch", std::to_string(d.batch)},
-          {"data.shuffle", flag(d.shuffle)},
-          {"data.prefetch", std::to_string(d.prefetch)},
-          {"data.cache_frames", flag(d.cache_frames)},
-          {"data.stats_every", std::to_string(d.stats_every)},
-          {"data.mirror", number(d.mirror)},
-          {"train.epochs", std::to_string(t.epochs)},
-          {"train.max_steps", std::to_string(t.max_steps)},
-          {"train.time_budget_minutes", number(t.time_budget_minutes)},
-          {"train.checkpoint_every", std::to_string(t.checkpoint_every)},
-          {"train.validate", flag(t.validate)},
-          {"train.inference_window", std::to_string(t.inference_window)},
-          {"train.pretrained", t.pretrained},
-          {"train.freeze_encoder", flag(t.freeze_encoder)},
-          {"train.precision", name_of(t.precision)},
-          {"loss.rotation_weight", number(c.loss.rotation_weight)},
-          {"optimizer.type", name_of(o.type)},
-          {"optimizer.learning_rate", number(o.learning_rate)},
-          {"optimizer.weight_decay", number(o.weight_decay)},
-          {"optimizer.lr_decay", number(o.lr_decay)},
-          {"optimizer.schedule", name_of(o.schedule)},
-          {"optimizer.warmup_steps", std::to_string(o.warmup_steps)},
-          {"optimizer.final_fraction", number(o.final_fraction)},
-          {"optimizer.initial_accumulator", number(o.initial_accumulator)},
-          {"optimizer.adagrad_eps", number(o.adagrad_eps)},
-          {"optimizer.beta1", number(o.beta1)},
-          {"optimizer.beta2", number(o.beta2)},
-          {"optimizer.adam_eps", number(o.adam_eps)},
-          {"optimizer.momentum", number(o.momentum)},
-          {"clip.max_norm", number(c.clip.max_norm)},
-          {"clip.scope", name_of(c.clip.scope)},
-          {"gemm.backend", name_of(c.gemm_backend)},
-          {"distributed.bucket_mb", number(c.distributed.bucket_mb)},
-          {"distributed.overlap", flag(c.distributed.overlap)},
-          {"distributed.check_every", std::to_string(c.distributed.check_every)},
-          {"distributed.timeout_seconds", number(c.distributed.timeout_seconds)},
-          {"distributed.devices", c.distributed.devices}};
+std::vector<std::pair<std::string, std::string>> config_values(const Config& config) {
+  std::vector<std::pair<std::string, std::string>> values;
+  for (auto& key : key_values(config)) values.emplace_back(std::move(key.dotted), std::move(key.value));
+  return values;
 }
 
 std::string config_to_yaml(const Config& config) {
-  static const std::set<std::string> text_keys = {"model.encoder_init", "data.root",     "data.camera",
-                                                  "data.train",         "data.validate", "data.test",
-                                                  "train.pretrained",   "train.precision",    "optimizer.type", "optimizer.schedule",
-                                                  "clip.scope",         "gemm.backend",   "distributed.devices"};
   YAML::Emitter out;
   out << YAML::BeginMap;
   std::string section;
-  for (const auto& [dotted, value] : config_values(config)) {
-    const std::string name = dotted.substr(0, dotted.find('.')), key = dotted.substr(dotted.find('.') + 1);
+  for (const auto& key : key_values(config)) {
+    const auto [name, leaf] = split_key(key.dotted);
     if (name != section) {
       if (!section.empty()) out << YAML::EndMap;
       out << YAML::Key << name << YAML::Value << YAML::BeginMap;
       section = name;
     }
-    out << YAML::Key << key << YAML::Value;
-    if (text_keys.count(dotted))
-      out << YAML::DoubleQuoted << value;
+    out << YAML::Key << leaf << YAML::Value;
+    if (key.written == Written::kText)
+      out << YAML::DoubleQuoted << key.value;
     else
-      out << value;
+      out << key.value;
   }
   out << YAML::EndMap << YAML::EndMap;
   return std::string(out.c_str()) + "\n";
@@ -409,25 +420,30 @@ std::string config_to_yaml(const Config& config) {
 
 std::vector<ConfigChange> config_changes(const Config& before, const Config& after) {
   // Sequence lists compare by the sequences they name ("00 01" is "00,01" is "0-1").
-  auto canonical = [](const std::string& key, const std::string& value) {
-    if (key != "data.train" && key != "data.validate" && key != "data.test") return value;
+  auto canonical = [](const KeyValue& key) {
+    if (!key.sequence_list) return key.value;
     try {
       std::string ids;
-      for (const auto& id : parse_sequence_list(value)) ids += (ids.empty() ? "" : " ") + id;
+      for (const auto& id : parse_sequence_list(key.value)) ids += (ids.empty() ? "" : " ") + id;
       return ids;
     } catch (const Error&) {
-      return value;
+      return key.value;
     }
   };
-  const auto a = config_values(before), b = config_values(after);
+  const auto a = key_values(before), b = key_values(after);
   std::vector<ConfigChange> changes;
   for (size_t i = 0; i < a.size(); ++i) {
-    const std::string& key = a[i].first;
-    if (canonical(key, a[i].second) == canonical(key, b[i].second)) continue;
-    const bool allowed = std::find(kResumableKeys.begin(), kResumableKeys.end(), key) != kResumableKeys.end();
-    changes.push_back({key, a[i].second, b[i].second, allowed});
+    if (canonical(a[i]) == canonical(b[i])) continue;
+    changes.push_back({a[i].dotted, a[i].value, b[i].value, a[i].resume == Resume::kMayChange});
   }
   return changes;
+}
+
+std::vector<std::string> resumable_keys() {
+  std::vector<std::string> keys;
+  for (const auto& key : key_values(Config{}))
+    if (key.resume == Resume::kMayChange) keys.push_back(key.dotted);
+  return keys;
 }
 
 Config load_config(const std::string& path) {

@@ -93,16 +93,12 @@ std::string config_to_yaml(const Config& config);
 // One key whose value differs between a checkpoint's configuration and the current one.
 struct ConfigChange {
   std::string key, before, after;
-  bool allowed;  // it changes how long, how often or from where, not which run (see kResumableKeys)
+  bool allowed;  // it changes how long, how often or from where, not which run (resumable_keys)
 };
 // Keys a resumed run may change without becoming a different run: length and budget, how often it
-// saves and validates, the learning rate, where the data is and how it is loaded.
-inline const std::vector<std::string> kResumableKeys = {
-    "train.epochs",     "train.max_steps",   "train.time_budget_minutes", "train.checkpoint_every",
-    "train.validate",   "train.inference_window", "train.pretrained",    "optimizer.learning_rate",
-    "data.root",        "data.prefetch",     "data.cache_frames", "gemm.backend",
-    "distributed.bucket_mb", "distributed.overlap", "distributed.check_every", "distributed.timeout_seconds",
-    "distributed.devices"};
+// saves and validates, the learning rate, where the data is and how it is loaded (the key table in
+// config.cpp says which).
+std::vector<std::string> resumable_keys();
 std::vector<ConfigChange> config_changes(const Config& before, const Config& after);
 // Parses YAML text; `source` names it in messages.
 Config parse_config(const std::string& text, const std::string& source);

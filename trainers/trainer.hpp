@@ -22,7 +22,7 @@ struct TrainOptions {
   bool quiet = false;      // no progress line
   bool overwrite = false;  // a new run may replace the run in `out` (trainers/run_folder.hpp)
   // Resuming with a configuration that differs from the checkpoint's in a key outside
-  // kResumableKeys (the model, the data's shape and split, the seed, the optimizer) is refused
+  // resumable_keys() (the model, the data's shape and split, the seed, the optimizer) is refused
   // unless this is set; every difference is printed either way.
   bool allow_config_change = false;
 };

@@ -25,7 +25,7 @@ class MAGICVO_API Error : public std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
-// The library's version, "0.1.0".
+// The library's version, "0.4.0" (CHANGELOG.md).
 MAGICVO_API std::string version();
 
 struct Device {

@@ -8,6 +8,7 @@
 #include <cstring>
 #include <thread>
 
+#include "build_options.hpp"
 #include "core/error.hpp"
 
 #ifdef MAGICVO_WITH_MPI
