@@ -41,3 +41,24 @@ gtest_discover_tests(magicvo_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900
 # data from earlier runs, and a two-minute test drawn last leaves one core idle while it runs.
 set_property(DIRECTORY APPEND PROPERTY TEST_INCLUDE_FILES ${CMAKE_CURRENT_SOURCE_DIR}/test_properties.cmake)
 
+# Docs that cannot rot (tests/scripts/check_docs.py): every relative link and image of the README,
+# the CHANGELOG and docs/ resolves, and each page's runnable shell blocks run against this build.
+# A command or option renamed in the code fails here until its docs say so too. Editing a page
+# configures again, so a page that gains its first runnable block gets its test.
+find_package(Python3 REQUIRED COMPONENTS Interpreter)
+file(GLOB MAGICVO_DOC_PAGES CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/docs/*.md)
+set(MAGICVO_DOC_PAGES ${PROJECT_SOURCE_DIR}/README.md ${PROJECT_SOURCE_DIR}/CHANGELOG.md ${MAGICVO_DOC_PAGES})
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${MAGICVO_DOC_PAGES})
+set(MAGICVO_CHECK_DOCS ${CMAKE_CURRENT_SOURCE_DIR}/scripts/check_docs.py)
+add_test(NAME Docs.LinksResolve COMMAND Python3::Interpreter ${MAGICVO_CHECK_DOCS} links ${MAGICVO_DOC_PAGES})
+set_tests_properties(Docs.LinksResolve PROPERTIES LABELS once)
+foreach(page IN LISTS MAGICVO_DOC_PAGES)
+  file(STRINGS ${page} markers REGEX "^<!-- *docs-test: *run")
+  if(markers)
+    get_filename_component(name ${page} NAME_WE)
+    add_test(NAME Docs.RunnableBlocks.${name}
+             COMMAND Python3::Interpreter ${MAGICVO_CHECK_DOCS} run --build ${CMAKE_BINARY_DIR} ${page})
+    set_tests_properties(Docs.RunnableBlocks.${name} PROPERTIES LABELS once TIMEOUT 900
+                         ENVIRONMENT "MAGICVO_GEMM_TUNING_FILE=${CMAKE_CURRENT_BINARY_DIR}/no-gemm-tuning.json")
+  endif()
+endforeach()
