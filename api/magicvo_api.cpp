@@ -16,6 +16,7 @@
 #include "runtime/device.hpp"
 #include "runtime/opencl.hpp"
 #include "trainers/evaluation.hpp"
+#include "trainers/open_model.hpp"
 #include "trainers/trainer.hpp"
 
 namespace magicvo::api {
@@ -93,10 +94,8 @@ Predictor Predictor::from_config(const std::string& config, const std::string& d
     auto impl = std::make_unique<Impl>();
     LoadedModel& loaded = impl->loaded;
     loaded.config = load_config(config);
-    loaded.context = std::make_unique<Context>(Context::open(device));
-    set_gemm_backend(*loaded.context, loaded.config.gemm_backend);
-    loaded.model = std::make_unique<MagicVO<float>>(*loaded.context, loaded.config.model);
-    loaded.model->init_default(loaded.config.seed);
+    OpenModel<float> opened = open_model<float>(device, loaded.config, GemmChoice::kConfigured);
+    loaded.context = std::move(opened.context), loaded.model = std::move(opened.model);
     return Predictor(std::move(impl));
   });
 }

@@ -44,7 +44,7 @@ constexpr const auto& enum_names(Precision) { return kPrecisionNames; }
 // The training run (trainers/trainer).
 struct TrainConfig {
   size_t epochs = 10;
-  size_t max_steps = 0;             // stop after this many optimizer steps in all (0: no limit)
+  size_t max_steps = 0;             // stop after this many steps of this invocation; a resume counts from its checkpoint (0: no limit)
   double time_budget_minutes = 0;   // stop, with a checkpoint, once this much time has passed (0: no limit)
   size_t checkpoint_every = 500;    // steps between writes of last.h5 (also at each epoch end)
   bool validate = true;             // a validation pass at each epoch end

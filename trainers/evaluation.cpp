@@ -12,6 +12,7 @@
 #include "core/error.hpp"
 #include "io/output_file.hpp"
 #include "trainers/checkpoint.hpp"
+#include "trainers/open_model.hpp"
 #include "trainers/plot.hpp"
 
 namespace magicvo {
@@ -24,11 +25,8 @@ LoadedModel load_trained_model(const std::string& checkpoint, const std::string&
   loaded.config = parse_config(state.config_text, checkpoint + " (its /config)");
   loaded.stats.mean = state.mean, loaded.stats.std = state.std, loaded.stats.frames = state.stats_frames;
   loaded.motion_mean = state.motion_mean;
-  loaded.context = std::make_unique<Context>(Context::open(device));
-  // The backend a run trained with is not part of the model: a "host" run evaluates on a GPU too.
-  const bool host_elsewhere = loaded.config.gemm_backend == GemmBackend::kHost && !loaded.context->info().is_cpu;
-  set_gemm_backend(*loaded.context, host_elsewhere ? GemmBackend::kAuto : loaded.config.gemm_backend);
-  loaded.model = std::make_unique<MagicVO<float>>(*loaded.context, loaded.config.model);
+  OpenModel<float> opened = open_model<float>(device, loaded.config, GemmChoice::kTrained);
+  loaded.context = std::move(opened.context), loaded.model = std::move(opened.model);
   load_checkpoint<float>(checkpoint, *loaded.model, nullptr);
   return loaded;
 }

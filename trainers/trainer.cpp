@@ -28,6 +28,7 @@
 #include "geometry/pose_geometry.hpp"
 #include "optim/grad_clip.hpp"
 #include "trainers/evaluation.hpp"
+#include "trainers/open_model.hpp"
 #include "trainers/run_folder.hpp"
 #include "trainers/run_logs.hpp"
 
@@ -206,7 +207,7 @@ class Trainer {
   MotionStatistics motion_;  // the head's output standardisation and the mean-motion baseline
   FrameSize size_;
   NormalizationStats stats_;
-  std::optional<Context> context_;
+  std::unique_ptr<Context> context_;
   std::unique_ptr<MagicVO<T>> model_;
   ParameterList<T> trained_;
   std::unique_ptr<WindowLoader> loader_;
@@ -269,12 +270,9 @@ template <typename T>
 void Trainer<T>::build_model() {
   const DataConfig& d = config_.data;
   const TrainConfig& tc = config_.train;
-  context_.emplace(Context::open(device_of_rank(world_, o_.device, config_.distributed.devices)));
-  set_gemm_backend(*context_, config_.gemm_backend);
-  if (std::is_same_v<T, double> && !context_->has_fp64())
-    fail("train.precision: double: {} lacks cl_khr_fp64 (train in float on it)", context_->info().name);
-  model_ = std::make_unique<MagicVO<T>>(*context_, config_.model);
-  model_->init_default(config_.seed);
+  OpenModel<T> opened = open_model<T>(device_of_rank(world_, o_.device, config_.distributed.devices), config_,
+                                      GemmChoice::kConfigured);
+  context_ = std::move(opened.context), model_ = std::move(opened.model);
   if (!tc.pretrained.empty() && o_.resume.empty()) load_pretrained(*model_, tc.pretrained, root_);
   trained_ = model_->parameters();
   if (tc.freeze_encoder) {  // every parameter but the encoder's, in the model's order

@@ -289,9 +289,8 @@ struct StepMeasurement {
 StepMeasurement measure_step(const StepBenchOptions& o, const Config& config, nlohmann::json& report) {
   StepMeasurement measured;
   const ModelConfig& m = config.model;
-  Context context = Context::open(o.device);
-  set_gemm_backend(context, config.gemm_backend);
-  SyntheticStep synthetic(context, config, o.batch, o.steps);
+  SyntheticStep synthetic(o.device, config, GemmChoice::kConfigured, o.batch, o.steps);
+  Context& context = synthetic.context;
   MagicVO<float>& model = synthetic.model;
   report["device"] = context.info().name;
   report["gemm_backend"] = name_of(gemm_backend(context));
@@ -578,9 +577,9 @@ void bench_ranks(const RanksBenchOptions& o) {
   if (global < size_t(world.size()))
     fail("bench ranks: a global batch of {} windows leaves some of the {} ranks without one", global, world.size());
   const BatchShare share = batch_share(global, world.rank(), world.size());
-  Context context = Context::open(device_of_rank(world, o.device, config.distributed.devices));
-  set_gemm_backend(context, config.gemm_backend);
-  SyntheticStep synthetic(context, config, share.count, steps);
+  SyntheticStep synthetic(device_of_rank(world, o.device, config.distributed.devices), config, GemmChoice::kConfigured,
+                          share.count, steps);
+  Context& context = synthetic.context;
   if (world.distributed()) synthetic.stream.batch_first = share.first, synthetic.stream.batch_total = global;
   const ParameterList<float> parameters = synthetic.model.parameters();
   const size_t bucket_bytes = size_t((o.bucket_mb > 0 ? o.bucket_mb : config.distributed.bucket_mb) * 1048576.0);

@@ -34,7 +34,7 @@ void add_train_command(CLI::App& app) {
   train->add_option("--pretrained", t->pretrained, "FlowNetS encoder weights, HDF5 (scripts/convert_flownet.py)")
       ->check(CLI::ExistingFile);
   train->add_flag("--freeze-encoder", t->freeze_encoder, "keep the encoder's weights fixed");
-  train->add_option("--max-steps", t->max_steps, "stop after this many steps (with a checkpoint); 0: no limit")
+  train->add_option("--max-steps", t->max_steps, "stop after this many steps of this invocation, with a checkpoint (a resume counts from its checkpoint); 0: no limit")
       ->check(not_negative());
   train->add_flag("--allow-config-change", t->allow_config_change,
                   "resume even where the configuration differs from the checkpoint's in the model, data or optimizer");

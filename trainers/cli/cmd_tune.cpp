@@ -29,15 +29,14 @@ void tune(const TuneCommandOptions& o) {
   const std::string output = o.output.empty() ? gemm_tuning_file() : o.output;
   check_gemm_tuning_writable(output);  // before the search, not after it
   read_gemm_tuning(output);            // and a broken file is named before, too
-  Context context = Context::open(o.device);
-  set_gemm_backend(context, GemmBackend::kClblast);  // the parameters are CLBlast's
+  SyntheticStep step(o.device, config, GemmChoice::kClblast, batch, steps);  // the parameters are CLBlast's
+  Context& context = step.context;
   fmt::print("device: {} ({}, driver {})\nconfig {}: B={} T={}; searching for {:.1f} min; results to {}\n",
              context.info().name, context.info().platform_name, context.info().driver_version, o.config, batch, steps,
              o.minutes, output);
   if (context.info().is_cpu && config.gemm_backend != GemmBackend::kClblast)
     fmt::print("note: on a CPU device GEMMs run on the host BLAS unless gemm.backend is clblast; these parameters "
                "serve that backend\n");
-  SyntheticStep step(context, config, batch, steps);
   std::vector<GemmShape> sequence;
   {
     GemmShapeRecording recording;

@@ -6,20 +6,23 @@
 
 #include "trainers/config.hpp"
 #include "model/magicvo.hpp"
+#include "trainers/open_model.hpp"
 #include "trainers/training_step.hpp"
 #include "optim/optimizer.hpp"
 
 namespace magicvo::cli {
 
 struct SyntheticStep {
-  SyntheticStep(Context& context, const Config& config_, size_t batch, size_t steps)
+  // On `device` (open_model), with the GEMM backend that `gemm` picks.
+  SyntheticStep(const std::string& device, const Config& config_, GemmChoice gemm, size_t batch, size_t steps)
       : config(config_),
-        model(context, config.model),
+        opened(open_model<float>(device, config, gemm)),
+        context(*opened.context),
+        model(*opened.model),
         frames(context, {batch, steps + 1, config.model.frame_channels, config.model.input_height, config.model.input_width}),
         target(context, {batch, steps, PoseHead<float>::kPoseSize}),
         stream{config.seed, 0} {
     config.optimizer.schedule_steps = config.optimizer.warmup_steps + 1000;
-    model.init_default(config.seed);
     optimizer = make_optimizer<float>(config.optimizer, model.parameters());
     frames.fill(0.5f);
     target.fill(0.01f);
@@ -31,7 +34,9 @@ struct SyntheticStep {
   }
 
   Config config;
-  MagicVO<float> model;
+  OpenModel<float> opened;
+  Context& context;
+  MagicVO<float>& model;
   std::unique_ptr<Optimizer<float>> optimizer;
   Tensor<float> frames, target;
   RandomStream stream;
