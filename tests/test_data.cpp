@@ -14,6 +14,7 @@
 #include "datasets/loader.hpp"
 #include "datasets/preprocess.hpp"
 #include "datasets/synth.hpp"
+#include "datasets/synth/street_probes.hpp"
 #include "datasets/windows.hpp"
 #include "test_support.hpp"
 
