@@ -117,7 +117,7 @@ target_link_options(magicvo_api PRIVATE "LINKER:--version-script=${CMAKE_CURRENT
 set_property(TARGET magicvo_api APPEND PROPERTY LINK_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cmake/magicvo_api.map)
 
 # --- The command-line program.
-file(GLOB MAGICVO_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/trainers/cli/*.cpp)
+file(GLOB_RECURSE MAGICVO_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/trainers/cli/*.cpp)
 add_executable(magicvo ${MAGICVO_CLI_SOURCES})
 target_link_libraries(magicvo PRIVATE magicvo_trainers CLI11::CLI11)
 # Defaults that point into the source tree (configs, the PyTorch baseline script); each has an option.

@@ -1,0 +1,215 @@
+// `magicvo bench step`: one full training step, its time and the time of each of its stages,
+// beside PyTorch's time for the same step.
+#include <fmt/format.h>
+#include <nlohmann/json.hpp>
+#include <sys/resource.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <filesystem>
+#include <limits>
+#include <map>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "blas/gemm.hpp"
+#include "trainers/config.hpp"
+#include "core/process.hpp"
+#include "trainers/training_step.hpp"
+#include "optim/optimizer.hpp"
+#include "trainers/torch_baseline.hpp"
+#include "model/flownet_encoder.hpp"
+#include "trainers/cli/bench/benchmarks.hpp"
+#include "trainers/cli/synthetic_step.hpp"
+#include "trainers/cli/timing.hpp"
+
+namespace magicvo::cli {
+
+namespace {
+
+// The work of each stage of one training step, for its rate: FLOPs (multiply-adds count two) for
+// the layers, bytes moved for the streaming passes.
+struct StageWork {
+  double flops = 0, bytes = 0;
+};
+
+template <typename T>
+std::map<std::string, StageWork> stage_work(MagicVO<T>& model, const Config& config, size_t batch, size_t steps) {
+  const ModelConfig& m = config.model;
+  std::map<std::string, StageWork> work;
+  Shape shape = {batch * steps, 2 * m.frame_channels, m.input_height, m.input_width};
+  FlowNetEncoder<T>& encoder = model.encoder();
+  for (size_t i = 0; i < encoder.layer_count(); ++i) {
+    Conv2d<T>& layer = encoder.layer(i);
+    const Shape out = layer.output_shape(shape);
+    const double forward = 2.0 * element_count(out) * layer.shape().col_rows();
+    work["encoder forward"].flops += forward;
+    work["encoder backward"].flops += forward * (i == 0 ? 1 : 2);  // conv1 has no input gradient
+    shape = out;
+  }
+  const double h = m.lstm_hidden, rows = double(batch * steps);
+  for (size_t l = 0; l < m.lstm_layers; ++l) {
+    const double in = l == 0 ? model.feature_size() : 2 * h;
+    const double forward = 2 * 2.0 * 4 * h * (rows * in + double(batch * (steps - 1)) * h);
+    work["lstm forward"].flops += forward;
+    work["lstm backward"].flops += 2 * forward;
+  }
+  const double head = 2.0 * rows * (2 * h * m.head_hidden + m.head_hidden * 6);
+  work["head forward"].flops = head;
+  work["head backward"].flops = 2 * head;
+  double parameters = 0;
+  for (auto* p : model.parameters()) parameters += double(p->value.numel());
+  const double arrays = config.optimizer.type == OptimizerType::kAdam ? 7 : config.optimizer.type == OptimizerType::kAdagrad ? 5
+                        : config.optimizer.momentum != 0 ? 5 : 3;  // read and written per element
+  work["zero gradients"].bytes = sizeof(T) * parameters;
+  work["gradient norms"].bytes = sizeof(T) * parameters;
+  work["optimizer"].bytes = arrays * sizeof(T) * parameters;  // the clipping coefficient applied on the way
+  return work;
+}
+
+double peak_rss_mib(int who) {
+  rusage usage{};
+  getrusage(who, &usage);
+  return double(usage.ru_maxrss) / 1024.0;  // Linux reports KiB
+}
+
+// The step's best time over the repeats, and the stages of its fastest profiled run.
+struct StepMeasurement {
+  double seconds = 0, profiled = std::numeric_limits<double>::infinity();
+  std::vector<StageProfile::Stage> stages;
+  std::map<std::string, StageWork> work;
+};
+
+StepMeasurement measure_step(const StepBenchOptions& o, const Config& config, nlohmann::json& report) {
+  StepMeasurement measured;
+  const ModelConfig& m = config.model;
+  SyntheticStep synthetic(o.device, config, GemmChoice::kConfigured, o.batch, o.steps);
+  Context& context = synthetic.context;
+  MagicVO<float>& model = synthetic.model;
+  report["device"] = context.info().name;
+  report["gemm_backend"] = name_of(gemm_backend(context));
+  report["config"] = o.config;
+  report["batch"] = o.batch;
+  report["steps"] = o.steps;
+  report["parameters"] = model.parameter_count();
+  if (!o.json)
+    fmt::print("device: {}; GEMM backend: {}\nconfig {}: {}x{} frames, encoder x{}, Bi-LSTM {}x{}, {} parameters; "
+               "B={} T={}; {} {}\n",
+               context.info().name, name_of(gemm_backend(context)), o.config, m.input_height,
+               m.input_width, m.encoder.width_multiplier, m.lstm_layers, m.lstm_hidden, model.parameter_count(),
+               o.batch, o.steps, name_of(config.optimizer.type),
+               config.clip.max_norm > 0 ? std::string("+ clip ") + name_of(config.clip.scope) : "");
+  auto step = [&] { synthetic.run(); };
+  measured.seconds = best_time(context, o.repeats, step);
+  context.profile().set_enabled(true);
+  for (int r = 0; r < o.repeats; ++r) {  // the fastest profiled step's stages
+    context.profile().clear();
+    const auto start = std::chrono::steady_clock::now();
+    step();
+    context.finish();
+    const double total = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    if (total < measured.profiled) {
+      measured.profiled = total;
+      measured.stages = context.profile().stages();
+    }
+  }
+  context.profile().set_enabled(false);
+  measured.work = stage_work(model, config, o.batch, o.steps);
+  return measured;  // the device memory is released before PyTorch runs
+}
+
+void report_step(const StepBenchOptions& o, const StepMeasurement& m, nlohmann::json& report) {
+  const double pairs = double(o.batch * o.steps);
+  report["step_seconds"] = m.seconds;
+  report["seconds_per_pair"] = m.seconds / pairs;
+  report["peak_rss_mib"] = peak_rss_mib(RUSAGE_SELF);
+  report["profiled_step_seconds"] = m.profiled;
+  nlohmann::json stage_rows = nlohmann::json::array();
+  if (!o.json) {
+    fmt::print("magicvo-cl: step {:.3f} s, {:.4f} s per pair, peak resident memory {:.0f} MiB\n", m.seconds, m.seconds / pairs,
+               peak_rss_mib(RUSAGE_SELF));
+    fmt::print("per stage (a profiled step: each stage waits for the device at both ends; 'read back' is the step's "
+               "one blocking read)\n{:<24} {:>10} {:>7} {:>12}\n", "stage", "ms", "share", "rate");
+  }
+  double staged = 0;
+  for (const auto& stage : m.stages) {
+    staged += stage.seconds;
+    const StageWork w = m.work.count(stage.name) ? m.work.at(stage.name) : StageWork{};
+    nlohmann::json row = {{"stage", stage.name}, {"seconds", stage.seconds}, {"share", stage.seconds / m.profiled}};
+    std::string rate;
+    if (w.flops > 0) {
+      row["gflops"] = w.flops / stage.seconds / 1e9;
+      rate = fmt::format("{:.1f} GFLOP/s", w.flops / stage.seconds / 1e9);
+    } else if (w.bytes > 0) {
+      row["gbytes_per_second"] = w.bytes / stage.seconds / 1e9;
+      rate = fmt::format("{:.1f} GB/s", w.bytes / stage.seconds / 1e9);
+    }
+    stage_rows.push_back(row);
+    if (!o.json)
+      fmt::print("{:<24} {:>10.2f} {:>6.1f}% {:>12}\n", stage.name, stage.seconds * 1e3, 100 * stage.seconds / m.profiled,
+                 rate);
+  }
+  report["stages"] = stage_rows;
+  report["host_outside_stages_seconds"] = m.profiled - staged;
+  if (!o.json)
+    fmt::print("{:<24} {:>10.2f} {:>6.1f}%\n{:<24} {:>10.2f}\n", "host, between stages", (m.profiled - staged) * 1e3,
+               100 * (m.profiled - staged) / m.profiled, "profiled step", m.profiled * 1e3);
+}
+
+// PyTorch's time for the same step, into the report; empty when measured, else why not.
+std::string measure_torch_step(const StepBenchOptions& o, const Config& config, double ours, nlohmann::json& report) {
+  const double pairs = double(o.batch * o.steps);
+  std::string output;
+  if (run_command("/usr/bin/python3 -c 'import torch'", output) != 0) {
+    if (!o.json) fmt::print("pytorch: not measured (python3-torch is not installed: apt-get install python3-torch)\n");
+    return "python3-torch is not installed";
+  }
+  const std::string yaml_path =
+      (std::filesystem::temp_directory_path() / fmt::format("magicvo-bench-step-{}.yaml", ::getpid())).string();
+  const std::string command = fmt::format("/usr/bin/python3 {} bench --threads {} --repeats {} {}", o.torch_script,
+                                          std::max(1u, std::thread::hardware_concurrency()), o.repeats,
+                                          torch_magicvo_arguments(config, o.batch, o.steps, yaml_path));
+  const int status = run_command(command, output);
+  std::filesystem::remove(yaml_path);
+  const size_t at = output.find("step ");
+  if (status != 0 || at == std::string::npos) {
+    if (!o.json) fmt::print("pytorch: the script failed (status {}): {}\n", status, output);
+    return fmt::format("the script failed (status {})", status);
+  }
+  const double theirs = std::stod(output.substr(at + 5));
+  // The script reports its own peak (its VmHWM): the children's getrusage peak would count the
+  // pages the child shared with this process between fork and exec.
+  const size_t peak_at = output.find("peak resident ");
+  const double their_peak = peak_at == std::string::npos ? 0.0 : std::stod(output.substr(peak_at + 14));
+  report["pytorch"] = {{"measured", true},
+                       {"step_seconds", theirs},
+                       {"seconds_per_pair", theirs / pairs},
+                       {"peak_rss_mib", their_peak},
+                       {"output", output}};
+  report["ratio"] = ours / theirs;
+  if (!o.json) {
+    fmt::print("pytorch (same step, same machine, this run): {}", output);
+    fmt::print("ratio magicvo-cl / pytorch: {:.2f} (above 1: slower than PyTorch)\n", ours / theirs);
+  }
+  return "";
+}
+
+}  // namespace
+
+// One full training step (forward, loss, backward, clipping, the optimizer) of the configured
+// model, next to PyTorch's time for the same step measured in the same run by
+// scripts/torch_magicvo.py (when python3-torch is installed). Then the same step once more with
+// the per-stage profile on (runtime/profile.hpp), whose stages wait for the device at each end.
+void bench_step(const StepBenchOptions& o) {
+  const Config config = load_config(o.config);
+  nlohmann::json report;
+  const StepMeasurement measured = measure_step(o, config, report);
+  report_step(o, measured, report);
+  const std::string why = o.skip_torch ? "--no-torch" : measure_torch_step(o, config, measured.seconds, report);
+  if (!why.empty()) report["pytorch"] = {{"measured", false}, {"why", why}};
+  if (o.json) fmt::print("{}\n", report.dump(2));
+}
+
+}  // namespace magicvo::cli
