@@ -11,6 +11,7 @@
 #include <cmath>
 #include <limits>
 
+#include "core/runtime_options.hpp"
 #include "blas/gemm.hpp"
 #include "trainers/config.hpp"
 #include "core/error.hpp"
@@ -186,22 +187,28 @@ namespace magicvo {
 namespace {
 
 // gemm.backend: auto means the host's BLAS on a CPU device and CLBlast elsewhere; a context keeps
-// what it was set to; $MAGICVO_GEMM_BACKEND overrides both; a wrong name is refused.
+// what it was set to; the runtime option ($MAGICVO_GEMM_BACKEND) overrides both; a wrong name is refused.
 TEST(GemmBackend, AutoSettingAndEnvironment) {
   Context& context = testing::device();
-  const char* env = std::getenv("MAGICVO_GEMM_BACKEND");
-  const std::string saved = env ? env : "";
-  unsetenv("MAGICVO_GEMM_BACKEND");
-  set_gemm_backend(context, GemmBackend::kAuto);
-  EXPECT_EQ(gemm_backend(context), context.info().is_cpu ? GemmBackend::kHost : GemmBackend::kClblast);
-  set_gemm_backend(context, GemmBackend::kClblast);
-  EXPECT_EQ(gemm_backend(context), GemmBackend::kClblast);
-  setenv("MAGICVO_GEMM_BACKEND", "auto", 1);
-  EXPECT_EQ(gemm_backend(context), context.info().is_cpu ? GemmBackend::kHost : GemmBackend::kClblast);
-  if (saved.empty())
-    unsetenv("MAGICVO_GEMM_BACKEND");
-  else
-    setenv("MAGICVO_GEMM_BACKEND", saved.c_str(), 1);
+  RuntimeOptions options = runtime_options();
+  options.gemm_backend = "";
+  {
+    ScopedRuntimeOptions none(options);
+    set_gemm_backend(context, GemmBackend::kAuto);
+    EXPECT_EQ(gemm_backend(context), context.info().is_cpu ? GemmBackend::kHost : GemmBackend::kClblast);
+    set_gemm_backend(context, GemmBackend::kClblast);
+    EXPECT_EQ(gemm_backend(context), GemmBackend::kClblast);
+  }
+  options.gemm_backend = "auto";
+  {
+    ScopedRuntimeOptions forced(options);
+    EXPECT_EQ(gemm_backend(context), context.info().is_cpu ? GemmBackend::kHost : GemmBackend::kClblast);
+  }
+  options.gemm_backend = "cublas";
+  {
+    ScopedRuntimeOptions wrong(options);
+    EXPECT_NE(testing::error_of([&] { gemm_backend(context); }).find("MAGICVO_GEMM_BACKEND"), std::string::npos);
+  }
   set_gemm_backend(context, GemmBackend::kAuto);
   EXPECT_EQ(parse_config("gemm:\n  backend: clblast\n", "g.yaml").gemm_backend, GemmBackend::kClblast);
   EXPECT_EQ(parse_config("model:\n  seed: 2\n", "g.yaml").gemm_backend, GemmBackend::kAuto);
@@ -216,11 +223,11 @@ TEST(GemmBackend, AutoSettingAndEnvironment) {
 // gemm(), against the Eigen reference within the dot-product bound, with tails in k (not a multiple
 // of 16), padding and offsets, beta 0 over NaNs in C, and the same bits twice.
 // $MAGICVO_GEMM_BACKEND (which CI sets for a whole pass) would override the backend under test, so
-// it is cleared for the test's length.
+// the option is cleared for the test's length.
 TEST(Gemm, SkinnyProductsMatchTheReferenceOnEveryPath) {
-  const char* env = std::getenv("MAGICVO_GEMM_BACKEND");
-  const std::string saved = env ? env : "";
-  unsetenv("MAGICVO_GEMM_BACKEND");
+  RuntimeOptions options = runtime_options();
+  options.gemm_backend = "";
+  const ScopedRuntimeOptions backend_under_test(options);
   const GemmCase cases[] = {{6, 4000, 300, false, true},  {16, 2000, 525, false, true}, {5, 1030, 1031, false, true},
                             {1, 1024, 1024, false, true}, {6, 3001, 350, false, false}, {1, 1030, 1031, false, false},
                             {16, 1100, 1000, false, false}};
@@ -255,7 +262,6 @@ TEST(Gemm, SkinnyProductsMatchTheReferenceOnEveryPath) {
       EXPECT_EQ(c.download(), first) << g.m << "x" << g.n << "x" << g.k << " on " << path.name;
     }
   }
-  if (!saved.empty()) setenv("MAGICVO_GEMM_BACKEND", saved.c_str(), 1);
 }
 
 }  // namespace

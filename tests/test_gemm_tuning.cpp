@@ -9,10 +9,12 @@
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
+#include <optional>
 #include <fstream>
 
 #include <fmt/format.h>
 
+#include "core/runtime_options.hpp"
 #include "blas/gemm.hpp"
 #include "blas/gemm_tuning.hpp"
 #include "core/error.hpp"
@@ -24,36 +26,30 @@ namespace {
 namespace fs = std::filesystem;
 
 // The GEMMs of these tests run on CLBlast whatever backend the suite runs under, with the
-// environment's tuning file replaced by one of the test's; both are restored at the end.
+// tuning file of the runtime options replaced by one of the test's; both are restored at the end.
 class GemmTuningTest : public ::testing::Test {
  protected:
   void SetUp() override {
     context_ = &testing::device();
-    const char* backend = std::getenv("MAGICVO_GEMM_BACKEND");
-    saved_backend_ = backend ? backend : "";
-    const char* file = std::getenv("MAGICVO_GEMM_TUNING_FILE");
-    saved_file_ = file ? file : "";
-    ::setenv("MAGICVO_GEMM_BACKEND", "clblast", 1);
     folder_ = fs::temp_directory_path() / ("magicvo-tuning-" + std::to_string(::getpid()));
     fs::create_directories(folder_);
     file_ = (folder_ / "gemm-tuning.json").string();
-    ::setenv("MAGICVO_GEMM_TUNING_FILE", file_.c_str(), 1);
+    RuntimeOptions options = runtime_options();
+    options.gemm_backend = "clblast";
+    options.gemm_tuning_file = file_;
+    options_.emplace(options);
     reload_gemm_tuning(*context_);
   }
   void TearDown() override {
-    auto restore = [](const char* name, const std::string& value) {
-      if (value.empty()) ::unsetenv(name);
-      else ::setenv(name, value.c_str(), 1);
-    };
-    restore("MAGICVO_GEMM_BACKEND", saved_backend_);
-    restore("MAGICVO_GEMM_TUNING_FILE", saved_file_);
+    options_.reset();
     fs::remove_all(folder_);
     reload_gemm_tuning(*context_);
   }
   void write(const std::string& text) { std::ofstream(file_) << text; }
 
   Context* context_ = nullptr;
-  std::string saved_backend_, saved_file_, file_;
+  std::optional<ScopedRuntimeOptions> options_;
+  std::string file_;
   fs::path folder_;
 };
 

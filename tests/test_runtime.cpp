@@ -1,11 +1,16 @@
 // The OpenCL runtime: device selection, the program cache, build errors, tensors and views.
+#include <fmt/ranges.h>
 #include <gtest/gtest.h>
 #include <unistd.h>
 
 #include <atomic>
 #include <filesystem>
+#include <set>
+#include <regex>
+#include <fstream>
 #include <thread>
 
+#include "core/runtime_options.hpp"
 #include "core/error.hpp"
 #include "core/worker_pool.hpp"
 #include "layers/activation.hpp"
@@ -65,10 +70,15 @@ TEST(DeviceSelection, NoMatchNamesTheSpecAndListsDevices) {
 }
 
 TEST(DeviceSelection, EnvironmentVariableIsTheFallback) {
-  ::setenv(kDeviceEnvVariable, "from-env", 1);
-  EXPECT_EQ(device_spec_from(""), "from-env");
-  EXPECT_EQ(device_spec_from("0:0"), "0:0");
-  ::unsetenv(kDeviceEnvVariable);
+  RuntimeOptions options = runtime_options();
+  options.device = "from-env";
+  {
+    const ScopedRuntimeOptions from_environment(options);
+    EXPECT_EQ(device_spec_from(""), "from-env");
+    EXPECT_EQ(device_spec_from("0:0"), "0:0");
+  }
+  options.device = "";
+  const ScopedRuntimeOptions none(options);
   EXPECT_EQ(device_spec_from(""), "");
 }
 
@@ -363,6 +373,54 @@ TEST(WorkerPool, RunsEachPartOnceOnItsOwnThreadAndRethrows) {
                std::runtime_error);
   EXPECT_EQ(finished.load(), 2);
   EXPECT_NE(testing::error_of([&] { pool.run(4, [](size_t) {}); }).find("4 parts for 3 threads"), std::string::npos);
+}
+
+}  // namespace
+}  // namespace magicvo
+
+namespace magicvo {
+namespace {
+
+// The library reads the environment in one place (core/runtime_options.cpp) and the MPI launcher's
+// variables in another (dist/communicator.cpp): a getenv anywhere else in lib/, datasets/,
+// trainers/ or api/ is an option nobody documented and no test can set.
+TEST(RuntimeOptions, TheLibraryReadsTheEnvironmentOnlyThroughThem) {
+  namespace fs = std::filesystem;
+  const fs::path root = MAGICVO_SOURCE_DIR;
+  const std::set<std::string> allowed = {"lib/core/runtime_options.cpp", "lib/dist/communicator.cpp"};
+  std::vector<std::string> readers;
+  size_t files = 0;
+  for (const char* layer : {"lib", "datasets", "trainers", "api"})
+    for (const auto& entry : fs::recursive_directory_iterator(root / layer)) {
+      const std::string extension = entry.path().extension().string();
+      if (!entry.is_regular_file() || (extension != ".cpp" && extension != ".hpp" && extension != ".inc")) continue;
+      ++files;
+      std::ifstream file(entry.path());
+      const std::string text((std::istreambuf_iterator<char>(file)), std::istreambuf_iterator<char>());
+      const std::string relative = fs::relative(entry.path(), root).string();
+      if (text.find("getenv(") != std::string::npos && !allowed.count(relative)) readers.push_back(relative);
+    }
+  EXPECT_GT(files, 100u) << "the source tree was not found under " << root;
+  EXPECT_TRUE(readers.empty()) << "getenv outside core/runtime_options.cpp: " << fmt::format("{}", fmt::join(readers, ", "));
+}
+
+// The variables of the library's table (runtime_variables) are exactly the rows of the table under
+// docs/environment.md's heading "Options of the library": a variable added to one and not the
+// other fails here.
+TEST(RuntimeOptions, EveryVariableIsDocumented) {
+  std::ifstream file(std::string(MAGICVO_SOURCE_DIR) + "/docs/environment.md");
+  ASSERT_TRUE(file) << "docs/environment.md is missing";
+  std::set<std::string> documented;
+  bool in_section = false;
+  const std::regex row(R"(^\| `([A-Z][A-Z0-9_]*)` \|)");
+  for (std::string line; std::getline(file, line);) {
+    if (line.rfind("#", 0) == 0) in_section = line.find("Options of the library") != std::string::npos;
+    std::smatch match;
+    if (in_section && std::regex_search(line, match, row)) documented.insert(match[1]);
+  }
+  std::set<std::string> known;
+  for (const auto& variable : runtime_variables()) known.insert(variable.name);
+  EXPECT_EQ(documented, known) << "docs/environment.md's table and core/runtime_options.cpp's differ";
 }
 
 }  // namespace

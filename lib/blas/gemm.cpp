@@ -16,6 +16,7 @@
 #include <vector>
 #include <unordered_map>
 
+#include "core/runtime_options.hpp"
 #include "core/error.hpp"
 #include "core/worker_pool.hpp"
 #include "runtime/launch.hpp"
@@ -97,10 +98,7 @@ bool is_pocl_cpu(const DeviceEntry& device) {
   return device.is_cpu && device.platform_name.find("Portable Computing Language") != std::string::npos;
 }
 
-bool defaults_requested() {
-  const char* env = std::getenv("MAGICVO_GEMM_DEFAULTS");
-  return env && std::string(env) == "1";
-}
+bool defaults_requested() { return runtime_options().gemm_defaults; }
 
 // Hand-picked Xgemm parameters for PoCL on x86 CPUs (`magicvo bench gemm` prints them against the
 // database's fallback, side by side; about 4-5x on the encoder's shapes on two cores).
@@ -291,8 +289,8 @@ WorkerPool& host_threads(Context& context) {
   static std::once_flag once;
   static std::unique_ptr<WorkerPool> pool;
   std::call_once(once, [&] {
-    const char* env = std::getenv("OPENBLAS_NUM_THREADS");
-    const int threads = env && std::atoi(env) > 0 ? std::atoi(env) : std::max<int>(1, int(context.info().compute_units));
+    const int threads = runtime_options().host_gemm_threads > 0 ? runtime_options().host_gemm_threads
+                                                                : std::max<int>(1, int(context.info().compute_units));
     openblas_set_num_threads(1);
     pool = std::make_unique<WorkerPool>(size_t(threads));
   });
@@ -368,10 +366,7 @@ constexpr double kSkinnyMaxABytes = 1 << 20;
 
 // Read once: the rule runs on every GEMM call.
 bool skinny_enabled() {
-  static const bool enabled = [] {
-    const char* env = std::getenv("MAGICVO_SKINNY_GEMM");
-    return !(env && std::string(env) == "0");
-  }();
+  static const bool enabled = runtime_options().skinny_gemm;
   return enabled;
 }
 
@@ -444,7 +439,8 @@ void set_gemm_backend(Context& context, GemmBackend backend) {
 
 GemmBackend gemm_backend(Context& context) {
   GemmBackend chosen = context.gemm_backend_setting();
-  if (const char* env = std::getenv("MAGICVO_GEMM_BACKEND"); env && *env) chosen = parse_enum<GemmBackend>(env, "MAGICVO_GEMM_BACKEND");
+  if (const std::string& forced = runtime_options().gemm_backend; !forced.empty())
+    chosen = parse_enum<GemmBackend>(forced, "MAGICVO_GEMM_BACKEND");
   if (chosen == GemmBackend::kAuto) chosen = context.info().is_cpu ? GemmBackend::kHost : GemmBackend::kClblast;
   if (chosen == GemmBackend::kHost && !context.info().is_cpu)
     fail("MAGICVO_GEMM_BACKEND=host needs a CPU OpenCL device ('{}' is not one)", context.info().name);

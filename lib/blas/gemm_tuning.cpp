@@ -16,6 +16,7 @@
 #include <unordered_map>
 
 #include "blas/gemm.hpp"
+#include "core/runtime_options.hpp"
 #include "core/error.hpp"
 #include "io/output_file.hpp"
 
@@ -210,11 +211,7 @@ bool DeviceGemmTuning::matches(const DeviceEntry& entry) const {
 }
 
 std::string gemm_tuning_file() {
-  if (const char* env = std::getenv("MAGICVO_GEMM_TUNING_FILE"); env && *env) return env;
-  if (const char* cache = std::getenv("XDG_CACHE_HOME"); cache && *cache)
-    return std::string(cache) + "/magicvo/gemm-tuning.json";
-  if (const char* home = std::getenv("HOME"); home && *home) return std::string(home) + "/.cache/magicvo/gemm-tuning.json";
-  return ".magicvo-gemm-tuning.json";
+  return runtime_options().gemm_tuning_file;
 }
 
 namespace {

@@ -5,6 +5,7 @@
 #include <vector>
 
 #include "core/enum_names.hpp"
+#include "core/runtime_options.hpp"
 #include "core/error.hpp"
 
 namespace magicvo {
@@ -24,10 +25,10 @@ Isa host_isa() {
     Isa best = Isa::kNone;
     if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("fma")) best = Isa::kAvx512;
     else if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) best = Isa::kAvx2;
-    const char* env = std::getenv("MAGICVO_HOST_ISA");
-    if (!env || !*env) return best;
-    const Isa asked = parse_enum<Isa>(env, "MAGICVO_HOST_ISA");
-    if (asked > best) fail("MAGICVO_HOST_ISA={}: this CPU's best is {}", env, name_of(best));
+    const std::string& forced = runtime_options().host_isa;
+    if (forced.empty()) return best;
+    const Isa asked = parse_enum<Isa>(forced, "MAGICVO_HOST_ISA");
+    if (asked > best) fail("MAGICVO_HOST_ISA={}: this CPU's best is {}", forced, name_of(best));
     return asked;
   }();
   return isa;

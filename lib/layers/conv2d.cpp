@@ -7,6 +7,7 @@
 #include <string>
 
 #include "blas/gemm.hpp"
+#include "core/runtime_options.hpp"
 #include "core/error.hpp"
 #include "layers/activation.hpp"
 #include "runtime/launch.hpp"
@@ -26,10 +27,10 @@ namespace {
 // $MAGICVO_CONV_ALGORITHM, read once (every forward and backward asks).
 std::optional<ConvAlgorithm> conv_algorithm_from_environment() {
   static const std::optional<ConvAlgorithm> choice = []() -> std::optional<ConvAlgorithm> {
-    const char* env = std::getenv("MAGICVO_CONV_ALGORITHM");
-    if (!env || std::string(env) == "auto") return std::nullopt;
-    if (const auto algorithm = enum_from_name<ConvAlgorithm>(env)) return algorithm;
-    fail("MAGICVO_CONV_ALGORITHM is '{}': {} or auto", env, enum_choices<ConvAlgorithm>());
+    const std::string& forced = runtime_options().conv_algorithm;
+    if (forced.empty() || forced == "auto") return std::nullopt;
+    if (const auto algorithm = enum_from_name<ConvAlgorithm>(forced)) return algorithm;
+    fail("MAGICVO_CONV_ALGORITHM is '{}': {} or auto", forced, enum_choices<ConvAlgorithm>());
   }();
   return choice;
 }

@@ -9,6 +9,7 @@
 #include <fstream>
 #include <sstream>
 
+#include "core/runtime_options.hpp"
 #include "core/error.hpp"
 #include "core/process.hpp"
 #include "runtime/kernel_sources.hpp"
@@ -184,8 +185,8 @@ const cl::Program& Context::program(const std::string& name, const std::string& 
 std::string kernel_source(const std::string& name) {
   // A kernel developer can point MAGICVO_KERNEL_DIR at a folder of .cl files to run edited kernels
   // without rebuilding; the tests use it to check that a broken kernel is caught.
-  if (const char* directory = std::getenv(kKernelDirEnvVariable); directory && *directory) {
-    const std::string path = std::string(directory) + "/" + name + ".cl";
+  if (const std::string& directory = runtime_options().kernel_dir; !directory.empty()) {
+    const std::string path = directory + "/" + name + ".cl";
     std::ifstream file(path);
     if (!file) fail("cannot read OpenCL kernel file {} (from ${})", path, kKernelDirEnvVariable);
     std::ostringstream text;

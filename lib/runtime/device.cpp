@@ -4,6 +4,7 @@
 #include <cctype>
 #include <cstdlib>
 
+#include "core/runtime_options.hpp"
 #include "core/error.hpp"
 
 namespace magicvo {
@@ -88,8 +89,7 @@ std::vector<DeviceEntry> enumerate_devices() {
 
 std::string device_spec_from(const std::string& cli_value) {
   if (!cli_value.empty()) return cli_value;
-  const char* env = std::getenv(kDeviceEnvVariable);
-  return env ? std::string(env) : std::string();
+  return runtime_options().device;
 }
 
 namespace {
