@@ -39,6 +39,7 @@ Context::Context(const DeviceEntry& device) : info_(device) {
 
 Context::~Context() {
   if (queue_() == nullptr) return;  // moved from
+  attached_.clear();  // their threads may have work on this context's buffers: they finish first
   try {
     queue_.finish();
   } catch (const cl::Error& error) {  // a destructor must not throw; say it, the process is ending anyway

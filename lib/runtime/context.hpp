@@ -5,8 +5,10 @@
 #include <atomic>
 #include <map>
 #include <memory>
+#include <mutex>
 #include <string>
 #include <type_traits>
+#include <typeindex>
 #include <utility>
 
 #include "runtime/device.hpp"
@@ -101,6 +103,17 @@ class Context {
   // Throws when `bytes` more would not fit; `what` names the allocation.
   void check_allocation(uint64_t bytes, const std::string& what) const;
 
+  // The object of type State that a layer above keeps for this context (the host GEMM's thread
+  // pool, lib/blas/host_gemm.cpp): made by `make()` (a unique_ptr<State>) on first use, destroyed
+  // with the context before its queue is drained. One per context, not one per process.
+  template <typename State, typename Make>
+  State& attached(Make&& make) {
+    std::lock_guard<std::mutex> lock(*attached_mutex_);
+    std::shared_ptr<void>& slot = attached_[std::type_index(typeid(State))];
+    if (!slot) slot = std::shared_ptr<State>(make());
+    return *static_cast<State*>(slot.get());
+  }
+
   // Builds `source` without caching; a failure raises KernelBuildError with `name`, the options and the log.
   cl::Program build(const std::string& name, const std::string& source, const std::string& options) const;
 
@@ -117,6 +130,8 @@ class Context {
   uint64_t allocation_count_ = 0;
   cl::Buffer scratch_;
   size_t scratch_bytes_ = 0;
+  std::map<std::type_index, std::shared_ptr<void>> attached_;
+  std::unique_ptr<std::mutex> attached_mutex_ = std::make_unique<std::mutex>();
   // Shared with the buffers' release callbacks, which may run after the Context is gone.
   std::shared_ptr<std::atomic<uint64_t>> allocated_ = std::make_shared<std::atomic<uint64_t>>(0);
 };
