@@ -133,15 +133,15 @@ Batch WindowLoader::prepare(LoaderPosition at) const {
   const BatchShare share = batch_share(batch.global_batch, options_.shard, options_.shards);
   batch.first_in_batch = share.first;
   batch.windows.assign(order.begin() + at.window + share.first, order.begin() + at.window + share.first + share.count);
-  batch.batch = batch.windows.size();
+  batch.window_count = batch.windows.size();
   batch.last_in_epoch = end == order.size();
   batch.after = advance(at, options_.batch, order.size());
   const size_t frame_size = kFrameChannels * size_.width * size_.height, steps = options_.steps;
-  batch.frames.resize(batch.batch * (steps + 1) * frame_size);
+  batch.frames.resize(batch.window_count * (steps + 1) * frame_size);
   bool with_poses = true;
   for (const auto& w : batch.windows) with_poses = with_poses && split_->sequences[w.sequence].poses.has_value();
-  if (with_poses) batch.targets.resize(batch.batch * steps * kPoseSize);
-  for (size_t b = 0; b < batch.batch; ++b) {
+  if (with_poses) batch.targets.resize(batch.window_count * steps * kPoseSize);
+  for (size_t b = 0; b < batch.window_count; ++b) {
     const WindowRef& w = batch.windows[b];
     const bool mirror = window_mirrored(options_.seed, at.epoch, at.window + share.first + b, options_.mirror);
     for (size_t t = 0; t <= steps; ++t) {

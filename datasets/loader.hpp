@@ -26,9 +26,9 @@ Split open_split(const std::string& root, const std::vector<std::string>& ids, b
                  const std::string& camera = "image_2");
 
 struct Batch {
-  size_t batch = 0, steps = 0;     // B windows of T pairs (this process's share of the global batch)
+  size_t window_count = 0, steps = 0;  // B windows of T pairs (this process's share of the global batch)
   // Where this share sits in the global batch (data-parallel training): windows first ..
-  // first + batch - 1 of global_batch. One process: 0 and batch.
+  // first + window_count - 1 of global_batch. One process: 0 and window_count.
   size_t first_in_batch = 0, global_batch = 0;
   std::vector<float> frames;       // (B, T+1, 3, H, W), normalised
   std::vector<float> targets;      // (B, T, 6) relative poses (empty when the split has no poses)

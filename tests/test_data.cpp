@@ -257,7 +257,7 @@ TEST(Loader, MirroredWindowsAreFlippedFramesWithTheMirroredMotion) {
   for (LoaderPosition at{0, 0}; at.epoch < 2; at = plain.prepare(at).after) {
     const Batch a = plain.prepare(at), b = mirrored.prepare(at);
     ASSERT_EQ(a.windows, b.windows);
-    for (size_t w = 0; w < a.batch; ++w) {
+    for (size_t w = 0; w < a.window_count; ++w) {
       const bool is_mirrored = window_mirrored(7, at.epoch, at.window + w, 0.5);
       (is_mirrored ? flipped : kept) += 1;
       for (size_t t = 0; t <= 3; ++t)

@@ -38,17 +38,21 @@ SequencePrediction predict_sequence(MagicVO<T>& model, const KittiSequence& sequ
   if (pairs == 0) fail("predict: sequence {} has a single frame", sequence.id);
   const size_t steps = window == 0 ? pairs : std::min(window, pairs);
   auto split = std::make_shared<Split>(Split{"", {sequence}});
-  LoaderOptions options{std::max<size_t>(batch, 1), steps, steps, 0, false, 2, false};
+  LoaderOptions options;  // whole windows in order, each pair once; nothing cached
+  options.batch = std::max<size_t>(batch, 1);
+  options.steps = options.stride = steps;
+  options.seed = 0, options.shuffle = false;
+  options.prefetch = 2;
   WindowLoader loader(split, size, stats, options);
   Context& context = model.parameters().front()->value.context();
   SequencePrediction prediction{sequence.id, std::vector<PoseVector>(pairs), {}};
   std::vector<bool> done(pairs, false);
   for (size_t b = 0; b < loader.batches_per_epoch(); ++b) {
     const Batch input = loader.next();
-    const Shape shape = {input.batch, steps + 1, kFrameChannels, size.height, size.width};
+    const Shape shape = {input.window_count, steps + 1, kFrameChannels, size.height, size.width};
     const auto frames = Tensor<T>::from_host(context, shape, std::vector<T>(input.frames.begin(), input.frames.end()));
     const auto poses = model.forward(frames, Pass::evaluation()).download();
-    for (size_t w = 0; w < input.batch; ++w)
+    for (size_t w = 0; w < input.window_count; ++w)
       for (size_t t = 0; t < steps; ++t) {
         const size_t pair = input.windows[w].start + t;
         if (done[pair]) continue;

@@ -197,7 +197,7 @@ class Trainer {
     return std::chrono::duration<double>(std::chrono::steady_clock::now() - start_time_).count();
   }
 
-  const TrainOptions& o_;
+  const TrainOptions& options_;
   Communicator& world_;
   const bool root_;  // the one rank that writes checkpoints, logs and plots, and prints
   const std::chrono::steady_clock::time_point start_time_ = std::chrono::steady_clock::now();
@@ -222,20 +222,20 @@ class Trainer {
 
 template <typename T>
 Trainer<T>::Trainer(const TrainOptions& options, Config config)
-    : o_(options), world_(Communicator::world()), root_(world_.is_root()), config_(std::move(config)) {
+    : options_(options), world_(Communicator::world()), root_(world_.is_root()), config_(std::move(config)) {
   // A resumed run must be the same run: settled before any data is read.
-  if (!o_.resume.empty()) {
-    state_ = read_checkpoint_state(o_.resume);
-    compare_with_checkpoint(config_, state_, o_);
+  if (!options_.resume.empty()) {
+    state_ = read_checkpoint_state(options_.resume);
+    compare_with_checkpoint(config_, state_, options_);
   }
   open_data();
   build_model();
   start_or_resume_state();
-  result_.last_checkpoint = (fs::path(o_.out) / "last.h5").string();
-  result_.best_checkpoint = (fs::path(o_.out) / "best.h5").string();
+  result_.last_checkpoint = (fs::path(options_.out) / "last.h5").string();
+  result_.best_checkpoint = (fs::path(options_.out) / "best.h5").string();
   const RunLogs::Position resumed_at{state_.step, state_.epoch};
-  logs_ = std::make_unique<RunLogs>(o_.out, root_, o_.resume.empty() ? nullptr : &resumed_at);
-  terminal_ = root_ && !o_.quiet && ::isatty(STDERR_FILENO);
+  logs_ = std::make_unique<RunLogs>(options_.out, root_, options_.resume.empty() ? nullptr : &resumed_at);
+  terminal_ = root_ && !options_.quiet && ::isatty(STDERR_FILENO);
 }
 
 
@@ -252,7 +252,7 @@ void Trainer<T>::open_data() {
   auto check_data = [&] {
     preflight_images(train_split_->sequences, d.root);
     if (validation_split_) preflight_images(validation_split_->sequences, d.root);
-    if (!o_.resume.empty())
+    if (!options_.resume.empty())
       stats_.mean = state_.mean, stats_.std = state_.std, stats_.frames = state_.stats_frames;
     else if (root_)
       stats_ = cached_stats(d.root, train_split_->sequences, size_, d.stats_every);
@@ -261,7 +261,7 @@ void Trainer<T>::open_data() {
   // The root's turn may take long (every image's header, the statistics): a day's deadline.
   if (world_.distributed()) world_.barrier("checking the data", std::max(world_.timeout(), 86400.0));
   if (!root_) check_data();
-  if (world_.distributed() && o_.resume.empty()) stats_ = shared_stats(world_, stats_);
+  if (world_.distributed() && options_.resume.empty()) stats_ = shared_stats(world_, stats_);
 }
 
 // The device, the model (pretrained or frozen parts), the loader, the optimizer and, with several
@@ -270,10 +270,10 @@ template <typename T>
 void Trainer<T>::build_model() {
   const DataConfig& d = config_.data;
   const TrainConfig& tc = config_.train;
-  OpenModel<T> opened = open_model<T>(device_of_rank(world_, o_.device, config_.distributed.devices), config_,
+  OpenModel<T> opened = open_model<T>(device_of_rank(world_, options_.device, config_.distributed.devices), config_,
                                       GemmChoice::kConfigured);
   context_ = std::move(opened.context), model_ = std::move(opened.model);
-  if (!tc.pretrained.empty() && o_.resume.empty()) load_pretrained(*model_, tc.pretrained, root_);
+  if (!tc.pretrained.empty() && options_.resume.empty()) load_pretrained(*model_, tc.pretrained, root_);
   trained_ = model_->parameters();
   if (tc.freeze_encoder) {  // every parameter but the encoder's, in the model's order
     model_->set_encoder_frozen(true);
@@ -282,8 +282,11 @@ void Trainer<T>::build_model() {
                                   [&](auto* p) { return std::find(frozen.begin(), frozen.end(), p) != frozen.end(); }),
                    trained_.end());
   }
-  const LoaderOptions loader_options{d.batch,    d.steps,        d.stride,      config_.seed, d.shuffle,
-                                     d.prefetch, d.cache_frames, world_.rank(), world_.size(), d.mirror};
+  LoaderOptions loader_options;
+  loader_options.batch = d.batch, loader_options.steps = d.steps, loader_options.stride = d.stride;
+  loader_options.seed = config_.seed, loader_options.shuffle = d.shuffle, loader_options.mirror = d.mirror;
+  loader_options.prefetch = d.prefetch, loader_options.cache_frames = d.cache_frames;
+  loader_options.shard = world_.rank(), loader_options.shards = world_.size();
   loader_ = std::make_unique<WindowLoader>(train_split_, size_, stats_, loader_options,
                                            LoaderPosition{state_.loader_epoch, state_.loader_window});
   // A schedule spans the configured epochs (not --max-steps), so a resumed run follows the same curve.
@@ -301,8 +304,8 @@ void Trainer<T>::build_model() {
 // one standardises the head's output by the training split's motion.
 template <typename T>
 void Trainer<T>::start_or_resume_state() {
-  if (!o_.resume.empty()) {
-    load_checkpoint(o_.resume, *model_, optimizer_.get());  // with the head's output standardisation
+  if (!options_.resume.empty()) {
+    load_checkpoint(options_.resume, *model_, optimizer_.get());  // with the head's output standardisation
   } else {
     if (config_.model.standardize_pose) {
       PoseVector scale = motion_.std;
@@ -324,7 +327,7 @@ void Trainer<T>::announce() const {
   if (root_)
     fmt::print("training {} ({} parameters) on {}{}: {} windows of T={} in {} sequences, {} steps per epoch, epochs "
                "{}..{}\n",
-               o_.config, model_->parameter_count(), context_->info().name,
+               options_.config, model_->parameter_count(), context_->info().name,
                world_.distributed()
                    ? fmt::format(" and {} more ranks (batch {} split over {}, gradients summed in {} buckets{})",
                                  world_.size() - 1, d.batch, world_.size(), exchange_->bucket_count(),
@@ -333,7 +336,7 @@ void Trainer<T>::announce() const {
                loader_->windows_per_epoch(), d.steps, train_split_->sequences.size(), loader_->batches_per_epoch(),
                state_.epoch + 1, config_.train.epochs);
   if (state_.epoch >= config_.train.epochs && root_)
-    fmt::print("nothing to train: {} has completed {} of train.epochs = {}\n", o_.resume, state_.epoch,
+    fmt::print("nothing to train: {} has completed {} of train.epochs = {}\n", options_.resume, state_.epoch,
                config_.train.epochs);
   std::fflush(stdout);
 }
@@ -343,14 +346,14 @@ template <typename T>
 StepResult Trainer<T>::step(const Batch& batch) {
   const size_t steps = config_.data.steps;
   // A rank whose share of this batch is empty (a last batch smaller than the ranks) adds zeros.
-  const Shape frame_shape{batch.batch, steps + 1, kFrameChannels, size_.height, size_.width};
+  const Shape frame_shape{batch.window_count, steps + 1, kFrameChannels, size_.height, size_.width};
   auto on_device = [&](const Shape& shape, const std::vector<float>& values) {
-    if (!batch.batch) return Tensor<T>();
+    if (!batch.window_count) return Tensor<T>();
     if constexpr (std::is_same_v<T, float>) return Tensor<T>::from_host(*context_, shape, values);
     else return Tensor<T>::from_host(*context_, shape, std::vector<T>(values.begin(), values.end()));
   };
   const Tensor<T> frames = on_device(frame_shape, batch.frames);
-  const Tensor<T> targets = on_device({batch.batch, steps, kPoseSize}, batch.targets);
+  const Tensor<T> targets = on_device({batch.window_count, steps, kPoseSize}, batch.targets);
   RandomStream stream = state_.rng;
   if (exchange_) stream.batch_first = batch.first_in_batch, stream.batch_total = batch.global_batch;
   const StepResult result =
@@ -382,7 +385,7 @@ void Trainer<T>::log_step(const Batch& batch, const StepResult& step, double ste
                   per_epoch, step.loss, recent_rate_, format_duration(steps_left * d.batch * d.steps / recent_rate_));
   if (terminal_) {
     fmt::print(stderr, "\r{:<100}", progress);
-  } else if (!o_.quiet && root_ && (state_.step % 50 == 0 || batch.last_in_epoch)) {
+  } else if (!options_.quiet && root_ && (state_.step % 50 == 0 || batch.last_in_epoch)) {
     fmt::print("{}\n", progress);
     std::fflush(stdout);  // lines reach a log file as they happen
   }
@@ -395,7 +398,7 @@ void Trainer<T>::end_epoch(const Batch& batch) {
   if (terminal_) fmt::print(stderr, "\n");
   if (validation_split_) validate();
   save(result_.last_checkpoint);
-  logs_->draw_loss_curve((fs::path(o_.out) / "loss.png").string());
+  logs_->draw_loss_curve((fs::path(options_.out) / "loss.png").string());
 }
 
 template <typename T>
@@ -482,7 +485,7 @@ TrainResult Trainer<T>::run() {
       check_ranks_agree(world_, *model_, state_.step);
     if (const std::string why = stop_reason(); !why.empty()) {
       if (!epoch_ends && !periodic) save(result_.last_checkpoint);
-      logs_->draw_loss_curve((fs::path(o_.out) / "loss.png").string());
+      logs_->draw_loss_curve((fs::path(options_.out) / "loss.png").string());
       if (terminal_) fmt::print(stderr, "\n");
       if (root_)
         fmt::print("stopped by {} after step {}: checkpoint written to {} (resume with --resume {})\n", why,

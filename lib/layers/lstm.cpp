@@ -83,10 +83,11 @@ Tensor<T> from(const Tensor<T>& tensor, size_t offset) {
 }  // namespace
 
 template <typename T>
-void Lstm<T>::forward_direction(Layer& layer, Direction& d, size_t column, const Tensor<T>& input,
+void Lstm<T>::forward_direction(Layer& layer, Direction& d, size_t direction, const Tensor<T>& input,
                                 size_t input_size) {
   const size_t h = config_.hidden_size, b = batch_, steps = steps_, out_stride = output_size();
-  const bool reverse = column != 0;
+  const bool reverse = direction == 1;
+  const size_t column = direction * h;  // the direction's half of each output row (PyTorch's order)
   // Input projection of every step at once: gates (B·T × 4H) = x (B·T × I) · W_ih^T.
   gemm<T>(Transpose::kNo, Transpose::kYes, b * steps, 4 * h, input_size, T(1), input, input_size, d.weight_ih.value,
           input_size, T(0), d.gates, 4 * h);
@@ -116,7 +117,7 @@ const Tensor<T>& Lstm<T>::forward(const Tensor<T>& x, const Pass& pass) {
     Layer& layer = layers_[l];
     layer.input = *input;
     for (size_t d = 0; d < directions(); ++d)
-      forward_direction(layer, layer.directions[d], d * config_.hidden_size, *input, input_size);
+      forward_direction(layer, layer.directions[d], d, *input, input_size);
     input = layer.dropout.probability() > 0 ? &layer.dropout.forward(layer.output, pass) : &layer.output;
     input_size = output_size();
   }
@@ -124,10 +125,11 @@ const Tensor<T>& Lstm<T>::forward(const Tensor<T>& x, const Pass& pass) {
 }
 
 template <typename T>
-void Lstm<T>::backward_direction(Layer& layer, Direction& d, size_t column, const Tensor<T>& input,
+void Lstm<T>::backward_direction(Layer& layer, Direction& d, size_t direction, const Tensor<T>& input,
                                  size_t input_size, Tensor<T>* input_grad, bool accumulate_input_grad) {
   const size_t h = config_.hidden_size, b = batch_, steps = steps_, out_stride = output_size();
-  const bool reverse = column != 0;
+  const bool reverse = direction == 1;
+  const size_t column = direction * h;  // the direction's half of each output row
   cl::Kernel& cell = context_->kernel("lstm", "lstm_cell_backward", precision_options<T>());
   for (size_t s = 0; s < steps; ++s) {
     // Steps in the opposite order to forward: the last step the direction computed comes first.
@@ -177,7 +179,7 @@ void Lstm<T>::backward(Tensor<T>& dy, Tensor<T>* dx) {
     const size_t input_size = l == 0 ? config_.input_size : output_size();
     Tensor<T>* input_grad = l == 0 ? dx : &layer.input_grad;
     for (size_t d = 0; d < directions(); ++d)
-      backward_direction(layer, layer.directions[d], d * config_.hidden_size, layer.input, input_size, input_grad,
+      backward_direction(layer, layer.directions[d], d, layer.input, input_size, input_grad,
                          d > 0);
     if (l > 0) {
       Layer& below = layers_[l - 1];

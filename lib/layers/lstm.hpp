@@ -57,8 +57,8 @@ class Lstm final : public Module<T> {
     Dropout<T> dropout;
   };
   void allocate(size_t batch, size_t steps);
-  void forward_direction(Layer& layer, Direction& d, size_t column, const Tensor<T>& input, size_t input_size);
-  void backward_direction(Layer& layer, Direction& d, size_t column, const Tensor<T>& input, size_t input_size,
+  void forward_direction(Layer& layer, Direction& d, size_t direction, const Tensor<T>& input, size_t input_size);
+  void backward_direction(Layer& layer, Direction& d, size_t direction, const Tensor<T>& input, size_t input_size,
                           Tensor<T>* input_grad, bool accumulate_input_grad);
 
   Context* context_;

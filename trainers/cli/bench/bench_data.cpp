@@ -22,7 +22,9 @@ void bench_data(const DataBenchOptions& o) {
   auto split = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.train), true, d.camera));
   const FrameSize size{config.model.input_width, config.model.input_height};
   const NormalizationStats stats = cached_stats(d.root, split->sequences, size, d.stats_every);
-  LoaderOptions options{d.batch, d.steps, d.stride, config.seed, d.shuffle, 0, false};
+  LoaderOptions options;  // no prefetch and no cache: the benchmark times the loading itself
+  options.batch = d.batch, options.steps = d.steps, options.stride = d.stride;
+  options.seed = config.seed, options.shuffle = d.shuffle, options.prefetch = 0;
   double synchronous = 0;
   {
     WindowLoader loader(split, size, stats, options);
