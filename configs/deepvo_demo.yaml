@@ -1,5 +1,5 @@
-# DeepVO at the demo's size (configs/demo.yaml, everything else the same but its 4 epochs, the
-# demo's until recipe v6, with which the README's comparison was run), for the comparison on
+# DeepVO at the demo's size (configs/demo.yaml, everything else the same but 4 epochs, the length
+# of the comparison run that CHANGELOG.md records under 0.3.0), for the comparison on
 # the main job's rendered sequences: FlowNetS-BN, a 2-layer unidirectional LSTM as wide as the
 # demo's Bi-LSTM output (256), one linear layer. Keys as in configs/deepvo.yaml.
 model:

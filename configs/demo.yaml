@@ -1,4 +1,4 @@
-# The demo: MagicVO at a size that trains on two CPU cores in 9-20 minutes, on the rendered
+# The demo: MagicVO at a size that trains on two CPU cores in 10-25 minutes, on the rendered
 # sequences scripts/demo.sh makes (data/demo: 16 sequences for training, 04-05 held out).
 # Keys as in configs/paper.yaml; what differs from the paper is said beside it.
 model:
@@ -28,7 +28,7 @@ data:
   cache_frames: false           # decoding a 192x64 PNG costs far less than a step; caching 14,000 frames would take 2 GB
   stats_every: 5
 train:
-  epochs: 8                     # 640 steps each: 5,120 steps, 9-20 minutes on two cores; measured on recipe v6
+  epochs: 8                     # 640 steps each: 5,120 steps, 10-25 minutes on two cores (docs/results.md)
                                 # along KITTI (seeds 1 / 2): 4 epochs 43.75 / 57.68 % t_rel, 8 epochs 23.12 / 38.97
   time_budget_minutes: 40       # a safety net; the run is sized by epochs, so a rerun repeats it exactly
   checkpoint_every: 200

@@ -2,8 +2,8 @@
 # trajectories 00, 02, 04, 06, 08 and 10 and scored on renders along 03, 05, 07 and 09
 # (scripts/kitti_trajectories.sh --train POSES_DIR makes data/kitti-rendered and runs it). These are
 # rendered frames along KITTI's motion, not KITTI's images. Keys as in configs/demo.yaml; only the
-# data and the length differ (4 epochs: the demo's until recipe v6, which trains it for 8; the
-# README's split figures are for 4).
+# data and the length differ (4 epochs where the demo trains 8; docs/results.md's split figures are
+# for 4).
 model:
   input_height: 64              # the paper: 192x640; the frames are rendered at this size
   input_width: 192
@@ -31,7 +31,7 @@ data:
   cache_frames: false           # decoding a 192x64 PNG costs far less than a step; caching 14,000 frames would take 2 GB
   stats_every: 5
 train:
-  epochs: 4                     # 793 steps each: 3,172 steps, about 16 minutes on two cores
+  epochs: 4                     # 792 steps each: 3,168 steps, about 16 minutes on two cores
   time_budget_minutes: 90       # a safety net; the run is sized by epochs, so a rerun repeats it exactly
   checkpoint_every: 200
   validate: false               # the split has no validation sequences; last.h5 is the result

@@ -54,8 +54,8 @@ WindowLoader::WindowLoader(std::shared_ptr<const Split> split, FrameSize size, N
          start.window, start.epoch, sampler_.windows_per_epoch());
   if (options_.cache_frames) {
     // The cache grows to every frame of the split during the first epoch: refused now if the host
-    // cannot hold it (it used to fill the memory half-way through an epoch, and the device's
-    // allocations, host memory too on a CPU device, then failed inside PoCL).
+    // cannot hold it (else it fills the memory half-way through an epoch, and the device's
+    // allocations, host memory too on a CPU device, then fail inside PoCL).
     uint64_t frames = 0;
     for (const auto& s : split_->sequences) frames += s.frames();
     const uint64_t bytes = frames * kFrameChannels * size_.width * size_.height * sizeof(float);

@@ -50,7 +50,7 @@ struct TrajectoryStatistics {
   // the mean angle of the camera's axis above the direction of travel (over 5 m either side)
   // while moving; least-squares slopes of that angle on the acceleration along the road (a car
   // squats as it speeds up), and of the roll on the lateral acceleration (yaw rate times speed:
-  // positive leans into a turn, as the generator's body did until recipe v6; KITTI's leans out).
+  // positive leans into a turn; KITTI's, and the generator's, lean out).
   double pitch_against_travel = 0;
   double pitch_per_acceleration = 0, roll_per_lateral_acceleration = 0;
 };

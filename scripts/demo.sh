@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The README's main job, on a fresh machine: set-up and build, render the default dataset (KITTI
 # layout, generated car trajectories: 16 sequences for training, 04-05 held out), train the demo
-# configuration on the default OpenCL device (PoCL on a CPU-only machine; 12-25 minutes on two
+# configuration on the default OpenCL device (PoCL on a CPU-only machine; 10-25 minutes on two
 # cores), evaluate on the held-out sequences and print the Table-2-style result beside the
 # zero-motion and mean-motion baselines. Everything lands in one folder, named at the end.
 #   OUT=runs/demo DEVICE=... POSES=path/to/kitti/poses scripts/demo.sh   (POSES: optional)

@@ -31,8 +31,7 @@ struct RoadProfile {
 };
 
 // Bends: KITTI turns at 1-3 degrees per frame at 7-11 m/s as well as at intersections (4.7 % of
-// the frames of 03, 05, 07 and 09; recipe v3, without bends, had none), so the turn rate does not
-// tell the speed.
+// the frames of 03, 05, 07 and 09), so the turn rate does not tell the speed.
 const RoadProfile kUrban{8.5, 13, 5, 8.5, 0.16, 0.08, 0.015, 0.25, 0.12, 1.6};
 const RoadProfile kResidential{9, 15, 5, 9, 0.05, 0.04, 0.012, 0.1, 0.2, 1.3};
 const RoadProfile kHighway{20, 26, 14, 20, 0.0, 0.0, 0.0025, 0.0, 0.0, 1.0};
@@ -164,8 +163,8 @@ struct Car {
     roll = 0.97 * roll + random.uniform(-1, 1) * 0.0019 * surface * road.bumpiness * (0.5 + 0.05 * speed);
     bump = 0.9 * bump + random.uniform(-1, 1) * 0.003;
     // The body on its springs (a 0.3 s lag): it squats as the car speeds up and dives as it
-    // brakes, and leans out of a turn. Until recipe v6 it leaned into turns, 1.1-2.2 deg per m/s^2
-    // (KITTI: outwards, 0-1.1), which a model learnt to read the turn from and KITTI lacks.
+    // brakes, and leans out of a turn, as KITTI's does (0-1.1 deg per m/s^2): a body that leaned
+    // into turns would give a model a cue to read the turn from that KITTI lacks.
     const double lag = dt / 0.3;
     squat += lag * (attitude.squat_per_acceleration * (speed - last_speed) / dt - squat);
     lean += lag * (-attitude.lean_per_acceleration * curvature * speed * speed - lean);
