@@ -3,6 +3,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <set>
 #include <filesystem>
@@ -69,6 +70,37 @@ TEST(Config, WrittenOutItReadsBackToTheSameValues) {
 // The paper's split as a benchmark (scripts/kitti_trajectories.sh --train): the demo's model,
 // loss and optimizer exactly, on KITTI's training and test sequences, with no checkpoint chosen
 // by the test sequences.
+// One entry of the key table (trainers/config.cpp) is all a key needs to be read, range-checked,
+// printed, written as YAML and compared on resume: train.inference_batch, as one example, by hand.
+TEST(Config, OneTableEntryReadsPrintsWritesAndComparesAKey) {
+  const Config defaults = parse_config("data:\n  batch: 4\n", "a.yaml");
+  EXPECT_EQ(defaults.train.inference_batch, 0u);
+  EXPECT_EQ(inference_batch(defaults), 4u) << "0: data.batch";
+  const Config set = parse_config("data:\n  batch: 4\ntrain:\n  inference_batch: 3\n", "b.yaml");
+  EXPECT_EQ(set.train.inference_batch, 3u);
+  EXPECT_EQ(inference_batch(set), 3u);
+  EXPECT_NE(config_to_yaml(set).find("  inference_batch: 3\n"), std::string::npos) << config_to_yaml(set);
+  const auto values = config_values(set);
+  EXPECT_NE(std::find(values.begin(), values.end(), std::pair<std::string, std::string>{"train.inference_batch", "3"}),
+            values.end());
+  EXPECT_NE(testing::error_of([] { parse_config("train:\n  inference_batch: -1\n", "c.yaml"); })
+                .find("c.yaml:2: train.inference_batch must be a whole number"),
+            std::string::npos);
+  // Resumable: how many windows a forward pass predicts is not which run it is; data.batch is.
+  const auto keys = resumable_keys();
+  EXPECT_NE(std::find(keys.begin(), keys.end(), "train.inference_batch"), keys.end());
+  EXPECT_EQ(std::find(keys.begin(), keys.end(), "data.batch"), keys.end());
+  const auto changes = config_changes(defaults, set);
+  ASSERT_EQ(changes.size(), 1u);
+  EXPECT_EQ(changes[0].key, "train.inference_batch");
+  EXPECT_EQ(changes[0].before, "0");
+  EXPECT_EQ(changes[0].after, "3");
+  EXPECT_TRUE(changes[0].allowed);
+  const auto batch_change = config_changes(defaults, parse_config("data:\n  batch: 5\n", "d.yaml"));
+  ASSERT_EQ(batch_change.size(), 1u);
+  EXPECT_FALSE(batch_change[0].allowed);
+}
+
 TEST(Config, KittiSplitIsTheDemoOnThePapersSequences) {
   const Config demo = load_config(kConfigs + "demo.yaml"), split = load_config(kConfigs + "kitti_split.yaml");
   const auto a = config_values(demo), b = config_values(split);

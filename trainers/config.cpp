@@ -220,6 +220,7 @@ void for_each_key(C& c, Keys&& keys) {
   keys.count("train.checkpoint_every", c.train.checkpoint_every, kMayChange, 1);
   keys.flag("train.validate", c.train.validate, kMayChange);
   keys.count("train.inference_window", c.train.inference_window, kMayChange, 0, 1 << 20);
+  keys.count("train.inference_batch", c.train.inference_batch, kMayChange, 0, 1 << 20);
   keys.text("train.pretrained", c.train.pretrained, kMayChange);
   keys.flag("train.freeze_encoder", c.train.freeze_encoder, kFixed);
   keys.choice("train.precision", c.train.precision, kFixed);

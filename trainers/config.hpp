@@ -49,6 +49,7 @@ struct TrainConfig {
   size_t checkpoint_every = 500;    // steps between writes of last.h5 (also at each epoch end)
   bool validate = true;             // a validation pass at each epoch end
   size_t inference_window = 0;      // pairs per forward pass when predicting whole sequences (0: data.steps)
+  size_t inference_batch = 0;       // windows per forward pass when predicting whole sequences (0: data.batch)
   std::string pretrained;           // FlowNetS weights (HDF5, conv1.0.weight ...) for the encoder
   bool freeze_encoder = false;      // keep the encoder's weights fixed
   Precision precision = Precision::kFloat;  // train.precision: float | double
@@ -81,6 +82,9 @@ struct Config {
 };
 
 Config load_config(const std::string& path);
+
+// Windows per forward pass when predicting whole sequences (validation, eval, predict, the API).
+inline size_t inference_batch(const Config& c) { return c.train.inference_batch ? c.train.inference_batch : c.data.batch; }
 
 // Every key of a configuration with its value as text ("model.lstm_hidden" -> "1000"), in the
 // order of the sections above: to compare two runs' configurations.

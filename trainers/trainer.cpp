@@ -405,7 +405,7 @@ template <typename T>
 void Trainer<T>::validate() {
   const TrainConfig& tc = config_.train;
   const size_t window = tc.inference_window ? tc.inference_window : config_.data.steps;
-  const Evaluation e = evaluate_split(*model_, *validation_split_, size_, stats_, window, config_.data.batch,
+  const Evaluation e = evaluate_split(*model_, *validation_split_, size_, stats_, window, inference_batch(config_),
                                       motion_.mean, config_.loss.rotation_weight, &world_);
   logs_->add(ValidationRow{state_.epoch, state_.step, e.loss, e.model.t_rel_percent, e.model.r_rel_deg_per_100m,
                            e.model.ate_m});

@@ -94,7 +94,7 @@ void add_eval_command(CLI::App& app) {
     check_outputs_apart(inputs, outputs);
     const size_t window = e->window >= 0 ? size_t(e->window) : loaded.default_window();
     const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
-    const Evaluation evaluation = evaluate_split(*loaded.model, split, size, loaded.stats, window, d.batch,
+    const Evaluation evaluation = evaluate_split(*loaded.model, split, size, loaded.stats, window, inference_batch(loaded.config),
                                                  baseline, loaded.config.loss.rotation_weight);
     write_evaluation(evaluation, out);
     fmt::print("{} on {} (inference window {}):\n{}", e->checkpoint, d.root,
@@ -185,7 +185,7 @@ void add_predict_command(CLI::App& app) {
     const DataConfig& d = loaded.config.data;
     const size_t window = p->window >= 0 ? size_t(p->window) : loaded.default_window();
     const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
-    const auto prediction = predict_sequence(*loaded.model, sequence, size, loaded.stats, window, d.batch);
+    const auto prediction = predict_sequence(*loaded.model, sequence, size, loaded.stats, window, inference_batch(loaded.config));
     write_poses_file(p->out, prediction.poses);
     write_trajectory_plot(plot, prediction.poses, fmt::format("{}: predicted by {}", sequence.id, p->checkpoint));
     fmt::print("{} poses of {} written to {} ({:.1f} m), the x-z plot to {}\n", prediction.poses.size(), what, p->out,
