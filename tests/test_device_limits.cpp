@@ -63,7 +63,8 @@ TEST(DeviceLimits, ParametersOverTheLargestBufferArePackedIntoSeveralAndUpdateTh
       Tensor<float>::from_host(context, frames_shape, testing::random_values<float>(element_count(frames_shape), 3));
   const auto target = Tensor<float>::from_host(context, {2, 3, 6}, testing::random_values<float>(36, 4, -0.2f, 0.2f));
   RandomStream stream{config.seed, 0};
-  const StepResult step = training_step(model, *optimizer, frames, target, stream, config.loss, config.clip);
+  StepBuffers<float> buffers;
+  const StepResult step = training_step(model, buffers, *optimizer, frames, target, stream, config.loss, config.clip);
   EXPECT_TRUE(step.non_finite.empty()) << step.non_finite;
   EXPECT_TRUE(std::isfinite(step.loss) && step.loss > 0) << step.loss;
 }

@@ -411,9 +411,10 @@ TEST(MagicVOModel, LossFallsBelowTheConstantPredictionOnAFixedBatch) {
       constant_prediction += (c < 3 ? 1.0 : config.loss.rotation_weight) * std::pow(target_values[p * 6 + c] - mean, 2) / 6.0;
   }
   RandomStream stream{config.seed, 0};
+  StepBuffers<float> buffers;
   std::vector<double> losses;
   for (int step = 0; step < kSteps; ++step)
-    losses.push_back(training_step(model, *optimizer, frames, target, stream, config.loss, config.clip).loss);
+    losses.push_back(training_step(model, buffers, *optimizer, frames, target, stream, config.loss, config.clip).loss);
   std::printf("loss: first %.4f, step 10 %.4f, step 50 %.4f, last %.4f; the constant prediction's %.4f\n", losses[0],
               losses[10], losses[50], losses.back(), constant_prediction);
   for (size_t i = 0; i < losses.size(); i += 5) std::printf("%.3f ", losses[i]);
@@ -460,7 +461,8 @@ TEST(MagicVOModel, ANonFiniteGradientOutsideTheClippedSetStopsTheStepBeforeTheUp
   std::vector<std::vector<float>> state_before;
   for (const auto& state : optimizer->state()) state_before.push_back(state.tensor->download());
   RandomStream stream{config.seed, 0};
-  const StepResult step = training_step(model, *optimizer, frames, target, stream, config.loss, config.clip);
+  StepBuffers<float> buffers;
+  const StepResult step = training_step(model, buffers, *optimizer, frames, target, stream, config.loss, config.clip);
   EXPECT_TRUE(std::isfinite(step.loss)) << step.loss;
   EXPECT_EQ(step.non_finite, "fc.2.weight (gradient)");
   // The device's step control skipped the update: parameters, optimizer state and step count as before.
@@ -476,7 +478,7 @@ TEST(MagicVOModel, ANonFiniteGradientOutsideTheClippedSetStopsTheStepBeforeTheUp
   unchanged("after a non-finite gradient");
   // A non-finite loss: named, and nothing is updated either.
   auto nan_target = Tensor<float>::from_host(context, {2, 3, 6}, std::vector<float>(36, NAN));
-  EXPECT_EQ(training_step(model, *optimizer, frames, nan_target, stream, config.loss, config.clip).non_finite, "loss");
+  EXPECT_EQ(training_step(model, buffers, *optimizer, frames, nan_target, stream, config.loss, config.clip).non_finite, "loss");
   unchanged("after a non-finite loss");
 }
 
@@ -496,10 +498,11 @@ TEST(StepProfile, AProfiledStepComputesTheSameBitsAndNamesEveryStage) {
     model.init_default(config.seed);
     auto optimizer = make_optimizer<float>(config.optimizer, model.parameters());
     RandomStream stream{config.seed, 0};
+    StepBuffers<float> buffers;
     context.profile().clear();
     context.profile().set_enabled(profiled);
     for (int step = 0; step < 2; ++step)
-      losses.push_back(training_step(model, *optimizer, frames, target, stream, config.loss, config.clip).loss);
+      losses.push_back(training_step(model, buffers, *optimizer, frames, target, stream, config.loss, config.clip).loss);
     context.profile().set_enabled(false);
     weights.push_back(model.lstm().parameters().front()->value.download());
     if (!profiled) {
@@ -569,9 +572,10 @@ TEST(MagicVOModel, AStepAfterTheFirstAllocatesNothing) {
   auto frames = Tensor<float>::from_host(context, frames_shape, testing::random_values<float>(element_count(frames_shape), 3));
   auto target = Tensor<float>::from_host(context, {2, 3, 6}, testing::random_values<float>(36, 4, -0.2f, 0.2f));
   RandomStream stream{config.seed, 0};
-  training_step(model, *optimizer, frames, target, stream, config.loss, config.clip);
+  StepBuffers<float> buffers;
+  training_step(model, buffers, *optimizer, frames, target, stream, config.loss, config.clip);
   const uint64_t after_first = context.allocation_count();
-  for (int step = 0; step < 3; ++step) training_step(model, *optimizer, frames, target, stream, config.loss, config.clip);
+  for (int step = 0; step < 3; ++step) training_step(model, buffers, *optimizer, frames, target, stream, config.loss, config.clip);
   EXPECT_EQ(context.allocation_count(), after_first);
 }
 

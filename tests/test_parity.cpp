@@ -172,7 +172,8 @@ void replay(const std::string& path, const ParityRun& run, double output_tol, do
   load_state(file, "/params", again.state());
   auto optimizer2 = make_optimizer<T>(adagrad, again.parameters());
   RandomStream stream2{1, 0};
-  const StepResult result = training_step(again, *optimizer2, frames, target, stream2, LossConfig{run.rotation_weight}, clip);
+  StepBuffers<T> buffers;
+  const StepResult result = training_step(again, buffers, *optimizer2, frames, target, stream2, LossConfig{run.rotation_weight}, clip);
   EXPECT_EQ(result.loss, loss);
   EXPECT_EQ(result.grad_norm, norm);
   for (size_t i = 0; i < model.state().size(); ++i)

@@ -21,14 +21,13 @@ namespace {
 // ranks, the exchange's sums. Returns the loss terms: the device's, or after an exchange the global
 // batch's, whose values are then already in term_values.
 template <typename T>
-const Tensor<T>& loss_and_gradients(MagicVO<T>& model, const Tensor<T>& frames, const Tensor<T>& target,
-                                    RandomStream& stream, const LossConfig& loss, GradientExchange<T>* exchange,
+const Tensor<T>& loss_and_gradients(MagicVO<T>& model, StepBuffers<T>& buffers, const Tensor<T>& frames, const Tensor<T>& target,
+                                    RandomStream& stream, BatchPlace place, const LossConfig& loss, GradientExchange<T>* exchange,
                                     std::vector<T>& term_values) {
   Context& context = model.context();
-  auto& buffers = model.step_buffers();
   if (frames.empty() && !exchange) fail("training step: no frames");
   if (!frames.empty()) {
-    const Tensor<T>& pose = model.forward(frames, Pass::training_with(stream));
+    const Tensor<T>& pose = model.forward(frames, Pass::training_with(stream, place));
     if (target.shape() != pose.shape())
       fail("training step: targets have shape {}, the poses {}", shape_string(target.shape()),
            shape_string(pose.shape()));
@@ -40,7 +39,7 @@ const Tensor<T>& loss_and_gradients(MagicVO<T>& model, const Tensor<T>& frames, 
       ProfiledStage stage(context, "loss");
       const size_t steps = pose.shape()[1];
       pose_loss_terms(pose, target, loss.rotation_weight, buffers.dpose, buffers.loss_terms,
-                      stream.batch_total ? stream.batch_total * steps : 0);
+                      place.total ? place.total * steps : 0);
     }
     model.set_gradients_ready(exchange ? exchange->ready_callback() : GradientsReady<T>{});
     model.backward(buffers.dpose);
@@ -65,10 +64,9 @@ struct GradientSquares {
 // whether anything was not finite), which the optimizer's kernels apply: the update needs no read
 // back, and a non-finite loss or gradient leaves every tensor as it was.
 template <typename T>
-GradientSquares<T> enqueue_step_control(MagicVO<T>& model, const ParameterList<T>& parameters, const ClipConfig& clip,
+GradientSquares<T> enqueue_step_control(MagicVO<T>& model, StepBuffers<T>& buffers, const ParameterList<T>& parameters, const ClipConfig& clip,
                                         const Tensor<T>& terms) {
   Context& context = model.context();
-  auto& buffers = model.step_buffers();
   if (buffers.control.empty()) buffers.control = Tensor<T>(context, {3});
   ProfiledStage stage(context, "gradient norms");
   std::vector<const Tensor<T>*> gradients;
@@ -95,21 +93,21 @@ GradientSquares<T> enqueue_step_control(MagicVO<T>& model, const ParameterList<T
 }  // namespace
 
 template <typename T>
-StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tensor<T>& frames, const Tensor<T>& target,
-                         RandomStream& stream, const LossConfig& loss, const ClipConfig& clip,
-                         GradientExchange<T>* exchange) {
+StepResult training_step(MagicVO<T>& model, StepBuffers<T>& buffers, Optimizer<T>& optimizer, const Tensor<T>& frames,
+                         const Tensor<T>& target, RandomStream& stream, const LossConfig& loss, const ClipConfig& clip,
+                         GradientExchange<T>* exchange, BatchPlace place) {
   Context& context = model.context();
   {
     ProfiledStage stage(context, "zero gradients");
     model.zero_grad();
   }
   std::vector<T> term_values;
-  const Tensor<T>& terms = loss_and_gradients(model, frames, target, stream, loss, exchange, term_values);
+  const Tensor<T>& terms = loss_and_gradients(model, buffers, frames, target, stream, place, loss, exchange, term_values);
   const ParameterList<T> parameters = model.parameters();
-  const GradientSquares<T> g = enqueue_step_control(model, parameters, clip, terms);
+  const GradientSquares<T> g = enqueue_step_control(model, buffers, parameters, clip, terms);
   {
     ProfiledStage stage(context, "optimizer");
-    optimizer.step(model.step_buffers().control, g.clipped);
+    optimizer.step(buffers.control, g.clipped);
   }
   // The step's one wait: the loss terms (already on the host after an exchange) and the partial
   // sums, read when the update is done.
@@ -137,11 +135,11 @@ StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tenso
   return result;
 }
 
-template StepResult training_step<float>(MagicVO<float>&, Optimizer<float>&, const Tensor<float>&, const Tensor<float>&,
-                                         RandomStream&, const LossConfig&, const ClipConfig&, GradientExchange<float>*);
-template StepResult training_step<double>(MagicVO<double>&, Optimizer<double>&, const Tensor<double>&,
+template StepResult training_step<float>(MagicVO<float>&, StepBuffers<float>&, Optimizer<float>&, const Tensor<float>&, const Tensor<float>&,
+                                         RandomStream&, const LossConfig&, const ClipConfig&, GradientExchange<float>*, BatchPlace);
+template StepResult training_step<double>(MagicVO<double>&, StepBuffers<double>&, Optimizer<double>&, const Tensor<double>&,
                                           const Tensor<double>&, RandomStream&, const LossConfig&, const ClipConfig&,
-                                          GradientExchange<double>*);
+                                          GradientExchange<double>*, BatchPlace);
 template ParameterList<float> clipped_parameters<float>(MagicVO<float>&, const ClipConfig&);
 template ParameterList<double> clipped_parameters<double>(MagicVO<double>&, const ClipConfig&);
 

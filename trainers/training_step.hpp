@@ -35,14 +35,23 @@ struct StepResult {
   std::string non_finite;
 };
 
-// Data-parallel training: `exchange` is given, frames and target hold this rank's share of the
-// global batch (empty tensors when it has no window), and stream.batch_first / batch_total say
-// where the share sits. The loss is the global batch's mean, every rank gets the global batch's
-// gradient, and so the same update (see lib/dist/gradient_exchange.hpp).
+// A training step's own device buffers (the loss's gradient and terms, the step's control, the
+// gradients' partial sums), kept by whoever runs the steps so that a step after the first
+// allocates nothing; training_step sizes them.
 template <typename T>
-StepResult training_step(MagicVO<T>& model, Optimizer<T>& optimizer, const Tensor<T>& frames, const Tensor<T>& target,
-                         RandomStream& stream, const LossConfig& loss, const ClipConfig& clip,
-                         GradientExchange<T>* exchange = nullptr);
+struct StepBuffers {
+  Tensor<T> dpose, loss_terms, control;
+  SquareSums<T> square_sums;
+};
+
+// Data-parallel training: `exchange` is given, frames and target hold this rank's share of the
+// global batch (empty tensors when it has no window), and `place` says where the share sits. The
+// loss is the global batch's mean, every rank gets the global batch's gradient, and so the same
+// update (see lib/dist/gradient_exchange.hpp).
+template <typename T>
+StepResult training_step(MagicVO<T>& model, StepBuffers<T>& buffers, Optimizer<T>& optimizer, const Tensor<T>& frames,
+                         const Tensor<T>& target, RandomStream& stream, const LossConfig& loss, const ClipConfig& clip,
+                         GradientExchange<T>* exchange = nullptr, BatchPlace place = {});
 
 // The parameters `clip` applies to.
 template <typename T>

@@ -34,11 +34,6 @@ inline float philox_uniform(uint64_t seed, uint64_t offset, uint64_t index) {
 struct RandomStream {
   uint64_t seed = 0;
   uint64_t offset = 0;  // in Philox blocks of four 32-bit words
-  // Data-parallel training: this process holds windows batch_first .. of a global batch of
-  // batch_total windows. A draw over a (B, ...) tensor then reserves the global batch's numbers and
-  // each window takes those it would take in one process, so a window's dropout mask does not
-  // depend on the rank it lands on. 0: the tensor is the whole batch. Not part of a checkpoint.
-  uint64_t batch_first = 0, batch_total = 0;
 
   // The offset at which a draw of `count` elements starts; advances past it.
   uint64_t reserve(uint64_t count) {

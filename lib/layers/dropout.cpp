@@ -29,11 +29,11 @@ const Tensor<T>& Dropout<T>::forward(const Tensor<T>& x, const Pass& pass) {
   if (y_.shape() != x.shape()) y_ = Tensor<T>(x.context(), x.shape());
   seed_ = stream.seed;
   const uint64_t windows = x.shape().at(0), per_window = x.numel() / windows;
-  const uint64_t total = stream.batch_total ? stream.batch_total : windows;
-  if (stream.batch_first + windows > total)
-    fail("dropout: windows {}..{} of a batch of {}", stream.batch_first, stream.batch_first + windows - 1, total);
+  const uint64_t total = pass.place.total ? pass.place.total : windows;
+  if (pass.place.first + windows > total)
+    fail("dropout: windows {}..{} of a batch of {}", pass.place.first, pass.place.first + windows - 1, total);
   offset_ = stream.reserve(total * per_window);
-  first_ = stream.batch_first * per_window;
+  first_ = pass.place.first * per_window;
   apply(x, y_, probability_, seed_, offset_, first_);
   return y_;
 }

@@ -14,7 +14,7 @@ class Dropout final : public Module<T> {
 
   Shape output_shape(const Shape& input) const override { return input; }
   // Training: y = mask(x) / (1 - p), drawing count(x) elements from the pass's stream and
-  // remembering where. x's first axis is the batch (see RandomStream::batch_total).
+  // remembering where. x's first axis is the batch (see BatchPlace in layers/module.hpp).
   // Evaluation, or p = 0: y = x (the input itself, no copy).
   const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) override;
   // dx = the same mask applied to dy (in place when dx is dy).

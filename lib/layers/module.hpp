@@ -24,12 +24,21 @@ namespace magicvo {
 
 // How a forward pass runs: in training (dropout draws from `stream`, batch norm uses the batch's
 // statistics and updates its running ones) or in evaluation.
+// Where a pass's batch sits in a global batch (data-parallel training): its windows are first ..
+// first + B - 1 of `total`. A draw over a (B, ...) tensor then reserves the global batch's numbers
+// and each window takes those it would take in one process, so a window's dropout mask does not
+// depend on the rank it lands on. total 0: the tensor is the whole batch.
+struct BatchPlace {
+  uint64_t first = 0, total = 0;
+};
+
 struct Pass {
   bool training = false;
   RandomStream* stream = nullptr;
+  BatchPlace place;
 
   static Pass evaluation() { return {}; }
-  static Pass training_with(RandomStream& stream) { return {true, &stream}; }
+  static Pass training_with(RandomStream& stream, BatchPlace place = {}) { return {true, &stream, place}; }
   RandomStream& random(const std::string& module) const {
     if (!stream) fail("{}: a training pass needs a random stream", module);
     return *stream;

@@ -28,9 +28,9 @@ struct SyntheticStep {
     target.fill(0.01f);
   }
 
-  // With an exchange: this rank's share of a global batch (set stream.batch_first and batch_total).
+  // With an exchange: this rank's share of a global batch (set `place`).
   void run(GradientExchange<float>* exchange = nullptr) {
-    training_step(model, *optimizer, frames, target, stream, config.loss, config.clip, exchange);
+    training_step(model, buffers, *optimizer, frames, target, stream, config.loss, config.clip, exchange, place);
   }
 
   Config config;
@@ -38,8 +38,10 @@ struct SyntheticStep {
   Context& context;
   MagicVO<float>& model;
   std::unique_ptr<Optimizer<float>> optimizer;
+  StepBuffers<float> buffers;
   Tensor<float> frames, target;
   RandomStream stream;
+  BatchPlace place;  // where this rank's windows sit in the global batch
 };
 
 }  // namespace magicvo::cli

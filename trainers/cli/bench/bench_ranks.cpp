@@ -90,7 +90,7 @@ void bench_ranks(const RanksBenchOptions& o) {
   SyntheticStep synthetic(device_of_rank(world, o.device, config.distributed.devices), config, GemmChoice::kConfigured,
                           share.count, steps);
   Context& context = synthetic.context;
-  if (world.distributed()) synthetic.stream.batch_first = share.first, synthetic.stream.batch_total = global;
+  if (world.distributed()) synthetic.place = BatchPlace{share.first, global};
   const ParameterList<float> parameters = synthetic.model.parameters();
   const size_t bucket_bytes = size_t((o.bucket_mb > 0 ? o.bucket_mb : config.distributed.bucket_mb) * 1048576.0);
   std::unique_ptr<GradientExchange<float>> overlapped, after;
