@@ -96,6 +96,7 @@ Predictor Predictor::from_config(const std::string& config, const std::string& d
     loaded.config = load_config(config);
     OpenModel<float> opened = open_model<float>(device, loaded.config, GemmChoice::kConfigured);
     loaded.context = std::move(opened.context), loaded.model = std::move(opened.model);
+    loaded.model->set_input_normalization(loaded.stats.mean, loaded.stats.std);  // an untrained model's defaults
     return Predictor(std::move(impl));
   });
 }

@@ -41,7 +41,7 @@ def load_checkpoint(path):
         problems = []
         for name, value in list(state.items()):
             if name in ("input_mean", "input_std", "pose_mean", "pose_std") or name.endswith("num_batches_tracked"):
-                continue  # the first from /normalization below; the count matters only for momentum=None
+                continue  # the model's constants, below; the count matters only for momentum=None
             if name not in f["model"]:
                 problems.append(f"missing: /model/{name} {tuple(value.shape)}")
             elif tuple(f["model"][name].shape) != tuple(value.shape):
@@ -52,11 +52,14 @@ def load_checkpoint(path):
         problems += [f"not in the PyTorch model: /model/{name}" for name in extra]
         if problems:
             sys.exit(f"{path}: the parameters do not match scripts/torch_magicvo.py:\n  " + "\n  ".join(problems))
-        state["input_mean"] = torch.tensor(f["normalization/mean"][()], dtype=torch.float32)
-        state["input_std"] = torch.tensor(f["normalization/std"][()], dtype=torch.float32)
-        if "normalization/pose_mean" in f:  # checkpoints of models with model.standardize_pose
-            state["pose_mean"] = torch.tensor(f["normalization/pose_mean"][()], dtype=torch.float32)
-            state["pose_std"] = torch.tensor(f["normalization/pose_std"][()], dtype=torch.float32)
+        # The model's constants: in /model since format 2, beside it in /normalization in format 1
+        # (whose first files have no pose_mean and pose_std: the identity).
+        format1 = {"input_mean": "normalization/mean", "input_std": "normalization/std",
+                   "pose_mean": "normalization/pose_mean", "pose_std": "normalization/pose_std"}
+        for name, old in format1.items():
+            where = f"model/{name}" if f"model/{name}" in f else old
+            if where in f:
+                state[name] = torch.tensor(f[where][()], dtype=torch.float32)
     model.load_state_dict(state)
     model.eval()
     return model, config

@@ -72,8 +72,8 @@ class MagicVO(nn.Module):
 
 class DeployedMagicVO(MagicVO):
     """MagicVO with what a checkpoint adds to the parameters, as buffers of the state_dict: the input
-    normalisation (per channel, /normalization/mean and std) and the output standardisation
-    (pose = pose_mean + pose_std * network output, /normalization/pose_mean and pose_std). Its
+    normalisation (per channel, a checkpoint's /model/input_mean and input_std) and the output
+    standardisation (pose = pose_mean + pose_std * network output, /model/pose_mean and pose_std). Its
     forward takes raw frames in [0, 1], RGB, already at the model's size."""
 
     def __init__(self, a):

@@ -345,6 +345,57 @@ TEST(Checkpoint, MismatchesAndVersionsAreNamed) {
 // With model.standardize_pose (as the demo), the head's statistics are the training split's,
 // computed here from the poses file with Eigen (translation, and the yaw of R = Ry Rx Rz as
 // atan2(R02, R22)), and a checkpoint carries them into a fresh model.
+// A checkpoint of format 1 (until 0.4.0, the model's constants beside it in /normalization):
+// tests/data/checkpoint_format1.h5, written by the build before the change (ba25276's `magicvo
+// train`, 2 SGD steps of a micro model with model.standardize_pose on rendered 128x64 frames). It
+// loads: its constants are the file's values to the bit; written again (format 2, the constants in
+// /model) and loaded, the model is the same and predicts the same bits.
+TEST(Checkpoint, AFormatOneCheckpointStillLoads) {
+  const std::string v1 = std::string(MAGICVO_SOURCE_DIR) + "/tests/data/checkpoint_format1.h5";
+  std::vector<double> mean, deviation, pose_mean, pose_std;
+  {
+    const Hdf5File file(v1, Hdf5File::Mode::kRead);
+    ASSERT_EQ(file.read<int64_t>("/format_version"), std::vector<int64_t>{1});
+    ASSERT_FALSE(file.exists("/model/input_mean"));
+    mean = file.read<double>("/normalization/mean"), deviation = file.read<double>("/normalization/std");
+    pose_mean = file.read<double>("/normalization/pose_mean"), pose_std = file.read<double>("/normalization/pose_std");
+  }
+  LoadedModel loaded = load_trained_model(v1, "");
+  const std::vector<ModelConstant> constants = loaded.model->constants();
+  ASSERT_EQ(constants.size(), 4u);
+  EXPECT_EQ(constants[0].values, mean);
+  EXPECT_EQ(constants[1].values, deviation);
+  EXPECT_EQ(constants[2].values, pose_mean);
+  EXPECT_EQ(constants[3].values, pose_std);
+  EXPECT_NE(pose_std, std::vector<double>(6, 1.0)) << "the fixture's head is standardised";
+  for (size_t c = 0; c < 3; ++c) {
+    EXPECT_EQ(loaded.stats.mean[c], mean[c]);
+    EXPECT_EQ(loaded.stats.std[c], deviation[c]);
+  }
+
+  const fs::path out = scratch("format1");
+  const std::string v2 = (out / "again.h5").string();
+  TrainingState state = read_checkpoint_state(v1);
+  save_checkpoint<float>(v2, *loaded.model, nullptr, state);
+  {
+    const Hdf5File file(v2, Hdf5File::Mode::kRead);
+    EXPECT_EQ(file.read<int64_t>("/format_version"), std::vector<int64_t>{kCheckpointVersion});
+    EXPECT_EQ(file.read<double>("/model/input_std"), deviation);
+    EXPECT_EQ(file.read<double>("/model/pose_mean"), pose_mean);
+    EXPECT_FALSE(file.exists("/normalization/mean"));
+  }
+  LoadedModel again = load_trained_model(v2, "");
+  for (const auto& s : loaded.model->state())  // every tensor as the old file holds it
+    EXPECT_EQ(Hdf5File(v2, Hdf5File::Mode::kRead).read<double>("/model/" + s.name),
+              Hdf5File(v1, Hdf5File::Mode::kRead).read<double>("/model/" + s.name))
+        << s.name;
+  const KittiSequence sequence = open_sequence(dataset(), "01", true);
+  const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
+  const auto first = predict_sequence(*loaded.model, sequence, size, loaded.stats, 3, 2);
+  const auto second = predict_sequence(*again.model, sequence, size, again.stats, 3, 2);
+  EXPECT_EQ(first.relatives, second.relatives);
+}
+
 TEST(Checkpoint, CarriesTheHeadsOutputStandardisation) {
   const fs::path out = scratch("standardised");
   std::string text = read_file(kTinyConfig);
@@ -369,8 +420,8 @@ TEST(Checkpoint, CarriesTheHeadsOutputStandardisation) {
     motions.push_back({relative(0, 3), relative(1, 3), relative(2, 3), std::atan2(relative(0, 2), relative(2, 2))});
   }
   const Hdf5File file(checkpoint.string(), Hdf5File::Mode::kRead);
-  const auto stored_mean = file.read<double>("/normalization/pose_mean");
-  const auto stored_std = file.read<double>("/normalization/pose_std");
+  const auto stored_mean = file.read<double>("/model/pose_mean");
+  const auto stored_std = file.read<double>("/model/pose_std");
   ASSERT_EQ(stored_mean.size(), 6u);
   ASSERT_EQ(stored_std.size(), 6u);
   const size_t component[4] = {0, 1, 2, 4};
@@ -624,7 +675,8 @@ TEST(Checkpoint, NonFiniteTensorsAreRefusedByEveryCommand) {
   OptimizerConfig optimizer_config = config.optimizer;
   optimizer_config.schedule_steps = 100;
   auto optimizer = make_optimizer<float>(optimizer_config, model.parameters());
-  TrainingState state = load_checkpoint<float>((out / "run" / "last.h5").string(), model, optimizer.get());
+  load_checkpoint<float>((out / "run" / "last.h5").string(), model, optimizer.get());
+  TrainingState state = read_checkpoint_state((out / "run" / "last.h5").string());
   for (auto* p : model.parameters())
     if (p->name == "fc.2.bias") {
       auto values = p->value.download();
@@ -650,14 +702,27 @@ TEST(Checkpoint, NonFiniteTensorsAreRefusedByEveryCommand) {
   // Input statistics too.
   for (auto* p : model.parameters())
     if (p->name == "fc.2.bias") p->value.fill(0.0f);
-  state.std[1] = NAN;
+  // The model refuses such a constant, so the file is written by hand: what read_checkpoint_state
+  // reads before the model's constants, and a deviation that is not a number.
   const std::string bad_stats = (out / "bad_stats.h5").string();
-  save_checkpoint<float>(bad_stats, model, optimizer.get(), state);
+  {
+    Hdf5File file(bad_stats, Hdf5File::Mode::kCreate);
+    file.write<int64_t>("/format_version", {1}, {kCheckpointVersion});
+    for (const char* counter : {"/rng/seed", "/rng/offset", "/loader/epoch", "/loader/window", "/train/epoch", "/train/step"})
+      file.write<uint64_t>(counter, {1}, {1});
+    file.write<double>("/train/best_score", {1}, {1.0});
+    file.write<double>("/model/input_mean", {3}, {0.4, 0.5, 0.6});
+    file.write<double>("/model/input_std", {3}, {0.2, NAN, 0.2});
+    file.write_string("/config", state.config_text);
+    file.close();
+  }
   int status = 0;
   std::string output = cli(fmt::format("predict --checkpoint {} --sequence {} --out {}", bad_stats, sequence,
                                        (out / "p.txt").string()), &status);
   EXPECT_NE(status, 0) << output;
-  EXPECT_NE(output.find(bad_stats + ": /normalization/mean, /std of channel 1"), std::string::npos) << output;
+  EXPECT_NE(output.find(bad_stats + ": /model/input_mean, /model/input_std of channel 1 are 0.5 and nan"),
+            std::string::npos)
+      << output;
   // A pretrained encoder with an infinity.
   {
     Hdf5File file((out / "encoder.h5").string(), Hdf5File::Mode::kCreate);
@@ -700,9 +765,9 @@ TEST(Evaluation, PredictAndEvalMatchManualPerWindowForwardPasses) {
   const std::string checkpoint = (out / "run" / "last.h5").string();
   const Config config = load_config(kTinyConfig);
   MagicVO<float> model(testing::device(), config.model);
-  const TrainingState state = load_checkpoint<float>(checkpoint, model, nullptr);
+  load_checkpoint<float>(checkpoint, model, nullptr);
   NormalizationStats stats;
-  stats.mean = state.mean, stats.std = state.std;
+  stats.mean = model.input_mean(), stats.std = model.input_std();
   const KittiSequence sequence = open_sequence(dataset(), "01", true);
   const size_t pairs = sequence.frames() - 1, window = 5;  // 39 pairs: 7 windows and one more at the end
   const FrameSize size{config.model.input_width, config.model.input_height};

@@ -42,13 +42,9 @@ void write_checkpoint_file(Hdf5File& file, MagicVO<T>& model, Optimizer<T>* opti
   file.write<uint64_t>("/train/epoch", {1}, {state.epoch});
   file.write<uint64_t>("/train/step", {1}, {state.step});
   file.write<double>("/train/best_score", {1}, {state.best_score});
-  file.write<double>("/normalization/mean", {kFrameChannels}, {state.mean.begin(), state.mean.end()});
-  file.write<double>("/normalization/std", {kFrameChannels}, {state.std.begin(), state.std.end()});
+  for (const auto& constant : model.constants())
+    file.write<double>("/model/" + constant.name, {constant.values.size()}, constant.values);
   file.write<uint64_t>("/normalization/frames", {1}, {state.stats_frames});
-  const auto& pose_mean = model.head().output_mean();
-  const auto& pose_std = model.head().output_std();
-  file.write<double>("/normalization/pose_mean", {kPoseSize}, {pose_mean.begin(), pose_mean.end()});
-  file.write<double>("/normalization/pose_std", {kPoseSize}, {pose_std.begin(), pose_std.end()});
   if (state.motion_mean && state.motion_std) {
     file.write<double>("/motion/mean", {kPoseSize}, {state.motion_mean->begin(), state.motion_mean->end()});
     file.write<double>("/motion/std", {kPoseSize}, {state.motion_std->begin(), state.motion_std->end()});
@@ -68,7 +64,60 @@ uintmax_t checkpoint_bytes(MagicVO<T>& model, Optimizer<T>* optimizer, const Tra
   return elements * sizeof(T) + datasets * 2048 + state.config_text.size() + (uintmax_t(1) << 16);
 }
 
+// The file's format: 1 or 2 (kCheckpointVersion).
+int64_t read_checkpoint_format(const Hdf5File& file, const std::string& path) {
+  if (!file.exists("/format_version")) fail("checkpoint {}: not a MagicVO-CL checkpoint (no /format_version)", path);
+  const int64_t version = file.read_exactly<int64_t>("/format_version", {1})[0];
+  if (version != 1 && version != kCheckpointVersion)
+    fail("checkpoint {}: format version {}, this build reads versions 1 and {}", path, version, kCheckpointVersion);
+  return version;
+}
+
+// The model's constants in the file, checked, in MagicVO::constants' order: format 2 keeps them in
+// /model, format 1 beside it (without the pose's, in its first files: the identity, 0 and 1).
+std::vector<ModelConstant> read_model_constants(const Hdf5File& file, const std::string& path, int64_t version) {
+  struct Pair {
+    const char *mean, *std, *v1_mean, *v1_std, *element;
+    size_t size;
+    bool optional_in_v1;
+  };
+  const Pair pairs[] = {{"input_mean", "input_std", "/normalization/mean", "/normalization/std", "channel", kFrameChannels, false},
+                        {"pose_mean", "pose_std", "/normalization/pose_mean", "/normalization/pose_std", "component", kPoseSize, true}};
+  std::vector<ModelConstant> constants;
+  for (const Pair& p : pairs) {
+    const std::string mean_set = version == 1 ? p.v1_mean : std::string("/model/") + p.mean;
+    const std::string std_set = version == 1 ? p.v1_std : std::string("/model/") + p.std;
+    std::vector<double> mean(p.size, 0.0), deviation(p.size, 1.0);
+    if (!(version == 1 && p.optional_in_v1 && !file.exists(mean_set))) {
+      mean = file.read_exactly<double>(mean_set, {p.size});
+      deviation = file.read_exactly<double>(std_set, {p.size});
+    }
+    for (size_t k = 0; k < p.size; ++k)
+      if (!std::isfinite(mean[k]) || !std::isfinite(deviation[k]) || !(deviation[k] > 0))
+        fail("checkpoint {}: {}, {} of {} {} are {} and {}: they must be finite, the deviation positive", path,
+             mean_set, std_set, p.element, k, mean[k], deviation[k]);
+    constants.push_back({p.mean, mean});
+    constants.push_back({p.std, deviation});
+  }
+  return constants;
+}
+
 }  // namespace
+
+std::vector<ModelConstant> read_model_constants(const std::string& path) {
+  const Hdf5File file(path, Hdf5File::Mode::kRead);
+  return read_model_constants(file, path, read_checkpoint_format(file, path));
+}
+
+NormalizationStats input_normalization(const std::vector<ModelConstant>& constants, uint64_t frames) {
+  NormalizationStats stats;
+  for (const auto& c : constants) {
+    if (c.name == "input_mean") std::copy(c.values.begin(), c.values.end(), stats.mean.begin());
+    if (c.name == "input_std") std::copy(c.values.begin(), c.values.end(), stats.std.begin());
+  }
+  stats.frames = frames;
+  return stats;
+}
 
 template <typename T>
 void save_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* optimizer, const TrainingState& state) {
@@ -106,10 +155,7 @@ void save_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* o
 
 TrainingState read_checkpoint_state(const std::string& path) {
   const Hdf5File file(path, Hdf5File::Mode::kRead);
-  if (!file.exists("/format_version")) fail("checkpoint {}: not a MagicVO-CL checkpoint (no /format_version)", path);
-  const int64_t version = file.read_exactly<int64_t>("/format_version", {1})[0];
-  if (version != kCheckpointVersion)
-    fail("checkpoint {}: format version {}, this build reads version {}", path, version, kCheckpointVersion);
+  const int64_t version = read_checkpoint_format(file, path);
   TrainingState state;
   state.rng.seed = scalar<uint64_t>(file, "/rng/seed");
   state.rng.offset = scalar<uint64_t>(file, "/rng/offset");
@@ -118,15 +164,7 @@ TrainingState read_checkpoint_state(const std::string& path) {
   state.epoch = scalar<uint64_t>(file, "/train/epoch");
   state.step = scalar<uint64_t>(file, "/train/step");
   state.best_score = file.read_exactly<double>("/train/best_score", {1})[0];
-  const auto mean = file.read_exactly<double>("/normalization/mean", {kFrameChannels});
-  const auto deviation = file.read_exactly<double>("/normalization/std", {kFrameChannels});
-  for (size_t c = 0; c < kFrameChannels; ++c) {
-    if (!std::isfinite(mean[c]) || !std::isfinite(deviation[c]) || !(deviation[c] > 0))
-      fail("checkpoint {}: /normalization/mean, /std of channel {} are {} and {}: they must be finite, the deviation "
-           "positive",
-           path, c, mean[c], deviation[c]);
-    state.mean[c] = mean[c], state.std[c] = deviation[c];
-  }
+  read_model_constants(file, path, version);  // checked before anything is built from the file
   state.stats_frames = scalar<uint64_t>(file, "/normalization/frames");
   if (file.exists("/motion/mean")) {
     const auto motion_mean = file.read_exactly<double>("/motion/mean", {kPoseSize});
@@ -148,20 +186,11 @@ template <typename T>
 TrainingState load_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* optimizer) {
   TrainingState state = read_checkpoint_state(path);
   const Hdf5File file(path, Hdf5File::Mode::kRead);
-  load_state(file, "/model", model.state());
-  PoseVector pose_mean{0, 0, 0, 0, 0, 0}, pose_std{1, 1, 1, 1, 1, 1};
-  if (file.exists("/normalization/pose_mean")) {
-    const auto mean = file.read_exactly<double>("/normalization/pose_mean", {kPoseSize});
-    const auto deviation = file.read_exactly<double>("/normalization/pose_std", {kPoseSize});
-    for (size_t k = 0; k < kPoseSize; ++k)
-      if (!std::isfinite(mean[k]) || !std::isfinite(deviation[k]) || !(deviation[k] > 0))
-        fail("checkpoint {}: /normalization/pose_mean, /pose_std of component {} are {} and {}: they must be finite, "
-             "the deviation positive",
-             path, k, mean[k], deviation[k]);
-    std::copy(mean.begin(), mean.end(), pose_mean.begin());
-    std::copy(deviation.begin(), deviation.end(), pose_std.begin());
-  }
-  model.head().set_output_standardization(pose_mean, pose_std);
+  const int64_t version = read_checkpoint_format(file, path);
+  std::vector<std::string> constant_names;
+  for (const auto& constant : model.constants()) constant_names.push_back(constant.name);
+  load_state(file, "/model", model.state(), /*strict=*/true, version == 1 ? std::vector<std::string>{} : constant_names);
+  model.set_constants(read_model_constants(file, path, version));
   if (optimizer) {
     if (!file.exists("/optimizer/type")) fail("checkpoint {}: no optimizer state to resume from", path);
     const std::string type = file.read_string("/optimizer/type");

@@ -23,11 +23,11 @@ LoadedModel load_trained_model(const std::string& checkpoint, const std::string&
   LoadedModel loaded;
   const TrainingState state = read_checkpoint_state(checkpoint);
   loaded.config = parse_config(state.config_text, checkpoint + " (its /config)");
-  loaded.stats.mean = state.mean, loaded.stats.std = state.std, loaded.stats.frames = state.stats_frames;
   loaded.motion_mean = state.motion_mean;
   OpenModel<float> opened = open_model<float>(device, loaded.config, GemmChoice::kTrained);
   loaded.context = std::move(opened.context), loaded.model = std::move(opened.model);
   load_checkpoint<float>(checkpoint, *loaded.model, nullptr);
+  loaded.stats = input_normalization(loaded.model->constants(), state.stats_frames);
   return loaded;
 }
 

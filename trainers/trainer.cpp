@@ -209,6 +209,7 @@ class Trainer {
   NormalizationStats stats_;
   std::unique_ptr<Context> context_;
   std::unique_ptr<MagicVO<T>> model_;
+  StepBuffers<T> step_buffers_;  // training_step's, kept across steps
   ParameterList<T> trained_;
   std::unique_ptr<WindowLoader> loader_;
   std::unique_ptr<Optimizer<T>> optimizer_;
@@ -252,8 +253,8 @@ void Trainer<T>::open_data() {
   auto check_data = [&] {
     preflight_images(train_split_->sequences, d.root);
     if (validation_split_) preflight_images(validation_split_->sequences, d.root);
-    if (!options_.resume.empty())
-      stats_.mean = state_.mean, stats_.std = state_.std, stats_.frames = state_.stats_frames;
+    if (!options_.resume.empty())  // the model's own, as it trained with them
+      stats_ = input_normalization(read_model_constants(options_.resume), state_.stats_frames);
     else if (root_)
       stats_ = cached_stats(d.root, train_split_->sequences, size_, d.stats_every);
   };
@@ -305,7 +306,7 @@ void Trainer<T>::build_model() {
 template <typename T>
 void Trainer<T>::start_or_resume_state() {
   if (!options_.resume.empty()) {
-    load_checkpoint(options_.resume, *model_, optimizer_.get());  // with the head's output standardisation
+    load_checkpoint(options_.resume, *model_, optimizer_.get());  // with the model's constants
   } else {
     if (config_.model.standardize_pose) {
       PoseVector scale = motion_.std;
@@ -313,7 +314,8 @@ void Trainer<T>::start_or_resume_state() {
       model_->head().set_output_standardization(motion_.mean, scale);
     }
     state_.rng = RandomStream{config_.seed, 0};
-    state_.mean = stats_.mean, state_.std = stats_.std, state_.stats_frames = stats_.frames;
+    model_->set_input_normalization(stats_.mean, stats_.std);
+    state_.stats_frames = stats_.frames;
   }
   state_.config_text = config_to_yaml(config_);  // every key, with the command line's overrides
   state_.motion_mean = motion_.mean, state_.motion_std = motion_.std;  // so eval needs no training data
@@ -355,10 +357,9 @@ StepResult Trainer<T>::step(const Batch& batch) {
   const Tensor<T> frames = on_device(frame_shape, batch.frames);
   const Tensor<T> targets = on_device({batch.window_count, steps, kPoseSize}, batch.targets);
   RandomStream stream = state_.rng;
-  if (exchange_) stream.batch_first = batch.first_in_batch, stream.batch_total = batch.global_batch;
-  const StepResult result =
-      training_step(*model_, *optimizer_, frames, targets, stream, config_.loss, config_.clip, exchange_.get());
-  stream.batch_first = stream.batch_total = 0;
+  const BatchPlace place = exchange_ ? BatchPlace{batch.first_in_batch, batch.global_batch} : BatchPlace{};
+  const StepResult result = training_step(*model_, step_buffers_, *optimizer_, frames, targets, stream, config_.loss,
+                                          config_.clip, exchange_.get(), place);
   if (!result.non_finite.empty())
     fail("step {}: {} is not finite (tensor: {}); the update was not applied; stopping, {} is the last good checkpoint",
          state_.step + 1, result.non_finite == "loss" ? fmt::format("the loss ({})", result.loss) : "a gradient",

@@ -13,9 +13,9 @@ void save_state(Hdf5File& file, const std::string& group, const std::vector<Stat
 
 template <typename T>
 void load_state(const Hdf5File& file, const std::string& group, const std::vector<StateTensor<T>>& state,
-                bool strict) {
+                bool strict, const std::vector<std::string>& others) {
   std::string problems;
-  std::set<std::string> claimed;
+  std::set<std::string> claimed(others.begin(), others.end());
   for (const auto& s : state) {
     const std::string dataset = group + "/" + s.name;
     claimed.insert(s.name);
@@ -39,7 +39,9 @@ void load_state(const Hdf5File& file, const std::string& group, const std::vecto
 
 template void save_state<float>(Hdf5File&, const std::string&, const std::vector<StateTensor<float>>&);
 template void save_state<double>(Hdf5File&, const std::string&, const std::vector<StateTensor<double>>&);
-template void load_state<float>(const Hdf5File&, const std::string&, const std::vector<StateTensor<float>>&, bool);
-template void load_state<double>(const Hdf5File&, const std::string&, const std::vector<StateTensor<double>>&, bool);
+template void load_state<float>(const Hdf5File&, const std::string&, const std::vector<StateTensor<float>>&, bool,
+                                const std::vector<std::string>&);
+template void load_state<double>(const Hdf5File&, const std::string&, const std::vector<StateTensor<double>>&, bool,
+                                 const std::vector<std::string>&);
 
 }  // namespace magicvo

@@ -15,9 +15,10 @@ void save_state(Hdf5File& file, const std::string& group, const std::vector<Stat
 
 // Loads every tensor from `<group>/<name>`. Before touching any it checks them all and reports, in
 // one error, every name that is missing, every shape that differs, and (when `strict`) every
-// dataset in the group that no tensor claims.
+// dataset in the group that no tensor claims and that is not among `others` (the datasets a caller
+// reads from the group itself).
 template <typename T>
 void load_state(const Hdf5File& file, const std::string& group, const std::vector<StateTensor<T>>& state,
-                bool strict = true);
+                bool strict = true, const std::vector<std::string>& others = {});
 
 }  // namespace magicvo

@@ -1,5 +1,8 @@
 #include "model/magicvo.hpp"
 
+#include <algorithm>
+#include <cmath>
+
 #include "core/error.hpp"
 #include "runtime/launch.hpp"
 
@@ -50,6 +53,45 @@ void MagicVO<T>::append_state(std::vector<StateTensor<T>>& state) {
   encoder_.append_state(state);
   lstm_.append_state(state);
   head_.append_state(state);
+}
+
+template <typename T>
+void MagicVO<T>::set_input_normalization(const ChannelArray& mean, const ChannelArray& std) {
+  for (size_t c = 0; c < mean.size(); ++c)
+    if (!std::isfinite(mean[c]) || !std::isfinite(std[c]) || !(std[c] > 0))
+      fail("model: input_mean, input_std of channel {} are {} and {}: they must be finite, the deviation positive", c,
+           mean[c], std[c]);
+  input_mean_ = mean, input_std_ = std;
+}
+
+template <typename T>
+std::vector<ModelConstant> MagicVO<T>::constants() const {
+  const auto& pose_mean = head_.output_mean();
+  const auto& pose_std = head_.output_std();
+  return {{"input_mean", {input_mean_.begin(), input_mean_.end()}},
+          {"input_std", {input_std_.begin(), input_std_.end()}},
+          {"pose_mean", {pose_mean.begin(), pose_mean.end()}},
+          {"pose_std", {pose_std.begin(), pose_std.end()}}};
+}
+
+template <typename T>
+void MagicVO<T>::set_constants(const std::vector<ModelConstant>& constants) {
+  std::vector<ModelConstant> wanted = this->constants();
+  for (auto& w : wanted) {
+    const auto found = std::find_if(constants.begin(), constants.end(), [&](const ModelConstant& c) { return c.name == w.name; });
+    if (found == constants.end()) fail("model: constant '{}' is not given", w.name);
+    if (found->values.size() != w.values.size())
+      fail("model: constant '{}' has {} values, the model's {}", w.name, found->values.size(), w.values.size());
+    w.values = found->values;
+  }
+  ChannelArray mean, std;
+  std::copy(wanted[0].values.begin(), wanted[0].values.end(), mean.begin());
+  std::copy(wanted[1].values.begin(), wanted[1].values.end(), std.begin());
+  set_input_normalization(mean, std);
+  PoseVector pose_mean, pose_std;
+  std::copy(wanted[2].values.begin(), wanted[2].values.end(), pose_mean.begin());
+  std::copy(wanted[3].values.begin(), wanted[3].values.end(), pose_std.begin());
+  head_.set_output_standardization(pose_mean, pose_std);
 }
 
 template <typename T>

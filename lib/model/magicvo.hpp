@@ -3,8 +3,10 @@
 // features (B, T, F) -> Bi-LSTM -> dropout -> pose head -> (B, T, 6) relative poses
 // (translation, then Euler angles). Parameter names are those of the PyTorch module the project's
 // scripts build (conv1.0.weight ..., lstm.weight_ih_l0 ..., fc.0.weight ...), in that order.
+#include <array>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "layers/dropout.hpp"
 #include "layers/lstm.hpp"
@@ -34,6 +36,12 @@ inline std::string architecture_name(const ModelConfig& config) {
   return config.encoder.batch_norm && !config.lstm_bidirectional && config.head_hidden == 0 ? "DeepVO" : "MagicVO";
 }
 
+// One of a model's constants (MagicVO::constants): a name and its values, in double.
+struct ModelConstant {
+  std::string name;
+  std::vector<double> values;
+};
+
 template <typename T>
 class MagicVO final : public Module<T> {
  public:
@@ -52,17 +60,25 @@ class MagicVO final : public Module<T> {
   void init_default(uint64_t seed);
   void init_default(HostRandom& random) override;
   void zero_grad();
+  // The input normalisation the model's frames are made with, per channel: (x - mean) / std, which
+  // the loaders apply on the host (datasets/preprocess). The identity (0, 1) until set; every std
+  // must be positive and every value finite.
+  using ChannelArray = std::array<double, 3>;
+  void set_input_normalization(const ChannelArray& mean, const ChannelArray& std);
+  const ChannelArray& input_mean() const { return input_mean_; }
+  const ChannelArray& input_std() const { return input_std_; }
+
+  // The model's constants beside its parameters and buffers, under the PyTorch export's names:
+  // input_mean, input_std (3 each) and the head's pose_mean, pose_std (6 each). Kept in double,
+  // as computed, so that a saved model normalises with exactly the values it trained with
+  // (checkpoints write them as /model/<name>, in double).
+  std::vector<ModelConstant> constants() const;
+  // Sets the constants by name: each of constants() once, of its size.
+  void set_constants(const std::vector<ModelConstant>& constants);
+
   // A frozen encoder keeps its weights and statistics: it runs in evaluation mode, and backward
   // stops at its output (and saves its cost).
   void set_encoder_frozen(bool frozen) { encoder_frozen_ = frozen; }
-
-  // A training step's own buffers, kept with the model so that a step allocates nothing after the
-  // first (trainers/training_step.cpp sizes them).
-  struct StepBuffers {
-    Tensor<T> dpose, loss_terms, control;
-    SquareSums<T> square_sums;
-  };
-  StepBuffers& step_buffers() { return step_buffers_; }
 
   Shape output_shape(const Shape& frames) const override;  // (B, T+1, C, H, W) -> (B, T, 6)
   const Tensor<T>& forward(const Tensor<T>& frames, const Pass& pass) override;
@@ -86,7 +102,7 @@ class MagicVO final : public Module<T> {
   GradientsReady<T> ready_;
   Tensor<T> pairs_, dfeatures_, dlstm_;
   Tensor<T> poses_;  // the head's output viewed as (B, T, 6)
-  StepBuffers step_buffers_;
+  ChannelArray input_mean_{0, 0, 0}, input_std_{1, 1, 1};
 };
 
 // The loss of the paper's equation 5: mean over batch and time of |t_hat - t|^2 + w |phi_hat - phi|^2.
