@@ -476,6 +476,27 @@ TEST(Inputs, BenchMemoryRefusesWhatTheHostCannotHold) {
   EXPECT_NE(r.output.find("of host memory"), std::string::npos) << r.output;
 }
 
+// The benchmarks refuse what they cannot measure, by option and before they start: a batch of no
+// windows, an encoder wider than any device holds (it overflowed the size of a tensor), and a
+// baseline script that is not there (bench step printed the script's failure and exited 0).
+TEST(Inputs, TheBenchmarksRefuseWhatTheyCannotMeasure) {
+  Result r = magicvo("bench lstm --batch 4,0 --input 8 --hidden 4 --layers 1 --steps 2");
+  EXPECT_NE(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("--batch"), std::string::npos) << r.output;
+  r = magicvo("bench encoder --width-multiplier 1e30 --height 64 --width 64");
+  EXPECT_NE(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("encoder: width multiplier 1e+30 is outside (0, 64]"), std::string::npos) << r.output;
+  EXPECT_NE(testing::error_of([] { parse_config("model:\n  encoder_width: 100\n", "w.yaml"); })
+                .find("model.encoder_width = 100 is outside [1e-06, 64]"),
+            std::string::npos);
+  const std::string missing = (scratch("bench-inputs") / "no-such-script.py").string();
+  r = magicvo(fmt::format("bench step --config {}/configs/tiny.yaml --torch-script {} --batch 1 --steps 1 --repeats 1",
+                          MAGICVO_SOURCE_DIR, missing));
+  EXPECT_NE(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("--torch-script " + missing + ": cannot read it"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("profiled step"), std::string::npos) << "refused before the step ran:\n" << r.output;
+}
+
 // A frame cache the host cannot hold is refused before the first frame; a CPU device's memory
 // is checked against what the host has available, not the most of the RAM that PoCL reports.
 TEST(Inputs, MemoryTheHostCannotGiveIsRefusedByName) {

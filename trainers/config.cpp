@@ -186,7 +186,7 @@ void for_each_key(C& c, Keys&& keys) {
   keys.count("model.frame_channels", c.model.frame_channels, kFixed, kFrameChannels, kFrameChannels);  // RGB frames
   keys.count("model.input_height", c.model.input_height, kFixed, 1, 16384);
   keys.count("model.input_width", c.model.input_width, kFixed, 1, 16384);
-  keys.number("model.encoder_width", c.model.encoder.width_multiplier, kFixed, 1e-6);
+  keys.number("model.encoder_width", c.model.encoder.width_multiplier, kFixed, 1e-6, 64);  // the encoder's limit
   keys.flag("model.encoder_conv6_1", c.model.encoder.conv6_1, kFixed);
   keys.flag("model.encoder_final_activation", c.model.encoder.final_activation, kFixed);
   keys.flag("model.encoder_batch_norm", c.model.encoder.batch_norm, kFixed);

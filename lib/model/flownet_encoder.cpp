@@ -21,7 +21,12 @@ constexpr LayerSpec kFlowNetS[] = {
 
 template <typename T>
 FlowNetEncoder<T>::FlowNetEncoder(Context& context, const EncoderConfig& config) : context_(&context), config_(config) {
-  if (!(config.width_multiplier > 0)) fail("encoder: width multiplier must be positive, got {}", config.width_multiplier);
+  // FlowNetS's widest layer (1024 channels) times 64: far past any device's memory, and every
+  // layer's channel count then fits the kernels' int arguments.
+  constexpr double kMaxWidthMultiplier = 64;
+  if (!(config.width_multiplier > 0) || !(config.width_multiplier <= kMaxWidthMultiplier))
+    fail("encoder: width multiplier {} is outside (0, {}] (FlowNetS's channels times it)", config.width_multiplier,
+         kMaxWidthMultiplier);
   const size_t count = config.conv6_1 ? 10 : 9;
   size_t in_channels = config.input_channels;
   for (size_t i = 0; i < count; ++i) {

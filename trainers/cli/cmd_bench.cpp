@@ -44,7 +44,7 @@ void add_bench_command(CLI::App& app) {
   lstm_command->add_option("--hidden", lstm_options->hidden, "units per direction")->check(positive());
   lstm_command->add_option("--layers", lstm_options->layers, "stacked layers")->check(positive());
   lstm_command->add_option("--steps", lstm_options->steps, "sequence length T")->check(positive());
-  lstm_command->add_option("--batch", lstm_options->batches, "batch sizes to measure")->delimiter(',');
+  lstm_command->add_option("--batch", lstm_options->batches, "batch sizes to measure")->delimiter(',')->check(positive());
   lstm_command->callback([lstm_options] { bench_lstm(*lstm_options); });
 
   auto* step_command = bench->add_subcommand("step", "One full training step, beside PyTorch's time for it");

@@ -16,7 +16,9 @@
 
 #include "blas/gemm.hpp"
 #include "trainers/config.hpp"
+#include "core/error.hpp"
 #include "core/process.hpp"
+#include "io/input_file.hpp"
 #include "trainers/training_step.hpp"
 #include "optim/optimizer.hpp"
 #include "trainers/torch_baseline.hpp"
@@ -204,12 +206,16 @@ std::string measure_torch_step(const StepBenchOptions& o, const Config& config, 
 // the per-stage profile on (runtime/profile.hpp), whose stages wait for the device at each end.
 void bench_step(const StepBenchOptions& o) {
   const Config config = load_config(o.config);
+  if (!o.skip_torch) check_regular_input(o.torch_script, "--torch-script");  // before the minutes of our own step
   nlohmann::json report;
   const StepMeasurement measured = measure_step(o, config, report);
   report_step(o, measured, report);
   const std::string why = o.skip_torch ? "--no-torch" : measure_torch_step(o, config, measured.seconds, report);
   if (!why.empty()) report["pytorch"] = {{"measured", false}, {"why", why}};
   if (o.json) fmt::print("{}\n", report.dump(2));
+  // A baseline that ran and failed is an error (a missing PyTorch is said above, and is not).
+  if (why.rfind("the script failed", 0) == 0)
+    fail("bench step: PyTorch's baseline {}: {} (its output is above; --no-torch skips it)", why, o.torch_script);
 }
 
 }  // namespace magicvo::cli
