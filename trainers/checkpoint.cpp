@@ -104,11 +104,6 @@ std::vector<ModelConstant> read_model_constants(const Hdf5File& file, const std:
 
 }  // namespace
 
-std::vector<ModelConstant> read_model_constants(const std::string& path) {
-  const Hdf5File file(path, Hdf5File::Mode::kRead);
-  return read_model_constants(file, path, read_checkpoint_format(file, path));
-}
-
 NormalizationStats input_normalization(const std::vector<ModelConstant>& constants, uint64_t frames) {
   NormalizationStats stats;
   for (const auto& c : constants) {
@@ -164,7 +159,7 @@ TrainingState read_checkpoint_state(const std::string& path) {
   state.epoch = scalar<uint64_t>(file, "/train/epoch");
   state.step = scalar<uint64_t>(file, "/train/step");
   state.best_score = file.read_exactly<double>("/train/best_score", {1})[0];
-  read_model_constants(file, path, version);  // checked before anything is built from the file
+  state.model_constants = read_model_constants(file, path, version);  // checked before anything is built from the file
   state.stats_frames = scalar<uint64_t>(file, "/normalization/frames");
   if (file.exists("/motion/mean")) {
     const auto motion_mean = file.read_exactly<double>("/motion/mean", {kPoseSize});
@@ -190,7 +185,7 @@ TrainingState load_checkpoint(const std::string& path, MagicVO<T>& model, Optimi
   std::vector<std::string> constant_names;
   for (const auto& constant : model.constants()) constant_names.push_back(constant.name);
   load_state(file, "/model", model.state(), /*strict=*/true, version == 1 ? std::vector<std::string>{} : constant_names);
-  model.set_constants(read_model_constants(file, path, version));
+  model.set_constants(state.model_constants);
   if (optimizer) {
     if (!file.exists("/optimizer/type")) fail("checkpoint {}: no optimizer state to resume from", path);
     const std::string type = file.read_string("/optimizer/type");

@@ -21,6 +21,7 @@
 #include <limits>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include "core/philox.hpp"
 #include "datasets/preprocess.hpp"
@@ -38,6 +39,9 @@ struct TrainingState {
   RandomStream rng;
   double best_score = std::numeric_limits<double>::infinity();
   uint64_t stats_frames = 0;
+  // The model's constants as the file holds them (MagicVO::constants), checked: finite, and every
+  // deviation positive. Read once here; load_checkpoint gives them to the model.
+  std::vector<ModelConstant> model_constants;
   // The training split's relative motion, as PoseVector (tx, ty, tz, rx, ry, rz).
   std::optional<PoseVector> motion_mean, motion_std;
   std::string config_text;
@@ -53,10 +57,7 @@ TrainingState load_checkpoint(const std::string& path, MagicVO<T>& model, Optimi
 // The state and configuration alone, to build the model a checkpoint holds.
 TrainingState read_checkpoint_state(const std::string& path);
 
-// The model's constants a checkpoint holds (format 2's /model/..., format 1's /normalization/...),
-// each checked: finite, and every deviation positive.
-std::vector<ModelConstant> read_model_constants(const std::string& path);
-// The input normalisation among them, as the loaders take it (frames: the training state's).
+// The input normalisation among a model's constants, as the loaders take it (frames: the training state's).
 NormalizationStats input_normalization(const std::vector<ModelConstant>& constants, uint64_t frames = 0);
 
 }  // namespace magicvo

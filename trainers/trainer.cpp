@@ -254,7 +254,7 @@ void Trainer<T>::open_data() {
     preflight_images(train_split_->sequences, d.root);
     if (validation_split_) preflight_images(validation_split_->sequences, d.root);
     if (!options_.resume.empty())  // the model's own, as it trained with them
-      stats_ = input_normalization(read_model_constants(options_.resume), state_.stats_frames);
+      stats_ = input_normalization(state_.model_constants, state_.stats_frames);
     else if (root_)
       stats_ = cached_stats(d.root, train_split_->sequences, size_, d.stats_every);
   };
