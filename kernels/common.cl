@@ -34,3 +34,25 @@ inline void tree_sum(local real* scratch, const int lid, const int size) {
   }
 #endif
 }
+
+// x / d, and x % d through *remainder (d > 0): one division and a multiply-subtract, the same numbers
+// as the two operators (C's division truncates, so x - (x / d) * d is x % d for any sign). Where a
+// kernel needs both, it takes them from here: clang turns a `/` and a `%` of the same operands into a
+// pair whose operand it wraps in LLVM's `freeze`, an instruction Oclgrind 21.10's uninitialised-value
+// check cannot run (it abandons the work-item: docs/testing.md, tests/scripts/oclgrind_freeze.c).
+inline int divide(const int x, const int d, int* remainder) {
+  const int quotient = x / d;
+  *remainder = x - quotient * d;
+  return quotient;
+}
+
+// The sum of a real16's lanes in a fixed pairwise tree, (((s0 + s1) + (s2 + s3)) + ...) + (...).
+// The lanes go through a private array (vstore16) rather than .s0 ... .sf: from those, clang's
+// vector combining forms shuffles with undefined lanes, on which Oclgrind 21.10's uninitialised-value
+// check crashes (docs/testing.md, tests/scripts/oclgrind_shuffle.c). PoCL compiles both alike.
+inline real sum_lanes16(const real16 v) {
+  real l[16];
+  vstore16(v, 0, l);
+  return (((l[0] + l[1]) + (l[2] + l[3])) + ((l[4] + l[5]) + (l[6] + l[7]))) +
+         (((l[8] + l[9]) + (l[10] + l[11])) + ((l[12] + l[13]) + (l[14] + l[15])));
+}

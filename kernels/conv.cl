@@ -13,12 +13,10 @@ kernel void im2col(const int channels, const int height, const int width, const 
   // the padding are found as two ranges, so the copy loop tests nothing per element.
   const int ow0 = get_global_id(0) * 16, oh = get_global_id(1);
   const int rows = channels * KSIZE * KSIZE;
-  const int row = get_global_id(2) % rows;  // (c*K + kh)*K + kw
-  const int image = get_global_id(2) / rows;
+  int row, kw, kh;  // row = (c*K + kh)*K + kw
+  const int image = divide(get_global_id(2), rows, &row);
   if (ow0 >= out_width || oh >= out_height || image >= images) return;
-  const int kw = row % KSIZE;
-  const int kh = (row / KSIZE) % KSIZE;
-  const int c = row / (KSIZE * KSIZE);
+  const int c = divide(divide(row, KSIZE, &kw), KSIZE, &kh);
   const int h = oh * STRIDE - PAD + kh;
   const int out_area = out_height * out_width;
   global real* out = col + col_offset + (row * images + image) * out_area + oh * out_width;
@@ -46,8 +44,9 @@ kernel void col2im(const int channels, const int height, const int width, const 
                    const int dx_offset) {
   const int q0 = get_global_id(0) * 16;
   const int h = get_global_id(1);
-  const int phase = get_global_id(2) % STRIDE, plane = get_global_id(2) / STRIDE;
-  const int c = plane % channels, image = plane / channels;
+  int phase, c;
+  const int plane = divide(get_global_id(2), STRIDE, &phase);
+  const int image = divide(plane, channels, &c);
   const int phase_width = (width - phase + STRIDE - 1) / STRIDE;  // the w of this phase
   if (q0 >= phase_width || h >= height || image >= images) return;
   const int count = min(16, phase_width - q0);
@@ -59,15 +58,18 @@ kernel void col2im(const int channels, const int height, const int width, const 
   for (int j = 0; j < 16; ++j) sum[j] = 0;
   for (int kh = 0; kh < KSIZE; ++kh) {
     const int h_numerator = h + PAD - kh;
-    if (h_numerator < 0 || h_numerator % STRIDE != 0 || h_numerator / STRIDE >= out_height) continue;
-    const int oh = h_numerator / STRIDE;
+    int h_rest;
+    const int oh = divide(h_numerator, STRIDE, &h_rest);
+    if (h_numerator < 0 || h_rest != 0 || oh >= out_height) continue;
 #pragma unroll
     for (int kw = 0; kw < KSIZE; ++kw) {
       const int w_numerator = phase + PAD - kw;  // + q*STRIDE: divisible by STRIDE or not for every q alike
-      if (w_numerator % STRIDE != 0) continue;
+      int w_rest;
+      const int w_quotient = divide(w_numerator, STRIDE, &w_rest);
+      if (w_rest != 0) continue;
       global const real* line = dcol + ((c * KSIZE + kh) * KSIZE + kw) * row_stride + oh * out_width;
       for (int j = 0; j < count; ++j) {
-        const int ow = q0 + j + w_numerator / STRIDE;
+        const int ow = q0 + j + w_quotient;
         const bool hit = ow >= 0 && ow < out_width;
         const real value = line[hit ? ow : 0];
         sum[j] += hit ? value : (real)0;
@@ -120,7 +122,8 @@ kernel void conv_direct_forward(const int channels, const int padded_height, con
                                 const int weight_t_offset, global real* y, const int y_offset) {
   const int block = get_global_id(0);
   const int ow0 = get_global_id(1) * OUT_TILE;
-  const int oh = get_global_id(2) % out_height, image = get_global_id(2) / out_height;
+  int oh;
+  const int image = divide(get_global_id(2), out_height, &oh);
   if (block * VEC >= out_channels || ow0 >= out_width || image >= images) return;
   realv sum[OUT_TILE];
 #pragma unroll
@@ -179,7 +182,8 @@ kernel void conv_direct_weight_grad(const int channels, const int padded_height,
                                     const int x_offset, global const real* dz_t, const int dz_t_offset,
                                     global real* partial, const int partial_offset) {
   const int block = get_global_id(0);
-  const int c = get_global_id(1) / KSIZE, kh = get_global_id(1) % KSIZE;
+  int kh;
+  const int c = divide(get_global_id(1), KSIZE, &kh);
   const int image = get_global_id(2);
   if (block * VEC >= out_channels || c >= channels) return;
   const int blocks = out_channels / VEC;
@@ -213,8 +217,9 @@ kernel void conv_direct_input_grad(const int channels, const int height, const i
                                    const int weight_x_offset, global real* dx, const int dx_offset) {
   const int block = get_global_id(0);
   const int q0 = get_global_id(1) * OUT_TILE;
-  const int phase = get_global_id(2) % STRIDE, row = get_global_id(2) / STRIDE;
-  const int h = row % height, image = row / height;
+  int phase, h;
+  const int row = divide(get_global_id(2), STRIDE, &phase);
+  const int image = divide(row, height, &h);
   if (block * VEC >= channels || image >= images || q0 * STRIDE + phase >= width) return;
   const int blocks = channels / VEC;
   realv sum[OUT_TILE];
@@ -224,15 +229,19 @@ kernel void conv_direct_input_grad(const int channels, const int height, const i
     global const real* plane = dz + dz_offset + (image * out_channels + o) * out_height * dz_width + dz_left + q0;
     for (int kh = 0; kh < KSIZE; ++kh) {
       const int h_numerator = h + PAD - kh;
-      if (h_numerator < 0 || h_numerator % STRIDE != 0 || h_numerator / STRIDE >= out_height) continue;
-      global const real* line = plane + (h_numerator / STRIDE) * dz_width;
+      int h_rest;
+      const int oh = divide(h_numerator, STRIDE, &h_rest);
+      if (h_numerator < 0 || h_rest != 0 || oh >= out_height) continue;
+      global const real* line = plane + oh * dz_width;
       global const real* w_row = weight_x + weight_x_offset + (o * KSIZE + kh) * KSIZE * channels;
 #pragma unroll
       for (int kw = 0; kw < KSIZE; ++kw) {
         const int w_numerator = phase + PAD - kw;  // exact division when it is a multiple of STRIDE
-        if (w_numerator % STRIDE != 0) continue;
+        int w_rest;
+        const int w_quotient = divide(w_numerator, STRIDE, &w_rest);
+        if (w_rest != 0) continue;
         const realv weight = LOADV(kw * blocks + block, w_row);
-        global const real* at = line + w_numerator / STRIDE;
+        global const real* at = line + w_quotient;
 #pragma unroll
         for (int j = 0; j < OUT_TILE; ++j) sum[j] += weight * at[j];
       }

@@ -45,8 +45,7 @@ kernel __attribute__((reqd_work_group_size(REDUCE_GROUP, 1, 1))) void sum_square
     sum += v * v;
   }
 #endif
-  real s = (((sum.s0 + sum.s1) + (sum.s2 + sum.s3)) + ((sum.s4 + sum.s5) + (sum.s6 + sum.s7))) +
-           (((sum.s8 + sum.s9) + (sum.sa + sum.sb)) + ((sum.sc + sum.sd) + (sum.se + sum.sf)));
+  real s = sum_lanes16(sum);
   if (group_in_tensor == 0)  // the last n % 16 elements
     for (int i = vectors * 16 + lid; i < n; i += REDUCE_GROUP) s += base[i] * base[i];
   scratch[lid] = s;

@@ -47,9 +47,7 @@ kernel __attribute__((reqd_work_group_size(SKINNY_GROUP, 1, 1))) void skinny_nt(
   }
 #pragma unroll
   for (int i = 0; i < ROWS; ++i) {
-    const real16 s = acc[i];
-    real sum = (((s.s0 + s.s1) + (s.s2 + s.s3)) + ((s.s4 + s.s5) + (s.s6 + s.s7))) +
-               (((s.s8 + s.s9) + (s.sa + s.sb)) + ((s.sc + s.sd) + (s.se + s.sf)));
+    real sum = sum_lanes16(acc[i]);
     if (lid == 0)  // the last k % 16 terms
       for (int kk = vectors * 16; kk < k; ++kk) sum += A[i * lda + kk] * Bj[kk];
     scratch[i * SKINNY_GROUP + lid] = sum;

@@ -1,17 +1,19 @@
 #!/usr/bin/env bash
 # The second OpenCL implementation: Oclgrind (Debian's `oclgrind`), a simulator that checks every
-# work-item's memory accesses. Under `oclgrind --data-races --check-api` (and --uninitialized where
-# its reports are diagnosed, below):
+# work-item's memory accesses. Under `oclgrind --data-races --uninitialized --check-api`:
 #   - every layer's gradient check, in double (encoder_small for the encoder: the full case takes
 #     over 15 minutes there);
 #   - a tiny model's training steps with a small GPU's limits (--max-wgsize 64,
 #     --local-mem-size 16384), a resume without them, and eval.
 # Each run writes its own log; the lane fails if a log holds anything (a report) or a run fails.
-# Oclgrind presents itself as a GPU, so gemm.backend auto takes CLBlast there, as on a GPU.
-# --uninitialized: clean for bias_leaky_relu, linear, head and dropout. For the rest docs/testing.md
-# lists what it reports and why it is not on yet: Oclgrind 21.10's plugin aborts on LLVM's `freeze`
-# instruction (im2col and others; the convolutions then compute garbage), and reports in lstm,
-# batch_norm and conv kernels that are not diagnosed yet.
+# Oclgrind's device type has both the CPU and the GPU bit, so gemm.backend auto takes the host's
+# BLAS there (through mapped buffers), as on PoCL. CLBlast's kernels (a GPU's GEMMs) are not in
+# the lane: the small-GPU run with MAGICVO_GEMM_BACKEND=clblast was clean too, but took 399 s
+# against about 90; test.sh's second pass runs them on PoCL with work-groups of 64.
+# Oclgrind 21.10's faults that the library works around there (docs/testing.md, with their
+# reproductions in tests/scripts/oclgrind_*.c): its uninitialised-value shadow is replaced at each
+# host write or write-only map by one of that write's size, and a new buffer keeps the shadow of the
+# released one whose slot it takes; and it cannot run LLVM's `freeze`.
 # Usage: scripts/oclgrind.sh [build dir]; MAGICVO_OCLGRIND_LOGS=DIR keeps the logs there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -22,18 +24,15 @@ work=$(mktemp -d "${TMPDIR:-/tmp}/magicvo-oclgrind.XXXXXX")
 trap 'rm -rf "$work"' EXIT
 logs=${MAGICVO_OCLGRIND_LOGS:-$work/logs}
 mkdir -p "$logs"
-checks=(--data-races --check-api)
+checks=(--data-races --uninitialized --check-api)
 failed=0
 
-# run NAME [--uninitialized] [--limits] command...: the command under Oclgrind, its output in
-# NAME.out, Oclgrind's reports in NAME.log.
+# run NAME [--limits] command...: the command under Oclgrind, its output in NAME.out, Oclgrind's
+# reports in NAME.log. --limits: a small GPU's (work-groups of at most 64, 16 KiB of local memory).
 run() {
   local name=$1; shift
   local extra=()
-  while [ "${1:-}" = --uninitialized ] || [ "${1:-}" = --limits ]; do
-    if [ "$1" = --limits ]; then extra+=(--max-wgsize 64 --local-mem-size 16384); else extra+=(--uninitialized); fi
-    shift
-  done
+  if [ "${1:-}" = --limits ]; then extra+=(--max-wgsize 64 --local-mem-size 16384); shift; fi
   local start=$SECONDS
   if ! oclgrind "${checks[@]}" "${extra[@]}" --log "$logs/$name.log" "$@" > "$logs/$name.out" 2>&1; then
     echo "oclgrind: $name FAILED (exit status; its output: $logs/$name.out)"; tail -20 "$logs/$name.out"; failed=1
@@ -58,16 +57,13 @@ esac
 gradient_checks() {
   for layer in $layers; do
     [ "$layer" = encoder ] && continue  # encoder_small stands for it
-    case $layer in
-      bias_leaky_relu|linear|head|dropout) run "gradcheck-$layer" --uninitialized "$MAGICVO" gradcheck --layer "$layer" ;;
-      *) run "gradcheck-$layer" "$MAGICVO" gradcheck --layer "$layer" ;;
-    esac
+    run "gradcheck-$layer" "$MAGICVO" gradcheck --layer "$layer"
   done
   return $failed
 }
 
-# A tiny model: two short sequences, two steps with a small GPU's limits (work-groups of at most
-# 64, 16 KiB of local memory), a resume for two more without them, eval.
+# A tiny model: two short sequences, two steps with a small GPU's limits, a resume for two more
+# without them, eval.
 training_runs() {
   run train-small-gpu --limits "$MAGICVO" train --quiet --config "$config" --out "$work/run" --max-steps 2
   run resume "$MAGICVO" train --quiet --config "$config" --out "$work/run" --max-steps 2 --resume "$work/run/last.h5"

@@ -186,6 +186,57 @@ TEST(Gemm, BadArgumentsNameTheRoutineAndOperand) {
 namespace magicvo {
 namespace {
 
+// BLAS's contract for beta = 0: C is written, never read, so a fresh buffer may hold anything (NaNs
+// included: 0 * NaN is NaN). Every shape of kCases and the LSTM's recurrent update (rows far apart,
+// ending at the buffer's end), on each backend the device offers, over C filled with NaN: every
+// element must equal the product (within the dot-product bound of the file's head), and the padding
+// between rows must still hold its NaNs.
+TEST(Gemm, BetaZeroNeverReadsC) {
+  RuntimeOptions options = runtime_options();
+  options.gemm_backend = "";
+  const ScopedRuntimeOptions backend_under_test(options);
+  std::vector<GemmBackend> backends = {GemmBackend::kClblast};
+  if (testing::device().info().is_cpu) backends.push_back(GemmBackend::kHost);
+  std::vector<GemmCase> cases = kCases;
+  cases.push_back({2, 12, 3, false, true});
+  cases.push_back({8, 12, 6, false, true});
+  for (GemmBackend backend : backends) {
+    Context context(testing::device().info());
+    set_gemm_backend(context, backend);
+    for (const GemmCase& g : cases) {
+      const size_t a_rows = g.transpose_a ? g.k : g.m, a_cols = g.transpose_a ? g.m : g.k;
+      const size_t b_rows = g.transpose_b ? g.n : g.k, b_cols = g.transpose_b ? g.k : g.n;
+      const size_t ldc = g.n + 5;
+      const auto a_host = testing::random_values<float>(a_rows * a_cols, 21);
+      const auto b_host = testing::random_values<float>(b_rows * b_cols, 22);
+      auto a = Tensor<float>::from_host(context, {a_host.size()}, a_host);
+      auto b = Tensor<float>::from_host(context, {b_host.size()}, b_host);
+      Tensor<float> c(context, {(g.m - 1) * ldc + g.n});
+      c.fill(std::numeric_limits<float>::quiet_NaN());
+      gemm<float>(g.transpose_a ? Transpose::kYes : Transpose::kNo, g.transpose_b ? Transpose::kYes : Transpose::kNo,
+                  g.m, g.n, g.k, 1.0f, a, a_cols, b, b_cols, 0.0f, c, ldc);
+      const auto got = c.download();
+      RowMatrix op_a = stored(a_host, 0, a_rows, a_cols, a_cols), op_b = stored(b_host, 0, b_rows, b_cols, b_cols);
+      if (g.transpose_a) op_a.transposeInPlace();
+      if (g.transpose_b) op_b.transposeInPlace();
+      const RowMatrix expected = op_a * op_b, magnitude = op_a.cwiseAbs() * op_b.cwiseAbs();
+      size_t wrong = 0, padding_written = 0;
+      for (size_t r = 0; r < g.m; ++r) {
+        for (size_t col = 0; col < g.n; ++col) {
+          const double bound = (g.k + 2) * (std::numeric_limits<float>::epsilon() / 2) * magnitude(r, col) +
+                               std::numeric_limits<float>::min();
+          if (!(std::abs(got[r * ldc + col] - expected(r, col)) <= bound)) ++wrong;
+        }
+        for (size_t col = g.n; col < ldc && r + 1 < g.m; ++col)
+          if (!std::isnan(got[r * ldc + col])) ++padding_written;
+      }
+      EXPECT_EQ(wrong, 0u) << g.m << "x" << g.n << "x" << g.k << " ta " << g.transpose_a << " tb " << g.transpose_b
+                           << " on " << (backend == GemmBackend::kHost ? "host" : "clblast");
+      EXPECT_EQ(padding_written, 0u) << g.m << "x" << g.n << "x" << g.k;
+    }
+  }
+}
+
 // gemm.backend: auto means the host's BLAS on a CPU device and CLBlast elsewhere; a context keeps
 // what it was set to; the runtime option ($MAGICVO_GEMM_BACKEND) overrides both; a wrong name is refused.
 TEST(GemmBackend, AutoSettingAndEnvironment) {

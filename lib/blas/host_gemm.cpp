@@ -141,7 +141,10 @@ void host_gemm(bool ta, bool tb, size_t m, size_t n, size_t k, T alpha, const Te
   };
   Mapped mc{&queue, &c.buffer()}, ma{&queue, &a.buffer()}, mb{&queue, &b.buffer()};
   try {
-    mc.pointer = map(c, c_extent, beta == T(0) ? CL_MAP_WRITE : CL_MAP_READ | CL_MAP_WRITE);
+    // C is only written when beta is 0, but where writes_whole_buffers() (Oclgrind) a map for writing
+    // alone replaces the buffer's shadow by one of the mapped part's size, so C is mapped for both.
+    const bool write_only = beta == T(0) && !context.writes_whole_buffers();
+    mc.pointer = map(c, c_extent, write_only ? CL_MAP_WRITE : CL_MAP_READ | CL_MAP_WRITE);
     ma.pointer = map(a, a_extent, CL_MAP_READ);
     mb.pointer = map(b, b_extent, CL_MAP_READ);
   } catch (const cl::Error& error) {

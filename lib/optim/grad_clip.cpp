@@ -66,9 +66,13 @@ SquareSums<T> enqueue_sums_of_squares(const std::vector<const Tensor<T>*>& tenso
     for (size_t l = 0; l < sums.launches.size(); ++l) sums.launches[l].table_on_device = reuse->launches[l].table_on_device;
   } else {
     sums.partial = Tensor<T>(context, {sums.first.back()});
-    for (auto& l : sums.launches)
-      l.table_on_device = cl::Buffer(context.cl_context(), CL_MEM_READ_ONLY | CL_MEM_COPY_HOST_PTR,
-                                     l.table.size() * sizeof(int), const_cast<int*>(l.table.data()));
+    for (auto& l : sums.launches) {
+      // A host write of the whole table, not CL_MEM_COPY_HOST_PTR: Oclgrind's uninitialised-value
+      // check sees only host writes (Context::new_buffer).
+      const size_t bytes = l.table.size() * sizeof(int);
+      l.table_on_device = context.new_buffer(bytes, "the gradient norm's table of tensors");
+      context.queue().enqueueWriteBuffer(l.table_on_device, CL_TRUE, 0, bytes, l.table.data());
+    }
   }
   cl::Kernel& kernel =
       context.kernel("reduce", "sum_squares", precision_options<T>() + " -DREDUCE_GROUP=" + std::to_string(group) +

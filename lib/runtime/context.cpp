@@ -108,15 +108,25 @@ std::pair<cl::NDRange, cl::NDRange> Context::work_shape(const cl::Kernel& kernel
   return {cl::NDRange(rounded[0], rounded[1], rounded[2]), cl::NDRange(local[0], local[1], local[2])};
 }
 
+cl::Buffer Context::new_buffer(size_t bytes, const std::string& what) {
+  cl::Buffer buffer;
+  try {
+    buffer = cl::Buffer(context_, CL_MEM_READ_WRITE, bytes);
+    if (writes_whole_buffers()) {
+      const std::vector<unsigned char> zeros(bytes, 0);
+      queue_.enqueueWriteBuffer(buffer, CL_TRUE, 0, bytes, zeros.data());
+    }
+  } catch (const cl::Error& error) {
+    fail("allocating {} ({} bytes) on '{}': {}", what, bytes, info_.name, describe(error));
+  }
+  return buffer;
+}
+
 const cl::Buffer& Context::scratch(size_t bytes) {
   if (bytes <= scratch_bytes_ && scratch_() != nullptr) return scratch_;
   const size_t size = std::max<size_t>(bytes, 1);
   check_allocation(size, fmt::format("the GEMM scratch buffer ({} bytes)", size));
-  try {
-    scratch_ = cl::Buffer(context_, CL_MEM_READ_WRITE, size);
-  } catch (const cl::Error& error) {
-    fail("allocating the GEMM scratch buffer ({} bytes) on '{}': {}", size, info_.name, describe(error));
-  }
+  scratch_ = new_buffer(size, "the GEMM scratch buffer");
   account_allocation(scratch_, size);
   scratch_bytes_ = size;
   return scratch_;

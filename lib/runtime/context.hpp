@@ -45,9 +45,15 @@ class Context {
   const cl::Context& cl_context() const { return context_; }
   cl::CommandQueue& queue() { return queue_; }
   bool has_fp64() const { return info_.fp64; }
-  // Whether a host write to part of a buffer must rewrite the whole buffer: on Oclgrind, whose
-  // memory checks mistrack partial writes (Tensor::upload).
+  // Whether host writes must cover whole buffers: on Oclgrind, whose uninitialised-value check
+  // (21.10) keeps one shadow per buffer slot and replaces it at each host write by one of the
+  // write's size. So a write to part of a buffer leaves the rest, and the part, marked
+  // uninitialised (Tensor::upload), and a new buffer given a released one's slot keeps the old,
+  // smaller shadow until a host write covers it all (new_buffer). docs/testing.md has both.
   bool writes_whole_buffers() const { return info_.platform_name.find("Oclgrind") != std::string::npos; }
+  // A new device buffer of `bytes` (`what` names it in errors), zeroed: by a host write of all of it
+  // where writes_whole_buffers() (see there), else not at all (Tensor zeroes its own with a kernel).
+  cl::Buffer new_buffer(size_t bytes, const std::string& what);
   void finish() { queue_.finish(); }
 
   // The program built from the embedded kernels/<name>.cl with `options`, built on first use.

@@ -38,13 +38,9 @@ Tensor<T>::Tensor(Context& context, Shape shape) : context_(&context), shape_(st
   const size_t bytes = std::max<size_t>(numel(), 1) * sizeof(T);
   check_single_buffer(context, bytes, "tensor " + shape_string(shape_));
   context.check_allocation(bytes, "tensor " + shape_string(shape_));
-  try {
-    buffer_ = cl::Buffer(context.cl_context(), CL_MEM_READ_WRITE, bytes);
-  } catch (const cl::Error& error) {
-    fail("allocating tensor {} ({} bytes): {}", shape_string(shape_), bytes, describe(error));
-  }
+  buffer_ = context.new_buffer(bytes, "tensor " + shape_string(shape_));
   context.account_allocation(buffer_, bytes);
-  fill(T(0));
+  if (!context.writes_whole_buffers()) fill(T(0));  // there new_buffer has zeroed it
 }
 
 template <typename T>

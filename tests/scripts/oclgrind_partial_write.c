@@ -1,12 +1,18 @@
-// Oclgrind 21.10's --uninitialized check after a host write to part of a buffer: the rest of the
-// buffer is taken as uninitialised. A buffer is filled by a kernel (8 doubles), one element is
-// then rewritten with clEnqueueWriteBuffer, and a kernel reads and rewrites all 8:
-//   cc tests/scripts/oclgrind_partial_write.c -lOpenCL -o /tmp/partial && oclgrind --uninitialized /tmp/partial
-// reports "Uninitialized value written to global memory" for all 8 elements, the one the host
-// wrote among them (the same with `/tmp/partial copy`, which copies the element in from a second
-// buffer with clEnqueueCopyBuffer). `/tmp/partial whole` reads the buffer, patches it and writes it all
-// back: no report. So on Oclgrind Tensor::upload writes whole buffers
-// (Context::writes_whole_buffers); docs/testing.md lists this with the lane's other findings.
+// Oclgrind 21.10's --uninitialized check keeps one shadow per buffer slot and, at every host write,
+// replaces it by a new one of the write's size (Uninitialized::hostMemoryStore allocates afresh);
+// a store past a shadow's end is dropped and a load past it reads as uninitialised. A buffer of 8
+// doubles is filled by a kernel, touched from the host as `way` says, then a kernel reads and
+// rewrites all 8:
+//   cc tests/scripts/oclgrind_partial_write.c -lOpenCL -o /tmp/partial && oclgrind --uninitialized /tmp/partial [way]
+//   write   one element rewritten with clEnqueueWriteBuffer: all 8 reported, the one written among them;
+//   copy    the element copied in from a second buffer with clEnqueueCopyBuffer: the same;
+//   map     the element mapped with CL_MAP_WRITE alone and written: the same;
+//   reused  nothing, but the buffer takes the slot of a released one of 2 doubles: the 6 past them
+//           are reported (the fill's stores there were dropped);
+//   whole   the buffer read, patched and written back whole: none.
+// So on Oclgrind (Context::writes_whole_buffers) a new buffer is zeroed by a host write of all of it
+// (Context::new_buffer), Tensor::upload writes whole buffers, Tensor::copy_from copies with a kernel
+// and the host GEMM maps C for reading too; docs/testing.md lists this with the lane's other findings.
 #define CL_TARGET_OPENCL_VERSION 120
 #include <CL/cl.h>
 #include <stdio.h>
@@ -30,6 +36,14 @@ int main(int argc, char** argv) {
   cl_kernel fill = clCreateKernel(program, "fill", &error), add_one = clCreateKernel(program, "add_one", &error);
   size_t n = 8;
   const double nine = 9;
+  if (strcmp(way, "reused") == 0) {
+    size_t two = 2;
+    cl_mem small = clCreateBuffer(context, CL_MEM_READ_WRITE, two * sizeof(double), NULL, &error);
+    clSetKernelArg(fill, 0, sizeof small, &small);
+    clEnqueueNDRangeKernel(queue, fill, 1, NULL, &two, NULL, 0, NULL, NULL);
+    clFinish(queue);
+    clReleaseMemObject(small);
+  }
   cl_mem buffer = clCreateBuffer(context, CL_MEM_READ_WRITE, n * sizeof(double), NULL, &error);
   clSetKernelArg(fill, 0, sizeof buffer, &buffer);
   clEnqueueNDRangeKernel(queue, fill, 1, NULL, &n, NULL, 0, NULL, NULL);
@@ -42,6 +56,13 @@ int main(int argc, char** argv) {
     cl_mem one = clCreateBuffer(context, CL_MEM_READ_WRITE, sizeof(double), NULL, &error);
     clEnqueueWriteBuffer(queue, one, CL_TRUE, 0, sizeof(double), &nine, 0, NULL, NULL);
     clEnqueueCopyBuffer(queue, one, buffer, 0, 2 * sizeof(double), sizeof(double), 0, NULL, NULL);
+  } else if (strcmp(way, "map") == 0) {
+    double* element = clEnqueueMapBuffer(queue, buffer, CL_TRUE, CL_MAP_WRITE, 2 * sizeof(double), sizeof(double), 0,
+                                         NULL, NULL, &error);
+    *element = nine;
+    clEnqueueUnmapMemObject(queue, buffer, element, 0, NULL, NULL);
+  } else if (strcmp(way, "reused") == 0) {
+    // no host access: the fill alone has written every element
   } else {
     clEnqueueWriteBuffer(queue, buffer, CL_TRUE, 2 * sizeof(double), sizeof(double), &nine, 0, NULL, NULL);
   }
@@ -49,6 +70,7 @@ int main(int argc, char** argv) {
   clEnqueueNDRangeKernel(queue, add_one, 1, NULL, &n, NULL, 0, NULL, NULL);
   double values[8];
   clEnqueueReadBuffer(queue, buffer, CL_TRUE, 0, sizeof values, values, 0, NULL, NULL);
-  printf("%s: %g %g %g (expected 2 2 10)\n", way, values[0], values[1], values[2]);
+  printf("%s: %g %g %g (expected 2 2 %g)\n", way, values[0], values[1], values[2],
+         strcmp(way, "reused") == 0 ? 2.0 : 10.0);
   return 0;
 }
