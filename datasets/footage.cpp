@@ -88,12 +88,23 @@ std::vector<std::string> image_files_in(const std::string& folder) {
   return paths;
 }
 
-Footage extract_video(const std::string& video, const std::string& folder, double fps, const std::optional<Crop>& crop) {
-  if (!fs::is_regular_file(video)) fail("--video {}: no such file", video);
+Footage extract_video(const std::string& video, const std::string& folder, double fps, bool fps_given,
+                      const std::optional<Crop>& crop) {
+  std::error_code error;
+  if (fs::is_directory(video, error)) fail("--video {}: a folder, not a video file (a folder of frames is --images)", video);
+  if (!fs::is_regular_file(video, error)) fail("--video {}: no such file", video);
   cv::VideoCapture capture(video, cv::CAP_FFMPEG);
   if (!capture.isOpened()) fail("--video {}: OpenCV's FFmpeg backend cannot open it", video);
   Footage footage;
   footage.source_fps = capture.get(cv::CAP_PROP_FPS);
+  // Above the video's own rate every frame is taken, at that rate and not the one asked for.
+  if (fps > 0 && footage.source_fps > 0 && fps > footage.source_fps * (1 + 1e-9)) {
+    if (fps_given)
+      fail("--video {} runs at {:g} frames per second; --fps {:g} is above that (give at most {:g}, or 0 for every "
+           "frame)", video, footage.source_fps, fps, footage.source_fps);
+    fps = 0;
+  }
+  footage.taken_fps = fps;
   fs::create_directories(folder);
   const double interval = fps > 0 ? 1.0 / fps : 0;
   double next = 0;  // the time of the next frame to take, in seconds

@@ -23,13 +23,17 @@ std::vector<std::string> image_files_in(const std::string& folder);
 struct Footage {
   std::vector<std::string> images;  // the frames to predict, in order
   double source_fps = 0;            // the video's frame rate (0: a folder of images)
+  double taken_fps = 0;             // the rate the frames were taken at (0: every frame)
   size_t decoded = 0;               // frames read from the source
 };
 
 // Every frame of `video` at `fps` frames per second (0: every frame; from a faster video, the
 // frames nearest each 1/fps, by their timestamps), cropped, written losslessly as PNG into
-// `folder`. Throws naming the file when it cannot be opened or holds fewer than two frames.
-Footage extract_video(const std::string& video, const std::string& folder, double fps, const std::optional<Crop>& crop);
+// `folder`. An fps above the video's own rate is refused where `fps_given` (the user asked for
+// that rate), else every frame is taken (a default rate above a slower video's). Throws naming the
+// file when it is a folder, cannot be opened or holds fewer than two frames.
+Footage extract_video(const std::string& video, const std::string& folder, double fps, bool fps_given,
+                      const std::optional<Crop>& crop);
 
 // `images` cropped into `folder` (as PNG), or as they are when there is no crop.
 Footage crop_images(const std::vector<std::string>& images, const std::string& folder, const std::optional<Crop>& crop);

@@ -107,6 +107,30 @@ TEST(Footage, ALosslessVideoGivesTheSequencesTrajectoryAndALossyOneComesClose) {
   EXPECT_LT(difference, 0.05);  // a model of three steps, frames at 128x64: see the printed figure
 }
 
+// An --fps above the video's rate would take every frame, at the video's rate, not the one asked
+// for: refused, naming both. The default, 10, on a slower video takes every frame and says so. A
+// folder given as --video is named as one.
+TEST(Footage, ARateAboveTheVideosIsRefusedAndAFolderIsNotAVideo) {
+  const fs::path work = scratch("video-rates");
+  const auto frames = sequence_frames();
+  encode(work / "slow.avi", "FFV1", 5, frames);
+  const auto run = [&](const std::string& arguments, std::string& output) {
+    return run_command(fmt::format("'{}' predict --checkpoint '{}' {} --out '{}' 2>&1", MAGICVO_CLI_PATH, checkpoint(),
+                                   arguments, (work / "poses.txt").string()),
+                       output);
+  };
+  std::string output;
+  EXPECT_NE(run(fmt::format("--video '{}' --fps 10", (work / "slow.avi").string()), output), 0);
+  EXPECT_NE(output.find("runs at 5 frames per second; --fps 10 is above that (give at most 5, or 0 for every frame)"),
+            std::string::npos)
+      << output;
+  EXPECT_FALSE(fs::exists(work / "poses.txt"));
+  EXPECT_EQ(run(fmt::format("--video '{}'", (work / "slow.avi").string()), output), 0) << output;
+  EXPECT_NE(output.find("40 of its 40 frames at 5 fps, taken at every frame"), std::string::npos) << output;
+  EXPECT_NE(run(fmt::format("--video '{}'", work.string()), output), 0);
+  EXPECT_NE(output.find("a folder, not a video file (a folder of frames is --images)"), std::string::npos) << output;
+}
+
 TEST(Footage, AFolderOfImagesInAnyNamingAndACropGiveTheSequencesTrajectory) {
   const fs::path work = scratch("images");
   const std::string expected = reference_trajectory(work);

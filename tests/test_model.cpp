@@ -313,6 +313,31 @@ TEST(Optimizers, WarmUpThenCosineSchedule) {
             std::string::npos);
 }
 
+// Adam's step m / (sqrt(v) + eps) and Adagrad's g / (sqrt(sum g^2) + eps) are 0 / 0 = NaN for a
+// parameter whose gradients have all been 0, unless eps is a normal number of the step's
+// arithmetic (or Adagrad's accumulator starts above 0): anything less is refused before the run,
+// naming the key.
+TEST(Optimizers, AnEpsThatLetsAZeroGradientGiveZeroOverZeroIsRefused) {
+  OptimizerConfig adam;
+  adam.type = OptimizerType::kAdam;
+  adam.adam_eps = 0;
+  EXPECT_NE(error_of([&] { make_optimizer<float>(adam, {}); }).find("optimizer.adam_eps = 0 would make Adam's step 0/0"),
+            std::string::npos);
+  adam.adam_eps = 1e-40;  // a float subnormal, which GPUs flush to 0; a normal double
+  EXPECT_NE(error_of([&] { make_optimizer<float>(adam, {}); }).find("optimizer.adam_eps = 1e-40"), std::string::npos);
+  EXPECT_NO_THROW(make_optimizer<double>(adam, {}));
+  adam.adam_eps = 1e-8;
+  EXPECT_NO_THROW(make_optimizer<float>(adam, {}));
+
+  OptimizerConfig adagrad;
+  adagrad.adagrad_eps = 0;
+  EXPECT_NE(error_of([&] { make_optimizer<float>(adagrad, {}); })
+                .find("optimizer.adagrad_eps = 0 with optimizer.initial_accumulator = 0"),
+            std::string::npos);
+  adagrad.initial_accumulator = 0.1;  // sqrt(0.1) + 0 is no zero
+  EXPECT_NO_THROW(make_optimizer<float>(adagrad, {}));
+}
+
 TEST(MagicVOModel, ShapesNamesAndSeededInitialisation) {
   Context& context = testing::device();
   const Config config = load_config(kConfigs + "tiny.yaml");

@@ -296,6 +296,17 @@ TEST(Inputs, ASequenceNamedTwiceIsRefused) {
   EXPECT_EQ(parse_sequence_list("00-02,05").size(), 4u);
 }
 
+// A list that names no sequence is refused where it is written, naming the file, line and key.
+TEST(Inputs, AnEmptySequenceListNamesItsKey) {
+  EXPECT_NE(testing::error_of([] { parse_config("data:\n  train: []\n", "e.yaml"); })
+                .find("config e.yaml:2: data.train names no sequence; give at least one"),
+            std::string::npos);
+  EXPECT_NE(testing::error_of([] { parse_config("data:\n  validate: \"\"\n", "e.yaml"); })
+                .find("e.yaml:2: data.validate names no sequence"),
+            std::string::npos);
+  EXPECT_EQ(parse_config("data:\n  test: [04, 05]\n", "e.yaml").data.test, "04 05");
+}
+
 // `data check` refuses what the trainer refuses: a grayscale frame among colour ones, times that
 // go backwards, a sequence of one frame (each passed before).
 TEST(Inputs, DataCheckRefusesWhatTheTrainerRefuses) {

@@ -126,12 +126,18 @@ class Section {
   std::string names(const char* key, const std::string& fallback) {
     const YAML::Node value = get(key);
     if (!value) return fallback;
-    if (!value.IsSequence()) return scalar(value, key, "a list of sequences");
     std::string joined;
-    for (const auto& item : value) {
-      if (!item.IsScalar()) fail("config {}: {}.{} must list sequence names", where(source_, item), name_, key);
-      joined += (joined.empty() ? "" : " ") + item.Scalar();
+    if (!value.IsSequence()) {
+      joined = scalar(value, key, "a list of sequences");
+    } else {
+      for (const auto& item : value) {
+        if (!item.IsScalar()) fail("config {}: {}.{} must list sequence names", where(source_, item), name_, key);
+        joined += (joined.empty() ? "" : " ") + item.Scalar();
+      }
     }
+    if (joined.find_first_not_of(" ,\t") == std::string::npos)
+      fail("config {}: {}.{} names no sequence; give at least one (as [00, 02] or \"00-10\"), or remove the key",
+           where(source_, value), name_, key);
     return joined;
   }
 

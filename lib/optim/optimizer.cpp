@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 
 #include "core/error.hpp"
 #include "core/math.hpp"
@@ -193,6 +194,19 @@ template <typename T>
 std::unique_ptr<Optimizer<T>> make_optimizer(const OptimizerConfig& config, ParameterList<T> parameters) {
   if (!(config.learning_rate > 0)) fail("optimizer: learning_rate must be positive, got {}", config.learning_rate);
   if (config.weight_decay < 0) fail("optimizer: weight_decay must not be negative, got {}", config.weight_decay);
+  // The adaptive rules divide by sqrt(state) + eps, and the state is 0 for a parameter whose
+  // gradients have all been 0 (a frozen or unused one): eps must keep that 0 / 0 from being NaN in
+  // the arithmetic the step runs in (T), where a smaller eps is 0 or a subnormal a GPU flushes to 0.
+  const double smallest = std::numeric_limits<T>::min();
+  if (config.type == OptimizerType::kAdam && !(config.adam_eps >= smallest))
+    fail("optimizer.adam_eps = {} would make Adam's step 0/0 = NaN for a parameter whose gradient is 0 "
+         "(the step is m / (sqrt(v) + eps), and m and v are 0 there); give at least {} (PyTorch's default is 1e-8)",
+         config.adam_eps, smallest);
+  if (config.type == OptimizerType::kAdagrad && config.initial_accumulator == 0 && !(config.adagrad_eps >= smallest))
+    fail("optimizer.adagrad_eps = {} with optimizer.initial_accumulator = 0 would make Adagrad's step 0/0 = NaN for a "
+         "parameter whose gradient is 0 (the step is g / (sqrt(sum g^2) + eps)); give adagrad_eps at least {} "
+         "(PyTorch's default is 1e-10), or a positive initial_accumulator",
+         config.adagrad_eps, smallest);
   scheduled_learning_rate(config, config.warmup_steps + 1);  // an impossible schedule fails here
   switch (config.type) {
     case OptimizerType::kAdagrad: return std::make_unique<Adagrad<T>>(config, std::move(parameters));

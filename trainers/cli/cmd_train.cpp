@@ -119,15 +119,18 @@ void add_predict_command(CLI::App& app) {
   auto* video_option = predict->add_option("--video", p->video, "a video file (what OpenCV's FFmpeg backend reads)");
   sequence_option->excludes(images_option)->excludes(video_option);
   images_option->excludes(video_option);
-  predict->add_option("--fps", p->fps, "video: frames per second to take (KITTI's rate, 10, by default; 0: every frame)")
-      ->check(not_negative());
+  auto* fps_option =
+      predict->add_option("--fps", p->fps, "video: frames per second to take (KITTI's rate, 10, by default, or every "
+                                           "frame of a slower video; 0: every frame)")
+          ->check(not_negative());
   predict->add_option("--crop", p->crop, "x,y,width,height: the part of each frame the model sees (images, video)");
   predict->add_option("--out,-o", p->out, "the poses file to write")->required();
   predict->add_option("--plot", p->plot, "the x-z plot (default: beside --out, <name>_trajectory.png)");
   predict->add_option("--window", p->window, "pairs per forward pass; 0: the whole sequence")
       ->check(not_negative());
   add_device_option(*predict, p->device);
-  predict->callback([p] {
+  predict->callback([p, fps_option] {
+    const bool fps_given = fps_option->count() > 0;
     if (p->sequence.empty() + p->images.empty() + p->video.empty() != 2)
       fail("predict: give one of --sequence, --images and --video");
     if (!p->sequence.empty() && !p->crop.empty()) fail("predict: --crop is for --images and --video");
@@ -159,12 +162,12 @@ void add_predict_command(CLI::App& app) {
       sequence.images = footage.images;
       what = fmt::format("{} images of {}", footage.images.size(), p->images);
     } else {
-      const Footage footage = extract_video(p->video, frames_folder.string(), p->fps, crop);
+      const Footage footage = extract_video(p->video, frames_folder.string(), p->fps, fps_given, crop);
       sequence.id = fs::path(p->video).stem().string();
       sequence.images = footage.images;
       what = fmt::format("{} ({} of its {} frames at {:.3g} fps, taken at {})", p->video, footage.images.size(),
                          footage.decoded, footage.source_fps,
-                         p->fps > 0 ? fmt::format("{:g} fps", p->fps) : std::string("every frame"));
+                         footage.taken_fps > 0 ? fmt::format("{:g} fps", footage.taken_fps) : std::string("every frame"));
     }
     const std::string plot =
         !p->plot.empty() ? p->plot
