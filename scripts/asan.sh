@@ -24,5 +24,9 @@ export LSAN_OPTIONS="suppressions=$PWD/scripts/lsan.supp:print_suppressions=0"
 export MAGICVO_RANDOM_KILLS=${MAGICVO_RANDOM_KILLS:-5}
 # Not under ASan: the sweeps whose host code every other test runs too and whose point is the
 # numbers, which the Release passes check: the 24 GEMM shapes against Eigen (the GEMM dispatch is
-# Gemm.*'s under ASan) and the PyTorch parity steps (the training step is Trainer.*'s).
-ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" -E '^(Shapes/GemmShapes|PyTorchParity)\.' "$@"
+# Gemm.*'s under ASan) and the PyTorch parity steps (the training step is Trainer.*'s); and the
+# tests whose point is the pages' commands and the installed tree (Docs.RunnableBlocks.*,
+# Install.*: their time is Python, copies and a compiler, and the commands they run are the
+# Trainer.*, Resume.*, Outputs.* and Footage.* tests' under ASan).
+ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" \
+  -E '^(Shapes/GemmShapes|PyTorchParity|Docs\.RunnableBlocks|Install)\.' "$@"

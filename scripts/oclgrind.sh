@@ -9,7 +9,7 @@
 # Oclgrind's device type has both the CPU and the GPU bit, so gemm.backend auto takes the host's
 # BLAS there (through mapped buffers), as on PoCL. CLBlast's kernels (a GPU's GEMMs) are not in
 # the lane: the small-GPU run with MAGICVO_GEMM_BACKEND=clblast was clean too, but took 399 s
-# against about 90; test.sh's second pass runs them on PoCL with work-groups of 64.
+# against 142; test.sh's second pass runs them on PoCL with work-groups of 64.
 # Oclgrind 21.10's faults that the library works around there (docs/testing.md, with their
 # reproductions in tests/scripts/oclgrind_*.c): its uninitialised-value shadow is replaced at each
 # host write or write-only map by one of that write's size, and a new buffer keeps the shadow of the
@@ -54,20 +54,24 @@ esac
 # in the other the tiny model's training with a small GPU's limits, its resume without them, and
 # eval (each needs the one before). Eval's forward passes are predict's too (predict_sequence), so
 # predict is not run again here. Each queue prints its own lines, then they are shown in order.
+# The LSTM's and batch norm's checks (about 20 s) run in the training queue, the shorter one.
+second_queue_layers=" lstm batch_norm "
 gradient_checks() {
   for layer in $layers; do
     [ "$layer" = encoder ] && continue  # encoder_small stands for it
+    case $second_queue_layers in *" $layer "*) continue ;; esac
     run "gradcheck-$layer" "$MAGICVO" gradcheck --layer "$layer"
   done
   return $failed
 }
 
-# A tiny model: two short sequences, two steps with a small GPU's limits, a resume for two more
-# without them, eval.
+# A tiny model: two short sequences, two steps with a small GPU's limits, a resume for one more
+# without them, eval; then the layers of second_queue_layers.
 training_runs() {
   run train-small-gpu --limits "$MAGICVO" train --quiet --config "$config" --out "$work/run" --max-steps 2
-  run resume "$MAGICVO" train --quiet --config "$config" --out "$work/run" --max-steps 2 --resume "$work/run/last.h5"
+  run resume "$MAGICVO" train --quiet --config "$config" --out "$work/run" --max-steps 1 --resume "$work/run/last.h5"
   run eval "$MAGICVO" eval --checkpoint "$work/run/last.h5" --sequences 01 --out "$work/eval"
+  for layer in $second_queue_layers; do run "gradcheck-$layer" "$MAGICVO" gradcheck --layer "$layer"; done
   return $failed
 }
 
