@@ -196,7 +196,8 @@ Batch WindowLoader::next() {
     std::unique_lock<std::mutex> lock(mutex_);
     ready_.wait(lock, [this] { return !queue_.empty() || !error_.empty(); });
     waited_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-    if (queue_.empty()) fail("loading training data: {}", error_);
+    // The loader serves training, validation, eval and predict alike: it says what it was reading.
+    if (queue_.empty()) fail("loading frames: {}", error_);
     batch = std::move(queue_.front());
     queue_.pop_front();
     space_.notify_all();

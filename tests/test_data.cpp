@@ -302,6 +302,9 @@ TEST(Loader, ABadImageIsReportedByNext) {
   WindowLoader loader(split, {32, 16}, NormalizationStats{}, options);
   const std::string message = error_of([&] { loader.next(); });
   EXPECT_NE(message.find("000007.png: cannot decode"), std::string::npos) << message;
+  // Prefetched (by default), the error comes from the loader's thread, which names no use of the
+  // data: predict printed "loading training data".
+  EXPECT_EQ(message.rfind("loading frames: ", 0), 0u) << message;
   fs::remove_all(root);
 }
 
