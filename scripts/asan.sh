@@ -27,6 +27,9 @@ export MAGICVO_RANDOM_KILLS=${MAGICVO_RANDOM_KILLS:-5}
 # Gemm.*'s under ASan) and the PyTorch parity steps (the training step is Trainer.*'s); and the
 # tests whose point is the pages' commands and the installed tree (Docs.RunnableBlocks.*,
 # Install.*: their time is Python, copies and a compiler, and the commands they run are the
-# Trainer.*, Resume.*, Outputs.* and Footage.* tests' under ASan).
+# Trainer.*, Resume.*, Outputs.* and Footage.* tests' under ASan); the Python scripts' own
+# tests (the conversion scripts' refusals; the PyTorch and ONNX export's predictions, where
+# `magicvo predict` is Footage.*'s); and the render along every KITTI trajectory (42 s under ASan:
+# the same render code draws every synthetic sequence the other tests make).
 ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" \
-  -E '^(Shapes/GemmShapes|PyTorchParity|Docs\.RunnableBlocks|Install)\.' "$@"
+  -E '^((Shapes/GemmShapes|PyTorchParity|Docs\.RunnableBlocks|Install)\.|Inputs\.TheConversionScriptsRefuseNonFiniteWeightsAndWriteWholeFiles$|Export\.PyTorchAndOnnxPredictASequenceAsMagicvoDoes$|Synth\.TheRoadFollowsEveryKittiTrajectoryUpAndDown$)' "$@"
