@@ -13,7 +13,8 @@
 # Oclgrind 21.10's faults that the library works around there (docs/testing.md, with their
 # reproductions in tests/scripts/oclgrind_*.c): its uninitialised-value shadow is replaced at each
 # host write or write-only map by one of that write's size, and a new buffer keeps the shadow of the
-# released one whose slot it takes; and it cannot run LLVM's `freeze`.
+# released one whose slot it takes; it cannot run LLVM's `freeze`; and it crashes on shuffles with
+# undefined lanes.
 # Usage: scripts/oclgrind.sh [build dir]; MAGICVO_OCLGRIND_LOGS=DIR keeps the logs there.
 set -euo pipefail
 cd "$(dirname "$0")/.."

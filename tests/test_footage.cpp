@@ -36,12 +36,16 @@ const std::string& checkpoint() {
 
 fs::path sequence_01() { return fs::path(dataset()) / "sequences/01"; }
 
+// `magicvo predict` of the checkpoint on `source` into `out`: its exit status, its output in `output`.
+int run_predict(const std::string& source, const fs::path& out, std::string& output, const std::string& extra = "") {
+  return run_command(fmt::format("'{}' predict --checkpoint '{}' {} --out '{}' {} 2>&1", MAGICVO_CLI_PATH, checkpoint(),
+                                 source, out.string(), extra),
+                     output);
+}
+
 std::string predict(const std::string& source, const fs::path& out, const std::string& extra = "") {
   std::string output;
-  const int status = run_command(fmt::format("'{}' predict --checkpoint '{}' {} --out '{}' {} 2>&1", MAGICVO_CLI_PATH,
-                                             checkpoint(), source, out.string(), extra),
-                                 output);
-  EXPECT_EQ(status, 0) << output;
+  EXPECT_EQ(run_predict(source, out, output, extra), 0) << output;
   return output;
 }
 
@@ -114,20 +118,16 @@ TEST(Footage, ARateAboveTheVideosIsRefusedAndAFolderIsNotAVideo) {
   const fs::path work = scratch("video-rates");
   const auto frames = sequence_frames();
   encode(work / "slow.avi", "FFV1", 5, frames);
-  const auto run = [&](const std::string& arguments, std::string& output) {
-    return run_command(fmt::format("'{}' predict --checkpoint '{}' {} --out '{}' 2>&1", MAGICVO_CLI_PATH, checkpoint(),
-                                   arguments, (work / "poses.txt").string()),
-                       output);
-  };
+  const fs::path poses = work / "poses.txt";
   std::string output;
-  EXPECT_NE(run(fmt::format("--video '{}' --fps 10", (work / "slow.avi").string()), output), 0);
+  EXPECT_NE(run_predict(fmt::format("--video '{}' --fps 10", (work / "slow.avi").string()), poses, output), 0);
   EXPECT_NE(output.find("runs at 5 frames per second; --fps 10 is above that (give at most 5, or 0 for every frame)"),
             std::string::npos)
       << output;
-  EXPECT_FALSE(fs::exists(work / "poses.txt"));
-  EXPECT_EQ(run(fmt::format("--video '{}'", (work / "slow.avi").string()), output), 0) << output;
+  EXPECT_FALSE(fs::exists(poses));
+  EXPECT_EQ(run_predict(fmt::format("--video '{}'", (work / "slow.avi").string()), poses, output), 0) << output;
   EXPECT_NE(output.find("40 of its 40 frames at 5 fps, taken at every frame"), std::string::npos) << output;
-  EXPECT_NE(run(fmt::format("--video '{}'", work.string()), output), 0);
+  EXPECT_NE(run_predict(fmt::format("--video '{}'", work.string()), poses, output), 0);
   EXPECT_NE(output.find("a folder, not a video file (a folder of frames is --images)"), std::string::npos) << output;
 }
 

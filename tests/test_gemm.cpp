@@ -36,6 +36,13 @@ RowMatrix stored(const std::vector<T>& flat, size_t offset, size_t rows, size_t 
   return out;
 }
 
+// The bound of the file's head for one element of C in precision T: its magnitude
+// |alpha| sum |a b| + |beta| |c| times (k + 2) unit roundoffs, plus the smallest normal number.
+template <typename T>
+double dot_product_bound(size_t k, double magnitude) {
+  return (k + 2) * (std::numeric_limits<T>::epsilon() / 2) * magnitude + std::numeric_limits<T>::min();
+}
+
 struct Check {
   double max_abs_error = 0, max_error_over_bound = 0;
 };
@@ -66,7 +73,6 @@ Check run_case(const GemmCase& g, size_t pad, size_t offset, T alpha, T beta, si
                             ldc, stride_c, batch);
   const auto result = c.download();
 
-  const double eps = std::numeric_limits<T>::epsilon() / 2;
   Check check;
   for (size_t i = 0; i < batch; ++i) {
     RowMatrix op_a = stored(a_host, offset + i * stride_a, a_rows, a_cols, lda);
@@ -81,7 +87,7 @@ Check run_case(const GemmCase& g, size_t pad, size_t offset, T alpha, T beta, si
     for (Eigen::Index r = 0; r < expected.rows(); ++r)
       for (Eigen::Index col = 0; col < expected.cols(); ++col) {
         const double error = std::abs(got(r, col) - expected(r, col));
-        const double bound = (g.k + 2) * eps * magnitude(r, col) + std::numeric_limits<T>::min();
+        const double bound = dot_product_bound<T>(g.k, magnitude(r, col));
         check.max_abs_error = std::max(check.max_abs_error, error);
         check.max_error_over_bound = std::max(check.max_error_over_bound, error / bound);
       }
@@ -223,9 +229,8 @@ TEST(Gemm, BetaZeroNeverReadsC) {
       size_t wrong = 0, padding_written = 0;
       for (size_t r = 0; r < g.m; ++r) {
         for (size_t col = 0; col < g.n; ++col) {
-          const double bound = (g.k + 2) * (std::numeric_limits<float>::epsilon() / 2) * magnitude(r, col) +
-                               std::numeric_limits<float>::min();
-          if (!(std::abs(got[r * ldc + col] - expected(r, col)) <= bound)) ++wrong;
+          if (!(std::abs(got[r * ldc + col] - expected(r, col)) <= dot_product_bound<float>(g.k, magnitude(r, col))))
+            ++wrong;
         }
         for (size_t col = g.n; col < ldc && r + 1 < g.m; ++col)
           if (!std::isnan(got[r * ldc + col])) ++padding_written;
