@@ -415,6 +415,60 @@ TEST(PoseHead, StandardisedOutputIsMeanPlusStdTimesThePlainHead) {
 // Overfitting one fixed batch: 100 Adagrad steps take the loss below what the best constant
 // prediction (each component's mean) gives, so the model fits each pair, not just the average.
 // Dropout is off so that the loss measures the fit, not the masks.
+// The memory plan (planned_step_elements, from MagicVO::planned_elements) is what a first training
+// step allocates, to the byte: the context's own count of the buffers made, less the two things
+// the plan leaves out (the gradients' partial sums and CLBlast's GEMM scratch, whose growth the
+// context reports). The layouts: MagicVO in float and in double, DeepVO's (batch norms, one
+// direction, one linear layer), and a frozen encoder (run as in evaluation: no gradients there).
+template <typename T>
+void expect_a_step_allocates_its_plan(const std::string& what, Config config, bool frozen) {
+  SCOPED_TRACE(what);
+  Context& context = testing::device();
+  MagicVO<T> model(context, config.model);
+  model.init_default(config.seed);
+  ParameterList<T> trained = model.parameters();
+  if (frozen) {
+    model.set_encoder_frozen(true);
+    trained = model.lstm().parameters();
+    for (auto* p : model.head().parameters()) trained.push_back(p);
+  }
+  config.optimizer.schedule_steps = 10;  // the trainer sets it from the epochs
+  auto optimizer = make_optimizer<T>(config.optimizer, trained);
+  const size_t batch = 3, steps = 4;
+  const size_t planned = planned_step_elements(model, batch, steps) * sizeof(T);
+  context.finish();
+  const uint64_t before = context.allocated_bytes(), scratch_before = context.scratch_bytes();
+  const Shape frames_shape = {batch, steps + 1, 3, config.model.input_height, config.model.input_width};
+  std::vector<T> values(element_count(frames_shape));
+  for (size_t i = 0; i < values.size(); ++i) values[i] = T(std::sin(0.37 * double(i)));
+  auto frames = Tensor<T>::from_host(context, frames_shape, values);
+  auto target = Tensor<T>::from_host(context, {batch, steps, 6}, std::vector<T>(batch * steps * 6, T(0.1)));
+  RandomStream stream{config.seed, 0};
+  StepBuffers<T> buffers;
+  const StepResult result = training_step(model, buffers, *optimizer, frames, target, stream, config.loss, config.clip);
+  context.finish();
+  ASSERT_TRUE(std::isfinite(result.loss));
+  const uint64_t made = context.allocated_bytes() - before;
+  const uint64_t left_out = buffers.square_sums.partial.numel() * sizeof(T) + (context.scratch_bytes() - scratch_before);
+  std::printf("%s: planned %zu bytes; the step made %llu, of which partial sums and GEMM scratch %llu\n", what.c_str(),
+              planned, static_cast<unsigned long long>(made), static_cast<unsigned long long>(left_out));
+  EXPECT_EQ(made - left_out, planned);
+}
+
+TEST(MemoryPlan, AFirstTrainingStepAllocatesWhatItsPlanSays) {
+  const Config tiny = load_config(kConfigs + "tiny.yaml");
+  expect_a_step_allocates_its_plan<float>("MagicVO, float", tiny, false);
+  if (testing::device().has_fp64()) expect_a_step_allocates_its_plan<double>("MagicVO, double", tiny, false);
+  else if (testing::full_run_required()) ADD_FAILURE() << "no fp64 on the device";
+  Config deepvo = tiny;
+  deepvo.model.encoder.batch_norm = true;
+  deepvo.model.lstm_bidirectional = false;
+  deepvo.model.head_hidden = 0;
+  ASSERT_EQ(architecture_name(deepvo.model), "DeepVO");
+  expect_a_step_allocates_its_plan<float>("DeepVO, float", deepvo, false);
+  expect_a_step_allocates_its_plan<float>("MagicVO, frozen encoder", tiny, true);
+}
+
 TEST(MagicVOModel, LossFallsBelowTheConstantPredictionOnAFixedBatch) {
   Context& context = testing::device();
   constexpr int kSteps = 100;

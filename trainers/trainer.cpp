@@ -185,6 +185,7 @@ class Trainer {
   void open_data();
   void build_model();
   void start_or_resume_state();
+  void check_memory_plan();
   void announce() const;
   StepResult step(const Batch& batch);
   void log_step(const Batch& batch, const StepResult& step, double step_seconds);
@@ -219,6 +220,7 @@ class Trainer {
   bool terminal_ = false;  // a progress line redrawn in place
   double recent_rate_ = 0;
   uint64_t first_step_ = 0;
+  uint64_t memory_held_ = 0, memory_step_ = 0;  // the memory plan's figures, in bytes
 };
 
 template <typename T>
@@ -293,12 +295,32 @@ void Trainer<T>::build_model() {
   // A schedule spans the configured epochs (not --max-steps), so a resumed run follows the same curve.
   config_.optimizer.schedule_steps = tc.epochs * loader_->batches_per_epoch();
   optimizer_ = make_optimizer<T>(config_.optimizer, trained_);
-  if (!world_.distributed()) return;
-  if (d.batch < size_t(world_.size()))
-    fmt::print(stderr, "warning: data.batch = {} is smaller than the {} ranks: some ranks compute nothing\n", d.batch,
-               world_.size());
-  exchange_ = std::make_unique<GradientExchange<T>>(
-      world_, trained_, ExchangeOptions{size_t(config_.distributed.bucket_mb * 1048576.0), config_.distributed.overlap});
+  if (world_.distributed()) {
+    if (d.batch < size_t(world_.size()))
+      fmt::print(stderr, "warning: data.batch = {} is smaller than the {} ranks: some ranks compute nothing\n", d.batch,
+                 world_.size());
+    exchange_ = std::make_unique<GradientExchange<T>>(
+        world_, trained_, ExchangeOptions{size_t(config_.distributed.bucket_mb * 1048576.0), config_.distributed.overlap});
+  }
+  check_memory_plan();
+}
+
+// The run's memory plan. The parameters, their gradients and the optimizer's state are allocated
+// by now (each checked before it was); what the first step allocates is summed before any of it
+// is, and a step that would not fit is refused with both figures before the first batch is read
+// (PoCL had aborted mid-step on an input of 2048x4096). A validation pass's own shapes are checked
+// as they are allocated.
+template <typename T>
+void Trainer<T>::check_memory_plan() {
+  const DataConfig& d = config_.data;
+  const size_t windows = batch_share(d.batch, world_.rank(), world_.size()).count;
+  memory_held_ = context_->allocated_bytes();
+  memory_step_ = windows ? planned_step_elements(*model_, windows, d.steps) * sizeof(T) : 0;
+  context_->check_allocation(
+      memory_step_, fmt::format("the run's memory plan: a training step of {} windows of T={} at {}x{} (its activations, "
+                                "gradients and workspaces), beside the {:.1f} MiB of parameters, gradients and "
+                                "optimizer state,",
+                                windows, d.steps, size_.width, size_.height, double(memory_held_) / (1 << 20)));
 }
 
 // A resumed run takes its weights, optimizer state and random stream from the checkpoint; a new
@@ -337,6 +359,12 @@ void Trainer<T>::announce() const {
                    : std::string(),
                loader_->windows_per_epoch(), d.steps, train_split_->sequences.size(), loader_->batches_per_epoch(),
                state_.epoch + 1, config_.train.epochs);
+  const uint64_t device_bytes = context_->info().global_memory_bytes;
+  if (root_)
+    fmt::print("device memory: {:.1f} MiB planned of {:.1f} MiB (parameters, gradients and optimizer state {:.1f}; a "
+               "training step {:.1f})\n",
+               double(memory_held_ + memory_step_) / (1 << 20), double(device_bytes) / (1 << 20),
+               double(memory_held_) / (1 << 20), double(memory_step_) / (1 << 20));
   if (state_.epoch >= config_.train.epochs && root_)
     fmt::print("nothing to train: {} has completed {} of train.epochs = {}\n", options_.resume, state_.epoch,
                config_.train.epochs);

@@ -135,6 +135,17 @@ StepResult training_step(MagicVO<T>& model, StepBuffers<T>& buffers, Optimizer<T
   return result;
 }
 
+template <typename T>
+size_t planned_step_elements(MagicVO<T>& model, size_t batch, size_t steps) {
+  const ModelConfig& c = model.config();
+  const Shape frames{batch, steps + 1, c.frame_channels, c.input_height, c.input_width};
+  const size_t poses = batch * steps * kPoseSize;
+  return model.planned_elements(frames, true) + element_count(frames) + poses  // the frames, the targets
+         + poses + batch * steps + 3;                                           // dpose, loss_terms, control
+}
+
+template size_t planned_step_elements<float>(MagicVO<float>&, size_t, size_t);
+template size_t planned_step_elements<double>(MagicVO<double>&, size_t, size_t);
 template StepResult training_step<float>(MagicVO<float>&, StepBuffers<float>&, Optimizer<float>&, const Tensor<float>&, const Tensor<float>&,
                                          RandomStream&, const LossConfig&, const ClipConfig&, GradientExchange<float>*, BatchPlace);
 template StepResult training_step<double>(MagicVO<double>&, StepBuffers<double>&, Optimizer<double>&, const Tensor<double>&,

@@ -53,6 +53,14 @@ StepResult training_step(MagicVO<T>& model, StepBuffers<T>& buffers, Optimizer<T
                          const Tensor<T>& target, RandomStream& stream, const LossConfig& loss, const ClipConfig& clip,
                          GradientExchange<T>* exchange = nullptr, BatchPlace place = {});
 
+// The device memory, in elements of T, that the first training step on `batch` windows of `steps`
+// pairs allocates beside the parameters, their gradients and the optimizer's state (allocated
+// before it): the model's pass (MagicVO::planned_elements), the frames and targets uploaded for it,
+// the loss's gradient and terms, the step's control. The gradients' partial sums (a few values a
+// tensor) and CLBlast's GEMM scratch (asked at each GEMM) are left out: each is checked when made.
+template <typename T>
+size_t planned_step_elements(MagicVO<T>& model, size_t batch, size_t steps);
+
 // The parameters `clip` applies to.
 template <typename T>
 ParameterList<T> clipped_parameters(MagicVO<T>& model, const ClipConfig& clip);

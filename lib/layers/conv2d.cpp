@@ -365,6 +365,14 @@ void Conv2d<T>::backward_from(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>&
 }
 
 template <typename T>
+size_t Conv2d<T>::planned_elements(const Shape& x, bool) {
+  size_t total = element_count(output_shape(x));
+  if (!workspace_) total += workspace_elements(x[0], x[2], x[3], workspace_limit_);
+  if (keep_columns_ && builds_columns(x[2], x[3])) total += col_elements(x);
+  return total;
+}
+
+template <typename T>
 const Tensor<T>& Conv2d<T>::forward(const Tensor<T>& x, const Pass&) {
   const Shape out = output_shape(x.shape());
   if (y_.shape() != out) y_ = Tensor<T>(*context_, out);

@@ -89,6 +89,8 @@ class Conv2d final : public Module<T> {
   // memory-for-time trade the encoder makes within a budget; only when builds_columns).
   void set_keep_columns(bool keep) { keep_columns_ = keep; }
 
+  // y, its own workspace (a shared one is its owner's to plan) and the kept columns.
+  size_t planned_elements(const Shape& x, bool training) override;
   // y = act(conv(x) + b), x (N, C, H, W).
   const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) override;
   // Adds to weight().grad and bias().grad, and writes dx when it is non-null. dy is overwritten with

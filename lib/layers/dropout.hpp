@@ -16,6 +16,10 @@ class Dropout final : public Module<T> {
   // Training: y = mask(x) / (1 - p), drawing count(x) elements from the pass's stream and
   // remembering where. x's first axis is the batch (see BatchPlace in layers/module.hpp).
   // Evaluation, or p = 0: y = x (the input itself, no copy).
+  // y, in training only (an evaluation pass returns x).
+  size_t planned_elements(const Shape& input, bool training) override {
+    return training && probability_ > 0 ? element_count(input) : 0;
+  }
   const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) override;
   // dx = the same mask applied to dy (in place when dx is dy).
   void backward(Tensor<T>& dy, Tensor<T>* dx) override;

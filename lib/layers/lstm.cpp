@@ -54,6 +54,19 @@ void Lstm<T>::init_default(HostRandom& random) {
 }
 
 template <typename T>
+size_t Lstm<T>::planned_elements(const Shape& input, bool training) {
+  const Shape out = output_shape(input);
+  const size_t rows = input[0] * input[1], h = config_.hidden_size;
+  size_t total = 2 * input[0] * h;  // dh_rec_, dc_carry_
+  for (size_t l = 0; l < layers_.size(); ++l) {
+    total += directions() * rows * (4 * h + h + 4 * h);  // gates, cell, dgates
+    total += (l > 0 ? 3 : 2) * rows * output_size();     // output, output_grad, input_grad above the first
+    total += layers_[l].dropout.planned_elements(out, training);
+  }
+  return total;
+}
+
+template <typename T>
 void Lstm<T>::allocate(size_t batch, size_t steps) {
   if (batch == batch_ && steps == steps_) return;
   const size_t h = config_.hidden_size;

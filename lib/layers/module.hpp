@@ -9,6 +9,11 @@
 // - append_state lists the module's named tensors: parameters (trained) and buffers (saved, not
 //   trained: batch norm's running statistics), in state_dict order, under the names PyTorch gives
 //   them. Checkpoints, pretrained loading, freezing and clipping are queries over that list.
+// - planned_elements(input, training) is the device memory, in elements of T, that the module's
+//   first pass on inputs of that shape allocates (outputs, values kept for backward, gradients,
+//   scratch), which later passes of that shape reuse. training: a training forward and its
+//   backward; else an evaluation forward. A run's memory plan sums it before the first of them is
+//   allocated (trainers/trainer.cpp); tests compare it with what a pass allocates.
 // Sequential composes modules under the same contract.
 #include <cstdint>
 #include <memory>
@@ -63,6 +68,9 @@ class Module {
   virtual const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) = 0;
   virtual void backward(Tensor<T>& dy, Tensor<T>* dx) = 0;
   virtual void append_state(std::vector<StateTensor<T>>& state) = 0;
+  // Not const: a composite may settle how it will run that shape (the encoder's kept columns),
+  // as its first pass would; it allocates nothing.
+  virtual size_t planned_elements(const Shape& input, bool training) = 0;
   // Draws the module's initial parameters (each layer's default, see its header).
   virtual void init_default(HostRandom& random) = 0;
   // The signs (1 for > 0) of every LeakyReLU output of the last forward, for the gradient check's
@@ -127,6 +135,17 @@ class Sequential : public Module<T> {
     input_shape_ = x.shape();
     context_ = &x.context();
     return *y;
+  }
+  // Each module's, and backward's gradients between them.
+  size_t planned_elements(const Shape& input, bool training) override {
+    size_t total = 0;
+    Shape shape = input;
+    for (size_t i = 0; i < modules_.size(); ++i) {
+      total += modules_[i]->planned_elements(shape, training);
+      shape = modules_[i]->output_shape(shape);
+      if (training && i + 1 < modules_.size()) total += element_count(shape);  // allocate_gradients
+    }
+    return total;
   }
   void backward(Tensor<T>& dy, Tensor<T>* dx) override {
     if (!context_) fail("Sequential: backward called before forward");

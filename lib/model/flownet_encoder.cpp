@@ -70,13 +70,13 @@ size_t FlowNetEncoder<T>::feature_size(size_t height, size_t width) const {
 }
 
 template <typename T>
-void FlowNetEncoder<T>::configure(const Shape& input) {
-  if (input == input_shape_) return;
+typename FlowNetEncoder<T>::Layout FlowNetEncoder<T>::layout(const Shape& input) const {
+  Layout layout;
   Shape shape = input;
-  size_t workspace = 0, kept_bytes = 0;
+  size_t kept_bytes = 0;
   bool keeping = true;
   for (auto* layer : convs_) {
-    workspace = std::max(workspace, layer->workspace_elements(shape[0], shape[2], shape[3], layer->workspace_limit()));
+    layout.workspace = std::max(layout.workspace, layer->workspace_elements(shape[0], shape[2], shape[3], layer->workspace_limit()));
     const size_t col_elements = layer->col_elements(shape);
     // A kept column matrix needs the whole batch's product in the workspace. Layers on the direct
     // path build none, and the layers after them may still keep theirs.
@@ -84,14 +84,34 @@ void FlowNetEncoder<T>::configure(const Shape& input) {
     if (builds_columns)
       keeping = keeping && kept_bytes + col_elements * sizeof(T) <= kKeptColumnBytes &&
                 col_elements * sizeof(T) <= context_->info().max_allocation_bytes &&
-                layer->product_elements(shape) <= workspace;
+                layer->product_elements(shape) <= layout.workspace;
     const bool keep = keeping && builds_columns;
-    layer->set_keep_columns(keep);
+    layout.keep.push_back(keep);
     if (keep) kept_bytes += col_elements * sizeof(T);
     shape = layer->output_shape(shape);
   }
-  *workspace_ = Tensor<T>(*context_, {workspace});
+  return layout;
+}
+
+template <typename T>
+void FlowNetEncoder<T>::keep_columns(const Layout& layout) {
+  for (size_t i = 0; i < convs_.size(); ++i) convs_[i]->set_keep_columns(layout.keep[i]);
+}
+
+template <typename T>
+void FlowNetEncoder<T>::configure(const Shape& input) {
+  if (input == input_shape_) return;
+  const Layout chosen = layout(input);
+  keep_columns(chosen);
+  *workspace_ = Tensor<T>(*context_, {chosen.workspace});
   input_shape_ = input;
+}
+
+template <typename T>
+size_t FlowNetEncoder<T>::planned_elements(const Shape& input, bool training) {
+  const Layout chosen = layout(input);
+  keep_columns(chosen);
+  return chosen.workspace + layers_.planned_elements(input, training);
 }
 
 template <typename T>

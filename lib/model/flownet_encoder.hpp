@@ -49,12 +49,21 @@ class FlowNetEncoder final : public Module<T> {
   // its col2im).
   const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) override;
   void backward(Tensor<T>& dy, Tensor<T>* dx) override { layers_.backward(dy, dx); }
+  // The shared workspace and the layers' own (their kept columns as configure will set them).
+  size_t planned_elements(const Shape& input, bool training) override;
   void append_activation_signs(std::vector<uint8_t>& signs) const override { layers_.append_activation_signs(signs); }
   // Told after each layer's backward, from the last, with that layer's parameters.
   void set_gradients_ready(GradientsReady<T> ready) { layers_.set_gradients_ready(std::move(ready)); }
 
  private:
-  // For a new input shape: the layers' shared workspace, and which layers keep their column matrices.
+  // For an input shape: the layers' shared workspace, and which layers keep their column matrices.
+  struct Layout {
+    size_t workspace = 0;
+    std::vector<bool> keep;  // per layer of convs_
+  };
+  Layout layout(const Shape& input) const;
+  void keep_columns(const Layout& layout);
+  // For a new input shape: the layout, and the workspace allocated.
   void configure(const Shape& input);
 
   Context* context_;

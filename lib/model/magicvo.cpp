@@ -141,6 +141,18 @@ void MagicVO<T>::append_activation_signs(std::vector<uint8_t>& signs) const {
 }
 
 template <typename T>
+size_t MagicVO<T>::planned_elements(const Shape& frames, bool training) {
+  output_shape(frames);
+  const size_t batch = frames[0], steps = frames[1] - 1, rows = batch * steps;
+  const Shape pairs{rows, 2 * frames[2], frames[3], frames[4]}, sequence{batch, steps, lstm_.output_size()};
+  return element_count(pairs) + rows * feature_size_ + rows * lstm_.output_size() +  // pairs_, dfeatures_, dlstm_
+         encoder_.planned_elements(pairs, training && !encoder_frozen_) +
+         lstm_.planned_elements({batch, steps, feature_size_}, training) +
+         head_dropout_.planned_elements(sequence, training) +
+         head_.planned_elements({rows, lstm_.output_size()}, training);
+}
+
+template <typename T>
 const Tensor<T>& MagicVO<T>::forward(const Tensor<T>& frames, const Pass& pass) {
   output_shape(frames.shape());
   const Shape& s = frames.shape();

@@ -82,6 +82,9 @@ class MagicVO final : public Module<T> {
 
   Shape output_shape(const Shape& frames) const override;  // (B, T+1, C, H, W) -> (B, T, 6)
   const Tensor<T>& forward(const Tensor<T>& frames, const Pass& pass) override;
+  // The pairs and the gradients between the parts, and the parts' own; a frozen encoder runs as
+  // in evaluation.
+  size_t planned_elements(const Shape& frames, bool training) override;
   // From d loss / d pose: adds every parameter's gradient. The frames get none: dx must be null.
   void backward(Tensor<T>& dpose, Tensor<T>* dx = nullptr) override;
   void append_activation_signs(std::vector<uint8_t>& signs) const override;

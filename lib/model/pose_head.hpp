@@ -29,6 +29,13 @@ class PoseHead final : public Module<T> {
   Shape output_shape(const Shape& input) const override {
     return output_layer_.output_shape(hidden_layer_ ? hidden_layer_->output_shape(input) : input);
   }
+  // Its layers', and between them backward's gradient (dhidden_).
+  size_t planned_elements(const Shape& input, bool training) override {
+    if (!hidden_layer_) return output_layer_.planned_elements(input, training);
+    const Shape hidden = hidden_layer_->output_shape(input);
+    return hidden_layer_->planned_elements(input, training) + output_layer_.planned_elements(hidden, training) +
+           (training ? element_count(hidden) : 0);
+  }
   const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) override;
   void backward(Tensor<T>& dpose, Tensor<T>* dx) override;
   void append_activation_signs(std::vector<uint8_t>& signs) const override {

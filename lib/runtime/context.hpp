@@ -101,6 +101,7 @@ class Context {
   // temporary of CLBlast's GEMM, sized by GemmTempBufferSize, so that GEMMs allocate nothing once
   // the largest has run. One user at a time (the in-order queue orders its uses).
   const cl::Buffer& scratch(size_t bytes);
+  size_t scratch_bytes() const { return scratch_bytes_; }
 
   // Buffers this context has allocated so far (a training step after the first allocates none).
   uint64_t allocation_count() const { return allocation_count_; }
