@@ -120,16 +120,25 @@ set_property(TARGET magicvo_api APPEND PROPERTY LINK_DEPENDS ${CMAKE_CURRENT_SOU
 file(GLOB_RECURSE MAGICVO_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/trainers/cli/*.cpp)
 add_executable(magicvo ${MAGICVO_CLI_SOURCES})
 target_link_libraries(magicvo PRIVATE magicvo_trainers CLI11::CLI11)
-# Defaults that point into the source tree (configs, the PyTorch baseline script); each has an option.
-target_compile_definitions(magicvo PRIVATE MAGICVO_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+# The shipped files some options default to (configs, the PyTorch baseline script): from the source
+# tree for the program in this build folder, from P/share/magicvo once installed
+# (trainers/cli/shipped_files.hpp).
+file(RELATIVE_PATH MAGICVO_SHIPPED_FROM_BIN /prefix/${CMAKE_INSTALL_BINDIR} /prefix/${CMAKE_INSTALL_DATADIR}/magicvo)
+target_compile_definitions(magicvo PRIVATE MAGICVO_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+                                           MAGICVO_BUILD_DIR="${CMAKE_CURRENT_BINARY_DIR}"
+                                           MAGICVO_SHIPPED_FROM_BIN="${MAGICVO_SHIPPED_FROM_BIN}")
 
 # --- Install: cmake --install build --prefix P puts the command in P/bin, the library and its
 # CMake package (find_package(MagicVO)) and pkg-config file in P/lib, the header in
-# P/include/magicvo and the configurations in P/share/magicvo/configs.
+# P/include/magicvo, the configurations and the Python scripts in P/share/magicvo.
 install(TARGETS magicvo RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 install(TARGETS magicvo_api EXPORT MagicVOTargets LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
 install(FILES include/magicvo/magicvo.hpp DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/magicvo)
 install(DIRECTORY configs/ DESTINATION ${CMAKE_INSTALL_DATADIR}/magicvo/configs)
+# The Python scripts: the PyTorch baseline `bench step` runs, the FlowNet conversion, export to and
+# import from PyTorch (with their shared output helper).
+file(GLOB MAGICVO_PYTHON_SCRIPTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/scripts/*.py)
+install(PROGRAMS ${MAGICVO_PYTHON_SCRIPTS} DESTINATION ${CMAKE_INSTALL_DATADIR}/magicvo/scripts)
 set(MAGICVO_PACKAGE_DIR ${CMAKE_INSTALL_LIBDIR}/cmake/MagicVO)
 install(EXPORT MagicVOTargets NAMESPACE MagicVO:: DESTINATION ${MAGICVO_PACKAGE_DIR})
 include(CMakePackageConfigHelpers)

@@ -105,7 +105,7 @@ Footage extract_video(const std::string& video, const std::string& folder, doubl
     fps = 0;
   }
   footage.taken_fps = fps;
-  fs::create_directories(folder);
+  make_folders(folder, "the frames' folder");
   const double interval = fps > 0 ? 1.0 / fps : 0;
   double next = 0;  // the time of the next frame to take, in seconds
   for (cv::Mat frame; capture.read(frame);) {
@@ -117,6 +117,14 @@ Footage extract_video(const std::string& video, const std::string& folder, doubl
     next = (interval > 0 ? std::floor((seconds + 1e-6) / interval) + 1 : 0) * interval;
     footage.images.push_back(write_frame(cropped(frame, crop, video), folder, footage.images.size()));
   }
+  // A file cut short (a copy or download that stopped) decodes to its first part without an error:
+  // the frames its container declares must all come. A count the container does not store is
+  // estimated from its duration and rate, which can miss a frame at either end, hence the 2.
+  const double declared = capture.get(cv::CAP_PROP_FRAME_COUNT);
+  if (declared > 0 && double(footage.decoded) + 2 < declared)
+    fail("--video {}: {} of the {:.0f} frames its container declares decoded: the file is cut short or damaged "
+         "(FFmpeg re-encodes what decodes: ffmpeg -i {} -c:v ffv1 whole.avi)",
+         video, footage.decoded, declared, video);
   if (footage.images.size() < 2)
     fail("--video {}: {} frame(s) decoded, {} taken at {} fps; a sequence needs at least two", video, footage.decoded,
          footage.images.size(), fps);
@@ -130,7 +138,7 @@ Footage crop_images(const std::vector<std::string>& images, const std::string& f
     footage.images = images;
     return footage;
   }
-  fs::create_directories(folder);
+  make_folders(folder, "the frames' folder");
   for (const auto& path : images) {
     const cv::Mat frame = cv::imread(path, cv::IMREAD_COLOR);
     if (frame.empty()) fail("{}: cannot decode the image", path);

@@ -13,6 +13,7 @@
 
 #include "trainers/config.hpp"
 #include "dist/communicator.hpp"
+#include "runtime/device.hpp"
 #include "trainers/checkpoint.hpp"
 #include "model/magicvo.hpp"
 #include "test_support.hpp"
@@ -272,6 +273,20 @@ TEST(Distributed, ARankThatHangsIsNamedAndTheJobStops) {
   EXPECT_NE(status, -1) << "the job was still running 60 s after rank 1 stopped:\n" << output;
   EXPECT_NE(status, 0) << output;
   EXPECT_TRUE(std::regex_search(output, std::regex("rank 0: .*nothing from rank 1 .* within 5 s"))) << output;
+}
+
+// mpirun prints every rank's errors into one stream: an error on one rank says which. Rank 1 is
+// given a device that does not exist; rank 0 a real one.
+TEST(Distributed, AnErrorOnOneRankNamesTheRank) {
+  if (!mpi_available()) GTEST_SKIP() << "no MPI in this build";
+  const fs::path out = scratch("rank-error");
+  const std::string device = enumerate_devices().at(0).index_label();
+  std::string output;
+  const int status = run(train_command(2, distributed_config(out), out / "run", {"--device", device + ",99:99"}), output,
+                         out / "output.txt");
+  EXPECT_NE(status, 0) << output;
+  EXPECT_TRUE(std::regex_search(output, std::regex("error: rank 1 of 2: .*99:99"))) << output;
+  EXPECT_FALSE(std::regex_search(output, std::regex("error: [^r].*99:99"))) << "an error without its rank:\n" << output;
 }
 
 TEST(Distributed, SigtermToOneRankStopsEveryRankAfterTheSameStepWithOneCheckpoint) {

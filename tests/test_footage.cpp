@@ -8,7 +8,9 @@
 #include <opencv2/videoio.hpp>
 
 #include <cmath>
+#include <fstream>
 #include <random>
+#include <regex>
 
 #include "core/process.hpp"
 #include "datasets/footage.hpp"
@@ -129,6 +131,23 @@ TEST(Footage, ARateAboveTheVideosIsRefusedAndAFolderIsNotAVideo) {
   EXPECT_NE(output.find("40 of its 40 frames at 5 fps, taken at every frame"), std::string::npos) << output;
   EXPECT_NE(run_predict(fmt::format("--video '{}'", work.string()), poses, output), 0);
   EXPECT_NE(output.find("a folder, not a video file (a folder of frames is --images)"), std::string::npos) << output;
+}
+
+// A video cut short decodes to its first part without an error from OpenCV: "14 of its 14
+// frames". Its container declares all 40, and fewer decoded is refused naming both counts.
+TEST(Footage, AVideoCutShortIsRefusedNamingTheFramesItsContainerDeclares) {
+  const fs::path work = scratch("video-cut");
+  encode(work / "whole.avi", "FFV1", 10, sequence_frames());
+  const std::string whole = read_file(work / "whole.avi");
+  std::ofstream(work / "cut.avi", std::ios::binary).write(whole.data(), std::streamsize(whole.size() / 2));
+  const fs::path poses = work / "poses.txt";
+  std::string output;
+  EXPECT_NE(run_predict(fmt::format("--video '{}'", (work / "cut.avi").string()), poses, output), 0);
+  EXPECT_TRUE(std::regex_search(output, std::regex("--video .*cut.avi: [0-9]+ of the 40 frames its container declares "
+                                                   "decoded: the file is cut short or damaged")))
+      << output;
+  EXPECT_FALSE(fs::exists(poses));
+  EXPECT_EQ(run_predict(fmt::format("--video '{}'", (work / "whole.avi").string()), poses, output), 0) << output;
 }
 
 TEST(Footage, AFolderOfImagesInAnyNamingAndACropGiveTheSequencesTrajectory) {

@@ -44,6 +44,22 @@ TEST(Install, AProgramBuiltAgainstTheInstallPredictsAsMagicvoPredictDoes) {
   EXPECT_TRUE(fs::exists(prefix / "lib/cmake/MagicVO/MagicVOConfigVersion.cmake"));
   EXPECT_TRUE(fs::exists(prefix / "lib/pkgconfig/magicvo.pc"));
   EXPECT_TRUE(fs::exists(prefix / "share/magicvo/configs/paper.yaml"));
+  for (const char* script : {"torch_magicvo.py", "convert_flownet.py", "export_torch.py", "import_torch.py"})
+    EXPECT_TRUE(fs::exists(prefix / "share/magicvo/scripts" / script)) << script;
+
+  // The installed command's defaults are the installed files, never the source tree's: each
+  // option's default, as its help prints it.
+  const fs::path shipped = prefix / "share/magicvo";
+  for (const auto& [command, file] : std::vector<std::pair<std::string, fs::path>>{
+           {"tune", shipped / "configs/demo.yaml"},
+           {"bench ranks", shipped / "configs/demo.yaml"},
+           {"bench step", shipped / "configs/paper.yaml"},
+           {"bench step", shipped / "scripts/torch_magicvo.py"}}) {
+    ASSERT_EQ(shell(fmt::format("'{}' {} --help", (prefix / "bin/magicvo").string(), command), output), 0) << output;
+    EXPECT_NE(output.find(file.string()), std::string::npos) << command << ": " << output;
+    for (const char* folder : {"/configs/", "/scripts/"})
+      EXPECT_EQ(output.find(MAGICVO_SOURCE_DIR + std::string(folder)), std::string::npos) << command << ": " << output;
+  }
 
   // Nothing of the library but its public API is exported.
   ASSERT_EQ(shell(fmt::format("nm -D -C --defined-only '{}'", (prefix / "lib/libmagicvo.so").string()), output), 0)

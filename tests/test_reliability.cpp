@@ -9,6 +9,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include <fstream>
+#include <regex>
 
 #include "io/input_file.hpp"
 #include "datasets/kitti.hpp"
@@ -475,6 +476,100 @@ TEST(Inputs, OneProcessUsesTheConfiguredDeviceListAsRankZeroWould) {
                                        (out / "run").string()));
   EXPECT_EQ(r.status, 1) << r.output;
   EXPECT_NE(r.output.find("99:99"), std::string::npos) << r.output;
+}
+
+// std::filesystem's own words reached the user ("filesystem error: cannot create directories:
+// File exists [a/b]"): a file where a folder belongs is named as such, and a link that loops is
+// named with the system's reason, the path first.
+TEST(Inputs, AFileWhereAFolderBelongsAndALinkThatLoopsAreNamed) {
+  const fs::path out = scratch("file-for-folder");
+  write_text(out / "file", "not a folder\n");
+  const Result train = magicvo(fmt::format("train --quiet --config {} --data {} --out {} --max-steps 1", kTinyConfig,
+                                           dataset(), (out / "file/run").string()));
+  EXPECT_EQ(train.status, 1) << train.output;
+  EXPECT_NE(train.output.find(fmt::format("output folder {}: cannot create it: {} is a file, not a folder",
+                                          (out / "file/run").string(), (out / "file").string())),
+            std::string::npos)
+      << train.output;
+  const Result predict = magicvo(fmt::format("predict --checkpoint {} --sequence {}/sequences/01 --out {}", checkpoint(),
+                                             dataset(), (out / "file/poses.txt").string()));
+  EXPECT_EQ(predict.status, 1) << predict.output;
+  EXPECT_NE(predict.output.find(fmt::format("cannot create it: {} is a file, not a folder", (out / "file").string())),
+            std::string::npos)
+      << predict.output;
+  fs::create_symlink(out / "loop", out / "loop");
+  for (const std::string& arguments : {fmt::format("data check --data {}", (out / "loop").string()),
+                                       fmt::format("train --quiet --config {} --data {} --out {} --max-steps 1",
+                                                   kTinyConfig, dataset(), (out / "loop/run").string())}) {
+    const Result r = magicvo(arguments);
+    EXPECT_EQ(r.status, 1) << arguments << ": " << r.output;
+    EXPECT_NE(r.output.find((out / "loop").string() + ": "), std::string::npos) << arguments << ": " << r.output;
+    EXPECT_NE(r.output.find("Too many levels of symbolic links"), std::string::npos) << arguments << ": " << r.output;
+    EXPECT_EQ(r.output.find("filesystem error"), std::string::npos) << arguments << ": " << r.output;
+  }
+}
+
+// eval takes the dataset from the checkpoint's data.root, which is the path its training was
+// given: a relative one read from another folder names no sequence there. Said with where it came
+// from and the way out.
+TEST(Inputs, ARelativeDataRootFromACheckpointIsSaidToBeOne) {
+  const fs::path out = scratch("relative-root");
+  const fs::path data = fs::path(dataset());
+  std::string output;
+  ASSERT_EQ(testing::run_command(fmt::format("cd {} && {} train --quiet --config {} --data {} --out {} --max-steps 1",
+                                             data.parent_path().string(), MAGICVO_CLI_PATH, kTinyConfig,
+                                             data.filename().string(), (out / "run").string()),
+                                 output),
+            0)
+      << output;
+  fs::create_directories(out / "elsewhere");
+  ASSERT_NE(testing::run_command(fmt::format("cd {} && {} eval --checkpoint {} --sequences 01", (out / "elsewhere").string(),
+                                             MAGICVO_CLI_PATH, (out / "run/last.h5").string()),
+                                 output),
+            0);
+  EXPECT_NE(output.find(fmt::format("the dataset is the checkpoint's data.root, '{}', a relative path, read here from {}",
+                                    data.filename().string(), (out / "elsewhere").string())),
+            std::string::npos)
+      << output;
+  EXPECT_NE(output.find("(--data names another)"), std::string::npos) << output;
+  // With --data the same checkpoint evaluates from there.
+  EXPECT_EQ(testing::run_command(fmt::format("cd {} && {} eval --checkpoint {} --sequences 01 --data {}",
+                                             (out / "elsewhere").string(), MAGICVO_CLI_PATH,
+                                             (out / "run/last.h5").string(), data.string()),
+                                 output),
+            0)
+      << output;
+}
+
+// The memory check had counted the Bi-LSTM and head only: a 2048x4096 input passed it and PoCL
+// aborted mid-step. The run's memory plan sums what a step allocates before any of it is: a step
+// too large for the device (PoCL's POCL_MEMORY_LIMIT makes it 1 GiB) is refused with both figures
+// before step 1, and a step that fits says its plan.
+TEST(Inputs, ARunWhoseStepDoesNotFitIsRefusedByItsMemoryPlan) {
+  if (!testing::device().info().is_cpu) GTEST_SKIP() << "POCL_MEMORY_LIMIT sets a PoCL CPU device's memory";
+  const fs::path out = scratch("memory-plan");
+  const std::string config = config_with(out, "large", {{"model.input_height", "1024"}, {"model.input_width", "2048"},
+                                                        {"data.cache_frames", "false"}});
+  std::string output;
+  const int status = testing::run_command(
+      fmt::format("POCL_MEMORY_LIMIT=1 {} train --quiet --config {} --data {} --out {} --max-steps 1", MAGICVO_CLI_PATH,
+                  config, dataset(), (out / "large").string()),
+      output);
+  EXPECT_EQ(status, 1) << output;
+  EXPECT_TRUE(std::regex_search(output, std::regex("the run's memory plan: a training step of 2 windows of T=3 at "
+                                                   "2048x1024 .* beside the [0-9.]+ MiB of parameters, gradients and "
+                                                   "optimizer state, needs [0-9.]+ MiB of device memory; .* has 1024.0 "
+                                                   "MiB in all")))
+      << output;
+  EXPECT_FALSE(fs::exists(out / "large/last.h5"));
+  const int fits = testing::run_command(fmt::format("POCL_MEMORY_LIMIT=1 {} train --quiet --config {} --data {} --out {} "
+                                                    "--max-steps 1",
+                                                    MAGICVO_CLI_PATH, kTinyConfig, dataset(), (out / "tiny").string()),
+                                        output);
+  EXPECT_EQ(fits, 0) << output;
+  EXPECT_TRUE(std::regex_search(output, std::regex("device memory: [0-9.]+ MiB planned of 1024.0 MiB \\(parameters, "
+                                                   "gradients and optimizer state [0-9.]+; a training step [0-9.]+\\)")))
+      << output;
 }
 
 // bench memory's arrays were allocated whatever the host had: 16 GiB OOM-killed a 24 GiB machine.

@@ -130,7 +130,7 @@ void save_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* o
   } catch (const std::exception& error) {
     fail("{}; checkpoint {} not written, the previous one is unchanged", error.what(), path);
   }
-  fs::create_directories(folder);
+  make_folders(folder.string(), "checkpoint " + path + ": its folder");
   std::error_code space_error;
   const fs::space_info space = fs::space(folder, space_error);
   if (!space_error && space.available < image.size())  // said before a byte is written

@@ -216,7 +216,7 @@ void write_trajectory_plot(const std::string& path, const std::vector<Pose>& pos
 }
 
 void write_evaluation(const Evaluation& e, const std::string& folder) {
-  fs::create_directories(folder);
+  make_folders(folder, "eval's output folder");
   for (const auto& s : e.sequences) {
     write_poses_file((fs::path(folder) / (s.id + ".txt")).string(), s.prediction.poses);
     Series truth{"ground truth", {}, {}, {40, 40, 40}}, predicted{e.architecture, {}, {}, {40, 60, 220}};

@@ -36,10 +36,8 @@ std::string read_holder(int fd) {
 
 RunFolder::RunFolder(const std::string& folder, std::optional<uint64_t> resumed_step, const std::string& resume_path,
                      bool overwrite) {
+  make_folders(folder, "output folder");
   std::error_code error;
-  fs::create_directories(folder, error);
-  if (error) fail("output folder {}: cannot create it ({})", folder, error.message());
-  if (!fs::is_directory(folder)) fail("output folder {}: not a folder", folder);
   if (::access(folder.c_str(), W_OK) != 0)
     fail("output folder {}: cannot write files there: {}", folder, std::strerror(errno));
   const std::string lock_path = (fs::path(folder) / ".lock").string();

@@ -125,7 +125,7 @@ void render_sequence(const std::string& root, const std::string& id, const std::
   check_sequence_id(id);  // it names folders inside `root`: never a path out of it
   const fs::path sequence = fs::path(root) / "sequences" / id;
   const fs::path images = sequence / "image_2";
-  fs::create_directories(images);
+  make_folders(images.string(), "sequence " + id + "'s image folder");
   for (const auto& entry : fs::directory_iterator(images))
     if (entry.path().extension() == ".png") fs::remove(entry.path());
 

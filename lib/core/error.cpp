@@ -76,4 +76,14 @@ std::string opencl_status_name(int status) {
   }
 }
 
+std::string describe(const std::filesystem::filesystem_error& error) {
+  std::string what = error.what();
+  const std::string prefix = "filesystem error: ";
+  if (what.rfind(prefix, 0) == 0) what.erase(0, prefix.size());
+  if (const size_t paths = what.find(" ["); paths != std::string::npos) what.erase(paths);
+  std::string paths = error.path1().string();
+  if (!error.path2().empty()) paths += " and " + error.path2().string();
+  return paths.empty() ? what : paths + ": " + what;
+}
+
 }  // namespace magicvo

@@ -2,6 +2,7 @@
 // One exception type for everything the library reports: OpenCL, CLBlast, HDF5, files, bad input.
 // The message always names what failed (the call, the kernel, the file and line); the command-line
 // front end prints it and exits non-zero.
+#include <filesystem>
 #include <stdexcept>
 #include <string>
 
@@ -38,5 +39,10 @@ template <typename... Args>
 
 // The symbolic name of an OpenCL status code ("CL_OUT_OF_RESOURCES"), or "CL error N".
 std::string opencl_status_name(int status);
+
+// A std::filesystem error said as this project says errors, the path first: "out/run: cannot
+// create directories: Not a directory" (the library's own words are "filesystem error: cannot
+// create directories: Not a directory [out/run]"), for an error nobody caught nearer its cause.
+std::string describe(const std::filesystem::filesystem_error& error);
 
 }  // namespace magicvo

@@ -43,6 +43,14 @@ int Communicator::launched_size() {
   return 1;
 }
 
+std::string Communicator::rank_prefix() {
+  const int size = launched_size();
+  if (size <= 1) return "";
+  for (const char* variable : {"OMPI_COMM_WORLD_RANK", "PMI_RANK"})
+    if (const char* value = std::getenv(variable)) return fmt::format("rank {} of {}: ", std::atoi(value), size);
+  return fmt::format("one of {} ranks: ", size);
+}
+
 Communicator& Communicator::world() {
   static Communicator world;
   constructed_world = &world;
@@ -272,7 +280,9 @@ void Communicator::barrier(const std::string& what, double timeout_seconds) {
 
 void Communicator::abort_job(const std::string& message, int code) {
   if (size_ == 1) return;
-  std::fprintf(stderr, "error: %s\n", message.c_str());
+  const bool named = message.rfind("rank ", 0) == 0;
+  std::fprintf(stderr, "error: %s%s\n", named ? "" : fmt::format("rank {} of {}: ", rank_, size_).c_str(),
+               message.c_str());
   std::fflush(stderr);
   MPI_Abort(MPI_COMM_WORLD, code);
   std::_Exit(code);  // MPI_Abort does not return; this is for an implementation that does

@@ -24,6 +24,10 @@ class Communicator {
   // The number of processes the launcher started (mpirun's or PMI's variables; 1 without one),
   // known before MPI is initialised.
   static int launched_size();
+  // "rank R of N: " for a process the launcher started as one of several, known before MPI is
+  // initialised (mpirun prints every rank's errors into one stream: each must say whose it is);
+  // empty for a process alone.
+  static std::string rank_prefix();
 
   int rank() const { return rank_; }
   int size() const { return size_; }
@@ -50,7 +54,8 @@ class Communicator {
   // Waits until every rank has arrived.
   void barrier(const std::string& what, double timeout_seconds = 0);
 
-  // Ends the whole job (every rank) after printing `message` on this rank. In a world of one it
+  // Ends the whole job (every rank) after printing `message` on this rank, after rank_prefix()
+  // unless the message names its rank already. In a world of one it
   // returns, and the caller reports the error as usual.
   void abort_job(const std::string& message, int code = 1);
   // For the program's last word on an error: ends the job if this process is a rank of one (the

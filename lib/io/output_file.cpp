@@ -57,6 +57,24 @@ std::string temporary_name(const std::string& path, long pid) {
   return (fs::path(folder_of(path)) / ("." + p.filename().string() + ".tmp-" + std::to_string(pid))).string();
 }
 
+void make_folders(const std::string& folder, const std::string& what) {
+  std::error_code error;
+  fs::create_directories(folder, error);
+  std::error_code ignored;
+  if (!error && fs::is_directory(folder, ignored)) return;
+  fs::path part;
+  for (const auto& piece : fs::path(folder)) {
+    part /= piece;
+    std::error_code reason;
+    const fs::file_status status = fs::status(part, reason);
+    if (reason && reason != std::errc::no_such_file_or_directory)
+      fail("{} {}: cannot create it: {}: {}", what, folder, part.string(), reason.message());
+    if (fs::exists(status) && !fs::is_directory(status))
+      fail("{} {}: cannot create it: {} is a file, not a folder", what, folder, part.string());
+  }
+  fail("{} {}: cannot create it: {}", what, folder, error ? error.message() : "not a folder");
+}
+
 OutputFile::OutputFile(std::string path, std::string what, bool synced)
     : path_(std::move(path)), what_(std::move(what)), synced_(synced) {
   if (path_.empty()) fail("{}: no path given", what_);
@@ -64,9 +82,7 @@ OutputFile::OutputFile(std::string path, std::string what, bool synced)
   if (::stat(path_.c_str(), &existing) == 0 && S_ISDIR(existing.st_mode))
     fail("{} {}: not written: that is a folder", what_, path_);
   const std::string folder = folder_of(path_);
-  std::error_code error;
-  fs::create_directories(folder, error);
-  if (error) fail("{} {}: not written: cannot create its folder {}: {}", what_, path_, folder, error.message());
+  make_folders(folder, fmt::format("{} {}: not written: its folder", what_, path_));
   temporary_ = temporary_name(path_, ::getpid());
   fd_ = ::open(temporary_.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
   if (fd_ < 0) fail_with("creating " + temporary_, errno);

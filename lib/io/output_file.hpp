@@ -45,6 +45,11 @@ class OutputFile {
   int fd_ = -1;
 };
 
+// Creates `folder` and the folders above it. Fails naming `what` ("output folder"), the folder and
+// the part of its path in the way: a file where a folder belongs, a link that loops, a folder that
+// cannot be written (std::filesystem's own words were "File exists" and nothing more).
+void make_folders(const std::string& folder, const std::string& what);
+
 // The whole of `contents` into `path`, through an OutputFile.
 void write_file(const std::string& path, std::string_view contents, const std::string& what = "output file",
                 bool synced = true);

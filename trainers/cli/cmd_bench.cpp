@@ -50,11 +50,13 @@ void add_bench_command(CLI::App& app) {
   auto* step_command = bench->add_subcommand("step", "One full training step, beside PyTorch's time for it");
   auto step_options = std::make_shared<StepBenchOptions>();
   add_device_option(*step_command, step_options->device);
-  step_command->add_option("--config,-c", step_options->config, "model configuration")->check(CLI::ExistingFile);
+  step_command->add_option("--config,-c", step_options->config, "model configuration")
+      ->capture_default_str()
+      ->check(CLI::ExistingFile);
   step_command->add_option("--batch", step_options->batch, "windows per step")->check(positive());
   step_command->add_option("--steps", step_options->steps, "frame pairs per window (T)")->check(positive());
   step_command->add_option("--repeats", step_options->repeats, "timed runs")->check(positive());
-  step_command->add_option("--torch-script", step_options->torch_script, "scripts/torch_magicvo.py");
+  step_command->add_option("--torch-script", step_options->torch_script, "the PyTorch baseline")->capture_default_str();
   step_command->add_flag("--no-torch", step_options->skip_torch, "do not run the PyTorch baseline");
   step_command->add_flag("--json", step_options->json, "print one JSON object instead of the table");
   step_command->callback([step_options] { bench_step(*step_options); });
@@ -63,7 +65,8 @@ void add_bench_command(CLI::App& app) {
       "ranks", "A data-parallel step (run with mpirun -np N): time, communication share, the overlap's gain");
   auto ranks_options = std::make_shared<RanksBenchOptions>();
   add_device_option(*ranks_command, ranks_options->device);
-  ranks_command->add_option("--config,-c", ranks_options->config, "configuration (default: configs/demo.yaml)")
+  ranks_command->add_option("--config,-c", ranks_options->config, "configuration")
+      ->capture_default_str()
       ->check(CLI::ExistingFile);
   ranks_command->add_option("--batch", ranks_options->batch, "global batch (default: data.batch)");
   ranks_command->add_option("--steps", ranks_options->steps, "frame pairs per window (default: data.steps)");

@@ -64,7 +64,17 @@ void add_eval_command(CLI::App& app) {
     LoadedModel loaded = load_trained_model(e->checkpoint, e->device);
     DataConfig& d = loaded.config.data;
     if (!e->data.empty()) d.root = e->data;
-    const Split split = open_split(d.root, parse_sequence_list(e->sequences), true, d.camera);
+    // The checkpoint's data.root is the path its training was given: a relative one is read from
+    // this command's folder, which need not be the one it trained in. Said, with the way out.
+    Split split;
+    try {
+      split = open_split(d.root, parse_sequence_list(e->sequences), true, d.camera);
+    } catch (const Error& error) {
+      if (!e->data.empty()) throw;
+      fail("{}: the dataset is the checkpoint's data.root, '{}'{}: {} (--data names another)", e->checkpoint, d.root,
+           fs::path(d.root).is_relative() ? ", a relative path, read here from " + fs::current_path().string() : "",
+           error.what());
+    }
     preflight_images(split.sequences, d.root);
     // The mean-motion baseline: the training split's motion, from the checkpoint (older ones: from
     // the training sequences, which must then be in the data folder too).

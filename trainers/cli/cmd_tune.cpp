@@ -9,6 +9,7 @@
 #include "blas/gemm_tuning.hpp"
 #include "trainers/config.hpp"
 #include "trainers/cli/commands.hpp"
+#include "trainers/cli/shipped_files.hpp"
 #include "trainers/cli/synthetic_step.hpp"
 #include "trainers/cli/timing.hpp"
 
@@ -17,7 +18,7 @@ namespace magicvo::cli {
 namespace {
 
 struct TuneCommandOptions {
-  std::string device, config = std::string(MAGICVO_SOURCE_DIR) + "/configs/demo.yaml", output;
+  std::string device, config = shipped_file("configs/demo.yaml"), output;
   double minutes = 5;
   size_t batch = 0, steps = 0, candidates = 0;
   uint64_t seed = 1;
@@ -75,6 +76,7 @@ void add_tune_command(CLI::App& app) {
   auto o = std::make_shared<TuneCommandOptions>();
   add_device_option(*command, o->device);
   command->add_option("--config,-c", o->config, "model configuration (its model and data sections)")
+      ->capture_default_str()
       ->check(CLI::ExistingFile);
   command->add_option("--minutes", o->minutes, "time for the whole search")->check(CLI::Range(0.0, 1e4));
   command->add_option("--batch", o->batch, "windows per step (default: the config's)")->check(positive());

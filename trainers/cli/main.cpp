@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <filesystem>
 #include <string>
 #include <vector>
 
@@ -67,6 +68,14 @@ bool known_command(CLI::App& app, const std::string& word) {
   return false;
 }
 
+// The program's last word on an error. Under mpirun every rank's errors reach one stream, so each
+// names its rank (before MPI is up as well: a config refused by every rank).
+int report_error(const std::string& message) {
+  magicvo::Communicator::abort_job_if_distributed(message);  // the other ranks stop too
+  std::fprintf(stderr, "error: %s%s\n", magicvo::Communicator::rank_prefix().c_str(), message.c_str());
+  return 1;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -94,14 +103,11 @@ int main(int argc, char** argv) {
   } catch (const CLI::ParseError& error) {
     return app.exit(error);
   } catch (const cl::Error& error) {
-    const std::string message = "OpenCL: " + magicvo::describe(error);
-    magicvo::Communicator::abort_job_if_distributed(message);  // the other ranks stop too
-    std::fprintf(stderr, "error: %s\n", message.c_str());
-    return 1;
+    return report_error("OpenCL: " + magicvo::describe(error));
+  } catch (const std::filesystem::filesystem_error& error) {
+    return report_error(magicvo::describe(error));
   } catch (const std::exception& error) {
-    magicvo::Communicator::abort_job_if_distributed(error.what());
-    std::fprintf(stderr, "error: %s\n", error.what());
-    return 1;
+    return report_error(error.what());
   }
   // What the command printed must have reached standard output (a full disk, /dev/full).
   return magicvo::flush_standard_output() ? 0 : 1;

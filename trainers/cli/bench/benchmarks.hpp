@@ -5,6 +5,8 @@
 #include <string>
 #include <vector>
 
+#include "trainers/cli/shipped_files.hpp"
+
 namespace magicvo::cli {
 
 void bench_gemm(const std::string& device_spec, int repeats);
@@ -28,8 +30,8 @@ struct LstmBenchOptions {
 void bench_lstm(const LstmBenchOptions& o);
 
 struct StepBenchOptions {
-  std::string device, config = std::string(MAGICVO_SOURCE_DIR) + "/configs/paper.yaml";
-  std::string torch_script = std::string(MAGICVO_SOURCE_DIR) + "/scripts/torch_magicvo.py";
+  std::string device, config = shipped_file("configs/paper.yaml");
+  std::string torch_script = shipped_file("scripts/torch_magicvo.py");
   size_t batch = 1, steps = 6;
   int repeats = 2;
   bool skip_torch = false, json = false;
@@ -53,7 +55,7 @@ struct DataBenchOptions {
 void bench_data(const DataBenchOptions& o);
 
 struct RanksBenchOptions {
-  std::string device, config = std::string(MAGICVO_SOURCE_DIR) + "/configs/demo.yaml";
+  std::string device, config = shipped_file("configs/demo.yaml");
   size_t batch = 0, steps = 0;  // 0: the config's data.batch and data.steps
   double bucket_mb = 0;         // 0: the config's distributed.bucket_mb
   int repeats = 5;
