@@ -19,7 +19,7 @@ cmake --build "$BUILD_DIR" -j"$(nproc)"
 LEAKS=${MAGICVO_ASAN_LEAKS:-0}
 export ASAN_OPTIONS="abort_on_error=0:halt_on_error=1:detect_leaks=$LEAKS:exitcode=23${ASAN_OPTIONS:+:$ASAN_OPTIONS}"
 export LSAN_OPTIONS="suppressions=$PWD/scripts/lsan.supp:print_suppressions=0"
-# The first 5 of Resume.RandomKills' 20 seeded kill moments: ASan looks for memory errors in the
+# The first 5 of Resume.RandomKills' 12 seeded kill moments: ASan looks for memory errors in the
 # save and resume paths, which 5 kills run through; the 20 at ASan's speed took 179 s of the pass.
 export MAGICVO_RANDOM_KILLS=${MAGICVO_RANDOM_KILLS:-5}
 # Not under ASan: the sweeps whose host code every other test runs too and whose point is the
@@ -29,7 +29,10 @@ export MAGICVO_RANDOM_KILLS=${MAGICVO_RANDOM_KILLS:-5}
 # Install.*: their time is Python, copies and a compiler, and the commands they run are the
 # Trainer.*, Resume.*, Outputs.* and Footage.* tests' under ASan); the Python scripts' own
 # tests (the conversion scripts' refusals; the PyTorch and ONNX export's predictions, where
-# `magicvo predict` is Footage.*'s); and the render along every KITTI trajectory (42 s under ASan:
-# the same render code draws every synthetic sequence the other tests make).
+# `magicvo predict` is Footage.*'s); the render along every KITTI trajectory (42 s under ASan:
+# the same render code draws every synthetic sequence the other tests make); the exit with a cold
+# kernel cache (38 s of compiling every kernel again; the exit path runs at every test's end); and
+# two ranks against one process in double, whose point is its numbers (two ranks' host code runs
+# under ASan in the other Distributed.* tests).
 ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" \
-  -E '^((Shapes/GemmShapes|PyTorchParity|Docs\.RunnableBlocks|Install)\.|Inputs\.TheConversionScriptsRefuseNonFiniteWeightsAndWriteWholeFiles$|Export\.PyTorchAndOnnxPredictASequenceAsMagicvoDoes$|Synth\.TheRoadFollowsEveryKittiTrajectoryUpAndDown$)' "$@"
+  -E '^((Shapes/GemmShapes|PyTorchParity|Docs\.RunnableBlocks|Install|Teardown)\.|Inputs\.TheConversionScriptsRefuseNonFiniteWeightsAndWriteWholeFiles$|Export\.PyTorchAndOnnxPredictASequenceAsMagicvoDoes$|Synth\.TheRoadFollowsEveryKittiTrajectoryUpAndDown$|Distributed\.TwoRanksOfTwoWindowsTrainAsOneProcessOfFour$)' "$@"

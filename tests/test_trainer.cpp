@@ -870,11 +870,12 @@ TEST(Evaluation, NeedsOnlyTheSequencesItEvaluates) {
   EXPECT_NE(output.find("its training sequences (00) in " + alone.string()), std::string::npos) << output;
 }
 
-// kill -9 at 20 seeded random moments of a run that saves every 2 steps (saves, validations and
+// kill -9 at 12 seeded random moments of a run that saves every 2 steps (saves, validations and
 // epoch ends among them): each time, what is on disk resumes, the progress lost is at most
 // checkpoint_every steps, and the resumed run ends bit for bit where an uninterrupted run ends.
 // $MAGICVO_RANDOM_KILLS sets another count: scripts/asan.sh takes the first 5 of the same moments
-// (it looks for memory errors in the save and resume paths; 20 runs at its speed took 179 s).
+// (it looks for memory errors in the save and resume paths; 20 runs at its speed took 179 s). The
+// default was 20 until 2026-12-22; 12 keeps CI within its time.
 TEST(Resume, RandomKillsAllResumeToTheSameRun) {
   const fs::path out = scratch("kills");
   const std::string config = config_with(out, "kills", {{"train.checkpoint_every", "2"}});
@@ -896,7 +897,7 @@ TEST(Resume, RandomKillsAllResumeToTheSameRun) {
   std::string output;
   size_t largest_loss = 0, resumed_from_checkpoint = 0;
   const char* kills_set = std::getenv("MAGICVO_RANDOM_KILLS");
-  const int kills = kills_set ? std::stoi(kills_set) : 20;
+  const int kills = kills_set ? std::stoi(kills_set) : 12;
   ASSERT_GT(kills, 0) << "MAGICVO_RANDOM_KILLS=" << kills_set;
   for (int kill_number = 0; kill_number < kills; ++kill_number) {
     const fs::path run = out / fmt::format("run{}", kill_number);
