@@ -34,11 +34,8 @@ for lane in $lanes; do
     no-avx2)
       paths=(OPENBLAS_CORETYPE=Sandybridge MAGICVO_HOST_ISA=none POCL_LLVM_CPU_NAME=x86-64 POCL_KERNELLIB_NAME=sse2)
       # HostSkinny.* test the AVX kernels themselves, which this lane turns off (Gemm.* test the
-      # products it runs instead). DeepVO's float parity fails on PoCL's kernel libraries without
-      # AVX2 (sse2, avx: gradients 6e-2 off from conv5_1 down, the same with POCL_LLVM_CPU_NAME=haswell
-      # and the avx library; right with the avx2 library on any codegen, with the columns
-      # convolution path, and on Oclgrind): an open finding, docs/testing.md.
-      lane_exclude='^HostSkinny\.|^PyTorchParity\.DeepVoOneAdagradStepMatchesInFloat$' ;;
+      # products it runs instead).
+      lane_exclude='^HostSkinny\.' ;;
     *) echo "cpu-paths: unknown lane '$lane' (known: avx2, no-avx2)" >&2; exit 2 ;;
   esac
   # PoCL's kernel cache is kept per lane: a binary compiled for one CPU must not serve another.

@@ -12,10 +12,33 @@ Both read the model and the step from a MagicVO-CL configuration file (PyYAML). 
 python3-torch and python3-yaml (and python3-h5py for parity). Run with --help for the options.
 """
 import argparse
+import sys
 import time
 
 import torch
 import torch.nn as nn
+
+
+class LeakyReLU(nn.LeakyReLU):
+    """nn.LeakyReLU, whose branch per element can be given from outside (`branches`, True where the
+    input counts as positive): parity's reference then takes the branches a replay took. Where an
+    input lies within rounding of 0, the replay's sign is rounding's choice, and the two sides would
+    differ at that kink by (1 - slope) of a gradient term, whatever the kernels' accuracy. `farthest`
+    records how far from 0, relative to the layer's largest input, the given branches were taken
+    against the input's own sign."""
+
+    branches = None
+    farthest = 0.0
+    disagreements = 0
+
+    def forward(self, x):
+        if self.branches is None:
+            return super().forward(x)
+        against = self.branches != (x > 0)
+        if bool(against.any()):
+            self.disagreements = int(against.sum())
+            self.farthest = float(x.detach().abs()[against].max() / x.detach().abs().max())
+        return torch.where(self.branches, x, x * self.negative_slope)
 
 
 def conv(in_channels, out_channels, kernel, stride, activation=True, batch_norm=False):
@@ -24,7 +47,7 @@ def conv(in_channels, out_channels, kernel, stride, activation=True, batch_norm=
     if batch_norm:
         layers.append(nn.BatchNorm2d(out_channels))
     if activation:
-        layers.append(nn.LeakyReLU(0.1))
+        layers.append(LeakyReLU(0.1))
     return nn.Sequential(*layers)
 
 
@@ -56,7 +79,7 @@ class MagicVO(nn.Module):
         self.head_dropout = nn.Dropout(a.head_dropout)
         out = (2 if a.bidirectional else 1) * a.hidden
         if a.head_hidden > 0:  # MagicVO's two layers
-            self.fc = nn.Sequential(nn.Linear(out, a.head_hidden), nn.LeakyReLU(0.1), nn.Linear(a.head_hidden, 6))
+            self.fc = nn.Sequential(nn.Linear(out, a.head_hidden), LeakyReLU(0.1), nn.Linear(a.head_hidden, 6))
         else:  # DeepVO's one
             self.fc = nn.Sequential(nn.Linear(out, 6))
 
@@ -154,6 +177,8 @@ def arguments():
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--repeats", type=int, default=2, help="bench: timed steps after the warm-up (the best is kept)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--branches", help="parity: an HDF5 file whose /signs (uint8, 1 for a positive output) give every "
+                                      "LeakyReLU's branch, layer after layer in the model's order, as a replay took them")
     a = p.parse_args()
     import yaml
     with open(a.config) as f:
@@ -182,6 +207,23 @@ def parity(a):
         f["frames"] = frames.numpy()
         f["target"] = target.numpy()
         optimizer = torch.optim.Adagrad(model.parameters(), lr=a.lr)
+        activations = [m for m in model.modules() if isinstance(m, LeakyReLU)]
+        if a.branches:
+            with h5py.File(a.branches, "r") as given:
+                signs = torch.from_numpy(given["signs"][()].astype(bool))
+            sizes = []  # each activation's shape, from a pass that changes no state (batch norms in eval)
+            hooks = [m.register_forward_hook(lambda m, i, o: sizes.append(o.shape)) for m in activations]
+            model.eval()
+            with torch.no_grad():
+                model(frames)
+            for h in hooks:
+                h.remove()
+            if sum(s.numel() for s in sizes) != signs.numel():
+                sys.exit(f"--branches {a.branches}: {signs.numel()} signs for {sum(s.numel() for s in sizes)} activations")
+            first = 0
+            for m, shape in zip(activations, sizes):
+                m.branches = signs[first:first + shape.numel()].reshape(shape)
+                first += shape.numel()
         model.train()
         optimizer.zero_grad()
         pose = model(frames)
@@ -196,6 +238,8 @@ def parity(a):
         optimizer.step()
         for name, value in state(model).items():  # the batch norms' running statistics after the pass too
             f[f"params_after/{name}"] = value.numpy()
+        f["branches_against"] = [float(sum(m.disagreements for m in activations))]
+        f["branches_farthest"] = [max([m.farthest for m in activations], default=0.0)]
     print(f"wrote {a.out}: {sum(p.numel() for p in model.parameters())} parameters, loss {loss.item():.6g}")
 
 

@@ -42,11 +42,13 @@ struct ParityRun {
   ClipScope clip_scope = ClipScope::kAll;
 };
 
-std::string parity_file(const ParityRun& run) {
+// `branches`: an HDF5 file of the replay's activation signs, which the reference's LeakyReLUs follow.
+std::string parity_file(const ParityRun& run, const std::string& branches = "") {
   std::string output;
   if (testing::run_command("/usr/bin/python3 -c 'import torch, h5py'", output) != 0) return "";
-  const std::string stem =
-      (std::filesystem::temp_directory_path() / ("magicvo-parity-" + std::to_string(::getpid()))).string();
+  const std::string stem = (std::filesystem::temp_directory_path() /
+                            ("magicvo-parity-" + std::to_string(::getpid()) + (branches.empty() ? "" : "-followed")))
+                               .string();
   const std::string path = stem + ".h5";
   // The run as a configuration file, which the script reads as `magicvo` would.
   Config config;
@@ -55,8 +57,9 @@ std::string parity_file(const ParityRun& run) {
   config.optimizer.learning_rate = run.lr;
   config.clip = ClipConfig{run.max_norm, run.clip_scope};
   const std::string command =
-      fmt::format("/usr/bin/python3 {}/scripts/torch_magicvo.py parity --out {} --seed 3 {}", MAGICVO_SOURCE_DIR, path,
-                  torch_magicvo_arguments(config, run.batch, run.steps, stem + ".yaml"));
+      fmt::format("/usr/bin/python3 {}/scripts/torch_magicvo.py parity --out {} --seed 3 {}{}", MAGICVO_SOURCE_DIR, path,
+                  torch_magicvo_arguments(config, run.batch, run.steps, stem + ".yaml"),
+                  branches.empty() ? "" : " --branches " + branches);
   EXPECT_EQ(testing::run_command(command, output), 0) << command << "\n" << output;
   std::filesystem::remove(stem + ".yaml");
   return path;
@@ -77,6 +80,12 @@ template <typename T>
 void replay(const std::string& path, const ParityRun& run, double output_tol, double grad_tol) {
   Context& context = testing::device();
   const Hdf5File file(path, Hdf5File::Mode::kRead);
+  if (file.exists("/branches_against")) {  // a reference that followed this replay's branches
+    const double against = file.read<double>("/branches_against")[0], farthest = file.read<double>("/branches_farthest")[0];
+    std::printf("parity: the replay took %.0f LeakyReLU branch(es) against the reference's sign, the farthest from 0 "
+                "at %.2e of its layer's largest input\n", against, farthest);
+    EXPECT_LE(farthest, output_tol) << "a branch taken against the reference's sign where rounding cannot decide it";
+  }
   MagicVO<T> model(context, run.model);
   load_state(file, "/params", model.state());
   const Shape frames_shape = {run.batch, run.steps + 1, run.model.frame_channels, run.model.input_height,
@@ -195,14 +204,45 @@ ParityRun reduced_run() {
   return run;
 }
 
-// Writes the parity file for `run`, replays it in T and removes it.
+// The signs of every LeakyReLU output of the replay's forward pass (the model's
+// append_activation_signs), written to an HDF5 file for the reference to follow.
+template <typename T>
+std::string replay_branches(const std::string& path, const ParityRun& run) {
+  Context& context = testing::device();
+  const Hdf5File file(path, Hdf5File::Mode::kRead);
+  MagicVO<T> model(context, run.model);
+  load_state(file, "/params", model.state());
+  const Shape frames_shape = {run.batch, run.steps + 1, run.model.frame_channels, run.model.input_height,
+                              run.model.input_width};
+  auto frames = Tensor<T>::from_host(context, frames_shape, file.read_exactly<T>("/frames", frames_shape));
+  RandomStream stream{1, 0};
+  model.forward(frames, Pass::training_with(stream));
+  std::vector<uint8_t> signs;
+  model.append_activation_signs(signs);
+  const std::string out = path.substr(0, path.size() - 3) + "-branches.h5";
+  Hdf5File branches(out, Hdf5File::Mode::kCreate);
+  branches.write<uint8_t>("/signs", {signs.size()}, signs);
+  branches.close();
+  return out;
+}
+
+// Writes the parity file for `run`, replays it in T and removes it. A LeakyReLU's input within
+// rounding of 0 takes the branch rounding picks, and there the two sides' gradients would differ
+// by (1 - slope) of a term whatever the kernels' accuracy (DeepVO's float replay on PoCL's sse2 and
+// avx builtins: conv5_1.1's bias 2.9e-2 off, from one batch-norm output of 4e-7). So the
+// reference is computed twice: once to get the weights and inputs, then again with every
+// LeakyReLU taking the branch this replay's forward took, and the replay is held to that. A branch
+// taken against the reference's own sign is allowed only where rounding could decide it: its input
+// within output_tol of the layer's largest input (replay checks).
 template <typename T>
 void check_parity(const ParityRun& run, double output_tol, double grad_tol) {
   if (std::is_same_v<T, double>) MAGICVO_REQUIRE(testing::device().has_fp64(), "no cl_khr_fp64");
   const std::string path = parity_file(run);
   MAGICVO_REQUIRE(!path.empty(), "python3-torch or python3-h5py is not installed (apt-get install python3-torch python3-h5py)");
-  replay<T>(path, run, output_tol, grad_tol);
-  std::filesystem::remove(path);
+  const std::string branches = replay_branches<T>(path, run);
+  const std::string followed = parity_file(run, branches);
+  replay<T>(followed, run, output_tol, grad_tol);
+  for (const std::string& file : {path, branches, followed}) std::filesystem::remove(file);
 }
 
 ParityRun clipping_the_lstm(ParityRun run) {
