@@ -14,6 +14,7 @@
 #include "layers/conv2d.hpp"
 #include "metrics/kitti_metrics.hpp"
 #include "core/error.hpp"
+#include "trainers/evaluation.hpp"
 #include "trainers/training_step.hpp"
 #include "core/math.hpp"
 #include "test_support.hpp"
@@ -455,7 +456,28 @@ void expect_a_step_allocates_its_plan(const std::string& what, Config config, bo
   EXPECT_EQ(made - left_out, planned);
 }
 
-TEST(MemoryPlan, AFirstTrainingStepAllocatesWhatItsPlanSays) {
+// And an evaluation pass (predict, eval, validation), on a model that has not run.
+template <typename T>
+void expect_an_evaluation_pass_allocates_its_plan(const std::string& what, const Config& config) {
+  SCOPED_TRACE(what);
+  Context& context = testing::device();
+  MagicVO<T> model(context, config.model);
+  model.init_default(config.seed);
+  const size_t batch = 2, steps = 5;
+  const size_t planned = planned_prediction_elements(model, batch, steps) * sizeof(T);
+  context.finish();
+  const uint64_t before = context.allocated_bytes(), scratch_before = context.scratch_bytes();
+  const Shape frames_shape = {batch, steps + 1, 3, config.model.input_height, config.model.input_width};
+  auto frames = Tensor<T>::from_host(context, frames_shape, std::vector<T>(element_count(frames_shape), T(0.25)));
+  model.forward(frames, Pass::evaluation());
+  context.finish();
+  const uint64_t made = context.allocated_bytes() - before, scratch = context.scratch_bytes() - scratch_before;
+  std::printf("%s, an evaluation pass: planned %zu bytes; it made %llu, of which GEMM scratch %llu\n", what.c_str(),
+              planned, static_cast<unsigned long long>(made), static_cast<unsigned long long>(scratch));
+  EXPECT_EQ(made - scratch, planned);
+}
+
+TEST(MemoryPlan, AFirstTrainingStepAndAnEvaluationPassAllocateWhatTheirPlansSay) {
   const Config tiny = load_config(kConfigs + "tiny.yaml");
   expect_a_step_allocates_its_plan<float>("MagicVO, float", tiny, false);
   if (testing::device().has_fp64()) expect_a_step_allocates_its_plan<double>("MagicVO, double", tiny, false);
@@ -467,6 +489,8 @@ TEST(MemoryPlan, AFirstTrainingStepAllocatesWhatItsPlanSays) {
   ASSERT_EQ(architecture_name(deepvo.model), "DeepVO");
   expect_a_step_allocates_its_plan<float>("DeepVO, float", deepvo, false);
   expect_a_step_allocates_its_plan<float>("MagicVO, frozen encoder", tiny, true);
+  expect_an_evaluation_pass_allocates_its_plan<float>("MagicVO", tiny);
+  expect_an_evaluation_pass_allocates_its_plan<float>("DeepVO", deepvo);
 }
 
 TEST(MagicVOModel, LossFallsBelowTheConstantPredictionOnAFixedBatch) {

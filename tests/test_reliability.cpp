@@ -556,8 +556,8 @@ TEST(Inputs, ARunWhoseStepDoesNotFitIsRefusedByItsMemoryPlan) {
                   config, dataset(), (out / "large").string()),
       output);
   EXPECT_EQ(status, 1) << output;
-  EXPECT_TRUE(std::regex_search(output, std::regex("the run's memory plan: a training step of 2 windows of T=3 at "
-                                                   "2048x1024 .* beside the [0-9.]+ MiB of parameters, gradients and "
+  EXPECT_TRUE(std::regex_search(output, std::regex("the run's memory plan: a training step of 2 windows of T=3 and "
+                                                   "a validation pass of 2 windows of T=3 at 2048x1024 .* beside the [0-9.]+ MiB of parameters, gradients and "
                                                    "optimizer state, needs [0-9.]+ MiB of device memory; .* has 1024.0 "
                                                    "MiB in all")))
       << output;
@@ -568,7 +568,8 @@ TEST(Inputs, ARunWhoseStepDoesNotFitIsRefusedByItsMemoryPlan) {
                                         output);
   EXPECT_EQ(fits, 0) << output;
   EXPECT_TRUE(std::regex_search(output, std::regex("device memory: [0-9.]+ MiB planned of 1024.0 MiB \\(parameters, "
-                                                   "gradients and optimizer state [0-9.]+; a training step [0-9.]+\\)")))
+                                                   "gradients and optimizer state [0-9.]+; a training step [0-9.]+; validation "
+                                                   "[0-9.]+\\)")))
       << output;
 }
 

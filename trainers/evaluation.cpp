@@ -32,6 +32,13 @@ LoadedModel load_trained_model(const std::string& checkpoint, const std::string&
 }
 
 template <typename T>
+size_t planned_prediction_elements(const MagicVO<T>& model, size_t batch, size_t steps) {
+  const ModelConfig& c = model.config();
+  const Shape frames{batch, steps + 1, c.frame_channels, c.input_height, c.input_width};
+  return element_count(frames) + model.planned_elements(frames, false);
+}
+
+template <typename T>
 SequencePrediction predict_sequence(MagicVO<T>& model, const KittiSequence& sequence, const FrameSize& size,
                                     const NormalizationStats& stats, size_t window, size_t batch) {
   const size_t pairs = sequence.frames() - 1;
@@ -44,7 +51,11 @@ SequencePrediction predict_sequence(MagicVO<T>& model, const KittiSequence& sequ
   options.seed = 0, options.shuffle = false;
   options.prefetch = 2;
   WindowLoader loader(split, size, stats, options);
-  Context& context = model.parameters().front()->value.context();
+  Context& context = model.context();
+  const size_t windows = std::min(options.batch, loader.windows_per_epoch());
+  context.check_allocation(planned_prediction_elements(model, windows, steps) * sizeof(T),
+                           fmt::format("predicting sequence {}: a forward pass of {} window(s) of {} pairs at {}x{}",
+                                       sequence.id, windows, steps, size.width, size.height));
   SequencePrediction prediction{sequence.id, std::vector<PoseVector>(pairs), {}};
   std::vector<bool> done(pairs, false);
   for (size_t b = 0; b < loader.batches_per_epoch(); ++b) {
@@ -159,6 +170,8 @@ Evaluation evaluate_split(MagicVO<T>& model, const Split& split, const FrameSize
   return out;
 }
 
+template size_t planned_prediction_elements<float>(const MagicVO<float>&, size_t, size_t);
+template size_t planned_prediction_elements<double>(const MagicVO<double>&, size_t, size_t);
 template SequencePrediction predict_sequence<float>(MagicVO<float>&, const KittiSequence&, const FrameSize&,
                                                    const NormalizationStats&, size_t, size_t);
 template SequencePrediction predict_sequence<double>(MagicVO<double>&, const KittiSequence&, const FrameSize&,

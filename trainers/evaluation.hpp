@@ -30,6 +30,12 @@ template <typename T>
 SequencePrediction predict_sequence(MagicVO<T>& model, const KittiSequence& sequence, const FrameSize& size,
                                     const NormalizationStats& stats, size_t window, size_t batch);
 
+// The device memory, in elements of T, that a first evaluation pass of `batch` windows of `steps`
+// pairs allocates: the frames uploaded for it and the model's forward (MagicVO::planned_elements).
+// predict_sequence checks it against the device before its first pass, and the trainer before step 1.
+template <typename T>
+size_t planned_prediction_elements(const MagicVO<T>& model, size_t batch, size_t steps);
+
 // The mean and standard deviation (population) of each component of the relative poses of the
 // split's consecutive frames: the "mean motion" baseline, and the head's output standardisation.
 struct MotionStatistics {

@@ -220,7 +220,7 @@ class Trainer {
   bool terminal_ = false;  // a progress line redrawn in place
   double recent_rate_ = 0;
   uint64_t first_step_ = 0;
-  uint64_t memory_held_ = 0, memory_step_ = 0;  // the memory plan's figures, in bytes
+  uint64_t memory_held_ = 0, memory_step_ = 0, memory_validation_ = 0;  // the memory plan's figures, in bytes
 };
 
 template <typename T>
@@ -306,21 +306,32 @@ void Trainer<T>::build_model() {
 }
 
 // The run's memory plan. The parameters, their gradients and the optimizer's state are allocated
-// by now (each checked before it was); what the first step allocates is summed before any of it
-// is, and a step that would not fit is refused with both figures before the first batch is read
-// (PoCL had aborted mid-step on an input of 2048x4096). A validation pass's own shapes are checked
-// as they are allocated.
+// by now (each checked before it was); what the first step allocates, and a validation pass at its
+// own shapes after it, are summed before any of it is allocated, and a run that would not fit is
+// refused with both figures before the first batch is read (PoCL had aborted mid-step on an input
+// of 2048x4096). The validation's share is an upper bound: its tensors replace the step's of the
+// same layers, each freed after its successor is made.
 template <typename T>
 void Trainer<T>::check_memory_plan() {
   const DataConfig& d = config_.data;
   const size_t windows = batch_share(d.batch, world_.rank(), world_.size()).count;
   memory_held_ = context_->allocated_bytes();
   memory_step_ = windows ? planned_step_elements(*model_, windows, d.steps) * sizeof(T) : 0;
+  memory_validation_ = 0;
+  std::string validation;
+  if (validation_split_) {  // validate()'s passes: windows of inference_window pairs, inference_batch at a time
+    size_t longest = 0;
+    for (const auto& s : validation_split_->sequences) longest = std::max(longest, s.frames() - 1);
+    const size_t window = config_.train.inference_window ? config_.train.inference_window : d.steps;
+    const size_t steps = std::min(window, longest), batch = inference_batch(config_);
+    memory_validation_ = planned_prediction_elements(*model_, batch, steps) * sizeof(T);
+    validation = fmt::format(" and a validation pass of {} windows of T={}", batch, steps);
+  }
   context_->check_allocation(
-      memory_step_, fmt::format("the run's memory plan: a training step of {} windows of T={} at {}x{} (its activations, "
-                                "gradients and workspaces), beside the {:.1f} MiB of parameters, gradients and "
-                                "optimizer state,",
-                                windows, d.steps, size_.width, size_.height, double(memory_held_) / (1 << 20)));
+      memory_step_ + memory_validation_,
+      fmt::format("the run's memory plan: a training step of {} windows of T={}{} at {}x{} (activations, gradients "
+                  "and workspaces), beside the {:.1f} MiB of parameters, gradients and optimizer state,",
+                  windows, d.steps, validation, size_.width, size_.height, double(memory_held_) / (1 << 20)));
 }
 
 // A resumed run takes its weights, optimizer state and random stream from the checkpoint; a new
@@ -362,9 +373,10 @@ void Trainer<T>::announce() const {
   const uint64_t device_bytes = context_->info().global_memory_bytes;
   if (root_)
     fmt::print("device memory: {:.1f} MiB planned of {:.1f} MiB (parameters, gradients and optimizer state {:.1f}; a "
-               "training step {:.1f})\n",
-               double(memory_held_ + memory_step_) / (1 << 20), double(device_bytes) / (1 << 20),
-               double(memory_held_) / (1 << 20), double(memory_step_) / (1 << 20));
+               "training step {:.1f}; validation {:.1f})\n",
+               double(memory_held_ + memory_step_ + memory_validation_) / (1 << 20), double(device_bytes) / (1 << 20),
+               double(memory_held_) / (1 << 20), double(memory_step_) / (1 << 20),
+               double(memory_validation_) / (1 << 20));
   if (state_.epoch >= config_.train.epochs && root_)
     fmt::print("nothing to train: {} has completed {} of train.epochs = {}\n", options_.resume, state_.epoch,
                config_.train.epochs);

@@ -27,7 +27,7 @@ class BatchNorm final : public Module<T> {
   Tensor<T>& running_var() { return running_var_; }
 
   Shape output_shape(const Shape& input) const override;  // (N, C, ...) unchanged
-  size_t planned_elements(const Shape& input, bool) override { return element_count(input); }  // y
+  size_t planned_elements(const Shape& input, bool) const override { return element_count(input); }  // y
   const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) override;
   // In the mode of the last forward; dy is overwritten with the gradient before the activation.
   void backward(Tensor<T>& dy, Tensor<T>* dx) override;

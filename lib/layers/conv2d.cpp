@@ -365,11 +365,9 @@ void Conv2d<T>::backward_from(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>&
 }
 
 template <typename T>
-size_t Conv2d<T>::planned_elements(const Shape& x, bool) {
-  size_t total = element_count(output_shape(x));
-  if (!workspace_) total += workspace_elements(x[0], x[2], x[3], workspace_limit_);
-  if (keep_columns_ && builds_columns(x[2], x[3])) total += col_elements(x);
-  return total;
+size_t Conv2d<T>::planned_elements(const Shape& x, bool) const {
+  const size_t y = element_count(output_shape(x));
+  return workspace_ ? y : y + workspace_elements(x[0], x[2], x[3], workspace_limit_);
 }
 
 template <typename T>

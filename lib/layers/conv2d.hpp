@@ -89,8 +89,9 @@ class Conv2d final : public Module<T> {
   // memory-for-time trade the encoder makes within a budget; only when builds_columns).
   void set_keep_columns(bool keep) { keep_columns_ = keep; }
 
-  // y, its own workspace (a shared one is its owner's to plan) and the kept columns.
-  size_t planned_elements(const Shape& x, bool training) override;
+  // y and its own workspace. A shared workspace and kept columns are the owner's to plan: only an
+  // owner (the encoder) shares a workspace or keeps columns.
+  size_t planned_elements(const Shape& x, bool training) const override;
   // y = act(conv(x) + b), x (N, C, H, W).
   const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) override;
   // Adds to weight().grad and bias().grad, and writes dx when it is non-null. dy is overwritten with

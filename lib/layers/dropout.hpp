@@ -17,7 +17,7 @@ class Dropout final : public Module<T> {
   // remembering where. x's first axis is the batch (see BatchPlace in layers/module.hpp).
   // Evaluation, or p = 0: y = x (the input itself, no copy).
   // y, in training only (an evaluation pass returns x).
-  size_t planned_elements(const Shape& input, bool training) override {
+  size_t planned_elements(const Shape& input, bool training) const override {
     return training && probability_ > 0 ? element_count(input) : 0;
   }
   const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) override;

@@ -26,7 +26,7 @@ class Linear final : public Module<T> {
 
   // (..., in) -> (..., out): the leading axes are kept, the last one must be `in`.
   Shape output_shape(const Shape& input) const override;
-  size_t planned_elements(const Shape& input, bool) override { return element_count(output_shape(input)); }  // y
+  size_t planned_elements(const Shape& input, bool) const override { return element_count(output_shape(input)); }  // y
   const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) override;
   // dy is overwritten with the pre-activation gradient.
   void backward(Tensor<T>& dy, Tensor<T>* dx) override;

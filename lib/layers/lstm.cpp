@@ -54,7 +54,7 @@ void Lstm<T>::init_default(HostRandom& random) {
 }
 
 template <typename T>
-size_t Lstm<T>::planned_elements(const Shape& input, bool training) {
+size_t Lstm<T>::planned_elements(const Shape& input, bool training) const {
   const Shape out = output_shape(input);
   const size_t rows = input[0] * input[1], h = config_.hidden_size;
   size_t total = 2 * input[0] * h;  // dh_rec_, dc_carry_

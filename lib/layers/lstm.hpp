@@ -39,7 +39,7 @@ class Lstm final : public Module<T> {
 
   Shape output_shape(const Shape& input) const override;  // (B, T, I) -> (B, T, D·H)
   // allocate()'s buffers (forward makes them in either mode) and the dropouts between layers.
-  size_t planned_elements(const Shape& input, bool training) override;
+  size_t planned_elements(const Shape& input, bool training) const override;
   // Dropout between layers draws from the pass's stream in training.
   const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) override;
   // dy is left as it is; dx is (B, T, I).

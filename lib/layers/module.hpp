@@ -68,9 +68,7 @@ class Module {
   virtual const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) = 0;
   virtual void backward(Tensor<T>& dy, Tensor<T>* dx) = 0;
   virtual void append_state(std::vector<StateTensor<T>>& state) = 0;
-  // Not const: a composite may settle how it will run that shape (the encoder's kept columns),
-  // as its first pass would; it allocates nothing.
-  virtual size_t planned_elements(const Shape& input, bool training) = 0;
+  virtual size_t planned_elements(const Shape& input, bool training) const = 0;
   // Draws the module's initial parameters (each layer's default, see its header).
   virtual void init_default(HostRandom& random) = 0;
   // The signs (1 for > 0) of every LeakyReLU output of the last forward, for the gradient check's
@@ -137,7 +135,7 @@ class Sequential : public Module<T> {
     return *y;
   }
   // Each module's, and backward's gradients between them.
-  size_t planned_elements(const Shape& input, bool training) override {
+  size_t planned_elements(const Shape& input, bool training) const override {
     size_t total = 0;
     Shape shape = input;
     for (size_t i = 0; i < modules_.size(); ++i) {

@@ -87,31 +87,25 @@ typename FlowNetEncoder<T>::Layout FlowNetEncoder<T>::layout(const Shape& input)
                 layer->product_elements(shape) <= layout.workspace;
     const bool keep = keeping && builds_columns;
     layout.keep.push_back(keep);
-    if (keep) kept_bytes += col_elements * sizeof(T);
+    if (keep) kept_bytes += col_elements * sizeof(T), layout.kept_elements += col_elements;
     shape = layer->output_shape(shape);
   }
   return layout;
 }
 
 template <typename T>
-void FlowNetEncoder<T>::keep_columns(const Layout& layout) {
-  for (size_t i = 0; i < convs_.size(); ++i) convs_[i]->set_keep_columns(layout.keep[i]);
-}
-
-template <typename T>
 void FlowNetEncoder<T>::configure(const Shape& input) {
   if (input == input_shape_) return;
   const Layout chosen = layout(input);
-  keep_columns(chosen);
+  for (size_t i = 0; i < convs_.size(); ++i) convs_[i]->set_keep_columns(chosen.keep[i]);
   *workspace_ = Tensor<T>(*context_, {chosen.workspace});
   input_shape_ = input;
 }
 
 template <typename T>
-size_t FlowNetEncoder<T>::planned_elements(const Shape& input, bool training) {
+size_t FlowNetEncoder<T>::planned_elements(const Shape& input, bool training) const {
   const Layout chosen = layout(input);
-  keep_columns(chosen);
-  return chosen.workspace + layers_.planned_elements(input, training);
+  return chosen.workspace + chosen.kept_elements + layers_.planned_elements(input, training);
 }
 
 template <typename T>

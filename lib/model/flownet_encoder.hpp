@@ -49,8 +49,8 @@ class FlowNetEncoder final : public Module<T> {
   // its col2im).
   const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) override;
   void backward(Tensor<T>& dy, Tensor<T>* dx) override { layers_.backward(dy, dx); }
-  // The shared workspace and the layers' own (their kept columns as configure will set them).
-  size_t planned_elements(const Shape& input, bool training) override;
+  // The shared workspace, the kept column matrices (as configure will choose them) and the layers' own.
+  size_t planned_elements(const Shape& input, bool training) const override;
   void append_activation_signs(std::vector<uint8_t>& signs) const override { layers_.append_activation_signs(signs); }
   // Told after each layer's backward, from the last, with that layer's parameters.
   void set_gradients_ready(GradientsReady<T> ready) { layers_.set_gradients_ready(std::move(ready)); }
@@ -60,9 +60,9 @@ class FlowNetEncoder final : public Module<T> {
   struct Layout {
     size_t workspace = 0;
     std::vector<bool> keep;  // per layer of convs_
+    size_t kept_elements = 0;
   };
   Layout layout(const Shape& input) const;
-  void keep_columns(const Layout& layout);
   // For a new input shape: the layout, and the workspace allocated.
   void configure(const Shape& input);
 

@@ -141,7 +141,7 @@ void MagicVO<T>::append_activation_signs(std::vector<uint8_t>& signs) const {
 }
 
 template <typename T>
-size_t MagicVO<T>::planned_elements(const Shape& frames, bool training) {
+size_t MagicVO<T>::planned_elements(const Shape& frames, bool training) const {
   output_shape(frames);
   const size_t batch = frames[0], steps = frames[1] - 1, rows = batch * steps;
   const Shape pairs{rows, 2 * frames[2], frames[3], frames[4]}, sequence{batch, steps, lstm_.output_size()};

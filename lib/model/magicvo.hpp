@@ -84,7 +84,7 @@ class MagicVO final : public Module<T> {
   const Tensor<T>& forward(const Tensor<T>& frames, const Pass& pass) override;
   // The pairs and the gradients between the parts, and the parts' own; a frozen encoder runs as
   // in evaluation.
-  size_t planned_elements(const Shape& frames, bool training) override;
+  size_t planned_elements(const Shape& frames, bool training) const override;
   // From d loss / d pose: adds every parameter's gradient. The frames get none: dx must be null.
   void backward(Tensor<T>& dpose, Tensor<T>* dx = nullptr) override;
   void append_activation_signs(std::vector<uint8_t>& signs) const override;

@@ -30,7 +30,7 @@ class PoseHead final : public Module<T> {
     return output_layer_.output_shape(hidden_layer_ ? hidden_layer_->output_shape(input) : input);
   }
   // Its layers', and between them backward's gradient (dhidden_).
-  size_t planned_elements(const Shape& input, bool training) override {
+  size_t planned_elements(const Shape& input, bool training) const override {
     if (!hidden_layer_) return output_layer_.planned_elements(input, training);
     const Shape hidden = hidden_layer_->output_shape(input);
     return hidden_layer_->planned_elements(input, training) + output_layer_.planned_elements(hidden, training) +
