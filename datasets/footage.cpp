@@ -118,10 +118,11 @@ Footage extract_video(const std::string& video, const std::string& folder, doubl
     footage.images.push_back(write_frame(cropped(frame, crop, video), folder, footage.images.size()));
   }
   // A file cut short (a copy or download that stopped) decodes to its first part without an error:
-  // the frames its container declares must all come. A count the container does not store is
-  // estimated from its duration and rate, which can miss a frame at either end, hence the 2.
+  // the frames its container declares must come. A count the container does not store (MKV, WebM)
+  // is estimated from its duration and rate, which can miss a frame at either end, or a few per
+  // cent of them for a variable rate (a phone's): hence 2 frames or 3 %, whichever is more.
   const double declared = capture.get(cv::CAP_PROP_FRAME_COUNT);
-  if (declared > 0 && double(footage.decoded) + 2 < declared)
+  if (declared > 0 && double(footage.decoded) + std::max(2.0, 0.03 * declared) < declared)
     fail("--video {}: {} of the {:.0f} frames its container declares decoded: the file is cut short or damaged "
          "(FFmpeg re-encodes what decodes: ffmpeg -i {} -c:v ffv1 whole.avi)",
          video, footage.decoded, declared, video);

@@ -413,9 +413,6 @@ TEST(PoseHead, StandardisedOutputIsMeanPlusStdTimesThePlainHead) {
   EXPECT_NE(error_of([&] { standardized.set_output_standardization(mean, bad); }).find("component 4"), std::string::npos);
 }
 
-// Overfitting one fixed batch: 100 Adagrad steps take the loss below what the best constant
-// prediction (each component's mean) gives, so the model fits each pair, not just the average.
-// Dropout is off so that the loss measures the fit, not the masks.
 // The memory plan (planned_step_elements, from MagicVO::planned_elements) is what a first training
 // step allocates, to the byte: the context's own count of the buffers made, less the two things
 // the plan leaves out (the gradients' partial sums and CLBlast's GEMM scratch, whose growth the
@@ -493,6 +490,9 @@ TEST(MemoryPlan, AFirstTrainingStepAndAnEvaluationPassAllocateWhatTheirPlansSay)
   expect_an_evaluation_pass_allocates_its_plan<float>("DeepVO", deepvo);
 }
 
+// Overfitting one fixed batch: 100 Adagrad steps take the loss below what the best constant
+// prediction (each component's mean) gives, so the model fits each pair, not just the average.
+// Dropout is off so that the loss measures the fit, not the masks.
 TEST(MagicVOModel, LossFallsBelowTheConstantPredictionOnAFixedBatch) {
   Context& context = testing::device();
   constexpr int kSteps = 100;

@@ -80,7 +80,7 @@ template <typename T>
 void replay(const std::string& path, const ParityRun& run, double output_tol, double grad_tol) {
   Context& context = testing::device();
   const Hdf5File file(path, Hdf5File::Mode::kRead);
-  if (file.exists("/branches_against")) {  // a reference that followed this replay's branches
+  if (file.exists("/branches_against")) {  // torch_magicvo.py parity writes it, with or without --branches
     const double against = file.read<double>("/branches_against")[0], farthest = file.read<double>("/branches_farthest")[0];
     std::printf("parity: the replay took %.0f LeakyReLU branch(es) against the reference's sign, the farthest from 0 "
                 "at %.2e of its layer's largest input\n", against, farthest);

@@ -516,24 +516,24 @@ TEST(Inputs, ARelativeDataRootFromACheckpointIsSaidToBeOne) {
   const fs::path out = scratch("relative-root");
   const fs::path data = fs::path(dataset());
   std::string output;
-  ASSERT_EQ(testing::run_command(fmt::format("cd {} && {} train --quiet --config {} --data {} --out {} --max-steps 1",
+  ASSERT_EQ(testing::run_command(fmt::format("cd '{}' && '{}' train --quiet --config '{}' --data '{}' --out '{}' --max-steps 1",
                                              data.parent_path().string(), MAGICVO_CLI_PATH, kTinyConfig,
                                              data.filename().string(), (out / "run").string()),
                                  output),
             0)
       << output;
   fs::create_directories(out / "elsewhere");
-  ASSERT_NE(testing::run_command(fmt::format("cd {} && {} eval --checkpoint {} --sequences 01", (out / "elsewhere").string(),
+  ASSERT_NE(testing::run_command(fmt::format("cd '{}' && '{}' eval --checkpoint '{}' --sequences 01", (out / "elsewhere").string(),
                                              MAGICVO_CLI_PATH, (out / "run/last.h5").string()),
                                  output),
             0);
   EXPECT_NE(output.find(fmt::format("the dataset is the checkpoint's data.root, '{}', a relative path, read here from {}",
-                                    data.filename().string(), (out / "elsewhere").string())),
+                                    data.filename().string(), fs::canonical(out / "elsewhere").string())),
             std::string::npos)
       << output;
   EXPECT_NE(output.find("(--data names another)"), std::string::npos) << output;
   // With --data the same checkpoint evaluates from there.
-  EXPECT_EQ(testing::run_command(fmt::format("cd {} && {} eval --checkpoint {} --sequences 01 --data {}",
+  EXPECT_EQ(testing::run_command(fmt::format("cd '{}' && '{}' eval --checkpoint '{}' --sequences 01 --data '{}'",
                                              (out / "elsewhere").string(), MAGICVO_CLI_PATH,
                                              (out / "run/last.h5").string(), data.string()),
                                  output),
@@ -557,7 +557,7 @@ TEST(Inputs, ARunWhoseStepDoesNotFitIsRefusedByItsMemoryPlan) {
       output);
   EXPECT_EQ(status, 1) << output;
   EXPECT_TRUE(std::regex_search(output, std::regex("the run's memory plan: a training step of 2 windows of T=3 and "
-                                                   "a validation pass of 2 windows of T=3 at 2048x1024 .* beside the [0-9.]+ MiB of parameters, gradients and "
+                                                   "a validation pass of [0-9]+ windows of T=3 at 2048x1024 .* beside the [0-9.]+ MiB of parameters, gradients and "
                                                    "optimizer state, needs [0-9.]+ MiB of device memory; .* has 1024.0 "
                                                    "MiB in all")))
       << output;

@@ -8,7 +8,10 @@
 #include <filesystem>
 #include <fstream>
 
+#include <algorithm>
+
 #include "blas/gemm.hpp"
+#include "datasets/windows.hpp"
 #include "core/error.hpp"
 #include "io/output_file.hpp"
 #include "trainers/checkpoint.hpp"
@@ -38,6 +41,38 @@ size_t planned_prediction_elements(const MagicVO<T>& model, size_t batch, size_t
   return element_count(frames) + model.planned_elements(frames, false);
 }
 
+std::vector<PassShape> prediction_pass_shapes(const std::vector<KittiSequence>& sequences, size_t window, size_t batch) {
+  batch = std::max<size_t>(batch, 1);
+  std::vector<PassShape> shapes;
+  auto add = [&](PassShape shape) {
+    if (std::find(shapes.begin(), shapes.end(), shape) == shapes.end()) shapes.push_back(shape);
+  };
+  for (const auto& s : sequences) {
+    const size_t pairs = s.frames() - 1;
+    if (pairs == 0) continue;
+    const size_t steps = window == 0 ? pairs : std::min(window, pairs);
+    const size_t windows = WindowSampler({s.frames()}, steps, steps, 0, false).windows_per_epoch();  // predict_sequence's
+    add({std::min(batch, windows), steps});
+    if (windows > batch && windows % batch) add({windows % batch, steps});
+  }
+  return shapes;
+}
+
+template <typename T>
+void check_prediction_memory(MagicVO<T>& model, const std::vector<KittiSequence>& sequences, size_t window,
+                             size_t batch, const std::string& what) {
+  size_t most = 0;
+  PassShape largest{};
+  for (const PassShape& shape : prediction_pass_shapes(sequences, window, batch)) {
+    const size_t planned = planned_prediction_elements(model, shape.windows, shape.steps);
+    if (planned > most) most = planned, largest = shape;
+  }
+  const ModelConfig& c = model.config();
+  model.context().check_allocation(most * sizeof(T), fmt::format("{}: a forward pass of {} window(s) of {} pairs at {}x{}",
+                                                                 what, largest.windows, largest.steps, c.input_width,
+                                                                 c.input_height));
+}
+
 template <typename T>
 SequencePrediction predict_sequence(MagicVO<T>& model, const KittiSequence& sequence, const FrameSize& size,
                                     const NormalizationStats& stats, size_t window, size_t batch) {
@@ -52,10 +87,6 @@ SequencePrediction predict_sequence(MagicVO<T>& model, const KittiSequence& sequ
   options.prefetch = 2;
   WindowLoader loader(split, size, stats, options);
   Context& context = model.context();
-  const size_t windows = std::min(options.batch, loader.windows_per_epoch());
-  context.check_allocation(planned_prediction_elements(model, windows, steps) * sizeof(T),
-                           fmt::format("predicting sequence {}: a forward pass of {} window(s) of {} pairs at {}x{}",
-                                       sequence.id, windows, steps, size.width, size.height));
   SequencePrediction prediction{sequence.id, std::vector<PoseVector>(pairs), {}};
   std::vector<bool> done(pairs, false);
   for (size_t b = 0; b < loader.batches_per_epoch(); ++b) {
@@ -171,6 +202,10 @@ Evaluation evaluate_split(MagicVO<T>& model, const Split& split, const FrameSize
 }
 
 template size_t planned_prediction_elements<float>(const MagicVO<float>&, size_t, size_t);
+template void check_prediction_memory<float>(MagicVO<float>&, const std::vector<KittiSequence>&, size_t, size_t,
+                                             const std::string&);
+template void check_prediction_memory<double>(MagicVO<double>&, const std::vector<KittiSequence>&, size_t, size_t,
+                                              const std::string&);
 template size_t planned_prediction_elements<double>(const MagicVO<double>&, size_t, size_t);
 template SequencePrediction predict_sequence<float>(MagicVO<float>&, const KittiSequence&, const FrameSize&,
                                                    const NormalizationStats&, size_t, size_t);

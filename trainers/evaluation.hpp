@@ -32,9 +32,23 @@ SequencePrediction predict_sequence(MagicVO<T>& model, const KittiSequence& sequ
 
 // The device memory, in elements of T, that a first evaluation pass of `batch` windows of `steps`
 // pairs allocates: the frames uploaded for it and the model's forward (MagicVO::planned_elements).
-// predict_sequence checks it against the device before its first pass, and the trainer before step 1.
 template <typename T>
 size_t planned_prediction_elements(const MagicVO<T>& model, size_t batch, size_t steps);
+
+// The shapes of predict_sequence's passes over `sequences` (`window`, `batch` as it takes them):
+// full batches, and a sequence's last, smaller one.
+struct PassShape {
+  size_t windows = 0, steps = 0;
+  bool operator==(const PassShape& other) const { return windows == other.windows && steps == other.steps; }
+};
+std::vector<PassShape> prediction_pass_shapes(const std::vector<KittiSequence>& sequences, size_t window, size_t batch);
+
+// Before eval or predict runs: the largest of those passes' plans must fit the device beside what
+// the model holds, else fails naming `what`, the pass and both figures. (Going from one shape to
+// the next holds one tensor twice for a moment; that is checked as it is made.)
+template <typename T>
+void check_prediction_memory(MagicVO<T>& model, const std::vector<KittiSequence>& sequences, size_t window,
+                             size_t batch, const std::string& what);
 
 // The mean and standard deviation (population) of each component of the relative poses of the
 // split's consecutive frames: the "mean motion" baseline, and the head's output standardisation.

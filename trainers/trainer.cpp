@@ -306,11 +306,11 @@ void Trainer<T>::build_model() {
 }
 
 // The run's memory plan. The parameters, their gradients and the optimizer's state are allocated
-// by now (each checked before it was); what the first step allocates, and a validation pass at its
-// own shapes after it, are summed before any of it is allocated, and a run that would not fit is
-// refused with both figures before the first batch is read (PoCL had aborted mid-step on an input
-// of 2048x4096). The validation's share is an upper bound: its tensors replace the step's of the
-// same layers, each freed after its successor is made.
+// by now (each checked before it was); what the first step allocates, and the largest validation
+// pass after it, are summed before any of it is allocated, and a run that would not fit is refused
+// with both figures before step 1 (PoCL had aborted mid-step on an input of 2048x4096). A pass at
+// another shape than the step's is counted whole, an upper bound: its tensors replace the step's of
+// the same layers, each freed after its successor is made.
 template <typename T>
 void Trainer<T>::check_memory_plan() {
   const DataConfig& d = config_.data;
@@ -319,13 +319,19 @@ void Trainer<T>::check_memory_plan() {
   memory_step_ = windows ? planned_step_elements(*model_, windows, d.steps) * sizeof(T) : 0;
   memory_validation_ = 0;
   std::string validation;
-  if (validation_split_) {  // validate()'s passes: windows of inference_window pairs, inference_batch at a time
-    size_t longest = 0;
-    for (const auto& s : validation_split_->sequences) longest = std::max(longest, s.frames() - 1);
+  if (validation_split_) {  // validate()'s passes, as predict_sequence makes them
     const size_t window = config_.train.inference_window ? config_.train.inference_window : d.steps;
-    const size_t steps = std::min(window, longest), batch = inference_batch(config_);
-    memory_validation_ = planned_prediction_elements(*model_, batch, steps) * sizeof(T);
-    validation = fmt::format(" and a validation pass of {} windows of T={}", batch, steps);
+    const ModelConfig& m = config_.model;
+    for (const PassShape& shape : prediction_pass_shapes(validation_split_->sequences, window, inference_batch(config_))) {
+      // At the step's shape a pass reuses the step's buffers and uploads only its frames.
+      const size_t elements = shape.windows == windows && shape.steps == d.steps
+                                  ? shape.windows * (shape.steps + 1) * m.frame_channels * m.input_height * m.input_width
+                                  : planned_prediction_elements(*model_, shape.windows, shape.steps);
+      if (elements * sizeof(T) > memory_validation_) {
+        memory_validation_ = elements * sizeof(T);
+        validation = fmt::format(" and a validation pass of {} windows of T={}", shape.windows, shape.steps);
+      }
+    }
   }
   context_->check_allocation(
       memory_step_ + memory_validation_,

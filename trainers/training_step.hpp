@@ -57,7 +57,8 @@ StepResult training_step(MagicVO<T>& model, StepBuffers<T>& buffers, Optimizer<T
 // pairs allocates beside the parameters, their gradients and the optimizer's state (allocated
 // before it): the model's pass (MagicVO::planned_elements), the frames and targets uploaded for it,
 // the loss's gradient and terms, the step's control. The gradients' partial sums (a few values a
-// tensor) and CLBlast's GEMM scratch (asked at each GEMM) are left out: each is checked when made.
+// tensor), CLBlast's GEMM scratch (asked at each GEMM) and, with ranks, the gathered loss terms are
+// left out: each is checked when made.
 template <typename T>
 size_t planned_step_elements(MagicVO<T>& model, size_t batch, size_t steps);
 

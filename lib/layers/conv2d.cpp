@@ -367,7 +367,9 @@ void Conv2d<T>::backward_from(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>&
 template <typename T>
 size_t Conv2d<T>::planned_elements(const Shape& x, bool) const {
   const size_t y = element_count(output_shape(x));
-  return workspace_ ? y : y + workspace_elements(x[0], x[2], x[3], workspace_limit_);
+  if (shares_workspace_) return y;
+  const size_t needed = workspace_elements(x[0], x[2], x[3], workspace_limit_), held = workspace_ ? workspace_->numel() : 0;
+  return y + (needed > held ? needed : 0);  // forward replaces a smaller workspace by one of `needed`
 }
 
 template <typename T>

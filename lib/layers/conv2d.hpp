@@ -80,7 +80,10 @@ class Conv2d final : public Module<T> {
 
   // Shares `workspace` with other layers (an encoder's): forward grows it to what this layer needs,
   // and the images per GEMM follow from its size. Without it the layer has one of its own.
-  void share_workspace(std::shared_ptr<Tensor<T>> workspace) { workspace_ = std::move(workspace); }
+  void share_workspace(std::shared_ptr<Tensor<T>> workspace) {
+    workspace_ = std::move(workspace);
+    shares_workspace_ = true;
+  }
   // The most elements forward grows the workspace to (at least one image's worth): fewer images per GEMM.
   // Never more than one buffer on the device may hold (CL_DEVICE_MAX_MEM_ALLOC_SIZE).
   void set_workspace_limit(size_t elements) { workspace_limit_ = std::min(elements, device_workspace_limit()); }
@@ -89,8 +92,8 @@ class Conv2d final : public Module<T> {
   // memory-for-time trade the encoder makes within a budget; only when builds_columns).
   void set_keep_columns(bool keep) { keep_columns_ = keep; }
 
-  // y and its own workspace. A shared workspace and kept columns are the owner's to plan: only an
-  // owner (the encoder) shares a workspace or keeps columns.
+  // y and the growth of its own workspace. A shared workspace and kept columns are the owner's to
+  // plan: only an owner (the encoder) shares a workspace or keeps columns.
   size_t planned_elements(const Shape& x, bool training) const override;
   // y = act(conv(x) + b), x (N, C, H, W).
   const Tensor<T>& forward(const Tensor<T>& x, const Pass& pass) override;
@@ -147,6 +150,7 @@ class Conv2d final : public Module<T> {
   Parameter<T> weight_, bias_;
   Tensor<T> x_, y_;  // the last forward's input (a view of the caller's) and output
   std::shared_ptr<Tensor<T>> workspace_;
+  bool shares_workspace_ = false;  // an owner's (the encoder's), which that owner sizes and plans
   size_t device_workspace_limit() const {
     return std::max<size_t>(1, context_->info().max_allocation_bytes / sizeof(T));
   }

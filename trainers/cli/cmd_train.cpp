@@ -66,9 +66,10 @@ void add_eval_command(CLI::App& app) {
     if (!e->data.empty()) d.root = e->data;
     // The checkpoint's data.root is the path its training was given: a relative one is read from
     // this command's folder, which need not be the one it trained in. Said, with the way out.
+    const std::vector<std::string> ids = parse_sequence_list(e->sequences);
     Split split;
     try {
-      split = open_split(d.root, parse_sequence_list(e->sequences), true, d.camera);
+      split = open_split(d.root, ids, true, d.camera);
     } catch (const Error& error) {
       if (!e->data.empty()) throw;
       fail("{}: the dataset is the checkpoint's data.root, '{}'{}: {} (--data names another)", e->checkpoint, d.root,
@@ -103,6 +104,7 @@ void add_eval_command(CLI::App& app) {
     outputs.push_back({"eval's output", (fs::path(out) / "results.json").string()});
     check_outputs_apart(inputs, outputs);
     const size_t window = e->window >= 0 ? size_t(e->window) : loaded.default_window();
+    check_prediction_memory(*loaded.model, split.sequences, window, inference_batch(loaded.config), "eval");
     const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
     const Evaluation evaluation = evaluate_split(*loaded.model, split, size, loaded.stats, window, inference_batch(loaded.config),
                                                  baseline, loaded.config.loss.rotation_weight);
@@ -197,6 +199,7 @@ void add_predict_command(CLI::App& app) {
     check_outputs_apart(inputs, {{"--out", p->out}, {"--plot", plot}});
     const DataConfig& d = loaded.config.data;
     const size_t window = p->window >= 0 ? size_t(p->window) : loaded.default_window();
+    check_prediction_memory(*loaded.model, {sequence}, window, inference_batch(loaded.config), "predict");
     const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
     const auto prediction = predict_sequence(*loaded.model, sequence, size, loaded.stats, window, inference_batch(loaded.config));
     write_poses_file(p->out, prediction.poses);
