@@ -65,7 +65,17 @@ WindowLoader::WindowLoader(std::shared_ptr<const Split> split, FrameSize size, N
            "available (set data.cache_frames: false, or a smaller input size)",
            frames, size_.width, size_.height, double(bytes) / (1 << 30), double(available) / (1 << 30));
   }
-  if (options_.prefetch > 0) worker_ = std::thread([this] { run(); });
+  // The loader's batches in flight: those prefetched and the one being prepared.
+  const uint64_t batch_bytes = uint64_t(options_.batch) * (options_.steps + 1) * kFrameChannels * size_.width *
+                               size_.height * sizeof(float);
+  const uint64_t in_flight = (options_.prefetch + 1) * batch_bytes, available = host_available_bytes();
+  if (available > 0 && in_flight > available)
+    fail("loading frames: {} batches of {} windows of {} frames at {}x{} would take {:.1f} GiB of memory; the host has "
+         "{:.1f} GiB available (a smaller data.prefetch, batch or input size would fit)",
+         options_.prefetch + 1, options_.batch, options_.steps + 1, size_.width, size_.height,
+         double(in_flight) / (1 << 30), double(available) / (1 << 30));
+  // The prefetch thread starts at the first next(), so that nothing is read before whoever owns the
+  // loader has checked the rest of the run (the trainer's memory plan).
 }
 
 WindowLoader::~WindowLoader() {
@@ -189,6 +199,7 @@ void WindowLoader::run() {
 
 Batch WindowLoader::next() {
   Batch batch;
+  if (options_.prefetch > 0 && !worker_.joinable()) worker_ = std::thread([this] { run(); });
   if (options_.prefetch == 0) {
     batch = prepare(position_);
   } else {

@@ -620,6 +620,14 @@ TEST(Inputs, MemoryTheHostCannotGiveIsRefusedByName) {
             std::string::npos);
   options.cache_frames = false;
   EXPECT_EQ(testing::error_of([&] { WindowLoader loader(split, {side, side}, NormalizationStats{}, options); }), "");
+  // The batches in flight (those prefetched and the one being prepared) that the host cannot hold:
+  // refused before a frame is read. The cache above is 60 frames at this side, four times what the
+  // host has; the one batch of 7 frames just passed is under half of it; 4 + 1 batches of 4
+  // windows of 4 frames are 80 frames, over five times.
+  options.batch = 4, options.steps = 3, options.prefetch = 4;
+  EXPECT_NE(testing::error_of([&] { WindowLoader loader(split, {side, side}, NormalizationStats{}, options); })
+                .find("loading frames: 5 batches of 4 windows of 4 frames"),
+            std::string::npos);
   if (testing::device().info().is_cpu) {
     EXPECT_LE(testing::device().info().global_memory_bytes, available + (uint64_t(1) << 30));
     EXPECT_NE(testing::error_of([&] { testing::device().check_allocation(available + (uint64_t(2) << 30), "a plan"); })
