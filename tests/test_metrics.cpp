@@ -99,6 +99,75 @@ TEST(KittiMetric, MeanIsOverAllSegmentsNotOverLengths) {
   EXPECT_NEAR(both.t_rel_percent, (a.t_rel_percent * a.segments + b.t_rel_percent * b.segments) / both.segments, 1e-9);
 }
 
+// kitti-odom-eval's alignments (eval_odom.py): both trajectories from their first pose, then the
+// estimate's positions times sum(x.y)/sum(x.x) (scale), or moved by Umeyama's rigid (6dof) or
+// similarity (7dof) fit of its positions, its rotations turned with the fit's. Each case below has
+// its answer by hand.
+TEST(KittiProtocols, AlignmentsFollowKittiOdomEvalsDefinitions) {
+  const size_t frames = 301;
+  const auto gt = straight(frames, 1.0);
+  const double n = double(frames);
+  const double half_scale_t = mean_over_segments(frames, 1.0, [](size_t k, double length) {
+                                return 0.5 * double(k) / length;
+                              }).first;
+  // 1. The truth at half its scale, seen from elsewhere: E_i = [R, t] [R_i, 0.5 t_i] with a yaw of
+  //    90 degrees and an offset. From its first pose it is the truth at half scale.
+  Pose offset = Pose::Identity();
+  offset.topLeftCorner<3, 3>() = Eigen::AngleAxisd(kPi / 2, Eigen::Vector3d::UnitY()).toRotationMatrix();
+  offset.topRightCorner<3, 1>() = Eigen::Vector3d(3, -2, 7);
+  std::vector<Pose> half = straight(frames, 0.5), seen = half;
+  for (auto& p : seen) p = offset * p;
+  for (const auto& est : {half, seen}) {
+    const auto none = evaluate_odometry(gt, est, Alignment::kNone);
+    EXPECT_NEAR(none.t_rel_percent, 100 * half_scale_t, 1e-9);
+    const auto scale = evaluate_odometry(gt, est, Alignment::kScale);
+    EXPECT_NEAR(scale.scale, 2.0, 1e-12);  // sum(0.5 i * i) / sum(0.25 i^2)
+    EXPECT_NEAR(scale.t_rel_percent, 0.0, 1e-9);
+    EXPECT_NEAR(scale.ate_m, 0.0, 1e-9);
+    EXPECT_NEAR(scale.frame_t_error_m, 0.0, 1e-12);
+    // 6dof fits position and heading but not size: the relative errors stay, and the positions
+    // 0.5 i against i meet best centroid on centroid, leaving 0.5 (i - mean): RMS 0.5 sqrt((n^2 - 1) / 12).
+    const auto rigid = evaluate_odometry(gt, est, Alignment::kRigid);
+    EXPECT_NEAR(rigid.t_rel_percent, 100 * half_scale_t, 1e-9);
+    EXPECT_NEAR(rigid.ate_m, 0.5 * std::sqrt((n * n - 1) / 12), 1e-9);
+    EXPECT_DOUBLE_EQ(rigid.scale, 1.0);
+    const auto similar = evaluate_odometry(gt, est, Alignment::kSimilarity);
+    EXPECT_NEAR(similar.scale, 2.0, 1e-9);
+    EXPECT_NEAR(similar.t_rel_percent, 0.0, 1e-9);
+    EXPECT_NEAR(similar.ate_m, 0.0, 1e-9);
+  }
+  // 2. Sideways at half speed: the estimate drives along x, facing z as the truth does. The scale
+  //    fit is 0 (x . y = 0 everywhere): the estimate becomes a point at the origin, each segment's
+  //    error is the truth's whole chord (k frames: k metres), and the ATE the RMS of i. 7dof turns
+  //    the line onto the truth's (ATE 0) and turns the camera with it, so the camera still moves
+  //    sideways in its own frame: each segment's error is |(0, 0, k) - (k, 0, 0)| = sqrt(2) k.
+  std::vector<Pose> sideways = gt;
+  for (size_t i = 0; i < frames; ++i) sideways[i](2, 3) = 0, sideways[i](0, 3) = 0.5 * double(i);
+  const double chord = mean_over_segments(frames, 1.0, [](size_t k, double length) { return double(k) / length; }).first;
+  const auto scale = evaluate_odometry(gt, sideways, Alignment::kScale);
+  EXPECT_NEAR(scale.scale, 0.0, 1e-12);
+  EXPECT_NEAR(scale.t_rel_percent, 100 * chord, 1e-9);
+  EXPECT_NEAR(scale.ate_m, std::sqrt((n - 1) * (2 * n - 1) / 6), 1e-9);  // sqrt(sum i^2 / n), i < n
+  const auto similar = evaluate_odometry(gt, sideways, Alignment::kSimilarity);
+  EXPECT_NEAR(similar.scale, 2.0, 1e-9);
+  EXPECT_NEAR(similar.ate_m, 0.0, 1e-9);
+  EXPECT_NEAR(similar.t_rel_percent, 100 * std::sqrt(2.0) * chord, 1e-9);
+  EXPECT_NEAR(similar.r_rel_deg_per_100m, 0.0, 1e-9);
+}
+
+// The two means papers report: the devkit's over all segments, and the plain mean of sequences.
+TEST(KittiProtocols, TheMeanOfSequencesWeighsEachSequenceTheSame) {
+  const auto a = evaluate_odometry(straight(1000, 1.0), straight(1000, 1.02));
+  const auto b = evaluate_odometry(straight(300, 1.0), straight(300, 1.10));
+  const auto c = evaluate_odometry(straight(50, 1.0), straight(50, 1.5));  // no segment: no rate, but an ATE
+  const auto mean = mean_of_sequences({a, b, c});
+  EXPECT_NEAR(mean.t_rel_percent, (a.t_rel_percent + b.t_rel_percent) / 2, 1e-12);
+  EXPECT_NEAR(mean.r_rel_deg_per_100m, (a.r_rel_deg_per_100m + b.r_rel_deg_per_100m) / 2, 1e-12);
+  EXPECT_NEAR(mean.ate_m, (a.ate_m + b.ate_m + c.ate_m) / 3, 1e-12);
+  EXPECT_EQ(mean.segments, a.segments + b.segments);
+  EXPECT_GT(std::abs(mean.t_rel_percent - combine({a, b, c}).t_rel_percent), 1.0);  // the long one weighs more there
+}
+
 TEST(KittiMetric, DifferentLengthsAreAnError) {
   try {
     evaluate_odometry(straight(10, 1), straight(9, 1));
@@ -164,6 +233,49 @@ TEST(MetricsCommand, JsonKeysAndBadFiles) {
                                  output),
             0);
   EXPECT_NE(output.find("nan.txt:1: field 4 is not finite"), std::string::npos) << output;
+  fs::remove_all(folder);
+}
+
+// Two folders of XX.txt, as eval writes and the devkit reads them: each sequence, both means, labelled.
+TEST(MetricsCommand, FoldersGiveEachSequenceAndBothMeans) {
+  namespace fs = std::filesystem;
+  const fs::path folder = fs::temp_directory_path() / ("magicvo-metrics-folders-" + std::to_string(::getpid()));
+  fs::create_directories(folder / "gt"), fs::create_directories(folder / "est");
+  write_poses_file((folder / "gt" / "03.txt").string(), straight(1000, 1.0));
+  write_poses_file((folder / "est" / "03.txt").string(), straight(1000, 1.02));
+  write_poses_file((folder / "gt" / "05.txt").string(), straight(300, 1.0));
+  write_poses_file((folder / "est" / "05.txt").string(), straight(300, 0.5));
+  write_poses_file((folder / "gt" / "07.txt").string(), straight(300, 1.0));  // no estimate: not scored
+  std::string output;
+  ASSERT_EQ(testing::run_command(fmt::format("{} metrics --gt {} --est {} --align scale --json", MAGICVO_CLI_PATH,
+                                             (folder / "gt").string(), (folder / "est").string()),
+                                 output),
+            0)
+      << output;
+  const auto json = nlohmann::json::parse(output);
+  ASSERT_EQ(json["sequences"].size(), 2u) << output;
+  EXPECT_EQ(json["sequences"][0]["sequence"], "03");
+  EXPECT_EQ(json["sequences"][1]["sequence"], "05");
+  EXPECT_EQ(json["alignment"], "scale");
+  const auto a = evaluate_odometry(straight(1000, 1.0), straight(1000, 1.02), Alignment::kScale);
+  const auto b = evaluate_odometry(straight(300, 1.0), straight(300, 0.5), Alignment::kScale);
+  EXPECT_NEAR(json["sequences"][1]["scale"].get<double>(), 2.0, 1e-9);
+  EXPECT_NEAR(json["sequences"][0]["t_rel_percent"].get<double>(), a.t_rel_percent, 1e-9);
+  EXPECT_NEAR(json["mean"]["t_rel_percent"].get<double>(), combine({a, b}).t_rel_percent, 1e-9);
+  EXPECT_NEAR(json["mean_of_sequences"]["ate_m"].get<double>(), (a.ate_m + b.ate_m) / 2, 1e-9);
+  EXPECT_TRUE(json["mean"]["scale"].is_null());
+  // A sequence asked for that one folder lacks is named; a file against a folder is refused.
+  EXPECT_NE(testing::run_command(fmt::format("{} metrics --gt {} --est {} --sequences 03,07", MAGICVO_CLI_PATH,
+                                             (folder / "gt").string(), (folder / "est").string()),
+                                 output),
+            0);
+  EXPECT_NE(output.find("sequence 07"), std::string::npos) << output;
+  EXPECT_NE(output.find("07.txt"), std::string::npos) << output;
+  EXPECT_NE(testing::run_command(fmt::format("{} metrics --gt {} --est {}", MAGICVO_CLI_PATH,
+                                             (folder / "gt").string(), (folder / "est" / "03.txt").string()),
+                                 output),
+            0);
+  EXPECT_NE(output.find("give two files or two folders"), std::string::npos) << output;
   fs::remove_all(folder);
 }
 

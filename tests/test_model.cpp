@@ -102,7 +102,7 @@ TEST(Config, OneTableEntryReadsPrintsWritesAndComparesAKey) {
   EXPECT_FALSE(batch_change[0].allowed);
 }
 
-TEST(Config, KittiSplitIsTheDemoOnThePapersSequences) {
+TEST(Config, KittiSplitsAreTheDemoOnEachProtocolsSequences) {
   const Config demo = load_config(kConfigs + "demo.yaml"), split = load_config(kConfigs + "kitti_split.yaml");
   const auto a = config_values(demo), b = config_values(split);
   ASSERT_EQ(a.size(), b.size());
@@ -117,6 +117,21 @@ TEST(Config, KittiSplitIsTheDemoOnThePapersSequences) {
   EXPECT_EQ(parse_sequence_list(split.data.train), (std::vector<std::string>{"00", "02", "04", "06", "08", "10"}));
   EXPECT_EQ(parse_sequence_list(split.data.test), (std::vector<std::string>{"03", "05", "07", "09"}));
   EXPECT_FALSE(split.train.validate);
+  // DeepVO's split and the self-supervised one: the paper's split's run on other sequences.
+  const std::pair<const char*, std::pair<const char*, const char*>> others[] = {
+      {"kitti_deepvo_split.yaml", {"00,01,02,08,09", "03,04,05,06,07,10"}},
+      {"kitti_selfsup_split.yaml", {"00-08", "09,10"}}};
+  for (const auto& [file, sequences] : others) {
+    const Config other = load_config(kConfigs + file);
+    const auto c = config_values(other);
+    ASSERT_EQ(c.size(), b.size()) << file;
+    std::set<std::string> changed;
+    for (size_t i = 0; i < b.size(); ++i)
+      if (b[i].second != c[i].second) changed.insert(b[i].first);
+    EXPECT_EQ(changed, (std::set<std::string>{"data.train", "data.validate", "data.test"})) << file;
+    EXPECT_EQ(parse_sequence_list(other.data.train), parse_sequence_list(sequences.first)) << file;
+    EXPECT_EQ(parse_sequence_list(other.data.test), parse_sequence_list(sequences.second)) << file;
+  }
 }
 
 TEST(Config, MistakesAreNamed) {

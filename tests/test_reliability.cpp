@@ -401,18 +401,25 @@ TEST(Inputs, CheckpointStateIsCheckedOnLoad) {
             std::string::npos);
 }
 
-// Sim(3) against a trajectory that does not move scaled the estimate to a point: ATE 0.000 m.
-TEST(Inputs, SimilarityAlignmentAgainstAStaticTrajectoryIsRefused) {
+// Sim(3) against a trajectory that does not move scaled the estimate to a point: ATE 0.000 m. A
+// still estimate is well defined: any scale leaves it still, and the best point is the truth's
+// centroid, so its ATE is the truth's spread (z = 0..19: sqrt((20^2 - 1) / 12)).
+TEST(Inputs, AScaleFitAgainstAStaticTrajectoryIsRefused) {
   const std::vector<Pose> still(20, Pose::Identity());
   std::vector<Pose> moving = still;
   for (size_t i = 0; i < moving.size(); ++i) moving[i](2, 3) = double(i);
-  EXPECT_NE(testing::error_of([&] { evaluate_odometry(still, moving, Alignment::kSimilarity); })
-                .find("the ground truth does not move"),
-            std::string::npos);
-  EXPECT_NE(testing::error_of([&] { evaluate_odometry(moving, still, Alignment::kSimilarity); })
-                .find("the estimate does not move"),
-            std::string::npos);
-  EXPECT_EQ(testing::error_of([&] { evaluate_odometry(moving, moving, Alignment::kSimilarity); }), "");
+  for (const Alignment alignment : {Alignment::kSimilarity, Alignment::kScale}) {
+    EXPECT_NE(testing::error_of([&] { evaluate_odometry(still, moving, alignment); })
+                  .find("the ground truth does not move"),
+              std::string::npos)
+        << name_of(alignment);
+    EXPECT_EQ(testing::error_of([&] { evaluate_odometry(moving, moving, alignment); }), "");
+  }
+  EXPECT_EQ(testing::error_of([&] { evaluate_odometry(still, moving, Alignment::kRigid); }), "");
+  EXPECT_NEAR(evaluate_odometry(moving, still, Alignment::kSimilarity).ate_m, std::sqrt(399.0 / 12), 1e-12);
+  EXPECT_NEAR(evaluate_odometry(moving, still, Alignment::kRigid).ate_m, std::sqrt(399.0 / 12), 1e-12);
+  // Scale: the still estimate stays at the truth's first position.
+  EXPECT_NEAR(evaluate_odometry(moving, still, Alignment::kScale).ate_m, std::sqrt(19.0 * 39 / 6), 1e-12);
 }
 
 // `magicvo trian` said only "A subcommand is required".

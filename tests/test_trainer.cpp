@@ -818,6 +818,43 @@ TEST(Evaluation, PredictAndEvalMatchManualPerWindowForwardPasses) {
   EXPECT_NE(output.find("--window"), std::string::npos) << output;
 }
 
+// eval --align scores each trajectory as `magicvo metrics --align` scores the file eval wrote, and
+// reports the mean of the sequences beside the devkit's.
+TEST(Evaluation, AlignedScoresAreThoseOfMetricsOnTheWrittenTrajectories) {
+  const fs::path out = scratch("eval-aligned");
+  train((out / "run").string(), 2);
+  int status = 0;
+  const std::string table = cli(fmt::format("eval --checkpoint {} --data {} --sequences 00,01 --align 7dof --out {}",
+                                            (out / "run" / "last.h5").string(), dataset(), (out / "eval").string()),
+                                &status);
+  ASSERT_EQ(status, 0) << table;
+  EXPECT_NE(table.find("mean/seq"), std::string::npos) << table;
+  EXPECT_NE(table.find("aligned to its ground truth first: 7dof"), std::string::npos) << table;
+  std::ifstream in(out / "eval" / "results.json");
+  const auto results = nlohmann::json::parse(std::string(std::istreambuf_iterator<char>(in), {}));
+  EXPECT_EQ(results["alignment"], "7dof");
+  double ate_sum = 0;
+  for (size_t i = 0; i < 2; ++i) {
+    const auto& scored = results["sequences"][i];
+    const std::string id = scored["sequence"];
+    std::string output;
+    ASSERT_EQ(testing::run_command(fmt::format("{} metrics --gt {}/poses/{}.txt --est {}/{}.txt --align 7dof --json",
+                                               MAGICVO_CLI_PATH, dataset(), id, (out / "eval").string(), id),
+                                   output),
+              0)
+        << output;
+    const auto metrics = nlohmann::json::parse(output);
+    // The file holds 10 significant digits (write_poses_file's {:.9e}); a relative 1e-6 is far above them.
+    for (const char* key : {"ate_m", "scale", "frame_t_error_m", "frame_r_error_deg"})
+      EXPECT_NEAR(scored["model"][key].get<double>(), metrics[key].get<double>(),
+                  1e-6 * std::max(1.0, std::abs(metrics[key].get<double>())))
+          << id << " " << key;
+    EXPECT_NE(scored["model"]["scale"].get<double>(), 1.0) << id;
+    ate_sum += metrics["ate_m"].get<double>();
+  }
+  EXPECT_NEAR(results["mean_of_sequences"]["model"]["ate_m"].get<double>(), ate_sum / 2, 1e-6);
+}
+
 // The mean-motion baseline comes from the checkpoint (the training split's motion, stored by the
 // trainer), so eval needs only the sequences it evaluates; a checkpoint written before that still
 // evaluates where its training sequences are, and elsewhere says what it needs.

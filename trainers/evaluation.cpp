@@ -127,8 +127,9 @@ MotionStatistics motion_statistics(const Split& split) {
 template <typename T>
 Evaluation evaluate_split(MagicVO<T>& model, const Split& split, const FrameSize& size,
                           const NormalizationStats& stats, size_t window, size_t batch, const PoseVector& mean,
-                          double rotation_weight, Communicator* world) {
+                          double rotation_weight, Communicator* world, Alignment alignment) {
   Evaluation out;
+  out.alignment = alignment;
   out.architecture = architecture_name(model.config());
   out.window = window;
   for (const auto& s : split.sequences)
@@ -172,10 +173,15 @@ Evaluation evaluate_split(MagicVO<T>& model, const Split& split, const FrameSize
     e.ground_truth = *s.poses;
     e.prediction = std::move(predictions[i]);
     const size_t pairs = s.frames() - 1;
-    e.model = evaluate_odometry(e.ground_truth, e.prediction.poses);
-    e.zero_motion = evaluate_odometry(e.ground_truth, std::vector<Pose>(s.frames(), e.ground_truth.front()));
-    e.mean_motion = evaluate_odometry(e.ground_truth,
-                                      compose_trajectory(std::vector<PoseVector>(pairs, mean), e.ground_truth.front()));
+    try {
+      e.model = evaluate_odometry(e.ground_truth, e.prediction.poses, alignment);
+      e.zero_motion =
+          evaluate_odometry(e.ground_truth, std::vector<Pose>(s.frames(), e.ground_truth.front()), alignment);
+      e.mean_motion = evaluate_odometry(
+          e.ground_truth, compose_trajectory(std::vector<PoseVector>(pairs, mean), e.ground_truth.front()), alignment);
+    } catch (const Error& error) {
+      fail("sequence {}: {}", s.id, error.what());
+    }
     // The loss of eq. 5 by the kernel training uses, over the whole sequence.
     auto flat = [](const std::vector<PoseVector>& motions) {
       std::vector<T> values;
@@ -197,6 +203,7 @@ Evaluation evaluate_split(MagicVO<T>& model, const Split& split, const FrameSize
   out.model = combine(model_errors);
   out.zero_motion = combine(zero_errors);
   out.mean_motion = combine(mean_errors);
+  out.of_sequences = {mean_of_sequences(model_errors), mean_of_sequences(zero_errors), mean_of_sequences(mean_errors)};
   out.loss = loss_sum / double(std::max<size_t>(pair_count, 1));
   return out;
 }
@@ -212,24 +219,31 @@ template SequencePrediction predict_sequence<float>(MagicVO<float>&, const Kitti
 template SequencePrediction predict_sequence<double>(MagicVO<double>&, const KittiSequence&, const FrameSize&,
                                                     const NormalizationStats&, size_t, size_t);
 template Evaluation evaluate_split<float>(MagicVO<float>&, const Split&, const FrameSize&, const NormalizationStats&,
-                                          size_t, size_t, const PoseVector&, double, Communicator*);
+                                          size_t, size_t, const PoseVector&, double, Communicator*, Alignment);
 template Evaluation evaluate_split<double>(MagicVO<double>&, const Split&, const FrameSize&, const NormalizationStats&,
-                                           size_t, size_t, const PoseVector&, double, Communicator*);
+                                           size_t, size_t, const PoseVector&, double, Communicator*, Alignment);
 
 std::string format_table(const Evaluation& e) {
-  std::string out = fmt::format("{:<6} | {:>9} {:>9} | {:>9} {:>9} | {:>9} {:>9} | {:>9}\n", "", e.architecture, "",
+  std::string out = fmt::format("{:<8} | {:>9} {:>9} | {:>9} {:>9} | {:>9} {:>9} | {:>9}\n", "", e.architecture, "",
                                 "zero", "motion", "mean", "motion", "");
-  out += fmt::format("{:<6} | {:>9} {:>9} | {:>9} {:>9} | {:>9} {:>9} | {:>9}\n", "Seq.", "t(%)", "r(°/100m)", "t(%)",
+  out += fmt::format("{:<8} | {:>9} {:>9} | {:>9} {:>9} | {:>9} {:>9} | {:>9}\n", "Seq.", "t(%)", "r(°/100m)", "t(%)",
                      "r(°/100m)", "t(%)", "r(°/100m)", "segments");
   auto row = [&](const std::string& name, const OdometryErrors& m, const OdometryErrors& z, const OdometryErrors& a) {
     auto rates = [](const OdometryErrors& e) {
       return fmt::format("{:>9} {:>9}", format_rate(e.t_rel_percent, e.segments, 2),
                          format_rate(e.r_rel_deg_per_100m, e.segments, 2));
     };
-    out += fmt::format("{:<6} | {} | {} | {} | {:>9}\n", name, rates(m), rates(z), rates(a), m.segments);
+    out += fmt::format("{:<8} | {} | {} | {} | {:>9}\n", name, rates(m), rates(z), rates(a), m.segments);
   };
   for (const auto& s : e.sequences) row(s.id, s.model, s.zero_motion, s.mean_motion);
   row("mean", e.model, e.zero_motion, e.mean_motion);
+  if (e.sequences.size() > 1) {
+    row("mean/seq", e.of_sequences.model, e.of_sequences.zero_motion, e.of_sequences.mean_motion);
+    out += "mean: over all segments of all sequences, as the KITTI devkit averages (a long sequence weighs more); "
+           "mean/seq: the mean of the sequences' own figures\n";
+  }
+  if (e.alignment != Alignment::kNone)
+    out += fmt::format("every trajectory aligned to its ground truth first: {} (kitti-odom-eval's)\n", name_of(e.alignment));
   if (e.model.segments == 0) out += "n/a: the sequences are shorter than 100 m, KITTI's shortest segment\n";
   return out;
 }
@@ -246,6 +260,11 @@ std::string evaluation_json(const Evaluation& e) {
                                {"mean", {{"model", nlohmann::json::parse(errors_json(e.model))},
                                          {"zero_motion", nlohmann::json::parse(errors_json(e.zero_motion))},
                                          {"mean_motion", nlohmann::json::parse(errors_json(e.mean_motion))}}},
+                               {"mean_of_sequences",
+                                {{"model", nlohmann::json::parse(errors_json(e.of_sequences.model))},
+                                 {"zero_motion", nlohmann::json::parse(errors_json(e.of_sequences.zero_motion))},
+                                 {"mean_motion", nlohmann::json::parse(errors_json(e.of_sequences.mean_motion))}}},
+                               {"alignment", name_of(e.alignment)},
                                {"loss", e.loss},
                                {"inference_window", e.window}};
   return json.dump(2);
@@ -271,9 +290,10 @@ void write_evaluation(const Evaluation& e, const std::string& folder) {
     for (const auto& p : s.ground_truth) truth.x.push_back(p(0, 3)), truth.y.push_back(p(2, 3));
     for (const auto& p : s.prediction.poses) predicted.x.push_back(p(0, 3)), predicted.y.push_back(p(2, 3));
     PlotOptions trajectory;
-    trajectory.title = fmt::format("sequence {}: t_rel {} %, r_rel {} deg/100 m", s.id,
+    trajectory.title = fmt::format("sequence {}: t_rel {} %, r_rel {} deg/100 m{}", s.id,
                                    format_rate(s.model.t_rel_percent, s.model.segments, 2),
-                                   format_rate(s.model.r_rel_deg_per_100m, s.model.segments, 2));
+                                   format_rate(s.model.r_rel_deg_per_100m, s.model.segments, 2),
+                                   e.alignment == Alignment::kNone ? "" : fmt::format(" ({})", name_of(e.alignment)));
     trajectory.x_label = "x (m)";
     trajectory.y_label = "z (m)";
     trajectory.equal_axes = true;

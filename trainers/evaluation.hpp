@@ -68,7 +68,11 @@ struct SequenceEvaluation {
 
 struct Evaluation {
   std::vector<SequenceEvaluation> sequences;
-  OdometryErrors model, zero_motion, mean_motion;  // over all sequences together
+  OdometryErrors model, zero_motion, mean_motion;  // over all sequences together (combine: the devkit's)
+  struct {
+    OdometryErrors model, zero_motion, mean_motion;
+  } of_sequences;                                  // each sequence weighing the same (mean_of_sequences)
+  Alignment alignment = Alignment::kNone;          // of every trajectory before it was scored
   double loss = 0;                                 // mean over all pairs
   size_t window = 0;
   std::string architecture = "MagicVO";  // architecture_name of the model, for the table and plots
@@ -93,14 +97,16 @@ struct LoadedModel {
 LoadedModel load_trained_model(const std::string& checkpoint, const std::string& device);
 
 // With a distributed `world`, rank r predicts sequences r, r + N, ... and the predictions are
-// gathered: every rank returns the same evaluation.
+// gathered: every rank returns the same evaluation. The model and both baselines are scored after
+// `alignment` (the trajectories written are the model's as predicted).
 template <typename T>
 Evaluation evaluate_split(MagicVO<T>& model, const Split& split, const FrameSize& size,
                           const NormalizationStats& stats, size_t window, size_t batch, const PoseVector& mean,
-                          double rotation_weight, Communicator* world = nullptr);
+                          double rotation_weight, Communicator* world = nullptr,
+                          Alignment alignment = Alignment::kNone);
 
-// The paper's Table 2 layout: per sequence t_rel (%) and r_rel (deg/100 m), then the mean, for the
-// model and the two baselines.
+// The paper's Table 2 layout: per sequence t_rel (%) and r_rel (deg/100 m), then both means, for
+// the model and the two baselines.
 std::string format_table(const Evaluation& evaluation);
 std::string evaluation_json(const Evaluation& evaluation);
 // XX.txt (KITTI format), XX_trajectory.png (x-z, ground truth against prediction), XX_errors.png

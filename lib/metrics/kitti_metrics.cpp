@@ -4,6 +4,7 @@
 
 #include <Eigen/Geometry>
 #include <cmath>
+#include <limits>
 #include <map>
 
 #include "core/error.hpp"
@@ -29,16 +30,80 @@ double rotation_error(const Pose& error) {
 
 double translation_error(const Pose& error) { return error.topRightCorner<3, 1>().norm(); }
 
+// Positions of a trajectory, one column a pose.
+Eigen::Matrix3Xd positions(const std::vector<Pose>& poses) {
+  Eigen::Matrix3Xd out(3, poses.size());
+  for (size_t i = 0; i < poses.size(); ++i) out.col(i) = poses[i].topRightCorner<3, 1>();
+  return out;
+}
+
+// RMS distance of positions from their mean.
+double spread(const Eigen::Matrix3Xd& p) {
+  return std::sqrt((p.colwise() - p.rowwise().mean()).colwise().squaredNorm().mean());
+}
+
 }  // namespace
 
-OdometryErrors evaluate_odometry(const std::vector<Pose>& gt, const std::vector<Pose>& est, Alignment alignment) {
-  if (gt.size() != est.size())
-    fail("odometry errors: the ground truth has {} poses, the estimate {}: one estimate per frame is needed", gt.size(),
-         est.size());
-  if (gt.size() < 2) fail("odometry errors: at least two poses are needed");
+AlignedTrajectories align_trajectories(const std::vector<Pose>& gt, const std::vector<Pose>& est, Alignment alignment) {
+  AlignedTrajectories out{gt, est, 1.0};
+  if (alignment == Alignment::kNone || gt.empty()) return out;
+  // kitti-odom-eval first expresses both trajectories from their first pose (P_0^-1 P_i): the
+  // scale fit depends on the origin; the rigid and similarity fits do not, nor do t_rel and r_rel.
+  const Pose gt_first = gt.front().inverse(), est_first = est.front().inverse();
+  for (size_t i = 0; i < gt.size(); ++i) {
+    out.ground_truth[i] = gt_first * gt[i];
+    out.estimate[i] = est_first * est[i];
+  }
+  const Eigen::Matrix3Xd x = positions(out.estimate), y = positions(out.ground_truth);
+  // 1 mm of RMS spread is far below any camera motion the metrics are for.
+  constexpr double kStill = 1e-3;
+  const bool fits_scale = alignment == Alignment::kScale || alignment == Alignment::kSimilarity;
+  if (fits_scale && spread(y) < kStill)
+    // Fitted to a still trajectory, any estimate shrinks to a point: ATE 0 m, a perfect score.
+    fail("alignment {}: the ground truth does not move (its positions spread {:.2g} m about their mean), so the scale "
+         "is undefined and the errors would read 0; use 6dof or none",
+         name_of(alignment), spread(y));
+  // The fit x -> s R x + t.
+  Eigen::Matrix3d rotation = Eigen::Matrix3d::Identity();
+  Eigen::Vector3d translation = Eigen::Vector3d::Zero();
+  if (alignment == Alignment::kScale) {
+    // A still estimate stays still whatever the scale: its errors are those of any scale.
+    const double xx = x.squaredNorm();
+    if (xx > 0) out.scale = (x.array() * y.array()).sum() / xx;
+  } else if (spread(x) < kStill) {
+    // A still estimate under a rigid or similarity fit: every fit puts its positions at one point,
+    // and the best point is the ground truth's centroid.
+    translation = y.rowwise().mean() - x.rowwise().mean();
+  } else {
+    const Eigen::Matrix4d fit = Eigen::umeyama(x, y, alignment == Alignment::kSimilarity);
+    // Umeyama's scale is the cube root of det(sR) (det R = 1); the fit of positions that do not
+    // correlate at all may be 0, and then no rotation is defined (nor needed: the positions meet).
+    if (alignment == Alignment::kSimilarity) out.scale = std::cbrt(fit.topLeftCorner<3, 3>().determinant());
+    if (out.scale > 0) rotation = fit.topLeftCorner<3, 3>() / out.scale;
+    translation = fit.topRightCorner<3, 1>();
+  }
+  // [sR t] P with the scale on the position only: the position moves by the fit, the rotation
+  // turns with R (kitti-odom-eval's align_transformation @ pose, after the scale).
+  for (auto& pose : out.estimate) {
+    pose.topRightCorner<3, 1>() = out.scale * (rotation * pose.topRightCorner<3, 1>()) + translation;
+    pose.topLeftCorner<3, 3>() = (rotation * pose.topLeftCorner<3, 3>()).eval();
+  }
+  return out;
+}
+
+OdometryErrors evaluate_odometry(const std::vector<Pose>& given_gt, const std::vector<Pose>& given_est,
+                                 Alignment alignment) {
+  if (given_gt.size() != given_est.size())
+    fail("odometry errors: the ground truth has {} poses, the estimate {}: one estimate per frame is needed",
+         given_gt.size(), given_est.size());
+  if (given_gt.size() < 2) fail("odometry errors: at least two poses are needed");
+  const AlignedTrajectories aligned = align_trajectories(given_gt, given_est, alignment);
+  const std::vector<Pose>& gt = aligned.ground_truth;
+  const std::vector<Pose>& est = aligned.estimate;
   OdometryErrors out;
   out.frames = gt.size();
   out.alignment = alignment;
+  out.scale = aligned.scale;
   const std::vector<double> distance = trajectory_distances(gt);
   for (size_t first = 0; first < gt.size(); first += kStepSize)
     for (double length : kLengths) {
@@ -73,30 +138,7 @@ OdometryErrors evaluate_odometry(const std::vector<Pose>& gt, const std::vector<
     out.per_length.push_back(bucket);
   }
 
-  // ATE: positions, after aligning the estimate to the ground truth when asked (Umeyama).
-  Eigen::Matrix3Xd est_positions(3, est.size()), gt_positions(3, gt.size());
-  for (size_t i = 0; i < gt.size(); ++i) {
-    est_positions.col(i) = est[i].topRightCorner<3, 1>();
-    gt_positions.col(i) = gt[i].topRightCorner<3, 1>();
-  }
-  if (alignment == Alignment::kSimilarity) {
-    // Sim(3) against a trajectory that does not move scales the estimate to a point: ATE 0 m, a
-    // perfect score for any estimate (and a static estimate divides by zero). 1 mm of RMS spread
-    // is far below any camera motion the metrics are for.
-    const auto spread = [](const Eigen::Matrix3Xd& p) {
-      return std::sqrt((p.colwise() - p.rowwise().mean()).colwise().squaredNorm().mean());
-    };
-    const double gt_spread = spread(gt_positions), est_spread = spread(est_positions);
-    if (gt_spread < 1e-3 || est_spread < 1e-3)
-      fail("ATE with Sim(3) alignment: the {} does not move (its positions spread {:.2g} m about their mean), so the "
-           "scale is undefined and the ATE would read 0; use SE(3) or no alignment",
-           gt_spread < 1e-3 ? "ground truth" : "estimate", gt_spread < 1e-3 ? gt_spread : est_spread);
-  }
-  if (alignment != Alignment::kNone) {
-    const Eigen::Matrix4d transform = Eigen::umeyama(est_positions, gt_positions, alignment == Alignment::kSimilarity);
-    est_positions = (transform.topLeftCorner<3, 3>() * est_positions).colwise() + transform.topRightCorner<3, 1>();
-  }
-  out.ate_m = std::sqrt((est_positions - gt_positions).colwise().squaredNorm().mean());
+  out.ate_m = std::sqrt((positions(est) - positions(gt)).colwise().squaredNorm().mean());
 
   double frame_t = 0, frame_r = 0;
   for (size_t i = 1; i < gt.size(); ++i) {
@@ -132,6 +174,7 @@ OdometryErrors combine(const std::vector<OdometryErrors>& sequences) {
     out.frames += s.frames;
     out.alignment = s.alignment;
   }
+  out.scale = std::numeric_limits<double>::quiet_NaN();  // one per sequence, none for all
   out.segments = out.segment_errors.size();
   if (out.segments > 0) {
     out.t_rel_percent = 100.0 * t_sum / out.segments;
@@ -146,6 +189,34 @@ OdometryErrors combine(const std::vector<OdometryErrors>& sequences) {
   if (pairs > 0) {
     out.frame_t_error_m = frame_t / pairs;
     out.frame_r_error_deg = frame_r / pairs;
+  }
+  return out;
+}
+
+OdometryErrors mean_of_sequences(const std::vector<OdometryErrors>& sequences) {
+  OdometryErrors out;
+  size_t with_segments = 0;
+  for (const auto& s : sequences) {
+    if (s.segments > 0) {
+      out.t_rel_percent += s.t_rel_percent;
+      out.r_rel_deg_per_100m += s.r_rel_deg_per_100m;
+      ++with_segments;
+    }
+    out.ate_m += s.ate_m;
+    out.frame_t_error_m += s.frame_t_error_m;
+    out.frame_r_error_deg += s.frame_r_error_deg;
+    out.segments += s.segments;
+    out.frames += s.frames;
+    out.alignment = s.alignment;
+  }
+  if (with_segments > 0) {
+    out.t_rel_percent /= double(with_segments);
+    out.r_rel_deg_per_100m /= double(with_segments);
+  }
+  out.scale = std::numeric_limits<double>::quiet_NaN();
+  if (!sequences.empty()) {
+    const double n = double(sequences.size());
+    out.ate_m /= n, out.frame_t_error_m /= n, out.frame_r_error_deg /= n;
   }
   return out;
 }
@@ -165,7 +236,8 @@ std::string errors_json(const OdometryErrors& e) {
   const nlohmann::json json = {{"t_rel_percent", t_rel},
                                {"r_rel_deg_per_100m", r_rel},
                                {"ate_m", e.ate_m},
-                               {"ate_alignment", name_of(e.alignment)},
+                               {"alignment", name_of(e.alignment)},
+                               {"scale", std::isfinite(e.scale) ? nlohmann::json(e.scale) : nlohmann::json(nullptr)},
                                {"segments", e.segments},
                                {"frames", e.frames},
                                {"frame_t_error_m", e.frame_t_error_m},

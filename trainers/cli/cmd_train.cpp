@@ -48,7 +48,7 @@ void add_train_command(CLI::App& app) {
 void add_eval_command(CLI::App& app) {
   auto* eval = app.add_subcommand("eval", "Evaluate a checkpoint on sequences with ground truth (the paper's Table 2)");
   struct EvalOptions {
-    std::string checkpoint, data, sequences = "03,05,07,09", out, device;
+    std::string checkpoint, data, sequences = "03,05,07,09", out, device, align = "none";
     int window = -1;
   };
   auto e = std::make_shared<EvalOptions>();
@@ -59,8 +59,12 @@ void add_eval_command(CLI::App& app) {
   eval->add_option("--window", e->window,
                    "pairs per forward pass; 0: the whole sequence at once (default: train.inference_window, else T)")
       ->check(not_negative());
+  eval->add_option("--align", e->align,
+                   "fit each trajectory (the model's and the baselines') to its ground truth before scoring it: " +
+                       enum_choices<Alignment>() + " (kitti-odom-eval's; see `magicvo metrics`)");
   add_device_option(*eval, e->device);
   eval->callback([e] {
+    const Alignment alignment = parse_enum<Alignment>(e->align, "--align");
     LoadedModel loaded = load_trained_model(e->checkpoint, e->device);
     DataConfig& d = loaded.config.data;
     if (!e->data.empty()) d.root = e->data;
@@ -107,7 +111,7 @@ void add_eval_command(CLI::App& app) {
     check_prediction_memory(*loaded.model, split.sequences, window, inference_batch(loaded.config), "eval");
     const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
     const Evaluation evaluation = evaluate_split(*loaded.model, split, size, loaded.stats, window, inference_batch(loaded.config),
-                                                 baseline, loaded.config.loss.rotation_weight);
+                                                 baseline, loaded.config.loss.rotation_weight, nullptr, alignment);
     write_evaluation(evaluation, out);
     fmt::print("{} on {} (inference window {}):\n{}", e->checkpoint, d.root,
                window == 0 ? std::string("whole sequence") : fmt::format("{} pairs", window), format_table(evaluation));
