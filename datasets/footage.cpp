@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cctype>
 #include <cmath>
+#include <cstdlib>
 #include <filesystem>
 #include <set>
 #include <sstream>
@@ -116,6 +117,7 @@ Footage extract_video(const std::string& video, const std::string& folder, doubl
     if (interval > 0 && seconds + 1e-6 < next) continue;
     next = (interval > 0 ? std::floor((seconds + 1e-6) / interval) + 1 : 0) * interval;
     footage.images.push_back(write_frame(cropped(frame, crop, video), folder, footage.images.size()));
+    footage.times.push_back(seconds);
   }
   // A file cut short (a copy or download that stopped) decodes to its first part without an error:
   // the frames its container declares must come. A count the container does not store (MKV, WebM)
@@ -132,9 +134,29 @@ Footage extract_video(const std::string& video, const std::string& folder, doubl
   return footage;
 }
 
+std::vector<double> times_from_names(const std::vector<std::string>& images) {
+  std::vector<double> times;
+  for (const auto& image : images) {
+    const std::string stem = fs::path(image).stem().string();
+    char* end = nullptr;
+    const double value = std::strtod(stem.c_str(), &end);
+    if (stem.empty() || *end != '\0' || !std::isfinite(value) || value < 0) return {};
+    // An integer of fewer digits is a frame's number (KITTI's 000042.png), not a time.
+    const bool integer = stem.find_first_not_of("0123456789") == std::string::npos;
+    if (integer && stem.size() < 16) return {};
+    const bool nanoseconds = integer;
+    times.push_back(nanoseconds ? value * 1e-9 : value);
+    if (times.size() > 1 && !(times.back() > times[times.size() - 2]))
+      fail("{}: its name is a time, {} s, that does not follow the frame before ({} s); frames named by time must "
+           "sort in time", image, times.back(), times[times.size() - 2]);
+  }
+  return times;
+}
+
 Footage crop_images(const std::vector<std::string>& images, const std::string& folder, const std::optional<Crop>& crop) {
   Footage footage;
   footage.decoded = images.size();
+  footage.times = times_from_names(images);
   if (!crop) {
     footage.images = images;
     return footage;

@@ -25,7 +25,16 @@ struct Footage {
   double source_fps = 0;            // the video's frame rate (0: a folder of images)
   double taken_fps = 0;             // the rate the frames were taken at (0: every frame)
   size_t decoded = 0;               // frames read from the source
+  // Each frame's time in seconds: a video's from its container; images' from their names where
+  // every name is a time (TUM's 1305031102.175304.png, seconds with a fraction; EuRoC's
+  // 1403636579763555584.png, integers of 16 digits or more, nanoseconds), else empty (a shorter
+  // integer, KITTI's 000042.png, is a frame's number).
+  std::vector<double> times;
 };
+
+// The times `images`' names give (see Footage::times), or none; throws naming the file where
+// named times do not increase.
+std::vector<double> times_from_names(const std::vector<std::string>& images);
 
 // Every frame of `video` at `fps` frames per second (0: every frame; from a faster video, the
 // frames nearest each 1/fps, by their timestamps), cropped, written losslessly as PNG into

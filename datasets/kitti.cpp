@@ -17,26 +17,6 @@ namespace magicvo {
 
 namespace fs = std::filesystem;
 
-namespace {
-
-// Parses one whitespace-separated number of a text file, naming the file, line and field on failure.
-double parse_number(const std::string& token, const std::string& path, size_t line, size_t field) {
-  char* end = nullptr;
-  const double value = std::strtod(token.c_str(), &end);
-  if (end == token.c_str() || *end != '\0')
-    fail("{}:{}: field {} is not a number: '{}'", path, line, field, token);
-  if (!std::isfinite(value)) fail("{}:{}: field {} is not finite: '{}'", path, line, field, token);
-  return value;
-}
-
-std::vector<std::string> tokens_of(const std::string& line) {
-  std::istringstream stream(line);
-  std::vector<std::string> tokens;
-  for (std::string token; stream >> token;) tokens.push_back(token);
-  return tokens;
-}
-
-}  // namespace
 
 std::vector<Pose> read_poses_file(const std::string& path, size_t expected) {
   check_regular_input(path, "poses file");
@@ -69,6 +49,23 @@ std::vector<Pose> read_poses_file(const std::string& path, size_t expected) {
   if (expected && poses.size() != expected)
     fail("{}: {} poses for {} images (one pose per image is needed)", path, poses.size(), expected);
   return poses;
+}
+
+std::vector<double> read_times_file(const std::string& path) {
+  std::ifstream file(path);
+  if (!file) fail("{}: missing (one timestamp per frame)", path);
+  std::vector<double> times;
+  std::string line;
+  for (size_t number = 1; std::getline(file, line); ++number) {
+    const auto tokens = tokens_of(line);
+    if (tokens.empty()) continue;
+    if (tokens.size() != 1) fail("{}:{}: one timestamp a line, found {} fields", path, number, tokens.size());
+    times.push_back(parse_number(tokens[0], path, number, 1));
+    if (times.size() > 1 && !(times.back() > times[times.size() - 2]))
+      fail("{}:{}: timestamp {} does not follow the one before ({}): times must increase", path, number, tokens[0],
+           times[times.size() - 2]);
+  }
+  return times;
 }
 
 void write_poses_file(const std::string& path, const std::vector<Pose>& poses) {
@@ -118,18 +115,7 @@ KittiSequence open_sequence(const std::string& root, const std::string& id, bool
   }
 
   const std::string times_path = (fs::path(s.directory) / "times.txt").string();
-  std::ifstream times(times_path);
-  if (!times) fail("{}: missing (one timestamp per frame)", times_path);
-  std::string line;
-  for (size_t number = 1; std::getline(times, line); ++number) {
-    const auto tokens = tokens_of(line);
-    if (tokens.empty()) continue;
-    if (tokens.size() != 1) fail("{}:{}: one timestamp a line, found {} fields", times_path, number, tokens.size());
-    s.times.push_back(parse_number(tokens[0], times_path, number, 1));
-    if (s.times.size() > 1 && !(s.times.back() > s.times[s.times.size() - 2]))
-      fail("{}:{}: timestamp {} does not follow the one before ({}): times must increase", times_path, number,
-           tokens[0], s.times[s.times.size() - 2]);
-  }
+  s.times = read_times_file(times_path);
   if (s.times.size() != s.images.size())
     fail("{}: {} timestamps for {} images", times_path, s.times.size(), s.images.size());
 
@@ -138,6 +124,7 @@ KittiSequence open_sequence(const std::string& root, const std::string& id, bool
   if (!calib) fail("{}: missing (the camera matrices P0..P3)", calib_path);
   const std::string wanted = camera == "image_0" ? "P0:" : camera == "image_1" ? "P1:" : camera == "image_3" ? "P3:" : "P2:";
   bool found = false;
+  std::string line;
   for (size_t number = 1; std::getline(calib, line); ++number) {
     const auto tokens = tokens_of(line);
     if (tokens.empty() || tokens[0] != wanted) continue;

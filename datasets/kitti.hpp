@@ -30,6 +30,8 @@ struct KittiSequence {
 // Reads a poses file (12 finite numbers a line); `expected` frames when non-zero.
 std::vector<Pose> read_poses_file(const std::string& path, size_t expected = 0);
 void write_poses_file(const std::string& path, const std::vector<Pose>& poses);
+// Reads a times file (times.txt: one timestamp in seconds a line, increasing).
+std::vector<double> read_times_file(const std::string& path);
 
 // Refuses an id that is not a plain name ("00", "kitti_05"): no path separator, no leading dot.
 void check_sequence_id(const std::string& id);

@@ -40,6 +40,18 @@ if [ ! -x "$VENV/bin/python" ] || ! "$VENV/bin/python" -c 'import onnxruntime' 2
   fi
 fi
 
+# evo (PyPI), an independent implementation of the trajectory metrics and formats that the tests
+# compare `magicvo metrics` and the TUM and KITTI outputs with. A venv of its own: evo brings NumPy 2,
+# which Debian's PyTorch beside it in the other venv was not built for.
+EVO_VENV=.venv-evo
+if [ ! -x "$EVO_VENV/bin/evo_ape" ]; then
+  if /usr/bin/python3 -m venv "$EVO_VENV" && "$EVO_VENV/bin/pip" install -q 'evo==1.38.1'; then
+    echo "setup: evo installed in $EVO_VENV"
+  else
+    echo "setup: could not install evo from PyPI into $EVO_VENV (the Evo tests need it)" >&2
+  fi
+fi
+
 [ "${MAGICVO_SKIP_BUILD:-0}" = 1 ] && exit 0  # packages only (scripts/asan.sh builds its own tree)
 BUILD_DIR=${MAGICVO_BUILD_DIR:-build}
 cmake -S . -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=Release

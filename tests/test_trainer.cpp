@@ -37,18 +37,6 @@ namespace {
 
 namespace fs = std::filesystem;
 
-TrainResult train(const std::string& out, size_t max_steps, const std::string& resume = "",
-                  const std::string& config = kTinyConfig) {
-  TrainOptions options;
-  options.config = config;
-  options.data = dataset();
-  options.out = out;
-  options.max_steps = max_steps;
-  options.resume = resume;
-  options.quiet = true;
-  return run_training(options);
-}
-
 TEST(Trainer, ResumingGivesBitwiseTheSameRun) {
   // 14 steps straight, against 7 + checkpoint + resume + 7; the epoch boundary (10 steps) and its
   // validation fall in the second half.
@@ -535,11 +523,6 @@ for bn in (0, 1):
 }
 
 
-std::string cli(const std::string& arguments, int* status) {
-  std::string output;
-  *status = testing::run_command(std::string(MAGICVO_CLI_PATH) + " " + arguments, output);
-  return output;
-}
 
 // Resume refuses a configuration that makes another run, naming each key with both values;
 // allowed changes are printed; --allow-config-change takes the rest.

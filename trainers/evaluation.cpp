@@ -282,10 +282,15 @@ void write_trajectory_plot(const std::string& path, const std::vector<Pose>& pos
   write_plot(path, {predicted}, trajectory);
 }
 
-void write_evaluation(const Evaluation& e, const std::string& folder) {
+void write_evaluation(const Evaluation& e, const Split& split, const std::string& folder, PoseFormat format) {
   make_folders(folder, "eval's output folder");
-  for (const auto& s : e.sequences) {
-    write_poses_file((fs::path(folder) / (s.id + ".txt")).string(), s.prediction.poses);
+  for (size_t i = 0; i < e.sequences.size(); ++i) {
+    const SequenceEvaluation& s = e.sequences[i];
+    if (i >= split.sequences.size() || split.sequences[i].id != s.id)
+      fail("writing the evaluation: sequence {} is not the split's sequence {}", s.id, i);
+    const std::vector<double>& times = split.sequences[i].times;
+    write_trajectory((fs::path(folder) / (s.id + ".txt")).string(), s.prediction.poses, times, format);
+    if (format == PoseFormat::kTum) write_tum_file((fs::path(folder) / (s.id + "_gt.txt")).string(), s.ground_truth, times);
     Series truth{"ground truth", {}, {}, {40, 40, 40}}, predicted{e.architecture, {}, {}, {40, 60, 220}};
     for (const auto& p : s.ground_truth) truth.x.push_back(p(0, 3)), truth.y.push_back(p(2, 3));
     for (const auto& p : s.prediction.poses) predicted.x.push_back(p(0, 3)), predicted.y.push_back(p(2, 3));

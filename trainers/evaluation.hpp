@@ -11,6 +11,7 @@
 #include "trainers/config.hpp"
 #include "datasets/loader.hpp"
 #include "dist/communicator.hpp"
+#include "datasets/tum.hpp"
 #include "metrics/kitti_metrics.hpp"
 #include "model/magicvo.hpp"
 
@@ -109,8 +110,10 @@ Evaluation evaluate_split(MagicVO<T>& model, const Split& split, const FrameSize
 // the model and the two baselines.
 std::string format_table(const Evaluation& evaluation);
 std::string evaluation_json(const Evaluation& evaluation);
-// XX.txt (KITTI format), XX_trajectory.png (x-z, ground truth against prediction), XX_errors.png
-// (error against segment length) per sequence, and results.json, into `folder`.
-void write_evaluation(const Evaluation& evaluation, const std::string& folder);
+// XX.txt (the prediction, in `format`), XX_trajectory.png (x-z, ground truth against prediction),
+// XX_errors.png (error against segment length) per sequence, and results.json, into `folder`; in
+// TUM's format also the ground truth, XX_gt.txt, with the times of the split's times.txt.
+void write_evaluation(const Evaluation& evaluation, const Split& split, const std::string& folder,
+                      PoseFormat format = PoseFormat::kKitti);
 
 }  // namespace magicvo

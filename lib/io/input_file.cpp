@@ -3,6 +3,8 @@
 #include <sys/stat.h>
 
 #include <cerrno>
+#include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <fstream>
 #include <sstream>
@@ -10,6 +12,22 @@
 #include "core/error.hpp"
 
 namespace magicvo {
+
+std::vector<std::string> tokens_of(const std::string& line) {
+  std::istringstream stream(line);
+  std::vector<std::string> tokens;
+  for (std::string token; stream >> token;) tokens.push_back(token);
+  return tokens;
+}
+
+double parse_number(const std::string& token, const std::string& path, size_t line, size_t field) {
+  char* end = nullptr;
+  const double value = std::strtod(token.c_str(), &end);
+  if (end == token.c_str() || *end != '\0')
+    fail("{}:{}: field {} is not a number: '{}'", path, line, field, token);
+  if (!std::isfinite(value)) fail("{}:{}: field {} is not finite: '{}'", path, line, field, token);
+  return value;
+}
 
 void check_regular_input(const std::string& path, const std::string& what) {
   struct stat info {};

@@ -1,7 +1,7 @@
 #pragma once
-// What the trainer's tests share (test_trainer.cpp, test_distributed.cpp): scratch folders, the
-// tiny dataset rendered once per process, the tiny config with keys changed, a checkpoint's
-// contents, and the command-line program run in a child process.
+// What the trainer's tests share (test_trainer.cpp, test_distributed.cpp, ...): scratch folders,
+// the tiny dataset rendered once per process, a tiny run trained in process, the tiny config with
+// keys changed, a checkpoint's contents, and the command-line program run in a child process.
 #include <fcntl.h>
 #include <signal.h>
 #include <sys/wait.h>
@@ -19,6 +19,8 @@
 #include "core/error.hpp"
 #include "datasets/synth.hpp"
 #include "io/hdf5.hpp"
+#include "test_support.hpp"
+#include "trainers/trainer.hpp"
 
 namespace magicvo {
 
@@ -42,6 +44,26 @@ inline const std::string& dataset() {
     return r.string();
   }();
   return root;
+}
+
+// The tiny config (or `config`) trained on dataset() into `out` for `max_steps`, quietly.
+inline TrainResult train(const std::string& out, size_t max_steps, const std::string& resume = "",
+                         const std::string& config = kTinyConfig) {
+  TrainOptions options;
+  options.config = config;
+  options.data = dataset();
+  options.out = out;
+  options.max_steps = max_steps;
+  options.resume = resume;
+  options.quiet = true;
+  return run_training(options);
+}
+
+// `magicvo ARGUMENTS` in a child process: its output, stdout and stderr together; its exit status.
+inline std::string cli(const std::string& arguments, int* status) {
+  std::string output;
+  *status = testing::run_command(std::string(MAGICVO_CLI_PATH) + " " + arguments, output);
+  return output;
 }
 
 // The tiny config with `keys` ("train.checkpoint_every" -> "2") set, written into `folder`.

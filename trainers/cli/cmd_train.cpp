@@ -10,6 +10,7 @@
 #include "trainers/config.hpp"
 #include "datasets/footage.hpp"
 #include "datasets/preflight.hpp"
+#include "datasets/tum.hpp"
 #include "core/error.hpp"
 #include "trainers/checkpoint.hpp"
 #include "io/output_file.hpp"
@@ -48,7 +49,7 @@ void add_train_command(CLI::App& app) {
 void add_eval_command(CLI::App& app) {
   auto* eval = app.add_subcommand("eval", "Evaluate a checkpoint on sequences with ground truth (the paper's Table 2)");
   struct EvalOptions {
-    std::string checkpoint, data, sequences = "03,05,07,09", out, device, align = "none";
+    std::string checkpoint, data, sequences = "03,05,07,09", out, device, align = "none", format = "kitti";
     int window = -1;
   };
   auto e = std::make_shared<EvalOptions>();
@@ -62,9 +63,13 @@ void add_eval_command(CLI::App& app) {
   eval->add_option("--align", e->align,
                    "fit each trajectory (the model's and the baselines') to its ground truth before scoring it: " +
                        enum_choices<Alignment>() + " (kitti-odom-eval's; see `magicvo metrics`)");
+  eval->add_option("--format", e->format,
+                   "the trajectories' format: kitti (XX.txt) or tum (XX.txt and the ground truth as XX_gt.txt, "
+                   "times from times.txt; what evo_ape tum reads)");
   add_device_option(*eval, e->device);
   eval->callback([e] {
     const Alignment alignment = parse_enum<Alignment>(e->align, "--align");
+    const PoseFormat format = parse_enum<PoseFormat>(e->format, "--format");
     LoadedModel loaded = load_trained_model(e->checkpoint, e->device);
     DataConfig& d = loaded.config.data;
     if (!e->data.empty()) d.root = e->data;
@@ -102,8 +107,9 @@ void add_eval_command(CLI::App& app) {
     for (const auto& s : split.sequences) {
       inputs.push_back({"the ground truth of " + s.id, (fs::path(d.root) / "poses" / (s.id + ".txt")).string()});
       for (const auto& image : s.images) inputs.push_back({"a frame of " + s.id, image});
-      for (const char* suffix : {".txt", "_trajectory.png", "_errors.png"})
-        outputs.push_back({"eval's output", (fs::path(out) / (s.id + suffix)).string()});
+      for (const char* suffix : {".txt", "_trajectory.png", "_errors.png", "_gt.txt"})
+        if (format == PoseFormat::kTum || std::string(suffix) != "_gt.txt")
+          outputs.push_back({"eval's output", (fs::path(out) / (s.id + suffix)).string()});
     }
     outputs.push_back({"eval's output", (fs::path(out) / "results.json").string()});
     check_outputs_apart(inputs, outputs);
@@ -112,7 +118,7 @@ void add_eval_command(CLI::App& app) {
     const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
     const Evaluation evaluation = evaluate_split(*loaded.model, split, size, loaded.stats, window, inference_batch(loaded.config),
                                                  baseline, loaded.config.loss.rotation_weight, nullptr, alignment);
-    write_evaluation(evaluation, out);
+    write_evaluation(evaluation, split, out, format);
     fmt::print("{} on {} (inference window {}):\n{}", e->checkpoint, d.root,
                window == 0 ? std::string("whole sequence") : fmt::format("{} pairs", window), format_table(evaluation));
     fmt::print("trajectories, plots and results.json in {}\n", out);
@@ -123,7 +129,7 @@ void add_predict_command(CLI::App& app) {
   auto* predict = app.add_subcommand(
       "predict", "Poses of frames without ground truth: a KITTI sequence, a folder of images or a video (KITTI format)");
   struct PredictOptions {
-    std::string checkpoint, sequence, images, video, crop, out, plot, device;
+    std::string checkpoint, sequence, images, video, crop, out, plot, device, format = "kitti", times;
     double fps = 10;
     int window = -1;
   };
@@ -144,12 +150,19 @@ void add_predict_command(CLI::App& app) {
   predict->add_option("--plot", p->plot, "the x-z plot (default: beside --out, <name>_trajectory.png)");
   predict->add_option("--window", p->window, "pairs per forward pass; 0: the whole sequence")
       ->check(not_negative());
+  predict->add_option("--format", p->format, "kitti (12 numbers a line) or tum (time, position, quaternion: evo's tum)");
+  predict->add_option("--times", p->times,
+                      "a file of one time (s) per frame, for --format tum (default: the sequence's times.txt, the "
+                      "video's frame times, or the images' names where they are times)")
+      ->check(CLI::ExistingFile);
   add_device_option(*predict, p->device);
   predict->callback([p, fps_option] {
     const bool fps_given = fps_option->count() > 0;
     if (p->sequence.empty() + p->images.empty() + p->video.empty() != 2)
       fail("predict: give one of --sequence, --images and --video");
     if (!p->sequence.empty() && !p->crop.empty()) fail("predict: --crop is for --images and --video");
+    const PoseFormat format = parse_enum<PoseFormat>(p->format, "--format");
+    if (!p->times.empty() && format != PoseFormat::kTum) fail("predict: --times is for --format tum");
     LoadedModel loaded = load_trained_model(p->checkpoint, p->device);
     KittiSequence sequence;
     std::string what;
@@ -176,11 +189,13 @@ void add_predict_command(CLI::App& app) {
       const Footage footage = crop_images(images, frames_folder.string(), crop);
       sequence.id = fs::path(p->images).filename().string();
       sequence.images = footage.images;
+      sequence.times = footage.times;
       what = fmt::format("{} images of {}", footage.images.size(), p->images);
     } else {
       const Footage footage = extract_video(p->video, frames_folder.string(), p->fps, fps_given, crop);
       sequence.id = fs::path(p->video).stem().string();
       sequence.images = footage.images;
+      sequence.times = footage.times;
       what = fmt::format("{} ({} of its {} frames at {:.3g} fps, taken at {})", p->video, footage.images.size(),
                          footage.decoded, footage.source_fps,
                          footage.taken_fps > 0 ? fmt::format("{:g} fps", footage.taken_fps) : std::string("every frame"));
@@ -200,13 +215,23 @@ void add_predict_command(CLI::App& app) {
       inputs.push_back({"the sequence's times", (fs::path(sequence.directory) / "times.txt").string()});
       inputs.push_back({"the sequence's calibration", (fs::path(sequence.directory) / "calib.txt").string()});
     }
+    if (!p->times.empty()) {
+      inputs.push_back({"--times", p->times});
+      sequence.times = read_times_file(p->times);
+      if (sequence.times.size() != sequence.frames())
+        fail("--times {}: {} times for {} frames (one a frame)", p->times, sequence.times.size(), sequence.frames());
+    }
+    if (format == PoseFormat::kTum && sequence.times.size() != sequence.frames())
+      fail("predict --format tum: a time is needed for each of the {} frames, and {} gives none (their names are not "
+           "times, such as TUM's 1305031102.175304.png): give --times FILE, one time in seconds a line",
+           sequence.frames(), p->images);
     check_outputs_apart(inputs, {{"--out", p->out}, {"--plot", plot}});
     const DataConfig& d = loaded.config.data;
     const size_t window = p->window >= 0 ? size_t(p->window) : loaded.default_window();
     check_prediction_memory(*loaded.model, {sequence}, window, inference_batch(loaded.config), "predict");
     const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
     const auto prediction = predict_sequence(*loaded.model, sequence, size, loaded.stats, window, inference_batch(loaded.config));
-    write_poses_file(p->out, prediction.poses);
+    write_trajectory(p->out, prediction.poses, sequence.times, format);
     write_trajectory_plot(plot, prediction.poses, fmt::format("{}: predicted by {}", sequence.id, p->checkpoint));
     fmt::print("{} poses of {} written to {} ({:.1f} m), the x-z plot to {}\n", prediction.poses.size(), what, p->out,
                trajectory_length(prediction.poses), plot);
