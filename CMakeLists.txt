@@ -78,7 +78,7 @@ message(STATUS "MagicVO: data-parallel training over MPI: ${MAGICVO_WITH_MPI}")
 file(GLOB_RECURSE MAGICVO_DATASETS_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/datasets/*.cpp)
 add_library(magicvo_datasets STATIC ${MAGICVO_DATASETS_SOURCES})
 target_include_directories(magicvo_datasets PUBLIC ${MAGICVO_LAYER_INCLUDE_ROOT}/datasets)
-target_link_libraries(magicvo_datasets PUBLIC magicvo_lib)
+target_link_libraries(magicvo_datasets PUBLIC magicvo_lib PRIVATE yaml-cpp)
 
 file(GLOB MAGICVO_TRAINERS_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/trainers/*.cpp)
 add_library(magicvo_trainers STATIC ${MAGICVO_TRAINERS_SOURCES})

@@ -85,8 +85,8 @@ void check_sequence_id(const std::string& id) {
          id);
 }
 
-KittiSequence open_sequence(const std::string& root, const std::string& id, bool require_poses,
-                            const std::string& camera) {
+KittiSequence open_kitti_sequence(const std::string& root, const std::string& id, bool require_poses,
+                                  const std::string& camera) {
   check_sequence_id(id);
   KittiSequence s;
   s.id = id;
@@ -116,11 +116,13 @@ KittiSequence open_sequence(const std::string& root, const std::string& id, bool
 
   const std::string times_path = (fs::path(s.directory) / "times.txt").string();
   s.times = read_times_file(times_path);
+  s.files.push_back({"times", times_path});
   if (s.times.size() != s.images.size())
     fail("{}: {} timestamps for {} images", times_path, s.times.size(), s.images.size());
 
   const std::string calib_path = (fs::path(s.directory) / "calib.txt").string();
   std::ifstream calib(calib_path);
+  s.files.push_back({"calibration", calib_path});
   if (!calib) fail("{}: missing (the camera matrices P0..P3)", calib_path);
   const std::string wanted = camera == "image_0" ? "P0:" : camera == "image_1" ? "P1:" : camera == "image_3" ? "P3:" : "P2:";
   bool found = false;
@@ -136,7 +138,7 @@ KittiSequence open_sequence(const std::string& root, const std::string& id, bool
 
   const std::string poses_path = (fs::path(root) / "poses" / (id + ".txt")).string();
   if (fs::exists(poses_path))
-    s.poses = read_poses_file(poses_path, s.images.size());
+    s.poses = read_poses_file(poses_path, s.images.size()), s.files.push_back({"ground truth", poses_path});
   else if (require_poses)
     fail("{}: missing: sequence {} has no ground-truth poses", poses_path, id);
 

@@ -7,6 +7,7 @@
 // Sequences 11-21 have no poses: they are readable for prediction. Image sizes are read per
 // sequence. Every problem is an Error naming the file (and line and field).
 #include <optional>
+#include <utility>
 #include <string>
 #include <vector>
 
@@ -23,6 +24,8 @@ struct KittiSequence {
   Eigen::Matrix<double, 3, 4> projection = Eigen::Matrix<double, 3, 4>::Zero();  // the camera's P (P2 for image_2)
   std::optional<std::vector<Pose>> poses;  // absent for sequences without ground truth
   int width = 0, height = 0;               // of the first image; all are checked by `check_images`
+  // The text files it was read from, each with what it is ("ground truth", "times", ...).
+  std::vector<std::pair<std::string, std::string>> files;
 
   size_t frames() const { return images.size(); }
 };
@@ -39,8 +42,9 @@ void check_sequence_id(const std::string& id);
 // Opens sequence `id` of the dataset at `root`, checking the layout: the sequence folder, images
 // numbered 000000.. without gaps, times.txt and calib.txt consistent with them, and the poses file
 // when `require_poses` (or when it exists) with one pose per image.
-KittiSequence open_sequence(const std::string& root, const std::string& id, bool require_poses,
-                            const std::string& camera = "image_2");
+// (datasets/layouts.hpp's open_sequence opens a sequence in any layout, this one among them.)
+KittiSequence open_kitti_sequence(const std::string& root, const std::string& id, bool require_poses,
+                                  const std::string& camera = "image_2");
 
 // Decodes every image of the sequence and checks its size; throws naming the first bad file.
 void check_images(const KittiSequence& sequence);

@@ -10,9 +10,9 @@
 namespace magicvo {
 
 Split open_split(const std::string& root, const std::vector<std::string>& ids, bool require_poses,
-                 const std::string& camera) {
+                 const SequenceSource& source) {
   Split split{root, {}};
-  for (const auto& id : ids) split.sequences.push_back(open_sequence(root, id, require_poses, camera));
+  for (const auto& id : ids) split.sequences.push_back(open_sequence(root, id, require_poses, source));
   return split;
 }
 

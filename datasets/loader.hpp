@@ -11,6 +11,7 @@
 #include <thread>
 
 #include "datasets/kitti.hpp"
+#include "datasets/layouts.hpp"
 #include "datasets/preprocess.hpp"
 #include "datasets/windows.hpp"
 
@@ -21,9 +22,10 @@ struct Split {
   std::string root;
   std::vector<KittiSequence> sequences;
 };
-// Opens and checks the sequences `ids` under `root` (poses required when `require_poses`).
+// Opens and checks the sequences `ids` under `root`, each in its layout (poses required when
+// `require_poses`).
 Split open_split(const std::string& root, const std::vector<std::string>& ids, bool require_poses,
-                 const std::string& camera = "image_2");
+                 const SequenceSource& source = {});
 
 struct Batch {
   size_t window_count = 0, steps = 0;  // B windows of T pairs (this process's share of the global batch)

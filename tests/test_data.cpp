@@ -10,6 +10,7 @@
 #include "trainers/config.hpp"
 #include "core/error.hpp"
 #include "datasets/kitti.hpp"
+#include "datasets/layouts.hpp"
 #include "datasets/preflight.hpp"
 #include "datasets/loader.hpp"
 #include "datasets/preprocess.hpp"

@@ -12,6 +12,7 @@
 #include "trainers/config.hpp"
 #include "datasets/kitti.hpp"
 #include "layers/conv2d.hpp"
+#include "datasets/tum.hpp"
 #include "metrics/kitti_metrics.hpp"
 #include "core/error.hpp"
 #include "trainers/evaluation.hpp"
@@ -294,6 +295,8 @@ TEST(Config, EveryOptionIsAnEnumWithOneNamePerValue) {
   expect_names_round_trip<GemmBackend>();
   expect_names_round_trip<Alignment>();
   expect_names_round_trip<ConvAlgorithm>();
+  expect_names_round_trip<DataLayout>();
+  expect_names_round_trip<PoseFormat>();
   EXPECT_EQ(enum_choices<OptimizerType>(), "adagrad, adam or sgd");
   EXPECT_EQ(enum_choices<ClipScope>(), "lstm or all");
   // The names a configuration is written with are the tables', and read back to the same values.

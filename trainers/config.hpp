@@ -8,6 +8,7 @@
 #include <utility>
 #include <vector>
 
+#include "datasets/layouts.hpp"
 #include "model/magicvo.hpp"
 #include "runtime/context.hpp"
 #include "trainers/training_step.hpp"
@@ -30,7 +31,14 @@ struct DataConfig {
   bool cache_frames = false; // keep preprocessed frames in memory (small inputs, small datasets)
   size_t stats_every = 5;    // normalisation statistics from every n-th training frame
   double mirror = 0;         // share of training windows flipped left-right, their motion mirrored (0: none)
+  DataLayout layout = DataLayout::kAuto;  // each sequence's layout (datasets/layouts.hpp); auto: found from its folder
+  double max_time_difference = 0.02;      // TUM and EuRoC: the most a frame's and its pose's times may differ, s
 };
+
+// How `data`'s sequences are read.
+inline SequenceSource sequence_source(const DataConfig& data) {
+  return {data.layout, data.camera, data.max_time_difference};
+}
 
 // The arithmetic a training run computes in. Float is the product; double makes rounding ~1e-9 of
 // float's, so that tests of logic (N ranks against one process, a resume on another number of

@@ -247,10 +247,10 @@ Trainer<T>::Trainer(const TrainOptions& options, Config config)
 template <typename T>
 void Trainer<T>::open_data() {
   const DataConfig& d = config_.data;
-  train_split_ = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.train), true, d.camera));
+  train_split_ = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.train), true, sequence_source(d)));
   motion_ = motion_statistics(*train_split_);
   if (config_.train.validate)
-    validation_split_ = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.validate), true, d.camera));
+    validation_split_ = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.validate), true, sequence_source(d)));
   size_ = FrameSize{config_.model.input_width, config_.model.input_height};
   auto check_data = [&] {
     preflight_images(train_split_->sequences, d.root);

@@ -7,6 +7,7 @@
 
 #include "core/error.hpp"
 #include "datasets/kitti.hpp"
+#include "datasets/layouts.hpp"
 #include "datasets/synth.hpp"
 #include "trainers/cli/commands.hpp"
 
@@ -58,23 +59,20 @@ void synth(SynthOptions o) {
   fmt::print("camera height above the rendered road: {:.3f} to {:.3f} m\n", *low, *high);
 }
 
-void data_check(const std::string& root, const std::string& sequences, bool decode) {
+void data_check(const std::string& root, const std::string& sequences, bool decode, const std::string& layout_name,
+                double max_time_difference) {
   if (!std::filesystem::is_directory(root)) fail("{}: the dataset folder does not exist", root);
-  std::vector<std::string> ids;
-  if (sequences.empty()) {
-    for (const auto& entry : std::filesystem::directory_iterator(std::filesystem::path(root) / "sequences"))
-      if (entry.is_directory()) ids.push_back(entry.path().filename().string());
-    std::sort(ids.begin(), ids.end());
-    if (ids.empty()) fail("{}/sequences: no sequence folders", root);
-  } else {
-    ids = parse_sequence_list(sequences);
-  }
-  fmt::print("{:<4} {:>7} {:>11} {:>6} {:>12}\n", "seq", "frames", "image", "poses", "length (m)");
+  const SequenceSource source{parse_enum<DataLayout>(layout_name, "--layout"), "image_2", max_time_difference};
+  std::vector<std::string> ids = sequences.empty() ? sequences_in(root) : parse_sequence_list(sequences);
+  if (ids.empty()) fail("{}: no sequence in any layout (KITTI's sequences/XX, TUM's, EuRoC's or a plain folder)", root);
+  fmt::print("{:<14} {:<6} {:>7} {:>11} {:>6} {:>12}\n", "seq", "layout", "frames", "image", "poses", "length (m)");
   for (const auto& id : ids) {
-    const KittiSequence s = open_sequence(root, id, /*require_poses=*/false);
+    const KittiSequence s = open_sequence(root, id, /*require_poses=*/false, source);
     if (decode) check_images(s);
-    fmt::print("{:<4} {:>7} {:>11} {:>6} {:>12}\n", id, s.frames(), fmt::format("{}x{}", s.width, s.height),
-               s.poses ? "yes" : "no", s.poses ? fmt::format("{:.1f}", trajectory_length(*s.poses)) : "-");
+    const DataLayout layout = source.layout == DataLayout::kAuto ? detect_layout(root, id) : source.layout;
+    fmt::print("{:<14} {:<6} {:>7} {:>11} {:>6} {:>12}\n", id, name_of(layout), s.frames(),
+               fmt::format("{}x{}", s.width, s.height), s.poses ? "yes" : "no",
+               s.poses ? fmt::format("{:.1f}", trajectory_length(*s.poses)) : "-");
   }
   fmt::print("{} sequence(s) OK{}\n", ids.size(), decode ? ", every image decoded" : "");
 }
@@ -100,16 +98,24 @@ void add_data_commands(CLI::App& app) {
 
   auto* data = app.add_subcommand("data", "Dataset tools");
   data->require_subcommand(1);
-  auto* check = data->add_subcommand("check", "Validate a KITTI-layout dataset folder");
+  auto* check = data->add_subcommand("check", "Validate a dataset folder (KITTI, TUM, EuRoC or plain layout)");
   struct CheckOptions {
-    std::string root, sequences;
+    std::string root, sequences, layout = "auto";
+    double max_time_difference = 0.02;
     bool quick = false;
   };
   auto check_options = std::make_shared<CheckOptions>();
   check->add_option("--data", check_options->root, "dataset folder")->required();
   check->add_option("--sequences", check_options->sequences, "e.g. 00,02,04 or 0-10 (default: every sequence folder)");
   check->add_flag("--quick", check_options->quick, "check the layout without decoding every image");
-  check->callback([check_options] { data_check(check_options->root, check_options->sequences, !check_options->quick); });
+  check->add_option("--layout", check_options->layout, "the sequences' layout: " + enum_choices<DataLayout>());
+  check->add_option("--max-time-difference", check_options->max_time_difference,
+                    "TUM, EuRoC: the most a frame's and its pose's times may differ, s (data.max_time_difference)")
+      ->check(positive());
+  check->callback([check_options] {
+    data_check(check_options->root, check_options->sequences, !check_options->quick, check_options->layout,
+               check_options->max_time_difference);
+  });
 }
 
 }  // namespace magicvo::cli

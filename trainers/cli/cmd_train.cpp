@@ -78,7 +78,7 @@ void add_eval_command(CLI::App& app) {
     const std::vector<std::string> ids = parse_sequence_list(e->sequences);
     Split split;
     try {
-      split = open_split(d.root, ids, true, d.camera);
+      split = open_split(d.root, ids, true, sequence_source(d));
     } catch (const Error& error) {
       if (!e->data.empty()) throw;
       fail("{}: the dataset is the checkpoint's data.root, '{}'{}: {} (--data names another)", e->checkpoint, d.root,
@@ -93,7 +93,7 @@ void add_eval_command(CLI::App& app) {
       baseline = *loaded.motion_mean;
     } else {
       try {
-        baseline = mean_motion(open_split(d.root, parse_sequence_list(d.train), true, d.camera));
+        baseline = mean_motion(open_split(d.root, parse_sequence_list(d.train), true, sequence_source(d)));
       } catch (const Error& error) {
         fail("{} was written before checkpoints kept the training split's motion (/motion/mean), so the mean-motion "
              "baseline needs its training sequences ({}) in {}: {}",
@@ -105,7 +105,7 @@ void add_eval_command(CLI::App& app) {
     // the ground truth with the estimate, and the next eval would score it against itself).
     std::vector<NamedPath> inputs = {{"the checkpoint", e->checkpoint}}, outputs;
     for (const auto& s : split.sequences) {
-      inputs.push_back({"the ground truth of " + s.id, (fs::path(d.root) / "poses" / (s.id + ".txt")).string()});
+      for (const auto& [what, file] : s.files) inputs.push_back({"the " + what + " of " + s.id, file});
       for (const auto& image : s.images) inputs.push_back({"a frame of " + s.id, image});
       for (const char* suffix : {".txt", "_trajectory.png", "_errors.png", "_gt.txt"})
         if (format == PoseFormat::kTum || std::string(suffix) != "_gt.txt")
@@ -177,10 +177,16 @@ void add_predict_command(CLI::App& app) {
     } remove_frames{frames_folder};
     const std::optional<Crop> crop = p->crop.empty() ? std::nullopt : std::optional<Crop>(parse_crop(p->crop));
     if (!p->sequence.empty()) {
-      const fs::path folder = fs::absolute(p->sequence).lexically_normal();
-      const std::string id = (folder.has_filename() ? folder : folder.parent_path()).filename().string();
-      const fs::path root = (folder.has_filename() ? folder : folder.parent_path()).parent_path().parent_path();
-      sequence = open_sequence(root.string(), id, false, loaded.config.data.camera);
+      // ROOT/sequences/XX (KITTI's), or ROOT/XX in another layout, found from the folder.
+      fs::path folder = fs::absolute(p->sequence).lexically_normal();
+      if (!folder.has_filename()) folder = folder.parent_path();
+      const std::string id = folder.filename().string();
+      const fs::path parent = folder.parent_path();
+      const bool kitti = parent.filename() == "sequences";
+      const fs::path root = kitti ? parent.parent_path() : parent;
+      SequenceSource source = sequence_source(loaded.config.data);
+      source.layout = kitti ? DataLayout::kKitti : DataLayout::kAuto;  // the checkpoint's data may sit otherwise
+      sequence = open_sequence(root.string(), id, false, source);
       preflight_images({sequence}, root.string());
       what = "sequence " + id;
     } else if (!p->images.empty()) {
@@ -209,12 +215,7 @@ void add_predict_command(CLI::App& app) {
     if (!p->video.empty()) inputs.push_back({"the video", p->video});
     for (const auto& image : p->images.empty() ? sequence.images : image_files_in(p->images))
       inputs.push_back({"a frame", image});
-    if (!p->sequence.empty()) {
-      const fs::path root = fs::path(sequence.directory).parent_path().parent_path();
-      inputs.push_back({"the sequence's ground truth", (root / "poses" / (sequence.id + ".txt")).string()});
-      inputs.push_back({"the sequence's times", (fs::path(sequence.directory) / "times.txt").string()});
-      inputs.push_back({"the sequence's calibration", (fs::path(sequence.directory) / "calib.txt").string()});
-    }
+    for (const auto& [what, file] : sequence.files) inputs.push_back({"the sequence's " + what, file});
     if (!p->times.empty()) {
       inputs.push_back({"--times", p->times});
       sequence.times = read_times_file(p->times);
