@@ -838,6 +838,65 @@ TEST(Evaluation, AlignedScoresAreThoseOfMetricsOnTheWrittenTrajectories) {
   EXPECT_NEAR(results["mean_of_sequences"]["model"]["ate_m"].get<double>(), ate_sum / 2, 1e-6);
 }
 
+// train --seeds runs one run per seed into <out>/seed_<N>, each the run its model.seed makes; eval
+// of their checkpoints summarises them as mean and sample standard deviation beside each figure.
+TEST(Evaluation, SeedsTrainIntoTheirFoldersAndEvalSummarisesThem) {
+  const fs::path out = scratch("seeds");
+  int status = 0;
+  std::string output = cli(fmt::format("train --config {} --data {} --out {} --seeds 3,4 --max-steps 2 --quiet",
+                                       kTinyConfig, dataset(), (out / "runs").string()), &status);
+  ASSERT_EQ(status, 0) << output;
+  EXPECT_NE(output.find("eval --checkpoint"), std::string::npos) << output;
+  const std::string seed_3 = (out / "runs" / "seed_3" / "last.h5").string(),
+                    seed_4 = (out / "runs" / "seed_4" / "last.h5").string();
+  // Seed 3's run is the run of a config that says model.seed: 3.
+  const TrainResult alone = train((out / "alone").string(), 2, "", config_with(out, "seed3", {{"model.seed", "3"}}));
+  const auto by_config = contents(alone.last_checkpoint), by_seeds = contents(seed_3), other = contents(seed_4);
+  EXPECT_EQ(by_seeds.at("/model/fc.0.weight"), by_config.at("/model/fc.0.weight"));
+  EXPECT_NE(other.at("/model/fc.0.weight"), by_config.at("/model/fc.0.weight"));
+
+  const std::string summary = (out / "summary.json").string();
+  output = cli(fmt::format("eval --checkpoint {} --checkpoint {} --data {} --sequences 00,01 --summary {}", seed_3, seed_4,
+                           dataset(), summary), &status);
+  ASSERT_EQ(status, 0) << output;
+  std::printf("%s", output.substr(output.find("MagicVO over")).c_str());
+  EXPECT_NE(output.find("over 2 checkpoints (seed_3, seed_4)"), std::string::npos) << output;
+  std::ifstream in(summary);
+  const auto json = nlohmann::json::parse(std::string(std::istreambuf_iterator<char>(in), {}));
+  ASSERT_EQ(json["rows"].size(), 4u) << json.dump();  // 00, 01, mean, mean/seq
+  std::vector<nlohmann::json> results;
+  for (const char* seed : {"seed_3", "seed_4"}) {
+    std::ifstream file(out / "runs" / seed / "eval" / "results.json");
+    results.push_back(nlohmann::json::parse(std::string(std::istreambuf_iterator<char>(file), {})));
+  }
+  for (size_t row = 0; row < 2; ++row) {
+    const auto& ate = json["rows"][row]["ate_m"];
+    const double a = results[0]["sequences"][row]["model"]["ate_m"], b = results[1]["sequences"][row]["model"]["ate_m"];
+    EXPECT_EQ(ate["each"][0].get<double>(), a);
+    EXPECT_EQ(ate["each"][1].get<double>(), b);
+    EXPECT_NEAR(ate["mean"].get<double>(), (a + b) / 2, 1e-12);
+    EXPECT_NEAR(ate["std"].get<double>(), std::abs(a - b) / std::sqrt(2.0), 1e-12);  // sample deviation of two
+    EXPECT_TRUE(json["rows"][row]["t_rel_percent"]["mean"].is_null());  // shorter than 100 m
+  }
+  EXPECT_EQ(json["rows"][2]["sequence"], "mean");
+  EXPECT_EQ(json["rows"][2]["ate_m"]["each"][0].get<double>(), results[0]["mean"]["model"]["ate_m"].get<double>());
+  EXPECT_EQ(json["rows"][3]["ate_m"]["each"][1].get<double>(),
+            results[1]["mean_of_sequences"]["model"]["ate_m"].get<double>());
+
+  // Two checkpoints of one run would be written into one folder; --seeds does not resume.
+  output = cli(fmt::format("eval --checkpoint {} --checkpoint {} --data {} --sequences 01", seed_3, seed_3, dataset()),
+               &status);
+  EXPECT_NE(status, 0) << output;
+  EXPECT_NE(output.find("would both be written to"), std::string::npos) << output;
+  output = cli(fmt::format("train --config {} --data {} --out {} --seeds 1,2 --resume {}", kTinyConfig, dataset(),
+                           (out / "again").string(), seed_3), &status);
+  EXPECT_NE(status, 0) << output;
+  EXPECT_NE(output.find("--seeds with --resume"), std::string::npos) << output;
+  output = cli(fmt::format("train --config {} --data {} --out {} --seeds 1,x", kTinyConfig, dataset(),
+                           (out / "again").string()), &status);
+  EXPECT_NE(output.find("'x' is not a seed"), std::string::npos) << output;
+}
+
 // The mean-motion baseline comes from the checkpoint (the training split's motion, stored by the
 // trainer), so eval needs only the sequences it evaluates; a checkpoint written before that still
 // evaluates where its training sequences are, and elsewhere says what it needs.

@@ -2,9 +2,12 @@
 
 #include <cstring>
 
+#include <fmt/format.h>
+#include <fmt/ranges.h>
 #include <nlohmann/json.hpp>
 
 #include <cmath>
+#include <optional>
 #include <filesystem>
 #include <fstream>
 
@@ -268,6 +271,102 @@ std::string evaluation_json(const Evaluation& e) {
                                {"loss", e.loss},
                                {"inference_window", e.window}};
   return json.dump(2);
+}
+
+namespace {
+
+// Mean and sample standard deviation of the defined values (n - 1; none from one value).
+struct Spread {
+  double mean = 0, deviation = 0;
+  size_t count = 0;
+};
+Spread spread_of(const std::vector<std::optional<double>>& values) {
+  Spread out;
+  for (const auto& v : values)
+    if (v) out.mean += *v, ++out.count;
+  if (out.count == 0) return out;
+  out.mean /= double(out.count);
+  for (const auto& v : values)
+    if (v) out.deviation += (*v - out.mean) * (*v - out.mean);
+  out.deviation = out.count > 1 ? std::sqrt(out.deviation / double(out.count - 1)) : 0;
+  return out;
+}
+
+// The rows of a summary: each sequence, then both means; each row's model errors per evaluation.
+std::vector<std::pair<std::string, std::vector<const OdometryErrors*>>> summary_rows(
+    const std::vector<Evaluation>& evaluations) {
+  std::vector<std::pair<std::string, std::vector<const OdometryErrors*>>> rows;
+  const Evaluation& first = evaluations.front();
+  for (size_t s = 0; s < first.sequences.size(); ++s) {
+    rows.push_back({first.sequences[s].id, {}});
+    for (const auto& e : evaluations) {
+      if (e.sequences.size() != first.sequences.size() || e.sequences[s].id != first.sequences[s].id)
+        fail("summary: the evaluations are not of the same sequences");
+      rows.back().second.push_back(&e.sequences[s].model);
+    }
+  }
+  rows.push_back({"mean", {}});
+  for (const auto& e : evaluations) rows.back().second.push_back(&e.model);
+  if (first.sequences.size() > 1) {
+    rows.push_back({"mean/seq", {}});
+    for (const auto& e : evaluations) rows.back().second.push_back(&e.of_sequences.model);
+  }
+  return rows;
+}
+
+using Figure = std::optional<double> (*)(const OdometryErrors&);
+const std::pair<const char*, Figure> kSummaryFigures[] = {
+    {"t_rel_percent", [](const OdometryErrors& e) { return e.segments ? std::optional<double>(e.t_rel_percent) : std::nullopt; }},
+    {"r_rel_deg_per_100m",
+     [](const OdometryErrors& e) { return e.segments ? std::optional<double>(e.r_rel_deg_per_100m) : std::nullopt; }},
+    {"ate_m", [](const OdometryErrors& e) { return std::optional<double>(e.ate_m); }}};
+
+std::vector<std::optional<double>> figures(const std::vector<const OdometryErrors*>& row, Figure figure) {
+  std::vector<std::optional<double>> values;
+  for (const auto* e : row) values.push_back(figure(*e));
+  return values;
+}
+
+}  // namespace
+
+std::string format_summary(const std::vector<std::string>& names, const std::vector<Evaluation>& evaluations) {
+  if (evaluations.empty()) return "";
+  std::string out = fmt::format("{} over {} checkpoints ({}): mean ± sample standard deviation, then each's\n",
+                                evaluations.front().architecture, evaluations.size(), fmt::join(names, ", "));
+  out += fmt::format("{:<8} | {:>16} | {:>16} | {:>16} | {}\n", "Seq.", "t(%)", "r(°/100m)", "ATE (m)", "t(%) of each");
+  for (const auto& [name, row] : summary_rows(evaluations)) {
+    std::string cells;
+    for (const auto& [key, figure] : kSummaryFigures) {
+      const Spread s = spread_of(figures(row, figure));
+      cells += fmt::format("{:>16} | ", s.count == 0 ? std::string("n/a")
+                                                     : fmt::format("{:.2f} ± {:.2f}", s.mean, s.deviation));
+    }
+    std::vector<std::string> each;
+    for (const auto& v : figures(row, kSummaryFigures[0].second)) each.push_back(v ? fmt::format("{:.2f}", *v) : "n/a");
+    out += fmt::format("{:<8} | {}{}\n", name, cells, fmt::join(each, " "));
+  }
+  return out;
+}
+
+std::string summary_json(const std::vector<std::string>& names, const std::vector<std::string>& checkpoints,
+                         const std::vector<Evaluation>& evaluations) {
+  nlohmann::json rows = nlohmann::json::array();
+  for (const auto& [name, row] : summary_rows(evaluations)) {
+    nlohmann::json entry = {{"sequence", name}};
+    for (const auto& [key, figure] : kSummaryFigures) {
+      const auto values = figures(row, figure);
+      const Spread s = spread_of(values);
+      nlohmann::json each = nlohmann::json::array();
+      for (const auto& v : values) each.push_back(v ? nlohmann::json(*v) : nlohmann::json(nullptr));
+      entry[key] = {{"mean", s.count ? nlohmann::json(s.mean) : nlohmann::json(nullptr)},
+                    {"std", s.count > 1 ? nlohmann::json(s.deviation) : nlohmann::json(nullptr)},
+                    {"each", each}};
+    }
+    rows.push_back(entry);
+  }
+  return nlohmann::json{{"runs", names}, {"checkpoints", checkpoints}, {"rows", rows},
+                        {"alignment", name_of(evaluations.front().alignment)}}
+      .dump(2);
 }
 
 void write_trajectory_plot(const std::string& path, const std::vector<Pose>& poses, const std::string& title) {

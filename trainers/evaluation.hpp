@@ -110,6 +110,13 @@ Evaluation evaluate_split(MagicVO<T>& model, const Split& split, const FrameSize
 // the model and the two baselines.
 std::string format_table(const Evaluation& evaluation);
 std::string evaluation_json(const Evaluation& evaluation);
+
+// Several checkpoints' evaluations of the same sequences (the runs of several seeds, `names` their
+// folders): per sequence and for both means, the model's t_rel, r_rel and ATE as mean ± sample
+// standard deviation (n - 1) over the checkpoints where defined, and each checkpoint's figure.
+std::string format_summary(const std::vector<std::string>& names, const std::vector<Evaluation>& evaluations);
+std::string summary_json(const std::vector<std::string>& names, const std::vector<std::string>& checkpoints,
+                         const std::vector<Evaluation>& evaluations);
 // XX.txt (the prediction, in `format`), XX_trajectory.png (x-z, ground truth against prediction),
 // XX_errors.png (error against segment length) per sequence, and results.json, into `folder`; in
 // TUM's format also the ground truth, XX_gt.txt, with the times of the split's times.txt.

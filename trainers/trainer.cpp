@@ -505,6 +505,7 @@ std::string Trainer<T>::stop_reason() {
     for (size_t r = 0; r < all.size() && !signal_seen; ++r)
       if (const int s = reinterpret_cast<const int*>(all[r].data())[0]) signal_seen = s, signal_rank = int(r);
   }
+  result_.signalled = signal_seen != 0;
   if (signal_seen)
     return fmt::format("signal {}{}", signal_seen, world_.distributed() ? fmt::format(" to rank {}", signal_rank) : "");
   if (step_limit) return fmt::format("the step limit ({} steps)", tc.max_steps);
@@ -569,6 +570,7 @@ Config read_configuration(const TrainOptions& o, Communicator& world) {
   if (!o.pretrained.empty()) config.train.pretrained = o.pretrained;
   if (o.freeze_encoder) config.train.freeze_encoder = true;
   if (o.max_steps) config.train.max_steps = o.max_steps;
+  if (o.seed) config.seed = *o.seed;
   return config;
 }
 

@@ -6,6 +6,7 @@
 // checkpoint; SIGINT/SIGTERM finish the step, write a checkpoint and exit 0; a loss or gradient
 // that turns NaN or infinite stops the run naming the step and the tensor, the last good
 // checkpoint left intact.
+#include <optional>
 #include <string>
 
 namespace magicvo {
@@ -19,6 +20,7 @@ struct TrainOptions {
   std::string pretrained;  // overrides train.pretrained
   bool freeze_encoder = false;
   size_t max_steps = 0;    // overrides train.max_steps when non-zero
+  std::optional<uint64_t> seed;  // overrides model.seed (train --seeds)
   bool quiet = false;      // no progress line
   bool overwrite = false;  // a new run may replace the run in `out` (trainers/run_folder.hpp)
   // Resuming with a configuration that differs from the checkpoint's in a key outside
@@ -29,6 +31,7 @@ struct TrainOptions {
 
 struct TrainResult {
   bool interrupted = false;  // stopped by a signal, a step limit or the time budget
+  bool signalled = false;    // by a signal (SIGINT, SIGTERM) to any rank
   std::string last_checkpoint, best_checkpoint;
   uint64_t steps = 0, epochs = 0;
   double best_score = 0;

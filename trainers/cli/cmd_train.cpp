@@ -3,8 +3,10 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <filesystem>
 #include <optional>
+#include <sstream>
 
 #include "blas/gemm.hpp"
 #include "trainers/config.hpp"
@@ -43,17 +45,118 @@ void add_train_command(CLI::App& app) {
   train->add_flag("--overwrite", t->overwrite,
                   "start over in an --out that holds a run (its checkpoints and logs are removed), or resume an older "
                   "checkpoint over a newer run there");
-  train->callback([t] { run_training(*t); });
+  auto seeds = std::make_shared<std::string>();
+  train->add_option("--seeds", *seeds,
+                    "one run per seed (model.seed), one after the other, into <out>/seed_<N>: e.g. 1,2,3 (score them "
+                    "together with eval --checkpoint A --checkpoint B ...)");
+  train->callback([t, seeds] {
+    if (seeds->empty()) return void(run_training(*t));
+    if (!t->resume.empty())
+      fail("--seeds with --resume: resume one seed's run with --resume <out>/seed_<N>/last.h5 --out <out>/seed_<N>");
+    std::vector<uint64_t> values;
+    std::string text = *seeds;
+    std::replace(text.begin(), text.end(), ',', ' ');
+    std::istringstream tokens(text);
+    for (std::string token; tokens >> token;) {
+      if (token.find_first_not_of("0123456789") != std::string::npos || token.size() > 19)
+        fail("--seeds {}: '{}' is not a seed (a whole number from 0 to 10^19 - 1)", *seeds, token);
+      values.push_back(std::stoull(token));
+    }
+    if (values.empty()) fail("--seeds '{}': no seed", *seeds);
+    for (size_t i = 0; i < values.size(); ++i)
+      for (size_t j = 0; j < i; ++j)
+        if (values[i] == values[j]) fail("--seeds {}: seed {} is named twice", *seeds, values[i]);
+    const std::string out = t->out;
+    std::vector<std::string> checkpoints;
+    for (const uint64_t seed : values) {
+      TrainOptions options = *t;
+      options.seed = seed;
+      options.out = (fs::path(out) / fmt::format("seed_{}", seed)).string();
+      fmt::print("seed {} of {} ({}): {}\n", checkpoints.size() + 1, values.size(), seed, options.out);
+      const TrainResult result = run_training(options);
+      checkpoints.push_back(fs::exists(result.best_checkpoint) ? result.best_checkpoint : result.last_checkpoint);
+      if (result.signalled)
+        fail("the seeds' runs stopped at seed {} by a signal ({} of {} ran; resume it with --resume {} --out {})", seed,
+             checkpoints.size(), values.size(), result.last_checkpoint, options.out);
+    }
+    std::string arguments;
+    for (const auto& checkpoint : checkpoints) arguments += " --checkpoint " + checkpoint;
+    fmt::print("{} runs in {}; score them together with: magicvo eval{}\n", values.size(), out, arguments);
+  });
+}
+
+struct EvalOptions {
+  std::vector<std::string> checkpoints;
+  std::string data, sequences = "03,05,07,09", out, device, align = "none", format = "kitti", summary;
+  int window = -1;
+};
+
+// One checkpoint's eval into `out`: its table printed, its files written.
+Evaluation evaluate_checkpoint(const EvalOptions& e, const std::string& checkpoint, const std::string& out,
+                               Alignment alignment, PoseFormat format) {
+  LoadedModel loaded = load_trained_model(checkpoint, e.device);
+  DataConfig& d = loaded.config.data;
+  if (!e.data.empty()) d.root = e.data;
+  // The checkpoint's data.root is the path its training was given: a relative one is read from
+  // this command's folder, which need not be the one it trained in. Said, with the way out.
+  const std::vector<std::string> ids = parse_sequence_list(e.sequences);
+  Split split;
+  try {
+    split = open_split(d.root, ids, true, sequence_source(d));
+  } catch (const Error& error) {
+    if (!e.data.empty()) throw;
+    fail("{}: the dataset is the checkpoint's data.root, '{}'{}: {} (--data names another)", checkpoint, d.root,
+         fs::path(d.root).is_relative() ? ", a relative path, read here from " + fs::current_path().string() : "",
+         error.what());
+  }
+  preflight_images(split.sequences, d.root);
+  // The mean-motion baseline: the training split's motion, from the checkpoint (older ones: from
+  // the training sequences, which must then be in the data folder too).
+  PoseVector baseline{};
+  if (loaded.motion_mean) {
+    baseline = *loaded.motion_mean;
+  } else {
+    try {
+      baseline = mean_motion(open_split(d.root, parse_sequence_list(d.train), true, sequence_source(d)));
+    } catch (const Error& error) {
+      fail("{} was written before checkpoints kept the training split's motion (/motion/mean), so the mean-motion "
+           "baseline needs its training sequences ({}) in {}: {}",
+           checkpoint, d.train, d.root, error.what());
+    }
+  }
+  // Before any work: no file eval writes may be one it reads (`--out <root>/poses` would replace
+  // the ground truth with the estimate, and the next eval would score it against itself).
+  std::vector<NamedPath> inputs = {{"the checkpoint", checkpoint}}, outputs;
+  for (const auto& s : split.sequences) {
+    for (const auto& [what, file] : s.files) inputs.push_back({"the " + what + " of " + s.id, file});
+    for (const auto& image : s.images) inputs.push_back({"a frame of " + s.id, image});
+    for (const char* suffix : {".txt", "_trajectory.png", "_errors.png", "_gt.txt"})
+      if (format == PoseFormat::kTum || std::string(suffix) != "_gt.txt")
+        outputs.push_back({"eval's output", (fs::path(out) / (s.id + suffix)).string()});
+  }
+  outputs.push_back({"eval's output", (fs::path(out) / "results.json").string()});
+  check_outputs_apart(inputs, outputs);
+  const size_t window = e.window >= 0 ? size_t(e.window) : loaded.default_window();
+  check_prediction_memory(*loaded.model, split.sequences, window, inference_batch(loaded.config), "eval");
+  const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
+  const Evaluation evaluation = evaluate_split(*loaded.model, split, size, loaded.stats, window, inference_batch(loaded.config),
+                                               baseline, loaded.config.loss.rotation_weight, nullptr, alignment);
+  write_evaluation(evaluation, split, out, format);
+  fmt::print("{} on {} (inference window {}):\n{}", checkpoint, d.root,
+             window == 0 ? std::string("whole sequence") : fmt::format("{} pairs", window), format_table(evaluation));
+  fmt::print("trajectories, plots and results.json in {}\n", out);
+  return evaluation;
 }
 
 void add_eval_command(CLI::App& app) {
   auto* eval = app.add_subcommand("eval", "Evaluate a checkpoint on sequences with ground truth (the paper's Table 2)");
-  struct EvalOptions {
-    std::string checkpoint, data, sequences = "03,05,07,09", out, device, align = "none", format = "kitti";
-    int window = -1;
-  };
   auto e = std::make_shared<EvalOptions>();
-  eval->add_option("--checkpoint", e->checkpoint, "a checkpoint (best.h5 or last.h5)")->required()->check(CLI::ExistingFile);
+  eval->add_option("--checkpoint", e->checkpoints,
+                   "a checkpoint (best.h5 or last.h5); several (--checkpoint A --checkpoint B: the runs of several "
+                   "seeds) are each evaluated, then summarised as mean and standard deviation")
+      ->required()
+      ->check(CLI::ExistingFile);
+  eval->add_option("--summary", e->summary, "several checkpoints: write their summary here too (JSON)");
   eval->add_option("--data", e->data, "dataset folder (default: the checkpoint's data.root)");
   eval->add_option("--sequences", e->sequences, "sequences to evaluate");
   eval->add_option("--out,-o", e->out, "folder for XX.txt, plots and results.json (default: <checkpoint folder>/eval)");
@@ -70,58 +173,36 @@ void add_eval_command(CLI::App& app) {
   eval->callback([e] {
     const Alignment alignment = parse_enum<Alignment>(e->align, "--align");
     const PoseFormat format = parse_enum<PoseFormat>(e->format, "--format");
-    LoadedModel loaded = load_trained_model(e->checkpoint, e->device);
-    DataConfig& d = loaded.config.data;
-    if (!e->data.empty()) d.root = e->data;
-    // The checkpoint's data.root is the path its training was given: a relative one is read from
-    // this command's folder, which need not be the one it trained in. Said, with the way out.
-    const std::vector<std::string> ids = parse_sequence_list(e->sequences);
-    Split split;
-    try {
-      split = open_split(d.root, ids, true, sequence_source(d));
-    } catch (const Error& error) {
-      if (!e->data.empty()) throw;
-      fail("{}: the dataset is the checkpoint's data.root, '{}'{}: {} (--data names another)", e->checkpoint, d.root,
-           fs::path(d.root).is_relative() ? ", a relative path, read here from " + fs::current_path().string() : "",
-           error.what());
+    // One checkpoint: into --out (default <its folder>/eval). Several: each into <its folder>/eval,
+    // or with --out into <out>/<its folder's name>, and no two into one folder.
+    std::vector<std::string> outs;
+    for (const auto& checkpoint : e->checkpoints) {
+      const fs::path folder = fs::absolute(checkpoint).parent_path();
+      outs.push_back(e->checkpoints.size() == 1 ? (e->out.empty() ? (folder / "eval").string() : e->out)
+                                                : (e->out.empty() ? folder / "eval" : fs::path(e->out) / folder.filename())
+                                                      .string());
+      for (size_t i = 0; i + 1 < outs.size(); ++i)
+        if (fs::path(outs[i]).lexically_normal() == fs::path(outs.back()).lexically_normal())
+          fail("eval: {} and {} would both be written to {}: give checkpoints of different runs (folders)",
+               e->checkpoints[i], checkpoint, outs.back());
     }
-    preflight_images(split.sequences, d.root);
-    // The mean-motion baseline: the training split's motion, from the checkpoint (older ones: from
-    // the training sequences, which must then be in the data folder too).
-    PoseVector baseline{};
-    if (loaded.motion_mean) {
-      baseline = *loaded.motion_mean;
-    } else {
-      try {
-        baseline = mean_motion(open_split(d.root, parse_sequence_list(d.train), true, sequence_source(d)));
-      } catch (const Error& error) {
-        fail("{} was written before checkpoints kept the training split's motion (/motion/mean), so the mean-motion "
-             "baseline needs its training sequences ({}) in {}: {}",
-             e->checkpoint, d.train, d.root, error.what());
-      }
+    if (e->checkpoints.size() == 1 && !e->summary.empty()) fail("eval: --summary is for several checkpoints");
+    if (!e->summary.empty()) {
+      std::vector<NamedPath> inputs;
+      for (const auto& checkpoint : e->checkpoints) inputs.push_back({"a checkpoint", checkpoint});
+      check_outputs_apart(inputs, {{"--summary", e->summary}});
     }
-    const std::string out = e->out.empty() ? (fs::path(e->checkpoint).parent_path() / "eval").string() : e->out;
-    // Before any work: no file eval writes may be one it reads (`--out <root>/poses` would replace
-    // the ground truth with the estimate, and the next eval would score it against itself).
-    std::vector<NamedPath> inputs = {{"the checkpoint", e->checkpoint}}, outputs;
-    for (const auto& s : split.sequences) {
-      for (const auto& [what, file] : s.files) inputs.push_back({"the " + what + " of " + s.id, file});
-      for (const auto& image : s.images) inputs.push_back({"a frame of " + s.id, image});
-      for (const char* suffix : {".txt", "_trajectory.png", "_errors.png", "_gt.txt"})
-        if (format == PoseFormat::kTum || std::string(suffix) != "_gt.txt")
-          outputs.push_back({"eval's output", (fs::path(out) / (s.id + suffix)).string()});
+    std::vector<Evaluation> evaluations;
+    for (size_t i = 0; i < e->checkpoints.size(); ++i)
+      evaluations.push_back(evaluate_checkpoint(*e, e->checkpoints[i], outs[i], alignment, format));
+    if (evaluations.size() < 2) return;
+    std::vector<std::string> names;
+    for (const auto& checkpoint : e->checkpoints) names.push_back(fs::absolute(checkpoint).parent_path().filename().string());
+    fmt::print("\n{}", format_summary(names, evaluations));
+    if (!e->summary.empty()) {
+      write_file(e->summary, summary_json(names, e->checkpoints, evaluations) + "\n", "eval's summary");
+      fmt::print("summary in {}\n", e->summary);
     }
-    outputs.push_back({"eval's output", (fs::path(out) / "results.json").string()});
-    check_outputs_apart(inputs, outputs);
-    const size_t window = e->window >= 0 ? size_t(e->window) : loaded.default_window();
-    check_prediction_memory(*loaded.model, split.sequences, window, inference_batch(loaded.config), "eval");
-    const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
-    const Evaluation evaluation = evaluate_split(*loaded.model, split, size, loaded.stats, window, inference_batch(loaded.config),
-                                                 baseline, loaded.config.loss.rotation_weight, nullptr, alignment);
-    write_evaluation(evaluation, split, out, format);
-    fmt::print("{} on {} (inference window {}):\n{}", e->checkpoint, d.root,
-               window == 0 ? std::string("whole sequence") : fmt::format("{} pairs", window), format_table(evaluation));
-    fmt::print("trajectories, plots and results.json in {}\n", out);
   });
 }
 
