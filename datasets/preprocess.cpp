@@ -15,9 +15,38 @@
 
 namespace magicvo {
 
+ResizeGeometry resize_geometry(int source_width, int source_height, const FrameSize& size) {
+  ResizeGeometry g{0, 0, source_width, source_height, 1, 1};
+  if (size.resize == ResizePolicy::kCrop) {
+    // The input's aspect ratio, rounded to whole pixels, centred (the odd pixel left at the end).
+    const double aspect = double(size.width) / double(size.height);
+    if (double(source_width) / double(source_height) > aspect)
+      g.width = std::max(1, int(std::lround(double(source_height) * aspect)));
+    else
+      g.height = std::max(1, int(std::lround(double(source_width) / aspect)));
+    g.x = (source_width - g.width) / 2;
+    g.y = (source_height - g.height) / 2;
+  }
+  g.scale_x = double(size.width) / double(g.width);
+  g.scale_y = double(size.height) / double(g.height);
+  return g;
+}
+
+Eigen::Matrix3d resized_intrinsics(const Eigen::Matrix3d& k, const ResizeGeometry& g) {
+  Eigen::Matrix3d out = k;
+  out(0, 0) = k(0, 0) * g.scale_x;
+  out(1, 1) = k(1, 1) * g.scale_y;
+  out(0, 1) = k(0, 1) * g.scale_x;
+  out(0, 2) = (k(0, 2) - g.x + 0.5) * g.scale_x - 0.5;
+  out(1, 2) = (k(1, 2) - g.y + 0.5) * g.scale_y - 0.5;
+  return out;
+}
+
 std::vector<float> load_frame(const std::string& path, const FrameSize& size) {
   cv::Mat image = cv::imread(path, cv::IMREAD_COLOR);
   if (image.empty()) fail("{}: cannot decode the image (unreadable or truncated PNG)", path);
+  const ResizeGeometry g = resize_geometry(image.cols, image.rows, size);
+  if (g.width != image.cols || g.height != image.rows) image = image(cv::Rect(g.x, g.y, g.width, g.height));
   cv::Mat resized;
   if (image.cols != int(size.width) || image.rows != int(size.height))
     cv::resize(image, resized, cv::Size(int(size.width), int(size.height)), 0, 0, cv::INTER_AREA);
@@ -77,7 +106,8 @@ std::string stats_cache_path(const std::string& root, const std::vector<KittiSeq
   for (const auto& s : sequences) ids += (ids.empty() ? "" : "-") + s.id + "n" + std::to_string(s.frames());
   const std::string camera = sequences.empty() ? "" : sequences.front().camera;
   return (std::filesystem::path(root) /
-          fmt::format("magicvo_stats_{}_{}x{}_every{}_{}.json", camera, size.height, size.width, every, ids))
+          fmt::format("magicvo_stats_{}_{}x{}{}_every{}_{}.json", camera, size.height, size.width,
+                      size.resize == ResizePolicy::kStretch ? "" : "_crop", every, ids))
       .string();
 }
 

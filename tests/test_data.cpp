@@ -344,6 +344,56 @@ TEST(Preprocess, StatisticsAreComputedOnceAndCachedBesideTheData) {
 // The pre-flight pass reads every header before training: a truncated PNG, a frame of another size
 // or another channel count deep in a sequence is named; a second pass over unchanged files only
 // lists them (its fingerprint), and a changed file is looked at again.
+// data.resize: crop keeps the largest centred window of the input's aspect ratio. A frame of two
+// ramps (red = the source column, green = the source row, both exact in 8 bits) shows where each
+// input pixel came from: area interpolation of a linear ramp gives the ramp's value at the
+// footprint's centre, so input pixel u' holds source column (u' + 0.5) / scale - 0.5 + x, to the
+// 8-bit rounding of the output (0.5). The intrinsics the geometry gives must map a point the same way.
+TEST(Preprocess, CropAndStretchMapPixelsAsTheirIntrinsicsSay) {
+  const fs::path folder = fs::temp_directory_path() / ("magicvo-resize-" + std::to_string(::getpid()));
+  fs::create_directories(folder);
+  cv::Mat ramps(150, 200, CV_8UC3);
+  for (int y = 0; y < ramps.rows; ++y)
+    for (int x = 0; x < ramps.cols; ++x) ramps.at<cv::Vec3b>(y, x) = cv::Vec3b(0, uchar(y), uchar(x));  // BGR
+  const std::string path = (folder / "ramps.png").string();
+  cv::imwrite(path, ramps);
+  const Eigen::Matrix3d k = (Eigen::Matrix3d() << 180, 0, 97.3, 0, 170, 71.8, 0, 0, 1).finished();
+  for (const ResizePolicy policy : {ResizePolicy::kCrop, ResizePolicy::kStretch}) {
+    const FrameSize size{32, 16, policy};
+    const ResizeGeometry g = resize_geometry(200, 150, size);
+    if (policy == ResizePolicy::kCrop) {  // 2:1 of 200x150: all 200 columns, rows 25..124
+      EXPECT_EQ(g.x, 0);
+      EXPECT_EQ(g.y, 25);
+      EXPECT_EQ(g.width, 200);
+      EXPECT_EQ(g.height, 100);
+      EXPECT_DOUBLE_EQ(g.scale_x, g.scale_y);
+    } else {
+      EXPECT_EQ(g.width, 200);
+      EXPECT_EQ(g.height, 150);
+      EXPECT_DOUBLE_EQ(g.scale_y, 16.0 / 150);
+    }
+    const auto frame = load_frame(path, size);
+    const size_t area = size.width * size.height;
+    const Eigen::Matrix3d after = resized_intrinsics(k, g);
+    for (size_t v = 0; v < size.height; ++v)
+      for (size_t u = 0; u < size.width; ++u) {
+        const double column = (double(u) + 0.5) / g.scale_x - 0.5 + g.x, row = (double(v) + 0.5) / g.scale_y - 0.5 + g.y;
+        EXPECT_NEAR(frame[0 * area + v * size.width + u] * 255.0, column, 0.5 + 1e-3) << name_of(policy) << " " << u;
+        EXPECT_NEAR(frame[1 * area + v * size.width + u] * 255.0, row, 0.5 + 1e-3) << name_of(policy) << " " << v;
+        // The point the source camera sees at (column, row) is where the input's camera puts it.
+        const Eigen::Vector3d ray = k.inverse() * Eigen::Vector3d(column, row, 1);
+        const Eigen::Vector3d seen = after * ray;
+        EXPECT_NEAR(seen.x() / seen.z(), double(u), 1e-9);
+        EXPECT_NEAR(seen.y() / seen.z(), double(v), 1e-9);
+      }
+  }
+  // The statistics of a crop are not a stretch's.
+  const std::vector<KittiSequence> none;
+  EXPECT_NE(stats_cache_path("r", none, {32, 16, ResizePolicy::kCrop}, 5),
+            stats_cache_path("r", none, {32, 16, ResizePolicy::kStretch}, 5));
+  fs::remove_all(folder);
+}
+
 TEST(Preflight, EveryImageHeaderIsCheckedAndTheResultRemembered) {
   const fs::path root = damaged_copy("preflight");
   const Split split = open_split(root.string(), {"00", "01"}, true);

@@ -233,6 +233,32 @@ TEST(Layouts, EachTrainsAndEvaluatesAsTheKittiLayoutDoes) {
   EXPECT_NE(output.find("euroc"), std::string::npos) << output;
 }
 
+// data check --config says what the configuration's input does to each sequence: a 64x64 crop of
+// the 128x64 frames keeps columns 32..95 at scale 1, so cx moves by 32 pixels and fx stays; such a
+// run trains.
+TEST(Layouts, DataCheckSaysWhatTheInputDoesToEachSequence) {
+  const fs::path out = scratch("layouts-resize");
+  const std::string config = config_with(out, "crop", {{"model.input_width", "64"}, {"data.resize", "crop"}});
+  int status = 0;
+  const std::string output =
+      cli(fmt::format("data check --data {} --sequences 00 --config {}", dataset(), config), &status);
+  ASSERT_EQ(status, 0) << output;
+  EXPECT_NE(output.find("to the input 64x64 by crop: the window 64x64 at (32, 0) of 128x64, scaled 1 x 1"),
+            std::string::npos)
+      << output;
+  const auto p = open_sequence(dataset(), "00", true).projection;
+  EXPECT_NE(output.find(fmt::format("{:.2f} {:.2f} {:.2f} {:.2f} -> {:.2f} {:.2f} {:.2f} {:.2f}", p(0, 0), p(1, 1),
+                                    p(0, 2), p(1, 2), p(0, 0), p(1, 1), p(0, 2) - 32, p(1, 2))),
+            std::string::npos)
+      << output;
+  const std::string stretched = cli(fmt::format("data check --data {} --sequences 00 --config {}", dataset(),
+                                                config_with(out, "stretch", {{"model.input_width", "64"}})),
+                                    &status);
+  EXPECT_NE(stretched.find("the aspect ratio changes by -50.0 %"), std::string::npos) << stretched;
+  const TrainResult run = train((out / "run").string(), 1, "", config);
+  EXPECT_TRUE(fs::exists(run.last_checkpoint));
+}
+
 // associate.py's rule: pairs closer than the limit (strictly), the closest first, each time once.
 TEST(Layouts, TimesAreAssociatedAsAssociatePyDoes) {
   using Pairs = std::vector<std::pair<size_t, size_t>>;

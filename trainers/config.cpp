@@ -219,6 +219,7 @@ void for_each_key(C& c, Keys&& keys) {
   keys.flag("data.cache_frames", c.data.cache_frames, kMayChange);
   keys.count("data.stats_every", c.data.stats_every, kFixed, 1, 1 << 30);
   keys.number("data.mirror", c.data.mirror, kFixed, 0, 1);
+  keys.choice("data.resize", c.data.resize, kFixed);
   keys.choice("data.layout", c.data.layout, kMayChange);  // where the frames sit, not which windows they make
   keys.number("data.max_time_difference", c.data.max_time_difference, kFixed, 1e-6, 10);
   // train: the run's length, checkpoints, validation and pretrained weights.

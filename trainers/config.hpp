@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "datasets/layouts.hpp"
+#include "datasets/preprocess.hpp"
 #include "model/magicvo.hpp"
 #include "runtime/context.hpp"
 #include "trainers/training_step.hpp"
@@ -31,6 +32,7 @@ struct DataConfig {
   bool cache_frames = false; // keep preprocessed frames in memory (small inputs, small datasets)
   size_t stats_every = 5;    // normalisation statistics from every n-th training frame
   double mirror = 0;         // share of training windows flipped left-right, their motion mirrored (0: none)
+  ResizePolicy resize = ResizePolicy::kStretch;  // how a frame becomes the model's input (datasets/preprocess.hpp)
   DataLayout layout = DataLayout::kAuto;  // each sequence's layout (datasets/layouts.hpp); auto: found from its folder
   double max_time_difference = 0.02;      // TUM and EuRoC: the most a frame's and its pose's times may differ, s
 };
@@ -90,6 +92,9 @@ struct Config {
 };
 
 Config load_config(const std::string& path);
+
+// The model's input: its size and how frames are brought to it.
+inline FrameSize frame_size(const Config& c) { return {c.model.input_width, c.model.input_height, c.data.resize}; }
 
 // Windows per forward pass when predicting whole sequences (validation, eval, predict, the API).
 inline size_t inference_batch(const Config& c) { return c.train.inference_batch ? c.train.inference_batch : c.data.batch; }

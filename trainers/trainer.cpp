@@ -251,7 +251,7 @@ void Trainer<T>::open_data() {
   motion_ = motion_statistics(*train_split_);
   if (config_.train.validate)
     validation_split_ = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.validate), true, sequence_source(d)));
-  size_ = FrameSize{config_.model.input_width, config_.model.input_height};
+  size_ = frame_size(config_);
   auto check_data = [&] {
     preflight_images(train_split_->sequences, d.root);
     if (validation_split_) preflight_images(validation_split_->sequences, d.root);

@@ -3,11 +3,15 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <filesystem>
+#include <optional>
 
 #include "core/error.hpp"
 #include "datasets/kitti.hpp"
 #include "datasets/layouts.hpp"
+#include "datasets/preprocess.hpp"
+#include "trainers/config.hpp"
 #include "datasets/synth.hpp"
 #include "trainers/cli/commands.hpp"
 
@@ -59,10 +63,33 @@ void synth(SynthOptions o) {
   fmt::print("camera height above the rendered road: {:.3f} to {:.3f} m\n", *low, *high);
 }
 
+// What a configuration's input does to a sequence's frames: the window kept, the scales, and the
+// camera's intrinsics before and after where the sequence has them.
+std::string resize_report(const KittiSequence& s, const FrameSize& size) {
+  const ResizeGeometry g = resize_geometry(s.width, s.height, size);
+  std::string text = fmt::format("  to the input {}x{} by {}: the window {}x{} at ({}, {}) of {}x{}, scaled {:.4g} x {:.4g}",
+                                 size.width, size.height, name_of(size.resize), g.width, g.height, g.x, g.y, s.width,
+                                 s.height, g.scale_x, g.scale_y);
+  if (std::abs(g.scale_x / g.scale_y - 1) > 0.01)
+    text += fmt::format(" (the aspect ratio changes by {:+.1f} %)", 100 * (g.scale_x / g.scale_y - 1));
+  if (!s.projection.isZero()) {
+    const Eigen::Matrix3d k = s.projection.leftCols<3>(), after = resized_intrinsics(k, g);
+    text += fmt::format("\n  intrinsics fx fy cx cy {:.2f} {:.2f} {:.2f} {:.2f} -> {:.2f} {:.2f} {:.2f} {:.2f}", k(0, 0),
+                        k(1, 1), k(0, 2), k(1, 2), after(0, 0), after(1, 1), after(0, 2), after(1, 2));
+  }
+  return text + "\n";
+}
+
 void data_check(const std::string& root, const std::string& sequences, bool decode, const std::string& layout_name,
-                double max_time_difference) {
+                double max_time_difference, const std::string& config_path) {
   if (!std::filesystem::is_directory(root)) fail("{}: the dataset folder does not exist", root);
-  const SequenceSource source{parse_enum<DataLayout>(layout_name, "--layout"), "image_2", max_time_difference};
+  SequenceSource source{parse_enum<DataLayout>(layout_name, "--layout"), "image_2", max_time_difference};
+  std::optional<FrameSize> input;
+  if (!config_path.empty()) {
+    const Config config = load_config(config_path);
+    input = frame_size(config);
+    source.camera = config.data.camera;
+  }
   std::vector<std::string> ids = sequences.empty() ? sequences_in(root) : parse_sequence_list(sequences);
   if (ids.empty()) fail("{}: no sequence in any layout (KITTI's sequences/XX, TUM's, EuRoC's or a plain folder)", root);
   fmt::print("{:<14} {:<6} {:>7} {:>11} {:>6} {:>12}\n", "seq", "layout", "frames", "image", "poses", "length (m)");
@@ -73,6 +100,7 @@ void data_check(const std::string& root, const std::string& sequences, bool deco
     fmt::print("{:<14} {:<6} {:>7} {:>11} {:>6} {:>12}\n", id, name_of(layout), s.frames(),
                fmt::format("{}x{}", s.width, s.height), s.poses ? "yes" : "no",
                s.poses ? fmt::format("{:.1f}", trajectory_length(*s.poses)) : "-");
+    if (input) fmt::print("{}", resize_report(s, *input));
   }
   fmt::print("{} sequence(s) OK{}\n", ids.size(), decode ? ", every image decoded" : "");
 }
@@ -100,7 +128,7 @@ void add_data_commands(CLI::App& app) {
   data->require_subcommand(1);
   auto* check = data->add_subcommand("check", "Validate a dataset folder (KITTI, TUM, EuRoC or plain layout)");
   struct CheckOptions {
-    std::string root, sequences, layout = "auto";
+    std::string root, sequences, layout = "auto", config;
     double max_time_difference = 0.02;
     bool quick = false;
   };
@@ -112,9 +140,12 @@ void add_data_commands(CLI::App& app) {
   check->add_option("--max-time-difference", check_options->max_time_difference,
                     "TUM, EuRoC: the most a frame's and its pose's times may differ, s (data.max_time_difference)")
       ->check(positive());
+  check->add_option("--config", check_options->config,
+                    "also say what this configuration's input (model.input_*, data.resize) does to each sequence")
+      ->check(CLI::ExistingFile);
   check->callback([check_options] {
     data_check(check_options->root, check_options->sequences, !check_options->quick, check_options->layout,
-               check_options->max_time_difference);
+               check_options->max_time_difference, check_options->config);
   });
 }
 

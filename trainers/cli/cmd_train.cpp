@@ -138,7 +138,7 @@ Evaluation evaluate_checkpoint(const EvalOptions& e, const std::string& checkpoi
   check_outputs_apart(inputs, outputs);
   const size_t window = e.window >= 0 ? size_t(e.window) : loaded.default_window();
   check_prediction_memory(*loaded.model, split.sequences, window, inference_batch(loaded.config), "eval");
-  const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
+  const FrameSize size = frame_size(loaded.config);
   const Evaluation evaluation = evaluate_split(*loaded.model, split, size, loaded.stats, window, inference_batch(loaded.config),
                                                baseline, loaded.config.loss.rotation_weight, nullptr, alignment);
   write_evaluation(evaluation, split, out, format);
@@ -311,7 +311,7 @@ void add_predict_command(CLI::App& app) {
     const DataConfig& d = loaded.config.data;
     const size_t window = p->window >= 0 ? size_t(p->window) : loaded.default_window();
     check_prediction_memory(*loaded.model, {sequence}, window, inference_batch(loaded.config), "predict");
-    const FrameSize size{loaded.config.model.input_width, loaded.config.model.input_height};
+    const FrameSize size = frame_size(loaded.config);
     const auto prediction = predict_sequence(*loaded.model, sequence, size, loaded.stats, window, inference_batch(loaded.config));
     write_trajectory(p->out, prediction.poses, sequence.times, format);
     write_trajectory_plot(plot, prediction.poses, fmt::format("{}: predicted by {}", sequence.id, p->checkpoint));

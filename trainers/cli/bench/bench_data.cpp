@@ -20,7 +20,7 @@ void bench_data(const DataBenchOptions& o) {
   if (!o.data.empty()) config.data.root = o.data;
   const DataConfig& d = config.data;
   auto split = std::make_shared<Split>(open_split(d.root, parse_sequence_list(d.train), true, sequence_source(d)));
-  const FrameSize size{config.model.input_width, config.model.input_height};
+  const FrameSize size = frame_size(config);
   const NormalizationStats stats = cached_stats(d.root, split->sequences, size, d.stats_every);
   LoaderOptions options;  // no prefetch and no cache: the benchmark times the loading itself
   options.batch = d.batch, options.steps = d.steps, options.stride = d.stride;
