@@ -30,10 +30,11 @@ export MAGICVO_RANDOM_KILLS=${MAGICVO_RANDOM_KILLS:-5}
 # Trainer.*, Resume.*, Outputs.* and Footage.* tests' under ASan); the Python scripts' own
 # tests (the conversion scripts' refusals; the PyTorch and ONNX export's predictions, where
 # `magicvo predict` is Footage.*'s); evo's comparisons (their time is evo's Python; the reader and
-# writer of TUM's format run under ASan in TumFormat.*); the render along every KITTI trajectory (42 s under ASan:
+# writer of TUM's format run under ASan in TumFormat.*); the four layouts' runs side by side (their
+# point is equal numbers; the layouts' readers run under ASan in Layouts.EachGives*); the render along every KITTI trajectory (42 s under ASan:
 # the same render code draws every synthetic sequence the other tests make); the exit with a cold
 # kernel cache (38 s of compiling every kernel again; the exit path runs at every test's end); and
 # two ranks against one process in double, whose point is its numbers (two ranks' host code runs
 # under ASan in the other Distributed.* tests).
 ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" \
-  -E '^((Shapes/GemmShapes|PyTorchParity|Docs\.RunnableBlocks|Install|Teardown|Evo)\.|Inputs\.TheConversionScriptsRefuseNonFiniteWeightsAndWriteWholeFiles$|Export\.PyTorchAndOnnxPredictASequenceAsMagicvoDoes$|Synth\.TheRoadFollowsEveryKittiTrajectoryUpAndDown$|Distributed\.TwoRanksOfTwoWindowsTrainAsOneProcessOfFour$)' "$@"
+  -E '^((Shapes/GemmShapes|PyTorchParity|Docs\.RunnableBlocks|Install|Teardown|Evo)\.|Inputs\.TheConversionScriptsRefuseNonFiniteWeightsAndWriteWholeFiles$|Export\.PyTorchAndOnnxPredictASequenceAsMagicvoDoes$|Synth\.TheRoadFollowsEveryKittiTrajectoryUpAndDown$|Distributed\.TwoRanksOfTwoWindowsTrainAsOneProcessOfFour$|Layouts\.EachTrainsAndEvaluatesAsTheKittiLayoutDoes$)' "$@"

@@ -3,6 +3,7 @@
 #
 # Labels, by test suite:
 #   once       what does not depend on the GEMM backend: the model's surroundings (MPI ranks, evo, the
+#              dataset layouts and trajectory formats, the
 #              install, export, video, the kills of a run, checked outputs and inputs, the run
 #              folder's owner, checkpoint files, the command line, configs, device selection,
 #              rendering, pretrained weights converted and loaded by name; the Docs.* tests get it
@@ -13,7 +14,7 @@
 #              host skinny products): kernels, layers, GEMMs, gradient checks, optimizers, the
 #              model's steps, PyTorch parity, device limits, N ranks against one process.
 #              scripts/cpu-paths.sh runs them on other CPUs' code paths (ctest -L cpu_paths).
-set(magicvo_once_suites "^(Distributed|Install|Export|Footage|Evo|Teardown|Outputs|Inputs|RunFolder|Checkpoint|CommandLine|Config|DeviceSelection|Synth|Pretrained)\\.|^Resume\\.RandomKills")
+set(magicvo_once_suites "^(Distributed|Install|Export|Footage|Evo|Layouts|TumFormat|Teardown|Outputs|Inputs|RunFolder|Checkpoint|CommandLine|Config|DeviceSelection|Synth|Pretrained)\\.|^Resume\\.RandomKills")
 set(magicvo_cpu_paths_suites "^(Gemm|Shapes/GemmShapes|GemmBackend|HostSkinny|Conv2d|FlowNetEncoder|Lstm|BatchNorm|Dropout|Linear|PoseHead|PoseLoss|GradCheck|GradClip|Optimizers|Reductions|ParameterPacking|PyTorchParity|MagicVOModel|DeviceLimits|Elementwise|Tensor|Launch)\\.|^Distributed\\.(TwoRanksOfTwoWindows|AResumedRun)")
 foreach(test IN LISTS magicvo_tests_TESTS)
   set(labels "")
