@@ -859,7 +859,7 @@ TEST(Evaluation, SeedsTrainIntoTheirFoldersAndEvalSummarisesThem) {
   output = cli(fmt::format("eval --checkpoint {} --checkpoint {} --data {} --sequences 00,01 --summary {}", seed_3, seed_4,
                            dataset(), summary), &status);
   ASSERT_EQ(status, 0) << output;
-  std::printf("%s", output.substr(output.find("MagicVO over")).c_str());
+  if (const size_t at = output.find("MagicVO over"); at != std::string::npos) std::printf("%s", output.substr(at).c_str());
   EXPECT_NE(output.find("over 2 checkpoints (seed_3, seed_4)"), std::string::npos) << output;
   std::ifstream in(summary);
   const auto json = nlohmann::json::parse(std::string(std::istreambuf_iterator<char>(in), {}));
