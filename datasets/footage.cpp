@@ -25,7 +25,7 @@ Crop parse_crop(const std::string& text) {
   in >> crop.x >> c1 >> crop.y >> c2 >> crop.width >> c3 >> crop.height;
   if (!in || c1 != ',' || c2 != ',' || c3 != ',' || !(in >> std::ws).eof() || crop.x < 0 || crop.y < 0 ||
       crop.width < 8 || crop.height < 8)
-    fail("--crop '{}': expected x,y,width,height in pixels (x, y >= 0; width, height >= 8)", text);
+    fail_as<DataError>("--crop '{}': expected x,y,width,height in pixels (x, y >= 0; width, height >= 8)", text);
   return crop;
 }
 
@@ -57,7 +57,7 @@ bool natural_less(const std::string& a, const std::string& b) {
 cv::Mat cropped(const cv::Mat& frame, const std::optional<Crop>& crop, const std::string& source) {
   if (!crop) return frame;
   if (crop->x + crop->width > frame.cols || crop->y + crop->height > frame.rows)
-    fail("{}: --crop {},{},{},{} reaches outside its {}x{} frames", source, crop->x, crop->y, crop->width,
+    fail_as<DataError>("{}: --crop {},{},{},{} reaches outside its {}x{} frames", source, crop->x, crop->y, crop->width,
          crop->height, frame.cols, frame.rows);
   return frame(cv::Rect(crop->x, crop->y, crop->width, crop->height)).clone();
 }
@@ -74,7 +74,7 @@ std::vector<std::string> image_files_in(const std::string& folder) {
   static const std::set<std::string> extensions = {".png", ".jpg", ".jpeg", ".bmp", ".ppm",
                                                    ".pgm", ".tif", ".tiff", ".webp"};
   std::error_code error;
-  if (!fs::is_directory(folder, error)) fail("--images {}: not a folder", folder);
+  if (!fs::is_directory(folder, error)) fail_as<DataError>("--images {}: not a folder", folder);
   std::vector<std::string> names;
   for (const auto& entry : fs::directory_iterator(folder)) {
     if (!entry.is_regular_file() || entry.path().filename().string().front() == '.') continue;  // hidden files too
@@ -82,7 +82,7 @@ std::vector<std::string> image_files_in(const std::string& folder) {
     std::transform(extension.begin(), extension.end(), extension.begin(), [](unsigned char c) { return std::tolower(c); });
     if (extensions.count(extension)) names.push_back(entry.path().filename().string());
   }
-  if (names.size() < 2) fail("--images {}: {} image file(s); a sequence needs at least two", folder, names.size());
+  if (names.size() < 2) fail_as<DataError>("--images {}: {} image file(s); a sequence needs at least two", folder, names.size());
   std::sort(names.begin(), names.end(), natural_less);
   std::vector<std::string> paths;
   for (const auto& name : names) paths.push_back((fs::path(folder) / name).string());
@@ -92,16 +92,16 @@ std::vector<std::string> image_files_in(const std::string& folder) {
 Footage extract_video(const std::string& video, const std::string& folder, double fps, bool fps_given,
                       const std::optional<Crop>& crop) {
   std::error_code error;
-  if (fs::is_directory(video, error)) fail("--video {}: a folder, not a video file (a folder of frames is --images)", video);
-  if (!fs::is_regular_file(video, error)) fail("--video {}: no such file", video);
+  if (fs::is_directory(video, error)) fail_as<DataError>("--video {}: a folder, not a video file (a folder of frames is --images)", video);
+  if (!fs::is_regular_file(video, error)) fail_as<DataError>("--video {}: no such file", video);
   cv::VideoCapture capture(video, cv::CAP_FFMPEG);
-  if (!capture.isOpened()) fail("--video {}: OpenCV's FFmpeg backend cannot open it", video);
+  if (!capture.isOpened()) fail_as<DataError>("--video {}: OpenCV's FFmpeg backend cannot open it", video);
   Footage footage;
   footage.source_fps = capture.get(cv::CAP_PROP_FPS);
   // Above the video's own rate every frame is taken, at that rate and not the one asked for.
   if (fps > 0 && footage.source_fps > 0 && fps > footage.source_fps * (1 + 1e-9)) {
     if (fps_given)
-      fail("--video {} runs at {:g} frames per second; --fps {:g} is above that (give at most {:g}, or 0 for every "
+      fail_as<DataError>("--video {} runs at {:g} frames per second; --fps {:g} is above that (give at most {:g}, or 0 for every "
            "frame)", video, footage.source_fps, fps, footage.source_fps);
     fps = 0;
   }
@@ -125,11 +125,11 @@ Footage extract_video(const std::string& video, const std::string& folder, doubl
   // cent of them for a variable rate (a phone's): hence 2 frames or 3 %, whichever is more.
   const double declared = capture.get(cv::CAP_PROP_FRAME_COUNT);
   if (declared > 0 && double(footage.decoded) + std::max(2.0, 0.03 * declared) < declared)
-    fail("--video {}: {} of the {:.0f} frames its container declares decoded: the file is cut short or damaged "
+    fail_as<DataError>("--video {}: {} of the {:.0f} frames its container declares decoded: the file is cut short or damaged "
          "(FFmpeg re-encodes what decodes: ffmpeg -i {} -c:v ffv1 whole.avi)",
          video, footage.decoded, declared, video);
   if (footage.images.size() < 2)
-    fail("--video {}: {} frame(s) decoded, {} taken at {} fps; a sequence needs at least two", video, footage.decoded,
+    fail_as<DataError>("--video {}: {} frame(s) decoded, {} taken at {} fps; a sequence needs at least two", video, footage.decoded,
          footage.images.size(), fps);
   return footage;
 }
@@ -147,7 +147,7 @@ std::vector<double> times_from_names(const std::vector<std::string>& images) {
     const bool nanoseconds = integer;
     times.push_back(nanoseconds ? value * 1e-9 : value);
     if (times.size() > 1 && !(times.back() > times[times.size() - 2]))
-      fail("{}: its name is a time, {} s, that does not follow the frame before ({} s); frames named by time must "
+      fail_as<DataError>("{}: its name is a time, {} s, that does not follow the frame before ({} s); frames named by time must "
            "sort in time", image, times.back(), times[times.size() - 2]);
   }
   return times;
@@ -164,7 +164,7 @@ Footage crop_images(const std::vector<std::string>& images, const std::string& f
   make_folders(folder, "the frames' folder");
   for (const auto& path : images) {
     const cv::Mat frame = cv::imread(path, cv::IMREAD_COLOR);
-    if (frame.empty()) fail("{}: cannot decode the image", path);
+    if (frame.empty()) fail_as<DataError>("{}: cannot decode the image", path);
     footage.images.push_back(write_frame(cropped(frame, crop, path), folder, footage.images.size()));
   }
   return footage;

@@ -40,7 +40,7 @@ bool is_plain(const std::string& root, const std::string& id) {
 std::vector<std::pair<size_t, std::string>> data_lines(const std::string& path, const std::string& what) {
   check_regular_input(path, what);
   std::ifstream file(path);
-  if (!file) fail("{} {}: cannot read it", what, path);
+  if (!file) fail_as<DataError>("{} {}: cannot read it", what, path);
   std::vector<std::pair<size_t, std::string>> lines;
   std::string line;
   for (size_t number = 1; std::getline(file, line); ++number) {
@@ -60,7 +60,7 @@ struct TimedFrames {
 
 void check_increasing(const std::vector<double>& times, size_t at, const std::string& path, size_t line) {
   if (at > 0 && !(times[at] > times[at - 1]))
-    fail("{}:{}: time {} does not follow the one before ({}): times must increase", path, line, times[at],
+    fail_as<DataError>("{}:{}: time {} does not follow the one before ({}): times must increase", path, line, times[at],
          times[at - 1]);
 }
 
@@ -69,7 +69,7 @@ TimedFrames read_tum_frames(const fs::path& folder) {
   TimedFrames frames;
   for (const auto& [number, line] : data_lines(path, "TUM frame list")) {
     const auto tokens = tokens_of(line);
-    if (tokens.size() != 2) fail("{}:{}: {} fields; a frame is 'time file'", path, number, tokens.size());
+    if (tokens.size() != 2) fail_as<DataError>("{}:{}: {} fields; a frame is 'time file'", path, number, tokens.size());
     frames.times.push_back(parse_number(tokens[0], path, number, 1));
     check_increasing(frames.times, frames.times.size() - 1, path, number);
     frames.images.push_back((folder / tokens[1]).string());
@@ -97,7 +97,7 @@ TimedFrames read_euroc_frames(const fs::path& camera) {
   TimedFrames frames;
   for (const auto& [number, line] : data_lines(path, "EuRoC frame list")) {
     const auto fields = csv_fields(line);
-    if (fields.size() != 2) fail("{}:{}: {} fields; a frame is 'timestamp [ns],filename'", path, number, fields.size());
+    if (fields.size() != 2) fail_as<DataError>("{}:{}: {} fields; a frame is 'timestamp [ns],filename'", path, number, fields.size());
     frames.times.push_back(parse_number(fields[0], path, number, 1) * 1e-9);
     check_increasing(frames.times, frames.times.size() - 1, path, number);
     frames.images.push_back((camera / "data" / fields[1]).string());
@@ -112,23 +112,23 @@ Pose read_euroc_extrinsics(const std::string& path) {
   try {
     node = YAML::LoadFile(path);
   } catch (const YAML::Exception& error) {
-    fail("{}:{}: {}", path, error.mark.line + 1, error.msg);
+    fail_as<DataError>("{}:{}: {}", path, error.mark.line + 1, error.msg);
   }
   const YAML::Node data = node["T_BS"] ? node["T_BS"]["data"] : YAML::Node();
   if (!data || !data.IsSequence() || data.size() != 16)
-    fail("{}: T_BS.data must hold the 16 numbers of the camera's 4x4 pose in the body frame", path);
+    fail_as<DataError>("{}: T_BS.data must hold the 16 numbers of the camera's 4x4 pose in the body frame", path);
   Pose pose;
   for (size_t i = 0; i < 16; ++i) {
     try {
       pose(i / 4, i % 4) = data[i].as<double>();
     } catch (const YAML::Exception&) {
-      fail("{}: T_BS.data[{}] is not a number", path, i);
+      fail_as<DataError>("{}: T_BS.data[{}] is not a number", path, i);
     }
   }
   const Eigen::Matrix3d r = pose.topLeftCorner<3, 3>();
   if ((r * r.transpose() - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff() > 1e-3 || r.determinant() < 0 ||
       (pose.row(3) - Eigen::RowVector4d(0, 0, 0, 1)).cwiseAbs().maxCoeff() > 1e-9)
-    fail("{}: T_BS is not a rigid transform (rotation and translation over a last row 0 0 0 1)", path);
+    fail_as<DataError>("{}: T_BS is not a rigid transform (rotation and translation over a last row 0 0 0 1)", path);
   return pose;
 }
 
@@ -138,12 +138,12 @@ TimedPoses read_euroc_ground_truth(const std::string& path) {
     const auto fields = csv_fields(line);
     // timestamp, p_RS_R x y z, q_RS w x y z, then velocity and biases.
     if (fields.size() < 8)
-      fail("{}:{}: {} fields; EuRoC's ground truth starts 'timestamp, p x y z, q w x y z'", path, number, fields.size());
+      fail_as<DataError>("{}:{}: {} fields; EuRoC's ground truth starts 'timestamp, p x y z, q w x y z'", path, number, fields.size());
     double v[8];
     for (size_t i = 0; i < 8; ++i) v[i] = parse_number(fields[i], path, number, i + 1);
     const Eigen::Quaterniond q(v[4], v[5], v[6], v[7]);
     if (std::abs(q.norm() - 1) > 1e-3)
-      fail("{}:{}: the quaternion (w x y z) has length {:.4g}, not 1", path, number, q.norm());
+      fail_as<DataError>("{}:{}: the quaternion (w x y z) has length {:.4g}, not 1", path, number, q.norm());
     Pose pose = Pose::Identity();
     pose.topLeftCorner<3, 3>() = q.normalized().toRotationMatrix();
     pose.topRightCorner<3, 1>() = Eigen::Vector3d(v[1], v[2], v[3]);
@@ -151,7 +151,7 @@ TimedPoses read_euroc_ground_truth(const std::string& path) {
     check_increasing(out.times, out.times.size() - 1, path, number);
     out.poses.push_back(pose);
   }
-  if (out.poses.empty()) fail("{}: no poses in the file", path);
+  if (out.poses.empty()) fail_as<DataError>("{}: no poses in the file", path);
   return out;
 }
 
@@ -160,7 +160,7 @@ void attach_associated_poses(KittiSequence& s, const TimedFrames& frames, const 
                              double max_difference, const std::string& frames_file, const std::string& truth_file) {
   const auto pairs = associate_times(frames.times, truth.times, max_difference);
   if (pairs.size() < 2)
-    fail("{} and {}: {} frame(s) have a ground-truth pose within {} s; a sequence needs two (data.max_time_difference "
+    fail_as<DataError>("{} and {}: {} frame(s) have a ground-truth pose within {} s; a sequence needs two (data.max_time_difference "
          "sets the limit)",
          frames_file, truth_file, pairs.size(), max_difference);
   std::vector<Pose> poses;
@@ -173,11 +173,11 @@ void attach_associated_poses(KittiSequence& s, const TimedFrames& frames, const 
 }
 
 void finish(KittiSequence& s) {
-  if (s.images.size() < 2) fail("{}: {} frame(s); a sequence needs at least two", s.directory, s.images.size());
+  if (s.images.size() < 2) fail_as<DataError>("{}: {} frame(s); a sequence needs at least two", s.directory, s.images.size());
   for (const auto& image : s.images)
-    if (!fs::is_regular_file(image)) fail("{}: missing (a frame of sequence {})", image, s.id);
+    if (!fs::is_regular_file(image)) fail_as<DataError>("{}: missing (a frame of sequence {})", image, s.id);
   const cv::Mat first = cv::imread(s.images[0], cv::IMREAD_UNCHANGED);
-  if (first.empty()) fail("{}: cannot decode the image", s.images[0]);
+  if (first.empty()) fail_as<DataError>("{}: cannot decode the image", s.images[0]);
   s.width = first.cols;
   s.height = first.rows;
 }
@@ -194,7 +194,7 @@ KittiSequence open_tum(const std::string& root, const std::string& id, bool requ
   if (fs::exists(truth)) {
     attach_associated_poses(s, frames, read_tum_file(truth), max_difference, (folder / "rgb.txt").string(), truth);
   } else {
-    if (require_poses) fail("{}: missing: sequence {} has no ground-truth poses", truth, id);
+    if (require_poses) fail_as<DataError>("{}: missing: sequence {} has no ground-truth poses", truth, id);
     s.images = frames.images, s.times = frames.times;
   }
   finish(s);
@@ -218,7 +218,7 @@ KittiSequence open_euroc(const std::string& root, const std::string& id, bool re
     for (auto& pose : body.poses) pose = pose * body_to_camera;  // T_WC = T_WB T_BC
     attach_associated_poses(s, frames, body, max_difference, (camera / "data.csv").string(), truth);
   } else {
-    if (require_poses) fail("{}: missing: sequence {} has no ground-truth poses", truth, id);
+    if (require_poses) fail_as<DataError>("{}: missing: sequence {} has no ground-truth poses", truth, id);
     s.images = frames.images, s.times = frames.times;
   }
   finish(s);
@@ -245,14 +245,14 @@ KittiSequence open_plain(const std::string& root, const std::string& id, bool re
       s.poses = read_poses_file(poses);  // names the file and line of a wrong count of fields
     }
     if (s.poses->size() != s.images.size())
-      fail("{}: {} poses for {} images in {} (one pose per image is needed)", poses, s.poses->size(), s.images.size(),
+      fail_as<DataError>("{}: {} poses for {} images in {} (one pose per image is needed)", poses, s.poses->size(), s.images.size(),
            (folder / "images").string());
   } else if (require_poses) {
-    fail("{}: missing: sequence {} has no ground-truth poses", poses, id);
+    fail_as<DataError>("{}: missing: sequence {} has no ground-truth poses", poses, id);
   }
   if (fs::exists(times)) {
     s.times = read_times_file(times);
-    if (s.times.size() != s.images.size()) fail("{}: {} times for {} images", times, s.times.size(), s.images.size());
+    if (s.times.size() != s.images.size()) fail_as<DataError>("{}: {} times for {} images", times, s.times.size(), s.images.size());
   } else if (s.times.empty()) {
     s.times = times_from_names(s.images);
   }
@@ -267,27 +267,29 @@ DataLayout detect_layout(const std::string& root, const std::string& id) {
   if (is_tum(root, id)) return DataLayout::kTum;
   if (is_euroc(root, id)) return DataLayout::kEuroc;
   if (is_plain(root, id)) return DataLayout::kPlain;
-  fail("sequence {} is in no layout under {}: looked for {} (KITTI), {} (TUM), {} (EuRoC) and {} (a plain folder)", id,
+  fail_as<DataError>("sequence {} is in no layout under {}: looked for {} (KITTI), {} (TUM), {} (EuRoC) and {} (a plain folder)", id,
        root, (fs::path(root) / "sequences" / id).string(), (tum_folder(root, id) / "rgb.txt").string(),
        (euroc_folder(root, id) / "cam0" / "data.csv").string(), (fs::path(root) / id / "images").string());
 }
 
 KittiSequence open_sequence(const std::string& root, const std::string& id, bool require_poses,
                             const SequenceSource& source) {
-  check_sequence_id(id);
-  const DataLayout layout = source.layout == DataLayout::kAuto ? detect_layout(root, id) : source.layout;
-  switch (layout) {
-    case DataLayout::kTum:
-      return open_tum(root, id, require_poses, source.max_time_difference);
-    case DataLayout::kEuroc:
-      return open_euroc(root, id, require_poses, source.max_time_difference);
-    case DataLayout::kPlain:
-      return open_plain(root, id, require_poses);
-    case DataLayout::kKitti:
-    case DataLayout::kAuto:
-      break;
-  }
-  return open_kitti_sequence(root, id, require_poses, source.camera);
+  return as_error_kind<DataError>([&] {  // the file readers below raise plain errors
+    check_sequence_id(id);
+    const DataLayout layout = source.layout == DataLayout::kAuto ? detect_layout(root, id) : source.layout;
+    switch (layout) {
+      case DataLayout::kTum:
+        return open_tum(root, id, require_poses, source.max_time_difference);
+      case DataLayout::kEuroc:
+        return open_euroc(root, id, require_poses, source.max_time_difference);
+      case DataLayout::kPlain:
+        return open_plain(root, id, require_poses);
+      case DataLayout::kKitti:
+      case DataLayout::kAuto:
+        break;
+    }
+    return open_kitti_sequence(root, id, require_poses, source.camera);
+  });
 }
 
 std::vector<std::string> sequences_in(const std::string& root) {

@@ -8,18 +8,18 @@ namespace magicvo {
 WindowSampler::WindowSampler(const std::vector<size_t>& frames, size_t steps, size_t stride, uint64_t seed,
                              bool shuffle, const std::vector<std::string>& ids)
     : steps_(steps), seed_(seed), shuffle_(shuffle) {
-  if (steps == 0) fail("windows: T (frame pairs per window) must be at least 1");
-  if (stride == 0) fail("windows: the stride must be at least 1");
+  if (steps == 0) fail_as<DataError>("windows: T (frame pairs per window) must be at least 1");
+  if (stride == 0) fail_as<DataError>("windows: the stride must be at least 1");
   for (size_t s = 0; s < frames.size(); ++s) {
     if (frames[s] < steps + 1)
-      fail("windows: sequence {} has {} frames, fewer than one window of T+1 = {} (data.steps = {})",
+      fail_as<DataError>("windows: sequence {} has {} frames, fewer than one window of T+1 = {} (data.steps = {})",
            s < ids.size() ? ids[s] : "#" + std::to_string(s), frames[s], steps + 1, steps);
     const size_t last_start = frames[s] - 1 - steps;
     size_t start = 0;
     for (; start <= last_start; start += stride) windows_.push_back({s, start});
     if (start - stride != last_start) windows_.push_back({s, last_start});
   }
-  if (windows_.empty()) fail("windows: the split has no sequence");
+  if (windows_.empty()) fail_as<DataError>("windows: the split has no sequence");
 }
 
 std::vector<WindowRef> WindowSampler::epoch_order(uint64_t epoch) const {

@@ -6,7 +6,8 @@
 #              dataset layouts and trajectory formats, the
 #              install, export, video, the kills of a run, checked outputs and inputs, the run
 #              folder's owner, checkpoint files, the command line, configs, device selection,
-#              rendering, pretrained weights converted and loaded by name; the Docs.* tests get it
+#              rendering, pretrained weights converted and loaded by name, the kinds of errors; the
+#              Docs.* and Python.Package tests get it
 #              where they are added). They compare runs of one
 #              backend with each other or touch no GEMM, so scripts/test.sh runs them in its first
 #              pass only (ctest -LE once after).
@@ -14,7 +15,7 @@
 #              host skinny products): kernels, layers, GEMMs, gradient checks, optimizers, the
 #              model's steps, PyTorch parity, device limits, N ranks against one process.
 #              scripts/cpu-paths.sh runs them on other CPUs' code paths (ctest -L cpu_paths).
-set(magicvo_once_suites "^(Distributed|Install|Export|Footage|Evo|Layouts|TumFormat|Teardown|Outputs|Inputs|RunFolder|Checkpoint|CommandLine|Config|DeviceSelection|Synth|Pretrained)\\.|^Resume\\.RandomKills")
+set(magicvo_once_suites "^(Distributed|Install|Export|Footage|Evo|Layouts|TumFormat|Teardown|Outputs|Inputs|RunFolder|Checkpoint|CommandLine|Config|DeviceSelection|Synth|Pretrained|ErrorKinds)\\.|^Resume\\.RandomKills")
 set(magicvo_cpu_paths_suites "^(Gemm|Shapes/GemmShapes|GemmBackend|HostSkinny|Conv2d|FlowNetEncoder|Lstm|BatchNorm|Dropout|Linear|PoseHead|PoseLoss|GradCheck|GradClip|Optimizers|Reductions|ParameterPacking|PyTorchParity|MagicVOModel|DeviceLimits|Elementwise|Tensor|Launch)\\.|^Distributed\\.(TwoRanksOfTwoWindows|AResumedRun)")
 foreach(test IN LISTS magicvo_tests_TESTS)
   set(labels "")
@@ -41,7 +42,8 @@ foreach(entry
     "Pretrained.FlowNetPytorchCheckpointsConvertAndLoadByName;17"
     "Conv2d.ForwardAndBackwardMatchTheReferenceInFloat;40"
     "Conv2d.ForwardAndBackwardMatchTheReferenceInDouble;40"
-    "GradCheck.EveryCheckPassesAndEveryTensorIsCheckedInDouble;30")
+    "GradCheck.EveryCheckPassesAndEveryTensorIsCheckedInDouble;30"
+    "Python.Package;25")
   list(GET entry 0 test)
   list(GET entry 1 seconds)
   set_tests_properties("${test}" PROPERTIES COST ${seconds})

@@ -22,7 +22,7 @@ template <typename T>
 uint64_t scalar(const Hdf5File& file, const std::string& dataset) {
   const uint64_t value = file.read_exactly<T>(dataset, {1})[0];
   if (value > (uint64_t(1) << 53) && dataset != "/rng/seed")
-    fail("checkpoint {}: {} = {} is beyond any run's count (at most 2^53)", file.path(), dataset, value);
+    fail_as<CheckpointError>("checkpoint {}: {} = {} is beyond any run's count (at most 2^53)", file.path(), dataset, value);
   return value;
 }
 
@@ -66,10 +66,10 @@ uintmax_t checkpoint_bytes(MagicVO<T>& model, Optimizer<T>* optimizer, const Tra
 
 // The file's format: 1 or 2 (kCheckpointVersion).
 int64_t read_checkpoint_format(const Hdf5File& file, const std::string& path) {
-  if (!file.exists("/format_version")) fail("checkpoint {}: not a MagicVO-CL checkpoint (no /format_version)", path);
+  if (!file.exists("/format_version")) fail_as<CheckpointError>("checkpoint {}: not a MagicVO-CL checkpoint (no /format_version)", path);
   const int64_t version = file.read_exactly<int64_t>("/format_version", {1})[0];
   if (version != 1 && version != kCheckpointVersion)
-    fail("checkpoint {}: format version {}, this build reads versions 1 and {}", path, version, kCheckpointVersion);
+    fail_as<CheckpointError>("checkpoint {}: format version {}, this build reads versions 1 and {}", path, version, kCheckpointVersion);
   return version;
 }
 
@@ -94,7 +94,7 @@ std::vector<ModelConstant> read_model_constants(const Hdf5File& file, const std:
     }
     for (size_t k = 0; k < p.size; ++k)
       if (!std::isfinite(mean[k]) || !std::isfinite(deviation[k]) || !(deviation[k] > 0))
-        fail("checkpoint {}: {}, {} of {} {} are {} and {}: they must be finite, the deviation positive", path,
+        fail_as<CheckpointError>("checkpoint {}: {}, {} of {} {} are {} and {}: they must be finite, the deviation positive", path,
              mean_set, std_set, p.element, k, mean[k], deviation[k]);
     constants.push_back({p.mean, mean});
     constants.push_back({p.std, deviation});
@@ -128,13 +128,13 @@ void save_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* o
     write_checkpoint_file(file, model, optimizer, state);
     image = file.take_image();
   } catch (const std::exception& error) {
-    fail("{}; checkpoint {} not written, the previous one is unchanged", error.what(), path);
+    fail_as<CheckpointError>("{}; checkpoint {} not written, the previous one is unchanged", error.what(), path);
   }
   make_folders(folder.string(), "checkpoint " + path + ": its folder");
   std::error_code space_error;
   const fs::space_info space = fs::space(folder, space_error);
   if (!space_error && space.available < image.size())  // said before a byte is written
-    fail("checkpoint {}: not written: {:.1f} MiB free on the file system of {}, the checkpoint takes {:.1f} MiB; "
+    fail_as<CheckpointError>("checkpoint {}: not written: {:.1f} MiB free on the file system of {}, the checkpoint takes {:.1f} MiB; "
          "the previous checkpoint is unchanged",
          path, double(space.available) / (1 << 20), folder.string(), double(image.size()) / (1 << 20));
   OutputFile out(path, "checkpoint");
@@ -149,68 +149,72 @@ void save_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* o
 }
 
 TrainingState read_checkpoint_state(const std::string& path) {
-  const Hdf5File file(path, Hdf5File::Mode::kRead);
-  const int64_t version = read_checkpoint_format(file, path);
-  TrainingState state;
-  state.rng.seed = scalar<uint64_t>(file, "/rng/seed");
-  state.rng.offset = scalar<uint64_t>(file, "/rng/offset");
-  state.loader_epoch = scalar<uint64_t>(file, "/loader/epoch");
-  state.loader_window = scalar<uint64_t>(file, "/loader/window");
-  state.epoch = scalar<uint64_t>(file, "/train/epoch");
-  state.step = scalar<uint64_t>(file, "/train/step");
-  state.best_score = file.read_exactly<double>("/train/best_score", {1})[0];
-  state.model_constants = read_model_constants(file, path, version);  // checked before anything is built from the file
-  state.stats_frames = scalar<uint64_t>(file, "/normalization/frames");
-  if (file.exists("/motion/mean")) {
-    const auto motion_mean = file.read_exactly<double>("/motion/mean", {kPoseSize});
-    const auto motion_std = file.read_exactly<double>("/motion/std", {kPoseSize});
-    for (size_t k = 0; k < kPoseSize; ++k)
-      if (!std::isfinite(motion_mean[k]) || !std::isfinite(motion_std[k]) || motion_std[k] < 0)
-        fail("checkpoint {}: /motion/mean, /motion/std of component {} are {} and {}: they must be finite, the "
-             "deviation not negative",
-             path, k, motion_mean[k], motion_std[k]);
-    state.motion_mean.emplace(), state.motion_std.emplace();
-    std::copy(motion_mean.begin(), motion_mean.end(), state.motion_mean->begin());
-    std::copy(motion_std.begin(), motion_std.end(), state.motion_std->begin());
-  }
-  state.config_text = file.read_string("/config");
-  return state;
+  return as_error_kind<CheckpointError>([&] {  // HDF5's readers raise plain errors
+    const Hdf5File file(path, Hdf5File::Mode::kRead);
+    const int64_t version = read_checkpoint_format(file, path);
+    TrainingState state;
+    state.rng.seed = scalar<uint64_t>(file, "/rng/seed");
+    state.rng.offset = scalar<uint64_t>(file, "/rng/offset");
+    state.loader_epoch = scalar<uint64_t>(file, "/loader/epoch");
+    state.loader_window = scalar<uint64_t>(file, "/loader/window");
+    state.epoch = scalar<uint64_t>(file, "/train/epoch");
+    state.step = scalar<uint64_t>(file, "/train/step");
+    state.best_score = file.read_exactly<double>("/train/best_score", {1})[0];
+    state.model_constants = read_model_constants(file, path, version);  // checked before anything is built from the file
+    state.stats_frames = scalar<uint64_t>(file, "/normalization/frames");
+    if (file.exists("/motion/mean")) {
+      const auto motion_mean = file.read_exactly<double>("/motion/mean", {kPoseSize});
+      const auto motion_std = file.read_exactly<double>("/motion/std", {kPoseSize});
+      for (size_t k = 0; k < kPoseSize; ++k)
+        if (!std::isfinite(motion_mean[k]) || !std::isfinite(motion_std[k]) || motion_std[k] < 0)
+          fail_as<CheckpointError>("checkpoint {}: /motion/mean, /motion/std of component {} are {} and {}: they must be finite, the "
+               "deviation not negative",
+               path, k, motion_mean[k], motion_std[k]);
+      state.motion_mean.emplace(), state.motion_std.emplace();
+      std::copy(motion_mean.begin(), motion_mean.end(), state.motion_mean->begin());
+      std::copy(motion_std.begin(), motion_std.end(), state.motion_std->begin());
+    }
+    state.config_text = file.read_string("/config");
+    return state;
+  });
 }
 
 template <typename T>
 TrainingState load_checkpoint(const std::string& path, MagicVO<T>& model, Optimizer<T>* optimizer) {
-  TrainingState state = read_checkpoint_state(path);
-  const Hdf5File file(path, Hdf5File::Mode::kRead);
-  const int64_t version = read_checkpoint_format(file, path);
-  std::vector<std::string> constant_names;
-  for (const auto& constant : model.constants()) constant_names.push_back(constant.name);
-  load_state(file, "/model", model.state(), /*strict=*/true, version == 1 ? std::vector<std::string>{} : constant_names);
-  model.set_constants(state.model_constants);
-  if (optimizer) {
-    if (!file.exists("/optimizer/type")) fail("checkpoint {}: no optimizer state to resume from", path);
-    const std::string type = file.read_string("/optimizer/type");
-    if (type != optimizer->type())
-      fail("checkpoint {}: written by optimizer '{}', the configuration asks for '{}'", path, type, optimizer->type());
-    std::string problems;
-    for (const auto& s : optimizer->state()) {
-      const std::string dataset = "/optimizer/state/" + s.name;
-      if (!file.exists(dataset))
-        problems += "\n  missing: " + dataset;
-      else if (file.shape_of(dataset) != s.tensor->shape())
-        problems += fmt::format("\n  wrong shape: {} is {}, expected {}", dataset, shape_string(file.shape_of(dataset)),
-                                shape_string(s.tensor->shape()));
+  return as_error_kind<CheckpointError>([&] {  // HDF5's readers raise plain errors
+    TrainingState state = read_checkpoint_state(path);
+    const Hdf5File file(path, Hdf5File::Mode::kRead);
+    const int64_t version = read_checkpoint_format(file, path);
+    std::vector<std::string> constant_names;
+    for (const auto& constant : model.constants()) constant_names.push_back(constant.name);
+    load_state(file, "/model", model.state(), /*strict=*/true, version == 1 ? std::vector<std::string>{} : constant_names);
+    model.set_constants(state.model_constants);
+    if (optimizer) {
+      if (!file.exists("/optimizer/type")) fail_as<CheckpointError>("checkpoint {}: no optimizer state to resume from", path);
+      const std::string type = file.read_string("/optimizer/type");
+      if (type != optimizer->type())
+        fail_as<CheckpointError>("checkpoint {}: written by optimizer '{}', the configuration asks for '{}'", path, type, optimizer->type());
+      std::string problems;
+      for (const auto& s : optimizer->state()) {
+        const std::string dataset = "/optimizer/state/" + s.name;
+        if (!file.exists(dataset))
+          problems += "\n  missing: " + dataset;
+        else if (file.shape_of(dataset) != s.tensor->shape())
+          problems += fmt::format("\n  wrong shape: {} is {}, expected {}", dataset, shape_string(file.shape_of(dataset)),
+                                  shape_string(s.tensor->shape()));
+      }
+      if (!problems.empty()) fail_as<CheckpointError>("checkpoint {}: optimizer state does not match:{}", path, problems);
+      for (const auto& s : optimizer->state()) {
+        // Adagrad's sums and Adam's second moments are sums of squares: a negative one would give NaN
+        // steps later (a square root of it), far from this file.
+        const bool squares = s.name.size() >= 4 && (s.name.compare(s.name.size() - 4, 4, "/sum") == 0 ||
+                                                    s.name.find("/exp_avg_sq") != std::string::npos);
+        read_tensor(file, "/optimizer/state/" + s.name, *s.tensor, squares ? Values::kNonNegative : Values::kFinite);
+      }
+      optimizer->set_steps(scalar<uint64_t>(file, "/optimizer/steps"));
     }
-    if (!problems.empty()) fail("checkpoint {}: optimizer state does not match:{}", path, problems);
-    for (const auto& s : optimizer->state()) {
-      // Adagrad's sums and Adam's second moments are sums of squares: a negative one would give NaN
-      // steps later (a square root of it), far from this file.
-      const bool squares = s.name.size() >= 4 && (s.name.compare(s.name.size() - 4, 4, "/sum") == 0 ||
-                                                  s.name.find("/exp_avg_sq") != std::string::npos);
-      read_tensor(file, "/optimizer/state/" + s.name, *s.tensor, squares ? Values::kNonNegative : Values::kFinite);
-    }
-    optimizer->set_steps(scalar<uint64_t>(file, "/optimizer/steps"));
-  }
-  return state;
+    return state;
+  });
 }
 
 template void save_checkpoint<float>(const std::string&, MagicVO<float>&, Optimizer<float>*, const TrainingState&);

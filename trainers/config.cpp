@@ -28,16 +28,26 @@ std::string where(const std::string& source, const YAML::Node& node) {
   return mark.is_null() ? source : fmt::format("{}:{}", source, mark.line + 1);
 }
 
+// Raises ConfigError about `key` ("section.key", a section's name, or "" for the file), read at
+// `node` of `source`; the message names the file and line itself.
+template <typename... Args>
+[[noreturn]] void config_fail(const std::string& source, const YAML::Node& node, std::string key,
+                              fmt::format_string<Args...> format, Args&&... args) {
+  const YAML::Mark mark = node.Mark();
+  throw ConfigError(fmt::format(format, std::forward<Args>(args)...), source, mark.is_null() ? 0 : size_t(mark.line) + 1,
+                    std::move(key));
+}
+
 // A mapping's keys, each once: a key written twice is an error naming both lines (a YAML reader
 // would silently keep one of the two values).
 std::map<std::string, YAML::Node> keys_of(const YAML::Node& map, const std::string& source, const std::string& name) {
   std::map<std::string, YAML::Node> keys;
   for (auto it = map.begin(); it != map.end(); ++it) {
-    if (!it->first.IsScalar()) fail("config {}: a key of '{}' is not a name", where(source, it->first), name);
+    if (!it->first.IsScalar()) config_fail(source, it->first, name, "config {}: a key of '{}' is not a name", where(source, it->first), name);
     const std::string key = it->first.Scalar();
     const auto [previous, fresh] = keys.emplace(key, it->second);
     if (!fresh)
-      fail("config {}: '{}{}' is given twice (first at line {})", where(source, it->first),
+      config_fail(source, it->first, name.empty() ? key : name + "." + key, "config {}: '{}{}' is given twice (first at line {})", where(source, it->first),
            name.empty() ? "" : name + ".", key, previous->second.Mark().line + 1);
   }
   return keys;
@@ -53,8 +63,8 @@ class Section {
     if (!root.IsMap() || !root[name_]) return;  // the section is absent: every key takes its default
     node_ = root[name_];
     if (node_.IsNull())  // `model:` with nothing under it: its keys' defaults are not what was meant
-      fail("config {}: section '{}' is empty: give its keys, or remove the line", where(source_, node_), name_);
-    if (!node_.IsMap()) fail("config {}: '{}' must be a mapping of keys to values", where(source_, node_), name_);
+      config_fail(source_, node_, name_, "config {}: section '{}' is empty: give its keys, or remove the line", where(source_, node_), name_);
+    if (!node_.IsMap()) config_fail(source_, node_, name_, "config {}: '{}' must be a mapping of keys to values", where(source_, node_), name_);
     keys_ = keys_of(node_, source_, name_);
   }
 
@@ -66,9 +76,9 @@ class Section {
     errno = 0;
     const double number = std::strtod(text.c_str(), &end);
     if (text.empty() || end != text.c_str() + text.size() || errno == ERANGE || !std::isfinite(number))
-      fail("config {}: {}.{} must be a number, got '{}'", where(source_, value), name_, key, text);
+      config_fail(source_, value, name_ + "." + key, "config {}: {}.{} must be a number, got '{}'", where(source_, value), name_, key, text);
     if (!(number >= low && number <= high))
-      fail("config {}: {}.{} = {} is outside [{}, {}]", where(source_, value), name_, key, text, low, high);
+      config_fail(source_, value, name_ + "." + key, "config {}: {}.{} = {} is outside [{}, {}]", where(source_, value), name_, key, text, low, high);
     return number;
   }
 
@@ -82,11 +92,11 @@ class Section {
       char* stop = nullptr;
       const double as_real = std::strtod(text.c_str(), &stop);
       const bool numeric = !text.empty() && stop == text.c_str() + text.size();
-      fail("config {}: {}.{} must be a whole number written in digits, got '{}'{}", where(source_, value), name_, key,
+      config_fail(source_, value, name_ + "." + key, "config {}: {}.{} must be a whole number written in digits, got '{}'{}", where(source_, value), name_, key,
            text, numeric && as_real != std::floor(as_real) ? "" : numeric ? " (no exponent or decimal point)" : "");
     }
     if (error == std::errc::result_out_of_range || number < low || number > high)
-      fail("config {}: {}.{} = {} is outside [{}, {}]", where(source_, value), name_, key, text, low, high);
+      config_fail(source_, value, name_ + "." + key, "config {}: {}.{} = {} is outside [{}, {}]", where(source_, value), name_, key, text, low, high);
     return number;
   }
 
@@ -96,7 +106,7 @@ class Section {
     const std::string text = scalar(value, key, "true or false");
     if (text == "true" || text == "True" || text == "1") return true;
     if (text == "false" || text == "False" || text == "0") return false;
-    fail("config {}: {}.{} must be true or false (or 1 or 0), got '{}'", where(source_, value), name_, key, text);
+    config_fail(source_, value, name_ + "." + key, "config {}: {}.{} must be true or false (or 1 or 0), got '{}'", where(source_, value), name_, key, text);
   }
 
   std::string text(const char* key, const std::string& fallback, const std::set<std::string>& allowed = {}) {
@@ -106,7 +116,7 @@ class Section {
     if (!allowed.empty() && !allowed.count(text)) {
       std::string options;
       for (const auto& a : allowed) options += (options.empty() ? "" : ", ") + a;
-      fail("config {}: {}.{} = '{}' is not one of: {}", where(source_, value), name_, key, text, options);
+      config_fail(source_, value, name_ + "." + key, "config {}: {}.{} = '{}' is not one of: {}", where(source_, value), name_, key, text, options);
     }
     return text;
   }
@@ -118,7 +128,7 @@ class Section {
     if (!value) return fallback;
     const std::string text = scalar(value, key, "text");
     if (const auto chosen = enum_from_name<E>(text)) return *chosen;
-    fail("config {}: {}.{} = '{}' is not one of: {}", where(source_, value), name_, key, text, enum_choices<E>());
+    config_fail(source_, value, name_ + "." + key, "config {}: {}.{} = '{}' is not one of: {}", where(source_, value), name_, key, text, enum_choices<E>());
   }
 
   // A list of names: a YAML sequence ([00, 02, 04]) or one text ("00 02 04", "00-10"); returned
@@ -131,12 +141,12 @@ class Section {
       joined = scalar(value, key, "a list of sequences");
     } else {
       for (const auto& item : value) {
-        if (!item.IsScalar()) fail("config {}: {}.{} must list sequence names", where(source_, item), name_, key);
+        if (!item.IsScalar()) config_fail(source_, item, name_ + "." + key, "config {}: {}.{} must list sequence names", where(source_, item), name_, key);
         joined += (joined.empty() ? "" : " ") + item.Scalar();
       }
     }
     if (joined.find_first_not_of(" ,\t") == std::string::npos)
-      fail("config {}: {}.{} names no sequence; give at least one (as [00, 02] or \"00-10\"), or remove the key",
+      config_fail(source_, value, name_ + "." + key, "config {}: {}.{} names no sequence; give at least one (as [00, 02] or \"00-10\"), or remove the key",
            where(source_, value), name_, key);
     return joined;
   }
@@ -146,7 +156,7 @@ class Section {
       if (!used_.count(key)) {
         std::string known;
         for (const auto& k : used_) known += (known.empty() ? "" : ", ") + k;
-        fail("config {}: unknown key '{}.{}' (this section reads: {})", where(source_, value), name_, key, known);
+        config_fail(source_, value, name_ + "." + key, "config {}: unknown key '{}.{}' (this section reads: {})", where(source_, value), name_, key, known);
       }
   }
 
@@ -157,12 +167,13 @@ class Section {
     if (found == keys_.end()) return YAML::Node(YAML::NodeType::Undefined);
     // `batch:` or `batch: ~` would take the default: say so instead.
     if (found->second.IsNull())
-      fail("config {}: {}.{} has no value (give one, or remove the key to take the default)",
-           where(source_, found->second), name_, key);
+      config_fail(source_, found->second, name_ + "." + key,
+                  "config {}: {}.{} has no value (give one, or remove the key to take the default)",
+                  where(source_, found->second), name_, key);
     return found->second;
   }
   std::string scalar(const YAML::Node& value, const char* key, const char* kind) const {
-    if (!value.IsScalar()) fail("config {}: {}.{} must be {}", where(source_, value), name_, key, kind);
+    if (!value.IsScalar()) config_fail(source_, value, name_ + "." + key, "config {}: {}.{} must be {}", where(source_, value), name_, key, kind);
     return value.Scalar();
   }
   YAML::Node node_;
@@ -371,17 +382,18 @@ Config parse_config(const std::string& text, const std::string& source) {
   try {
     documents = YAML::LoadAll(text);
   } catch (const YAML::Exception& error) {
-    fail("config {}:{}:{}: not valid YAML: {}", source, error.mark.line + 1, error.mark.column + 1, error.msg);
+    throw ConfigError(fmt::format("config {}:{}:{}: not valid YAML: {}", source, error.mark.line + 1, error.mark.column + 1, error.msg),
+                      source, size_t(error.mark.line) + 1, "");
   }
   // A reader of the first document alone would drop the rest without a word.
   if (documents.size() > 1)
-    fail("config {}: {} YAML documents (a second begins at line {}); a config is one document", source,
+    config_fail(source, documents[1], "", "config {}: {} YAML documents (a second begins at line {}); a config is one document", source,
          documents.size(), documents[1].Mark().line + 1);
   const YAML::Node root = documents.empty() ? YAML::Node() : documents.front();
   // An empty file, comments only or a bare `---` would otherwise train the paper-size model.
   if (root.IsNull() || (root.IsMap() && root.size() == 0))
-    fail("config {}: no settings in it (empty, or comments only); start from one of configs/*.yaml", source);
-  if (!root.IsMap()) fail("config {}: the file must be a mapping of sections (model:, data:, ...)", source);
+    config_fail(source, root, "", "config {}: no settings in it (empty, or comments only); start from one of configs/*.yaml", source);
+  if (!root.IsMap()) config_fail(source, root, "", "config {}: the file must be a mapping of sections (model:, data:, ...)", source);
   const std::vector<std::string> sections = section_names();
   for (const auto& [name, node] : keys_of(root, source, ""))
     if (std::find(sections.begin(), sections.end(), name) == sections.end()) {
@@ -389,7 +401,7 @@ Config parse_config(const std::string& text, const std::string& source) {
       std::sort(known.begin(), known.end());
       std::string list;
       for (const auto& k : known) list += (list.empty() ? "" : ", ") + k;
-      fail("config {}: unknown section '{}' (known: {})", where(source, node), name, list);
+      config_fail(source, node, name, "config {}: unknown section '{}' (known: {})", where(source, node), name, list);
     }
 
   Config config;
@@ -401,9 +413,16 @@ Config parse_config(const std::string& text, const std::string& source) {
   return config;
 }
 
+std::vector<ConfigItem> config_items(const Config& config) {
+  std::vector<ConfigItem> items;
+  for (auto& key : key_values(config))
+    items.push_back({std::move(key.dotted), std::move(key.value), key.written == Written::kText});
+  return items;
+}
+
 std::vector<std::pair<std::string, std::string>> config_values(const Config& config) {
   std::vector<std::pair<std::string, std::string>> values;
-  for (auto& key : key_values(config)) values.emplace_back(std::move(key.dotted), std::move(key.value));
+  for (auto& item : config_items(config)) values.emplace_back(std::move(item.key), std::move(item.value));
   return values;
 }
 

@@ -102,6 +102,13 @@ inline size_t inference_batch(const Config& c) { return c.train.inference_batch 
 // Every key of a configuration with its value as text ("model.lstm_hidden" -> "1000"), in the
 // order of the sections above: to compare two runs' configurations.
 std::vector<std::pair<std::string, std::string>> config_values(const Config& config);
+// The same with how each value is written: `text` for names, paths and sequence lists, else a
+// number or true/false (the Python package's dict).
+struct ConfigItem {
+  std::string key, value;
+  bool text = false;
+};
+std::vector<ConfigItem> config_items(const Config& config);
 
 // The configuration as YAML with every key written out (overrides from the command line applied):
 // what a checkpoint stores, so that a resumed run, eval and predict see the run exactly as it was.

@@ -120,8 +120,8 @@ void write_sequence_files(const fs::path& sequence, const std::string& root, con
 
 void render_sequence(const std::string& root, const std::string& id, const std::vector<Pose>& poses,
                      const RenderOptions& options) {
-  if (options.width < 8 || options.height < 8) fail("render: image size {}x{} is too small", options.width, options.height);
-  if (options.supersample < 0 || options.supersample > 4) fail("render: supersample must be 0 (auto) or 1..4");
+  if (options.width < 8 || options.height < 8) fail_as<DataError>("render: image size {}x{} is too small", options.width, options.height);
+  if (options.supersample < 0 || options.supersample > 4) fail_as<DataError>("render: supersample must be 0 (auto) or 1..4");
   check_sequence_id(id);  // it names folders inside `root`: never a path out of it
   const fs::path sequence = fs::path(root) / "sequences" / id;
   const fs::path images = sequence / "image_2";
@@ -156,7 +156,7 @@ void render_sequence(const std::string& root, const std::string& id, const std::
   std::vector<std::thread> threads;
   for (unsigned t = 0; t < count; ++t) threads.emplace_back(worker);
   for (auto& thread : threads) thread.join();
-  if (failed) fail("rendering sequence {}: {}", id, failure);
+  if (failed) fail_as<DataError>("rendering sequence {}: {}", id, failure);
 
   write_sequence_files(sequence, root, id, poses, projection);
 }

@@ -219,7 +219,7 @@ struct Car {
 }  // namespace
 
 std::vector<Pose> generate_car_trajectory(const TrajectoryOptions& o) {
-  if (o.frames < 2) fail("trajectory: at least 2 frames are needed, got {}", o.frames);
+  if (o.frames < 2) fail_as<DataError>("trajectory: at least 2 frames are needed, got {}", o.frames);
   HostRandom random(o.seed * 0x9E3779B97F4A7C15ull + 17);
   const double draw = random.uniform();
   const RoadProfile& road = draw < 0.45 ? kUrban : draw < 0.8 ? kResidential : kHighway;

@@ -21,12 +21,12 @@ std::atomic<int> open_contexts{0};
 }
 
 Context::Context(const DeviceEntry& device) : info_(device) {
-  if (info_.device.get() == nullptr) fail("Context: device entry {} ('{}') has no OpenCL device handle", info_.index_label(), info_.name);
+  if (info_.device.get() == nullptr) fail_as<DeviceError>("Context: device entry {} ('{}') has no OpenCL device handle", info_.index_label(), info_.name);
   try {
     context_ = cl::Context(info_.device);
     queue_ = cl::CommandQueue(context_, info_.device);
   } catch (const cl::Error& error) {
-    fail("opening OpenCL device {} ('{}'): {}", info_.index_label(), info_.name, describe(error));
+    fail_as<DeviceError>("opening OpenCL device {} ('{}'): {}", info_.index_label(), info_.name, describe(error));
   }
   // A CPU device's memory is the host's, shared with this process's own data: PoCL reports most of
   // the machine's RAM whatever is in use, and an allocation past what the host has left failed
@@ -74,7 +74,7 @@ size_t Context::kernel_group_limit(const cl::Kernel& kernel) {
     const cl_ulong local = kernel.getWorkGroupInfo<CL_KERNEL_LOCAL_MEM_SIZE>(info_.device);
     const cl_ulong available = info_.device.getInfo<CL_DEVICE_LOCAL_MEM_SIZE>();
     if (local > available)
-      fail("OpenCL kernel '{}' needs {} bytes of local memory, over the {} of '{}' (CL_DEVICE_LOCAL_MEM_SIZE)",
+      fail_as<DeviceError>("OpenCL kernel '{}' needs {} bytes of local memory, over the {} of '{}' (CL_DEVICE_LOCAL_MEM_SIZE)",
            kernel.getInfo<CL_KERNEL_FUNCTION_NAME>(), local, available, info_.name);
     found = kernel_group_limits_.emplace(kernel(), std::max<size_t>(1, limit)).first;
   }
@@ -84,7 +84,7 @@ size_t Context::kernel_group_limit(const cl::Kernel& kernel) {
 void Context::check_group_fits(const cl::Kernel& kernel, size_t items) {
   const size_t limit = kernel_group_limit(kernel);
   if (items > limit)
-    fail("OpenCL kernel '{}' needs work-groups of {} items, over its limit of {} on '{}' (CL_KERNEL_WORK_GROUP_SIZE "
+    fail_as<DeviceError>("OpenCL kernel '{}' needs work-groups of {} items, over its limit of {} on '{}' (CL_KERNEL_WORK_GROUP_SIZE "
          "and CL_DEVICE_MAX_WORK_GROUP_SIZE)",
          kernel.getInfo<CL_KERNEL_FUNCTION_NAME>(), items, limit, info_.name);
 }
@@ -117,7 +117,7 @@ cl::Buffer Context::new_buffer(size_t bytes, const std::string& what) {
       queue_.enqueueWriteBuffer(buffer, CL_TRUE, 0, bytes, zeros.data());
     }
   } catch (const cl::Error& error) {
-    fail("allocating {} ({} bytes) on '{}': {}", what, bytes, info_.name, describe(error));
+    fail_as<DeviceError>("allocating {} ({} bytes) on '{}': {}", what, bytes, info_.name, describe(error));
   }
   return buffer;
 }
@@ -135,7 +135,7 @@ const cl::Buffer& Context::scratch(size_t bytes) {
 void Context::check_allocation(uint64_t bytes, const std::string& what) const {
   const uint64_t total = info_.global_memory_bytes;
   if (total > 0 && *allocated_ + bytes > total)
-    fail("{} needs {:.1f} MiB of device memory; {:.1f} MiB are already in use and '{} has {:.1f} MiB in all "
+    fail_as<DeviceError>("{} needs {:.1f} MiB of device memory; {:.1f} MiB are already in use and '{} has {:.1f} MiB in all "
          "(a smaller model, batch or input size would fit)",
          what, double(bytes) / (1 << 20), double(*allocated_) / (1 << 20),
          info_.name + (info_.is_cpu ? "' (a CPU device: the host's memory available when it opened)" : "'"),
@@ -177,7 +177,7 @@ cl::Program Context::build(const std::string& name, const std::string& source, c
     }
     if (error.err() == CL_BUILD_PROGRAM_FAILURE || error.err() == CL_INVALID_BUILD_OPTIONS)
       throw KernelBuildError(name, options, log.empty() ? describe(error) : log);
-    fail("building OpenCL kernel '{}' (options '{}'): {}\n{}", name, options, describe(error), log);
+    fail_as<DeviceError>("building OpenCL kernel '{}' (options '{}'): {}\n{}", name, options, describe(error), log);
   }
   return program;
 }
@@ -199,14 +199,14 @@ std::string kernel_source(const std::string& name) {
   if (const std::string& directory = runtime_options().kernel_dir; !directory.empty()) {
     const std::string path = directory + "/" + name + ".cl";
     std::ifstream file(path);
-    if (!file) fail("cannot read OpenCL kernel file {} (from ${})", path, kKernelDirEnvVariable);
+    if (!file) fail_as<DeviceError>("cannot read OpenCL kernel file {} (from ${})", path, kKernelDirEnvVariable);
     std::ostringstream text;
     text << file.rdbuf();
     return text.str();
   }
   const auto& sources = embedded_kernel_sources();
   const auto source = sources.find(name);
-  if (source == sources.end()) fail("no embedded OpenCL kernel file kernels/{}.cl", name);
+  if (source == sources.end()) fail_as<DeviceError>("no embedded OpenCL kernel file kernels/{}.cl", name);
   return source->second;
 }
 
@@ -219,7 +219,7 @@ cl::Kernel& Context::kernel(const std::string& program_name, const std::string& 
   try {
     return kernels_.emplace(key, cl::Kernel(built, function.c_str())).first->second;
   } catch (const cl::Error& error) {
-    fail("creating kernel '{}' from kernels/{}.cl (options '{}'): {}", function, program_name, options,
+    fail_as<DeviceError>("creating kernel '{}' from kernels/{}.cl (options '{}'): {}", function, program_name, options,
          describe(error));
   }
 }

@@ -46,9 +46,9 @@ std::vector<DeviceEntry> enumerate_devices() {
     cl::Platform::get(&platforms);
   } catch (const cl::Error& error) {
     // The ICD loader reports CL_PLATFORM_NOT_FOUND_KHR (-1001) when no vendor file is installed.
-    throw Error(fmt::format("{} ({})", kNoPlatformHelp, describe(error)));
+    throw DeviceError(fmt::format("{} ({})", kNoPlatformHelp, describe(error)));
   }
-  if (platforms.empty()) throw Error(kNoPlatformHelp);
+  if (platforms.empty()) throw DeviceError(kNoPlatformHelp);
 
   std::vector<DeviceEntry> entries;
   for (size_t p = 0; p < platforms.size(); ++p) {
@@ -57,7 +57,7 @@ std::vector<DeviceEntry> enumerate_devices() {
       platforms[p].getDevices(CL_DEVICE_TYPE_ALL, &devices);
     } catch (const cl::Error& error) {
       if (error.err() == CL_DEVICE_NOT_FOUND) continue;  // a platform with no device is not an error
-      throw Error(fmt::format("listing the devices of OpenCL platform {}: {}", p, describe(error)));
+      throw DeviceError(fmt::format("listing the devices of OpenCL platform {}: {}", p, describe(error)));
     }
     for (size_t d = 0; d < devices.size(); ++d) {
       const cl::Device& device = devices[d];
@@ -82,7 +82,7 @@ std::vector<DeviceEntry> enumerate_devices() {
     }
   }
   if (entries.empty())
-    throw Error(fmt::format("{} OpenCL platform(s) found, but none has a device. {}", platforms.size(),
+    throw DeviceError(fmt::format("{} OpenCL platform(s) found, but none has a device. {}", platforms.size(),
                             kNoPlatformHelp));
   return entries;
 }
@@ -108,14 +108,14 @@ bool parse_index_spec(const std::string& spec, size_t& platform, size_t& device)
 }
 
 [[noreturn]] void no_match(const std::vector<DeviceEntry>& devices, const std::string& why) {
-  throw Error(fmt::format("{}. Available OpenCL devices (select with --device P:D, a part of the name, or ${}):\n{}",
+  throw DeviceError(fmt::format("{}. Available OpenCL devices (select with --device P:D, a part of the name, or ${}):\n{}",
                           why, kDeviceEnvVariable, format_device_table(devices)));
 }
 
 }  // namespace
 
 const DeviceEntry& choose_device(const std::vector<DeviceEntry>& devices, const std::string& spec) {
-  if (devices.empty()) throw Error(kNoPlatformHelp);
+  if (devices.empty()) throw DeviceError(kNoPlatformHelp);
   if (spec.empty()) {
     for (const auto& entry : devices)
       if (entry.is_gpu) return entry;

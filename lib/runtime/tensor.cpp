@@ -24,7 +24,7 @@ std::string shape_string(const Shape& shape) {
 void check_single_buffer(const Context& context, uint64_t bytes, const std::string& what) {
   const uint64_t limit = context.info().max_allocation_bytes;
   if (bytes > limit)
-    fail("{} needs {} bytes ({:.1f} MiB), over the largest buffer '{}' allows ({} bytes, {:.1f} MiB: "
+    fail_as<DeviceError>("{} needs {} bytes ({:.1f} MiB), over the largest buffer '{}' allows ({} bytes, {:.1f} MiB: "
          "CL_DEVICE_MAX_MEM_ALLOC_SIZE); a smaller model, batch or input size would fit",
          what, bytes, double(bytes) / (1 << 20), context.info().name, limit, double(limit) / (1 << 20));
 }
@@ -33,7 +33,7 @@ template <typename T>
 Tensor<T>::Tensor(Context& context, Shape shape) : context_(&context), shape_(std::move(shape)) {
   if constexpr (std::is_same_v<T, double>) {
     if (!context.has_fp64())
-      fail("double-precision tensor requested on '{}', which lacks cl_khr_fp64", context.info().name);
+      fail_as<DeviceError>("double-precision tensor requested on '{}', which lacks cl_khr_fp64", context.info().name);
   }
   const size_t bytes = std::max<size_t>(numel(), 1) * sizeof(T);
   check_single_buffer(context, bytes, "tensor " + shape_string(shape_));
