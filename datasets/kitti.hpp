@@ -6,6 +6,8 @@
 //   <root>/poses/XX.txt                      12 numbers per frame: row-major 3x4 [R | t], camera to world
 // Sequences 11-21 have no poses: they are readable for prediction. Image sizes are read per
 // sequence. Every problem is an Error naming the file (and line and field).
+#include <cstdint>
+#include <memory>
 #include <optional>
 #include <utility>
 #include <string>
@@ -14,6 +16,16 @@
 #include "geometry/pose_geometry.hpp"
 
 namespace magicvo {
+
+// Frames held in memory instead of files (the Python package's arrays): `count` frames of
+// `height` x `width` RGB pixels of 8 bits, row after row, frame after frame; `owner` keeps the
+// memory alive while a sequence refers to it.
+struct FramePixels {
+  const uint8_t* data = nullptr;
+  size_t count = 0, height = 0, width = 0;
+  std::shared_ptr<const void> owner;
+  const uint8_t* frame(size_t index) const { return data + index * height * width * 3; }
+};
 
 struct KittiSequence {
   std::string id;           // "00"
@@ -26,8 +38,9 @@ struct KittiSequence {
   int width = 0, height = 0;               // of the first image; all are checked by `check_images`
   // The text files it was read from, each with what it is ("ground truth", "times", ...).
   std::vector<std::pair<std::string, std::string>> files;
+  std::shared_ptr<const FramePixels> pixels;  // when set, the frames, in place of `images`
 
-  size_t frames() const { return images.size(); }
+  size_t frames() const { return pixels ? pixels->count : images.size(); }
 };
 
 // Reads a poses file (12 finite numbers a line); `expected` frames when non-zero.

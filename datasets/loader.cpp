@@ -46,11 +46,11 @@ WindowLoader::WindowLoader(std::shared_ptr<const Split> split, FrameSize size, N
       options_(options),
       sampler_(frame_counts(*split_), options.steps, options.stride, options.seed, options.shuffle, sequence_ids(*split_)),
       position_(start) {
-  if (options_.batch == 0) fail("loader: the batch size must be at least 1");
+  if (options_.batch == 0) fail_as<DataError>("loader: the batch size must be at least 1");
   if (options_.shards < 1 || options_.shard < 0 || options_.shard >= options_.shards)
-    fail("loader: share {} of {} does not exist", options_.shard, options_.shards);
+    fail_as<DataError>("loader: share {} of {} does not exist", options_.shard, options_.shards);
   if (start.window >= sampler_.windows_per_epoch())
-    fail("loader: position {} of epoch {} is past the epoch's {} windows (a checkpoint of another split?)",
+    fail_as<DataError>("loader: position {} of epoch {} is past the epoch's {} windows (a checkpoint of another split?)",
          start.window, start.epoch, sampler_.windows_per_epoch());
   if (options_.cache_frames) {
     // The cache grows to every frame of the split during the first epoch: refused now if the host
@@ -61,7 +61,7 @@ WindowLoader::WindowLoader(std::shared_ptr<const Split> split, FrameSize size, N
     const uint64_t bytes = frames * kFrameChannels * size_.width * size_.height * sizeof(float);
     const uint64_t available = host_available_bytes();
     if (available > 0 && bytes > available)
-      fail("data.cache_frames: true would keep {} frames of {}x{} in memory, {:.1f} GiB; the host has {:.1f} GiB "
+      fail_as<DataError>("data.cache_frames: true would keep {} frames of {}x{} in memory, {:.1f} GiB; the host has {:.1f} GiB "
            "available (set data.cache_frames: false, or a smaller input size)",
            frames, size_.width, size_.height, double(bytes) / (1 << 30), double(available) / (1 << 30));
   }
@@ -70,7 +70,7 @@ WindowLoader::WindowLoader(std::shared_ptr<const Split> split, FrameSize size, N
                                size_.height * sizeof(float);
   const uint64_t in_flight = (options_.prefetch + 1) * batch_bytes, available = host_available_bytes();
   if (available > 0 && in_flight > available)
-    fail("loading frames: {} batches of {} windows of {} frames at {}x{} would take {:.1f} GiB of memory; the host has "
+    fail_as<DataError>("loading frames: {} batches of {} windows of {} frames at {}x{} would take {:.1f} GiB of memory; the host has "
          "{:.1f} GiB available (a smaller data.prefetch, batch or input size would fit)",
          options_.prefetch + 1, options_.batch, options_.steps + 1, size_.width, size_.height,
          double(in_flight) / (1 << 30), double(available) / (1 << 30));
@@ -98,7 +98,7 @@ std::vector<float> WindowLoader::frame(size_t sequence, size_t index) const {
     auto found = cache_.find(key);
     if (found != cache_.end()) return *found->second;
   }
-  std::vector<float> values = load_frame(split_->sequences[sequence].images[index], size_);
+  std::vector<float> values = sequence_frame(split_->sequences[sequence], index, size_);
   normalize_frame(values, stats_);
   if (options_.cache_frames) {
     std::lock_guard<std::mutex> lock(cache_mutex_);
@@ -208,7 +208,7 @@ Batch WindowLoader::next() {
     ready_.wait(lock, [this] { return !queue_.empty() || !error_.empty(); });
     waited_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     // The loader serves training, validation, eval and predict alike: it says what it was reading.
-    if (queue_.empty()) fail("loading frames: {}", error_);
+    if (queue_.empty()) fail_as<DataError>("loading frames: {}", error_);
     batch = std::move(queue_.front());
     queue_.pop_front();
     space_.notify_all();

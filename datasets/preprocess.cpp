@@ -42,9 +42,9 @@ Eigen::Matrix3d resized_intrinsics(const Eigen::Matrix3d& k, const ResizeGeometr
   return out;
 }
 
-std::vector<float> load_frame(const std::string& path, const FrameSize& size) {
-  cv::Mat image = cv::imread(path, cv::IMREAD_COLOR);
-  if (image.empty()) fail("{}: cannot decode the image (unreadable or truncated PNG)", path);
+namespace {
+// `image`: 8-bit, 3 channels, channel `red` first-or-last as `rgb` says.
+std::vector<float> prepare(cv::Mat image, bool rgb, const FrameSize& size) {
   const ResizeGeometry g = resize_geometry(image.cols, image.rows, size);
   if (g.width != image.cols || g.height != image.rows) image = image(cv::Rect(g.x, g.y, g.width, g.height));
   cv::Mat resized;
@@ -58,10 +58,28 @@ std::vector<float> load_frame(const std::string& path, const FrameSize& size) {
     const cv::Vec3b* row = resized.ptr<cv::Vec3b>(y);
     for (int x = 0; x < resized.cols; ++x) {
       const size_t p = size_t(y) * size.width + x;
-      for (size_t c = 0; c < kFrameChannels; ++c) frame[c * area + p] = row[x][2 - c] * (1.0f / 255.0f);  // BGR -> RGB
+      for (size_t c = 0; c < kFrameChannels; ++c)
+        frame[c * area + p] = row[x][rgb ? c : 2 - c] * (1.0f / 255.0f);  // BGR -> RGB where needed
     }
   }
   return frame;
+}
+}  // namespace
+
+std::vector<float> load_frame(const std::string& path, const FrameSize& size) {
+  cv::Mat image = cv::imread(path, cv::IMREAD_COLOR);
+  if (image.empty()) fail_as<DataError>("{}: cannot decode the image (unreadable or truncated PNG)", path);
+  return prepare(image, false, size);
+}
+
+std::vector<float> prepare_frame(const uint8_t* pixels, int width, int height, bool rgb, const FrameSize& size) {
+  // A header over the caller's bytes: nothing is copied before the crop and resize.
+  return prepare(cv::Mat(height, width, CV_8UC3, const_cast<uint8_t*>(pixels)), rgb, size);
+}
+
+std::vector<float> sequence_frame(const KittiSequence& sequence, size_t index, const FrameSize& size) {
+  if (const auto& p = sequence.pixels) return prepare_frame(p->frame(index), int(p->width), int(p->height), true, size);
+  return load_frame(sequence.images[index], size);
 }
 
 void normalize_frame(std::vector<float>& frame, const NormalizationStats& stats) {
@@ -79,7 +97,7 @@ NormalizationStats compute_stats(const std::vector<KittiSequence>& sequences, co
   NormalizationStats stats;
   for (const auto& s : sequences)
     for (size_t i = 0; i < s.frames(); i += every) {
-      const auto frame = load_frame(s.images[i], size);
+      const auto frame = sequence_frame(s, i, size);
       const size_t area = frame.size() / kFrameChannels;
       for (size_t c = 0; c < kFrameChannels; ++c)
         for (size_t p = 0; p < area; ++p) {
@@ -90,11 +108,11 @@ NormalizationStats compute_stats(const std::vector<KittiSequence>& sequences, co
       count += double(area);
       ++stats.frames;
     }
-  if (stats.frames == 0) fail("normalisation statistics: the training split has no frames");
+  if (stats.frames == 0) fail_as<DataError>("normalisation statistics: the training split has no frames");
   for (size_t c = 0; c < kFrameChannels; ++c) {
     stats.mean[c] = sum[c] / count;
     stats.std[c] = std::sqrt(std::max(squares[c] / count - stats.mean[c] * stats.mean[c], 1e-12));
-    if (stats.std[c] < 1e-4) fail("normalisation statistics: channel {} of the training frames is constant", c);
+    if (stats.std[c] < 1e-4) fail_as<DataError>("normalisation statistics: channel {} of the training frames is constant", c);
   }
   return stats;
 }
@@ -125,7 +143,7 @@ NormalizationStats cached_stats(const std::string& root, const std::vector<Kitti
       stats.frames = json.at("frames").get<size_t>();
       return stats;
     } catch (const nlohmann::json::exception& error) {
-      fail("{}: a broken statistics cache ({}); delete it to recompute", path, error.what());
+      fail_as<DataError>("{}: a broken statistics cache ({}); delete it to recompute", path, error.what());
     }
   }
   const NormalizationStats stats = compute_stats(sequences, size, every);

@@ -44,6 +44,11 @@ Eigen::Matrix3d resized_intrinsics(const Eigen::Matrix3d& intrinsics, const Resi
 
 // (3, H, W) float values in [0, 1], RGB; throws naming the file when it cannot be decoded.
 std::vector<float> load_frame(const std::string& path, const FrameSize& size);
+// The same from decoded pixels: `height` x `width` x 3 bytes, row-major, in RGB order when `rgb`,
+// else OpenCV's BGR.
+std::vector<float> prepare_frame(const uint8_t* pixels, int width, int height, bool rgb, const FrameSize& size);
+// Frame `index` of a sequence, from its file or from its pixels in memory.
+std::vector<float> sequence_frame(const KittiSequence& sequence, size_t index, const FrameSize& size);
 
 struct NormalizationStats {
   ChannelValues mean{0.5, 0.5, 0.5};

@@ -506,6 +506,7 @@ std::string Trainer<T>::stop_reason() {
       if (const int s = reinterpret_cast<const int*>(all[r].data())[0]) signal_seen = s, signal_rank = int(r);
   }
   result_.signalled = signal_seen != 0;
+  if (result_.stopped_by_caller) return "the caller (on_step returned false)";
   if (signal_seen)
     return fmt::format("signal {}{}", signal_seen, world_.distributed() ? fmt::format(" to rank {}", signal_rank) : "");
   if (step_limit) return fmt::format("the step limit ({} steps)", tc.max_steps);
@@ -523,6 +524,10 @@ TrainResult Trainer<T>::run() {
     const Batch batch = loader_->next();
     const StepResult result = step(batch);
     log_step(batch, result, std::chrono::duration<double>(std::chrono::steady_clock::now() - step_start).count());
+    if (options_.on_step &&
+        !options_.on_step({state_.step, batch.epoch + 1, result.loss, result.grad_norm,
+                           scheduled_learning_rate(config_.optimizer, state_.step)}))
+      result_.stopped_by_caller = true;
     const bool epoch_ends = batch.last_in_epoch, periodic = state_.step % config_.train.checkpoint_every == 0;
     if (epoch_ends)
       end_epoch(batch);
@@ -564,7 +569,9 @@ Config read_configuration(const TrainOptions& o, Communicator& world) {
     fail("--pretrained {} with --resume {}: a resumed run's weights, the encoder's included, come from its "
          "checkpoint; --pretrained starts a new run",
          o.pretrained, o.resume);
-  Config config = load_config(o.config);
+  if (o.on_step && world.distributed())
+    fail("train: a step callback (on_step) is for a run of one process; this one has {} ranks", world.size());
+  Config config = o.config_text.empty() ? load_config(o.config) : parse_config(o.config_text, o.config);
   world.set_timeout(config.distributed.timeout_seconds);
   if (!o.data.empty()) config.data.root = o.data;
   if (!o.pretrained.empty()) config.train.pretrained = o.pretrained;

@@ -6,10 +6,19 @@
 // checkpoint; SIGINT/SIGTERM finish the step, write a checkpoint and exit 0; a loss or gradient
 // that turns NaN or infinite stops the run naming the step and the tensor, the last good
 // checkpoint left intact.
+#include <cstdint>
+#include <functional>
 #include <optional>
 #include <string>
 
 namespace magicvo {
+
+// What a step leaves for a caller that watches the run (TrainOptions::on_step).
+struct StepReport {
+  uint64_t step = 0;   // optimizer steps taken, this one included
+  uint64_t epoch = 0;  // the epoch the step was in, from 1
+  double loss = 0, grad_norm = 0, learning_rate = 0;  // as train_log.csv has them
+};
 
 struct TrainOptions {
   std::string config;
@@ -27,11 +36,19 @@ struct TrainOptions {
   // resumable_keys() (the model, the data's shape and split, the seed, the optimizer) is refused
   // unless this is set; every difference is printed either way.
   bool allow_config_change = false;
+  // The configuration's text, read in place of the file: `config` then only names it in messages
+  // (the Python package's dict configurations).
+  std::string config_text;
+  // Told after every step; returning false stops the run as a signal does: the step's checkpoint
+  // is written, and run_training returns with `interrupted` (and `stopped_by_caller`) set. For a
+  // run of one process (the Python package's on_step).
+  std::function<bool(const StepReport&)> on_step;
 };
 
 struct TrainResult {
   bool interrupted = false;  // stopped by a signal, a step limit or the time budget
   bool signalled = false;    // by a signal (SIGINT, SIGTERM) to any rank
+  bool stopped_by_caller = false;  // by TrainOptions::on_step
   std::string last_checkpoint, best_checkpoint;
   uint64_t steps = 0, epochs = 0;
   double best_score = 0;
