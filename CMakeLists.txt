@@ -154,6 +154,16 @@ file(RELATIVE_PATH MAGICVO_PC_TO_PREFIX "/${CMAKE_INSTALL_LIBDIR}/pkgconfig" "/"
 configure_file(cmake/magicvo.pc.in ${CMAKE_CURRENT_BINARY_DIR}/magicvo.pc @ONLY)
 install(FILES ${CMAKE_CURRENT_BINARY_DIR}/magicvo.pc DESTINATION ${CMAKE_INSTALL_LIBDIR}/pkgconfig)
 
+# --- The Python package (python/): `pip install .` builds it (pyproject.toml); in this tree it is
+# built with -DMAGICVO_PYTHON=<a Python with nanobind> (scripts/setup.sh gives .venv-python's).
+set(MAGICVO_PYTHON "" CACHE FILEPATH "the Python interpreter to build the package magicvo for (empty: none)")
+if(MAGICVO_PYTHON OR SKBUILD)
+  if(MAGICVO_PYTHON)
+    set(Python_EXECUTABLE ${MAGICVO_PYTHON})
+  endif()
+  add_subdirectory(python)
+endif()
+
 option(MAGICVO_BUILD_TESTS "Build the GoogleTest suites" ON)
 if(MAGICVO_BUILD_TESTS)
   enable_testing()

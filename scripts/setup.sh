@@ -52,7 +52,22 @@ if [ ! -x "$EVO_VENV/bin/evo_ape" ]; then
   fi
 fi
 
+# The Python package's build and test tools (PyPI): nanobind and scikit-build-core build it, NumPy
+# carries its arrays, pytest and h5py run its suite (python/tests). A venv of its own, as a user's.
+PY_VENV=.venv-python
+PY_PACKAGES=(nanobind==2.15.0 scikit-build-core==1.2.1 numpy==2.4.6 pytest==9.2.0 h5py==3.15.1)
+if [ ! -x "$PY_VENV/bin/python" ] || ! "$PY_VENV/bin/python" -c 'import nanobind, numpy, pytest, h5py' 2>/dev/null; then
+  if /usr/bin/python3 -m venv "$PY_VENV" && "$PY_VENV/bin/pip" install -q "${PY_PACKAGES[@]}"; then
+    echo "setup: ${PY_PACKAGES[*]} installed in $PY_VENV"
+  else
+    echo "setup: could not install ${PY_PACKAGES[*]} from PyPI into $PY_VENV (the Python package needs them)" >&2
+  fi
+fi
+PYTHON_OPTION=()
+[ -x "$PY_VENV/bin/python" ] && "$PY_VENV/bin/python" -c 'import nanobind' 2>/dev/null \
+  && PYTHON_OPTION=(-DMAGICVO_PYTHON="$PWD/$PY_VENV/bin/python")
+
 [ "${MAGICVO_SKIP_BUILD:-0}" = 1 ] && exit 0  # packages only (scripts/asan.sh builds its own tree)
 BUILD_DIR=${MAGICVO_BUILD_DIR:-build}
-cmake -S . -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=Release
+cmake -S . -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=Release "${PYTHON_OPTION[@]}"
 cmake --build "$BUILD_DIR" -j"$(nproc)"

@@ -62,3 +62,15 @@ foreach(page IN LISTS MAGICVO_DOC_PAGES)
                          ENVIRONMENT "MAGICVO_GEMM_TUNING_FILE=${CMAKE_CURRENT_BINARY_DIR}/no-gemm-tuning.json")
   endif()
 endforeach()
+
+# The Python package's suite (python/tests, pytest): this build's package (build/python) against
+# this build's command. Without a package built (-DMAGICVO_PYTHON, which scripts/setup.sh gives)
+# it cannot run, and says so: skipped, or failed where a full run is required (CI).
+if(MAGICVO_PYTHON)
+  add_test(NAME Python.Package COMMAND ${MAGICVO_PYTHON} -m pytest -q -p no:cacheprovider ${PROJECT_SOURCE_DIR}/python/tests)
+  set_tests_properties(Python.Package PROPERTIES LABELS once TIMEOUT 900
+                       ENVIRONMENT "PYTHONPATH=${CMAKE_BINARY_DIR}/python;MAGICVO_BUILD_DIR=${CMAKE_BINARY_DIR};MAGICVO_GEMM_TUNING_FILE=${CMAKE_CURRENT_BINARY_DIR}/no-gemm-tuning.json")
+else()
+  add_test(NAME Python.Package COMMAND sh -c "echo 'Python.Package: the package was not built (configure with -DMAGICVO_PYTHON=<python with nanobind>: scripts/setup.sh does)'; [ -n \"$MAGICVO_REQUIRE_FULL\" ] && exit 1; exit 77")
+  set_tests_properties(Python.Package PROPERTIES LABELS once SKIP_RETURN_CODE 77)
+endif()

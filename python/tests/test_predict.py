@@ -1,0 +1,133 @@
+"""Model.predict and Trajectory against `magicvo predict` for the same checkpoint and frames: the
+written trajectories are the same text, digit for digit."""
+import os
+import threading
+
+import numpy as np
+import pytest
+
+import magicvo
+from conftest import cli
+
+
+def write_ppm(path, frame):
+    """A binary PPM (P6): the array's bytes exactly, which OpenCV reads back unchanged."""
+    height, width, _ = frame.shape
+    with open(path, "wb") as f:
+        f.write(f"P6 {width} {height} 255\n".encode() + np.ascontiguousarray(frame).tobytes())
+
+
+def frames_array(count=9, height=90, width=150, seed=5):
+    """Smooth random frames (a noise image shifted a pixel a frame): not the model's input size,
+    so they are resized as footage is."""
+    rng = np.random.default_rng(seed)
+    base = rng.integers(0, 256, size=(height, width + count, 3), dtype=np.uint8)
+    return np.stack([base[:, i:i + width] for i in range(count)])
+
+
+def test_predict_of_images_is_the_commands(checkpoint, dataset, tmp_path):
+    images = dataset / "sequences" / "02" / "image_2"
+    cli("predict", "--checkpoint", checkpoint, "--images", images, "--out", tmp_path / "cli.txt")
+    model = magicvo.load(checkpoint)
+    files = sorted(str(p) for p in images.iterdir())
+    for name, frames in [("list", files), ("folder", images)]:
+        trajectory = model.predict(frames)
+        trajectory.to_kitti(tmp_path / f"{name}.txt")
+        assert (tmp_path / f"{name}.txt").read_text() == (tmp_path / "cli.txt").read_text(), name
+        assert trajectory.relative.shape == (len(files) - 1, 6)
+        assert trajectory.poses.shape == (len(files), 3, 4)
+    # The poses are the file's numbers (which print them to 10 digits), from the identity.
+    np.testing.assert_allclose(trajectory.poses, magicvo.read_poses(tmp_path / "cli.txt"), rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(trajectory.poses[0], np.eye(3, 4))
+
+
+@pytest.mark.parametrize("window", [None, 0, 2])
+def test_predict_of_an_array_is_the_commands_of_the_same_frames(checkpoint, tmp_path, window):
+    frames = frames_array()
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for i, frame in enumerate(frames):
+        write_ppm(folder / f"{i:06d}.ppm", frame)
+    args = [] if window is None else ["--window", window]
+    cli("predict", "--checkpoint", checkpoint, "--images", folder, "--out", tmp_path / "cli.txt", *args)
+    trajectory = magicvo.load(checkpoint).predict(frames, window=window)
+    trajectory.to_kitti(tmp_path / "python.txt")
+    assert (tmp_path / "python.txt").read_text() == (tmp_path / "cli.txt").read_text()
+    assert trajectory.times is None  # frames in memory have no times
+
+
+def test_a_strided_array_gives_what_its_copy_gives(checkpoint):
+    frames = frames_array()
+    model = magicvo.load(checkpoint)
+    reversed_channels = frames[..., ::-1]  # a view: not C-contiguous
+    a = model.predict(reversed_channels).relative
+    b = model.predict(np.ascontiguousarray(reversed_channels)).relative
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, model.predict(frames).relative)  # the channels are read as RGB
+
+
+def test_tum_output_is_the_commands(checkpoint, dataset, tmp_path):
+    images = dataset / "sequences" / "02" / "image_2"
+    times = dataset / "sequences" / "02" / "times.txt"
+    cli("predict", "--checkpoint", checkpoint, "--images", images, "--out", tmp_path / "cli.txt", "--format", "tum",
+        "--times", times)
+    stamps = [float(line) for line in times.read_text().split()]
+    magicvo.load(checkpoint).predict(images).to_tum(tmp_path / "python.txt", stamps)
+    assert (tmp_path / "python.txt").read_text() == (tmp_path / "cli.txt").read_text()
+    with pytest.raises(magicvo.DataError, match="no times"):
+        magicvo.load(checkpoint).predict(frames_array()).to_tum(tmp_path / "none.txt")
+
+
+def test_state_dict_is_the_checkpoints_under_pytorchs_names(checkpoint):
+    h5py = pytest.importorskip("h5py") if not os.environ.get("MAGICVO_REQUIRE_FULL") else __import__("h5py")
+    state = magicvo.load(checkpoint).state_dict()
+    with h5py.File(checkpoint, "r") as f:
+        assert sorted(state) == sorted(f["model"])
+        for name, value in state.items():
+            stored = f["model"][name][()]
+            assert value.shape == stored.shape, name
+            assert value.dtype == stored.dtype, name
+            np.testing.assert_array_equal(value, stored, err_msg=name)
+    assert "conv1.0.weight" in state and "lstm.weight_ih_l0" in state and "input_mean" in state
+
+
+def test_config_is_every_key_of_the_checkpoints(checkpoint):
+    config = magicvo.load(checkpoint).config
+    assert config["model"]["lstm_hidden"] == 16 and config["model"]["input_width"] == 128
+    assert config["optimizer"]["type"] == "adagrad" and config["optimizer"]["learning_rate"] == 0.01
+    assert config["data"]["cache_frames"] is True
+    assert config["train"]["max_steps"] == 3  # the command line's override, as the run had it
+
+
+def test_predict_releases_the_gil(checkpoint):
+    """Python runs in another thread while predict works. With the GIL held through the call the
+    counting thread would stand still from the call to its return, but for one switch interval
+    (5 ms) at its start; released, it counts at its own rate all through."""
+    import time
+
+    model = magicvo.load(checkpoint)
+    frames = frames_array(count=120)
+    done = threading.Event()
+    counter = [0]
+
+    def count():
+        while not done.is_set():
+            counter[0] += 1
+
+    thread = threading.Thread(target=count)
+    thread.start()
+    try:
+        start, c0 = time.perf_counter(), counter[0]
+        time.sleep(0.2)  # the counter alone: its rate
+        rate = (counter[0] - c0) / (time.perf_counter() - start)
+        start, c0 = time.perf_counter(), counter[0]
+        trajectory = model.predict(frames)
+        seconds, during = time.perf_counter() - start, counter[0] - c0
+    finally:
+        done.set()
+        thread.join()
+    assert trajectory.relative.shape == (119, 6)
+    assert seconds > 0.05, "the predict is too short to tell"
+    # Held, `during` would be at most a switch interval's count (rate * 0.005, under 10 % of this
+    # bound). Released, the counter shares the CPU with predict's threads, so not its whole rate.
+    assert during > 0.1 * rate * seconds, (during, rate, seconds)
