@@ -131,3 +131,22 @@ def test_predict_releases_the_gil(checkpoint):
     # Held, `during` would be at most a switch interval's count (rate * 0.005, under 10 % of this
     # bound). Released, the counter shares the CPU with predict's threads, so not its whole rate.
     assert during > 0.1 * rate * seconds, (during, rate, seconds)
+
+
+def test_two_threads_predict_with_two_models_as_they_do_alone(checkpoint):
+    """Each model has its own context and queue: two threads at once give what each gives alone."""
+    frames = [frames_array(seed=11), frames_array(seed=12)]
+    models = [magicvo.load(checkpoint), magicvo.load(checkpoint)]
+    alone = [m.predict(f).relative for m, f in zip(models, frames)]
+    together = [None, None]
+
+    def work(i):
+        together[i] = models[i].predict(frames[i]).relative
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for a, b in zip(alone, together):
+        np.testing.assert_array_equal(a, b)
