@@ -32,5 +32,5 @@ add_custom_target(magicvo_python_files ALL DEPENDS ${MAGICVO_PYTHON_COPIES})
 nanobind_add_stub(_core_stub MODULE magicvo._core OUTPUT ${MAGICVO_PYTHON_PACKAGE}/_core.pyi
                   PYTHON_PATH ${CMAKE_BINARY_DIR}/python DEPENDS _core magicvo_python_files)
 
-install(TARGETS _core LIBRARY DESTINATION magicvo COMPONENT python)
-install(FILES ${MAGICVO_PYTHON_PACKAGE}/_core.pyi DESTINATION magicvo COMPONENT python)
+install(TARGETS _core LIBRARY DESTINATION magicvo COMPONENT python EXCLUDE_FROM_ALL)
+install(FILES ${MAGICVO_PYTHON_PACKAGE}/_core.pyi DESTINATION magicvo COMPONENT python EXCLUDE_FROM_ALL)

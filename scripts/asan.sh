@@ -35,6 +35,8 @@ export MAGICVO_RANDOM_KILLS=${MAGICVO_RANDOM_KILLS:-5}
 # the same render code draws every synthetic sequence the other tests make); the exit with a cold
 # kernel cache (38 s of compiling every kernel again; the exit path runs at every test's end); and
 # two ranks against one process in double, whose point is its numbers (two ranks' host code runs
-# under ASan in the other Distributed.* tests).
+# under ASan in the other Distributed.* tests); and the Python package's suite (this tree builds no
+# package: an ASan extension needs the runtime preloaded into Python; the library code it calls is
+# what predict, train, metrics and gradcheck run under ASan in the other tests).
 ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$(nproc)" \
-  -E '^((Shapes/GemmShapes|PyTorchParity|Docs\.RunnableBlocks|Install|Teardown|Evo)\.|Inputs\.TheConversionScriptsRefuseNonFiniteWeightsAndWriteWholeFiles$|Export\.PyTorchAndOnnxPredictASequenceAsMagicvoDoes$|Synth\.TheRoadFollowsEveryKittiTrajectoryUpAndDown$|Distributed\.TwoRanksOfTwoWindowsTrainAsOneProcessOfFour$|Layouts\.EachTrainsAndEvaluatesAsTheKittiLayoutDoes$)' "$@"
+  -E '^((Shapes/GemmShapes|PyTorchParity|Docs\.RunnableBlocks|Install|Teardown|Evo|Python)\.|Inputs\.TheConversionScriptsRefuseNonFiniteWeightsAndWriteWholeFiles$|Export\.PyTorchAndOnnxPredictASequenceAsMagicvoDoes$|Synth\.TheRoadFollowsEveryKittiTrajectoryUpAndDown$|Distributed\.TwoRanksOfTwoWindowsTrainAsOneProcessOfFour$|Layouts\.EachTrainsAndEvaluatesAsTheKittiLayoutDoes$)' "$@"
