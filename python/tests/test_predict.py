@@ -150,3 +150,51 @@ def test_two_threads_predict_with_two_models_as_they_do_alone(checkpoint):
         t.join()
     for a, b in zip(alone, together):
         np.testing.assert_array_equal(a, b)
+
+
+def write_raw_avi(path, frames, fps=10):
+    """An uncompressed AVI (24-bit DIB frames, bottom-up BGR): lossless, readable by OpenCV's
+    FFmpeg backend, and written here without any video library. Rows must be a multiple of 4 bytes."""
+    import struct
+
+    count, height, width, _ = frames.shape
+    assert (width * 3) % 4 == 0
+    size = width * height * 3
+
+    def chunk(fourcc, data):
+        return fourcc + struct.pack("<I", len(data)) + data + (b"\0" if len(data) % 2 else b"")
+
+    def riff_list(kind, fourcc, data):
+        return kind + struct.pack("<I", len(data) + 4) + fourcc + data
+
+    avih = struct.pack("<14I", 1000000 // fps, size * fps, 0, 0x10, count, 0, 1, size, width, height, 0, 0, 0, 0)
+    # flags, priority, language, initial frames, scale, rate, start, length, buffer size, quality,
+    # sample size, the frame's rectangle
+    strh = b"vids" + b"DIB " + struct.pack("<IHH6IiI4h", 0, 0, 0, 0, 1, fps, 0, count, size, -1, 0, 0, 0, width,
+                                           height)
+    strf = struct.pack("<IiiHHIIiiII", 40, width, height, 1, 24, 0, size, 0, 0, 0, 0)
+    hdrl = riff_list(b"LIST", b"hdrl", chunk(b"avih", avih) + riff_list(b"LIST", b"strl", chunk(b"strh", strh) +
+                                                                       chunk(b"strf", strf)))
+    movi, index, offset = b"", b"", 4
+    for frame in frames:
+        data = np.ascontiguousarray(frame[::-1, :, ::-1]).tobytes()  # bottom-up, BGR
+        movi += chunk(b"00db", data)
+        index += b"00db" + struct.pack("<III", 0x10, offset, len(data))
+        offset += 8 + len(data)
+    body = hdrl + riff_list(b"LIST", b"movi", movi) + chunk(b"idx1", index)
+    with open(path, "wb") as f:
+        f.write(riff_list(b"RIFF", b"AVI ", body))
+
+
+def test_predict_of_a_video_is_the_commands_and_its_frames(checkpoint, tmp_path):
+    frames = frames_array(count=12, height=72, width=160)
+    write_raw_avi(tmp_path / "drive.avi", frames)
+    cli("predict", "--checkpoint", checkpoint, "--video", tmp_path / "drive.avi", "--out", tmp_path / "cli.txt")
+    model = magicvo.load(checkpoint)
+    trajectory = model.predict(tmp_path / "drive.avi")
+    trajectory.to_kitti(tmp_path / "python.txt")
+    assert (tmp_path / "python.txt").read_text() == (tmp_path / "cli.txt").read_text()
+    np.testing.assert_allclose(trajectory.times, np.arange(12) / 10, atol=1e-9)  # the container's 10 fps
+    # The video is lossless: its frames give what the same frames in memory give.
+    np.testing.assert_array_equal(trajectory.relative, model.predict(frames).relative)
+    assert len(model.predict(tmp_path / "drive.avi", fps=5).poses) == 6  # every other frame
