@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable, Mapping, Optional, Sequence, Union
+from typing import Any, Callable, Mapping, Optional, Sequence, Union
 
 import numpy as np
 
@@ -209,7 +209,7 @@ def train(config: Union[PathLike, Mapping[str, Mapping[str, Any]]], data: Option
 
     callback = None
     if on_step is not None:
-        def callback(step, loss, grad_norm, learning_rate, epoch):  # noqa: ARG001 (the epoch is for later use)
+        def callback(step, loss, grad_norm, learning_rate, epoch):  # noqa: ARG001 (the documented callback has no epoch)
             return on_step(step, loss, grad_norm, learning_rate)
     return _core.train(path, text, os.fspath(data) if data else "", os.fspath(out),
                        os.fspath(resume) if resume else "", int(max_steps or 0), device or "", quiet, overwrite,
