@@ -116,9 +116,7 @@ SequencePrediction predict_frames(LoadedModel& loaded, const std::vector<std::st
   KittiSequence sequence;
   sequence.id = "frames";
   sequence.images = images;
-  const FrameSize size = frame_size(loaded.config);
-  const size_t pairs_per_pass = window >= 0 ? size_t(window) : loaded.default_window();
-  return predict_sequence(*loaded.model, sequence, size, loaded.stats, pairs_per_pass, inference_batch(loaded.config));
+  return predict_with(loaded, sequence, window);
 }
 }  // namespace
 

@@ -37,6 +37,14 @@ LoadedModel load_trained_model(const std::string& checkpoint, const std::string&
   return loaded;
 }
 
+SequencePrediction predict_with(LoadedModel& loaded, const KittiSequence& sequence, int window) {
+  if (window < -1) fail("predict: window {}: give -1 (the checkpoint's default), 0 or a number of pairs", window);
+  const size_t pairs_per_pass = window >= 0 ? size_t(window) : loaded.default_window();
+  const size_t batch = inference_batch(loaded.config);
+  check_prediction_memory(*loaded.model, {sequence}, pairs_per_pass, batch, "predict");
+  return predict_sequence(*loaded.model, sequence, frame_size(loaded.config), loaded.stats, pairs_per_pass, batch);
+}
+
 template <typename T>
 size_t planned_prediction_elements(const MagicVO<T>& model, size_t batch, size_t steps) {
   const ModelConfig& c = model.config();

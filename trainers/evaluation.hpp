@@ -96,6 +96,10 @@ struct LoadedModel {
   }
 };
 LoadedModel load_trained_model(const std::string& checkpoint, const std::string& device);
+// What predict runs on a loaded model: `window` pairs per forward pass (-1: its default_window();
+// 0: the whole sequence at once), its inference batch, the largest pass's memory checked first.
+// The trajectory starts at the sequence's first ground-truth pose, else the identity.
+SequencePrediction predict_with(LoadedModel& loaded, const KittiSequence& sequence, int window);
 
 // With a distributed `world`, rank r predicts sequences r, r + N, ... and the predictions are
 // gathered: every rank returns the same evaluation. The model and both baselines are scored after

@@ -216,11 +216,7 @@ class Model {
   SequencePrediction predict_released(const KittiSequence& sequence, int window) {
     nb::gil_scoped_release released;
     if (sequence.frames() < 2) fail_as<DataError>("predict: {} frame(s); a sequence needs at least two", sequence.frames());
-    if (window < -1) fail("predict: window {}: give None (the checkpoint's default), 0 (the whole sequence) or pairs", window);
-    const size_t pairs_per_pass = window >= 0 ? size_t(window) : loaded_.default_window();
-    const size_t batch = inference_batch(loaded_.config);
-    check_prediction_memory(*loaded_.model, {sequence}, pairs_per_pass, batch, "predict");
-    return predict_sequence(*loaded_.model, sequence, frame_size(loaded_.config), loaded_.stats, pairs_per_pass, batch);
+    return predict_with(loaded_, sequence, window);  // the package refuses a window below -1 first
   }
 
   static PredictionArrays arrays(const SequencePrediction& p, std::vector<double> times) {

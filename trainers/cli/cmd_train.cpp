@@ -309,10 +309,7 @@ void add_predict_command(CLI::App& app) {
            sequence.frames(), p->images);
     check_outputs_apart(inputs, {{"--out", p->out}, {"--plot", plot}});
     const DataConfig& d = loaded.config.data;
-    const size_t window = p->window >= 0 ? size_t(p->window) : loaded.default_window();
-    check_prediction_memory(*loaded.model, {sequence}, window, inference_batch(loaded.config), "predict");
-    const FrameSize size = frame_size(loaded.config);
-    const auto prediction = predict_sequence(*loaded.model, sequence, size, loaded.stats, window, inference_batch(loaded.config));
+    const auto prediction = predict_with(loaded, sequence, p->window);
     write_trajectory(p->out, prediction.poses, sequence.times, format);
     write_trajectory_plot(plot, prediction.poses, fmt::format("{}: predicted by {}", sequence.id, p->checkpoint));
     fmt::print("{} poses of {} written to {} ({:.1f} m), the x-z plot to {}\n", prediction.poses.size(), what, p->out,
