@@ -39,6 +39,8 @@ Isa host_isa() {
 #pragma GCC push_options
 #pragma GCC target("avx512f,fma")
 namespace avx512 {
+constexpr size_t kVectorBytes = 64;
+constexpr int kRegisterVectors = 32;
 #include "blas/host_skinny_kernels.inc"
 }  // namespace avx512
 #pragma GCC pop_options
@@ -46,11 +48,14 @@ namespace avx512 {
 #pragma GCC push_options
 #pragma GCC target("avx2,fma")
 namespace avx2 {
+constexpr size_t kVectorBytes = 32;
+constexpr int kRegisterVectors = 16;
 #include "blas/host_skinny_kernels.inc"
 }  // namespace avx2
 #pragma GCC pop_options
 
-// Thread `part` of `parts`: columns in whole 64-byte vectors of floats, the last part to n.
+// Thread `part` of `parts`: columns in whole 64-byte vectors of floats (whole registers on either
+// instruction set), the last part to n.
 std::pair<size_t, size_t> part_columns(size_t n, size_t part, size_t parts) {
   constexpr size_t L = 64 / sizeof(float);
   const size_t units = (n + L - 1) / L;

@@ -14,7 +14,8 @@
 //
 // Each element of C is one fixed-order sum computed by one thread (threads split C's columns), so
 // the bits do not depend on the thread count. They do depend on the instruction set: the code is
-// compiled for AVX-512 and for AVX2 (both with FMA) and the CPU picks one at start-up, like OpenBLAS.
+// compiled for AVX-512 and for AVX2 (both with FMA) and the CPU picks one at start-up, like OpenBLAS;
+// each sums in lanes of its own register width (16 floats or 8).
 #include <cstddef>
 
 #include "core/worker_pool.hpp"

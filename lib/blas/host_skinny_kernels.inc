@@ -1,15 +1,18 @@
 // The kernels of blas/host_skinny.cpp, included there once per instruction set inside
 // `#pragma GCC target(...)` and a namespace of their own, so that each copy is compiled for its
-// instructions. No #include here: the file is read inside a namespace.
+// instructions. No #include here: the file is read inside a namespace. The includer defines
+// kVectorBytes, the instruction set's register width, and kRegisterVectors, how many registers it
+// has, from which each kernel sizes its block of sums.
 //
 // Every row count is its own function (noinline): one function holding all sixteen, fully
 // unrolled, took GCC 4 minutes to compile.
 
-// 64-byte vectors (16 floats, 8 doubles): one AVX-512 register, two AVX2 ones, four SSE ones.
+// One register: 64 bytes on AVX-512, 32 on AVX2. Wider generic vectors than the registers are
+// lowered badly: GCC kept 64-byte vectors on AVX2 on the stack, and read B at 5 GB/s of 26.
 template <typename T>
 struct Vector {
-  typedef T type __attribute__((vector_size(64)));
-  static constexpr size_t lanes = 64 / sizeof(T);
+  typedef T type __attribute__((vector_size(kVectorBytes)));
+  static constexpr size_t lanes = kVectorBytes / sizeof(T);
 };
 template <typename T>
 using Vec = typename Vector<T>::type;
@@ -24,6 +27,11 @@ template <typename T>
 [[gnu::always_inline]] inline void store(T* p, const Vec<T>& v) {
   __builtin_memcpy(p, &v, sizeof v);
 }
+
+// Whether a block of `rows` x `width` vectors (the sums, plus one row of operands) and `extra` more
+// fits the registers; one that does not spills to the stack on every step. Before both this and the
+// register-wide vectors, AVX2 ran the paper's Bi-LSTM at 6x its bandwidth limit (now 1.4x).
+constexpr bool registers_fit(int rows, int width, int extra) { return rows * width + extra <= kRegisterVectors; }
 
 // The lanes' sum as a fixed tree: lane l + half is added to lane l, halving until one is left.
 template <typename T>
@@ -52,7 +60,7 @@ template <typename T>
   return sum;
 }
 
-// C[i, j] for columns j0..j1: M dot products per row of B, each the lane tree of 64-byte partial sums
+// C[i, j] for columns j0..j1: M dot products per row of B, each the lane tree of register-wide partial sums
 // over k's whole vectors, then the k % lanes tail in order. R rows of B at a time share each load
 // of A (M x R sums in registers); the order of every sum is the same for any R.
 template <typename T, int M, int R>
@@ -86,7 +94,7 @@ template <typename T, int M, int R>
 template <typename T, int M>
 [[gnu::noinline]] void nt_columns(size_t j0, size_t j1, size_t k, T alpha, const T* a, size_t lda,
                                               const T* b, size_t ldb, T beta, T* c, size_t ldc) {
-  constexpr int R = M <= 6 ? 4 : M <= 12 ? 2 : 1;  // M x R sums in registers, at most 24 of AVX-512's 32
+  constexpr int R = registers_fit(M + 1, 4, 1) ? 4 : registers_fit(M + 1, 2, 1) ? 2 : 1;  // R rows of B
   size_t j = j0;
   for (; j + R <= j1; j += R) nt_rows<T, M, R>(j, k, alpha, a, lda, b, ldb, beta, c, ldc);
   for (; j < j1; ++j) nt_rows<T, M, 1>(j, k, alpha, a, lda, b, ldb, beta, c, ldc);
@@ -158,7 +166,7 @@ template <typename T, int M>
 [[gnu::noinline]] void nn_columns(size_t c0, size_t c1, size_t k, T alpha, const T* a, size_t lda,
                                               const T* b, size_t ldb, T beta, T* c, size_t ldc, T* s) {
   constexpr size_t L = Vector<T>::lanes;
-  constexpr int G = M <= 6 ? 4 : M <= 12 ? 2 : 1;  // M x G sums in registers, at most 24 of AVX-512's 32
+  constexpr int G = registers_fit(M + 1, 4, 1) ? 4 : registers_fit(M + 1, 2, 1) ? 2 : 1;  // G vectors of C
   const size_t width = c1 - c0, whole = width / L * L;
   b += c0;
   c += c0;
