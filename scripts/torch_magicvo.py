@@ -1,14 +1,16 @@
 #!/usr/bin/python3
 """MagicVO in PyTorch, the same architecture and parameter names as MagicVO-CL.
 
-Used two ways:
+Used three ways:
   parity: writes an HDF5 file with a randomly initialised model's weights, an input window, targets,
           outputs, the loss, every parameter's gradient and the parameters after one Adagrad step
           with gradient clipping, for tests/test_parity.cpp to replay on an OpenCL device;
   bench:  times the same training step and prints seconds per step and per frame pair, for
-          `magicvo bench step` to print beside its own figure.
+          `magicvo bench step` to print beside its own figure;
+  bench-predict: times the eval-mode forward of a batch of windows (no gradients), for
+          `magicvo bench predict`.
 
-Both read the model and the step from a MagicVO-CL configuration file (PyYAML). Needs Debian's
+All read the model and the step from a MagicVO-CL configuration file (PyYAML). Needs Debian's
 python3-torch and python3-yaml (and python3-h5py for parity). Run with --help for the options.
 """
 import argparse
@@ -165,7 +167,7 @@ def step_from_config(config):
 
 def arguments():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("mode", choices=["parity", "bench"])
+    p.add_argument("mode", choices=["parity", "bench", "bench-predict"])
     p.add_argument("--config", required=True,
                    help="a MagicVO-CL configuration with every key written out (as `magicvo` writes it for this "
                         "script, and as a checkpoint's /config holds it): the model, the loss, the clipping and "
@@ -267,14 +269,36 @@ def bench(a):
         step()
         times.append(time.perf_counter() - start)
     best = min(times)
-    # This process's own peak (VmHWM starts again at exec; getrusage's maxrss would include the
-    # forking parent's pages).
-    with open("/proc/self/status") as status:
-        peak_kib = next(int(line.split()[1]) for line in status if line.startswith("VmHWM:"))
     print(f"torch {torch.__version__} threads {torch.get_num_threads()} B={a.batch} T={a.steps} {a.optimizer}: "
-          f"step {best:.3f} s, {best / (a.batch * a.steps):.3f} s per pair, peak resident {peak_kib / 1024:.0f} MiB")
+          f"step {best:.3f} s, {best / (a.batch * a.steps):.3f} s per pair, peak resident {peak_resident_mib():.0f} MiB")
+
+
+def bench_predict(a):
+    """Inference as `magicvo bench predict` times it: the eval-mode forward of a batch of windows."""
+    torch.set_num_threads(a.threads)
+    torch.manual_seed(a.seed)
+    model = MagicVO(a).eval()
+    frames = torch.rand(a.batch, a.steps + 1, a.frame_channels, a.height, a.width)
+    times = []
+    with torch.no_grad():
+        model(frames)  # warm-up
+        for _ in range(a.repeats):
+            start = time.perf_counter()
+            model(frames)
+            times.append(time.perf_counter() - start)
+    best = min(times)
+    print(f"torch {torch.__version__} threads {torch.get_num_threads()} eval B={a.batch} T={a.steps}: "
+          f"forward {best:.4f} s, {a.batch * a.steps / best:.2f} pairs per second, "
+          f"peak resident {peak_resident_mib():.0f} MiB")
+
+
+def peak_resident_mib():
+    """This process's own peak (VmHWM starts again at exec; getrusage's maxrss would include the
+    forking parent's pages)."""
+    with open("/proc/self/status") as status:
+        return next(int(line.split()[1]) for line in status if line.startswith("VmHWM:")) / 1024
 
 
 if __name__ == "__main__":
     args = arguments()
-    parity(args) if args.mode == "parity" else bench(args)
+    {"parity": parity, "bench": bench, "bench-predict": bench_predict}[args.mode](args)

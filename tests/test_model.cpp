@@ -680,6 +680,28 @@ TEST(StepProfile, BenchStepJsonReportsEveryStageConsistently) {
   EXPECT_GT(json["stages"][json["stages"].size() - 2]["gbytes_per_second"].get<double>(), 0.0);  // the optimizer
 }
 
+// `bench predict --json`: each rate is the pairs over its own time, the window and batch are the
+// ones asked for, and the ratio is ours over PyTorch's rate for the same batch, window and model.
+TEST(StepProfile, BenchPredictJsonReportsRatesConsistently) {
+  std::string output;
+  ASSERT_EQ(testing::run_command(fmt::format("{} bench predict --config {}tiny.yaml --window 3 --batch 2 --pairs 7 "
+                                             "--repeats 1 --json", MAGICVO_CLI_PATH, kConfigs),
+                                 output),
+            0)
+      << output;
+  const auto json = nlohmann::json::parse(output.substr(output.find('{')));
+  EXPECT_EQ(json["window"].get<size_t>(), 3u);
+  EXPECT_EQ(json["batch"].get<size_t>(), 2u);
+  EXPECT_EQ(json["pairs"].get<size_t>(), 7u);
+  EXPECT_NEAR(json["forward_pairs_per_second"].get<double>() * json["forward_seconds"].get<double>(), 6.0, 1e-9);
+  EXPECT_NEAR(json["predict_pairs_per_second"].get<double>() * json["predict_seconds"].get<double>(), 7.0, 1e-9);
+  ASSERT_TRUE(json["pytorch"]["measured"].get<bool>()) << json["pytorch"].dump();
+  const double theirs = json["pytorch"]["forward_pairs_per_second"].get<double>();
+  EXPECT_NEAR(theirs * json["pytorch"]["forward_seconds"].get<double>(), 6.0, 1e-9);
+  EXPECT_NEAR(json["ratio"].get<double>(), json["forward_pairs_per_second"].get<double>() / theirs, 1e-12);
+  EXPECT_NE(json["pytorch"]["output"].get<std::string>().find("eval B=2 T=3"), std::string::npos);
+}
+
 // After its first step, a training step allocates no device buffer: the model, its layers and the
 // step keep theirs (counted by the context, every tensor's allocation included).
 TEST(MagicVOModel, AStepAfterTheFirstAllocatesNothing) {

@@ -609,6 +609,14 @@ TEST(Inputs, TheBenchmarksRefuseWhatTheyCannotMeasure) {
   EXPECT_NE(r.status, 0) << r.output;
   EXPECT_NE(r.output.find("--torch-script " + missing + ": cannot read it"), std::string::npos) << r.output;
   EXPECT_EQ(r.output.find("profiled step"), std::string::npos) << "refused before the step ran:\n" << r.output;
+  r = magicvo(fmt::format("bench predict --config {}/configs/tiny.yaml --torch-script {} --repeats 1", MAGICVO_SOURCE_DIR,
+                          missing));
+  EXPECT_NE(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("--torch-script " + missing + ": cannot read it"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("magicvo-cl: forward"), std::string::npos) << "refused before the passes ran:\n" << r.output;
+  r = magicvo("bench predict --window 0");
+  EXPECT_NE(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("--window"), std::string::npos) << r.output;
 }
 
 // A frame cache the host cannot hold is refused before the first frame; a CPU device's memory

@@ -98,6 +98,8 @@ inline FrameSize frame_size(const Config& c) { return {c.model.input_width, c.mo
 
 // Windows per forward pass when predicting whole sequences (validation, eval, predict, the API).
 inline size_t inference_batch(const Config& c) { return c.train.inference_batch ? c.train.inference_batch : c.data.batch; }
+// Pairs per forward pass when none is asked for: train.inference_window, else data.steps.
+inline size_t inference_window(const Config& c) { return c.train.inference_window ? c.train.inference_window : c.data.steps; }
 
 // Every key of a configuration with its value as text ("model.lstm_hidden" -> "1000"), in the
 // order of the sections above: to compare two runs' configurations.

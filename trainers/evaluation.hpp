@@ -90,9 +90,8 @@ struct LoadedModel {
   std::optional<PoseVector> motion_mean;  // the training split's, when the checkpoint has it
   std::unique_ptr<Context> context;
   std::unique_ptr<MagicVO<float>> model;
-  // Pairs per forward pass when none is asked for: train.inference_window, else data.steps.
   size_t default_window() const {
-    return config.train.inference_window ? config.train.inference_window : config.data.steps;
+    return inference_window(config);
   }
 };
 LoadedModel load_trained_model(const std::string& checkpoint, const std::string& device);

@@ -118,6 +118,12 @@ void set_gemm_backend(Context& context, GemmBackend backend) {
   context.set_gemm_backend_setting(backend);
 }
 
+std::string gemm_description(Context& context) {
+  const GemmBackend backend = gemm_backend(context);
+  return fmt::format("{} ({})", name_of(backend),
+                     backend == GemmBackend::kHost ? host_code_paths() : gemm_tuning_name(gemm_tuning(context)));
+}
+
 GemmBackend gemm_backend(Context& context) {
   GemmBackend chosen = context.gemm_backend_setting();
   if (const std::string& forced = runtime_options().gemm_backend; !forced.empty())

@@ -53,4 +53,8 @@ GemmTuning gemm_tuning(Context& context);
 GemmTuning default_gemm_tuning(Context& context);
 std::string gemm_tuning_name(GemmTuning tuning);
 
+// Which GEMMs `context` runs, for a benchmark's header: "host (OpenBLAS ... skinny products avx2)"
+// or "clblast (pinned PoCL-CPU parameters)".
+std::string gemm_description(Context& context);
+
 }  // namespace magicvo

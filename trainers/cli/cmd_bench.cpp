@@ -61,6 +61,25 @@ void add_bench_command(CLI::App& app) {
   step_command->add_flag("--json", step_options->json, "print one JSON object instead of the table");
   step_command->callback([step_options] { bench_step(*step_options); });
 
+  auto* predict_command = bench->add_subcommand(
+      "predict", "Inference: frame pairs per second (eval mode), beside PyTorch's eval-mode forward");
+  auto predict_options = std::make_shared<PredictBenchOptions>();
+  add_device_option(*predict_command, predict_options->device);
+  predict_command->add_option("--config,-c", predict_options->config, "model configuration")
+      ->capture_default_str()
+      ->check(CLI::ExistingFile);
+  predict_command->add_option("--window", predict_options->window, "pairs per pass (default: train.inference_window, else data.steps)")
+      ->check(positive());
+  predict_command->add_option("--batch", predict_options->batch, "windows per pass (default: train.inference_batch, else data.batch)")
+      ->check(positive());
+  predict_command->add_option("--pairs", predict_options->pairs, "pairs of the sequence predict runs over (default: four passes')")
+      ->check(positive());
+  predict_command->add_option("--repeats", predict_options->repeats, "timed runs (the best is kept)")->check(positive());
+  predict_command->add_option("--torch-script", predict_options->torch_script, "the PyTorch baseline")->capture_default_str();
+  predict_command->add_flag("--no-torch", predict_options->skip_torch, "do not run the PyTorch baseline");
+  predict_command->add_flag("--json", predict_options->json, "print one JSON object instead of the lines");
+  predict_command->callback([predict_options] { bench_predict(*predict_options); });
+
   auto* ranks_command = bench->add_subcommand(
       "ranks", "A data-parallel step (run with mpirun -np N): time, communication share, the overlap's gain");
   auto ranks_options = std::make_shared<RanksBenchOptions>();

@@ -20,7 +20,7 @@ void bench_encoder(const EncoderBenchOptions& o) {
   HostRandom random(1);
   encoder.init_default(random);
   fmt::print("device: {}; GEMM: {}\nFlowNetS encoder, input {}x6x{}x{}, width x{}, float32; best of {} runs\n",
-             context.info().name, gemm_tuning_name(gemm_tuning(context)), o.batch, o.height, o.width,
+             context.info().name, gemm_description(context), o.batch, o.height, o.width,
              o.width_multiplier, o.repeats);
   fmt::print("{:<9} {:<18} {:>16} {:>10} {:>9} {:>10} {:>9}\n", "layer", "shape", "output", "fwd ms", "GF/s",
              "bwd ms", "GF/s");

@@ -23,7 +23,7 @@ void bench_lstm(const LstmBenchOptions& o) {
   HostRandom random(1);
   lstm.init_default(random);
   fmt::print("device: {}; GEMM: {}\nBi-LSTM I={} H={} layers={} T={}, dropout 0.5, float32; best of {} runs\n",
-             context.info().name, gemm_tuning_name(gemm_tuning(context)), o.input, o.hidden, o.layers, o.steps,
+             context.info().name, gemm_description(context), o.input, o.hidden, o.layers, o.steps,
              o.repeats);
   fmt::print("{:>3} {:>12} {:>9} {:>12} {:>9} {:>14}\n", "B", "forward ms", "GF/s", "backward ms", "GF/s",
              "ms per pair");

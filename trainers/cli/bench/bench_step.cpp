@@ -97,9 +97,9 @@ StepMeasurement measure_step(const StepBenchOptions& o, const Config& config, nl
   report["steps"] = o.steps;
   report["parameters"] = model.parameter_count();
   if (!o.json)
-    fmt::print("device: {}; GEMM backend: {}\nconfig {}: {}x{} frames, encoder x{}, Bi-LSTM {}x{}, {} parameters; "
+    fmt::print("device: {}; GEMM: {}\nconfig {}: {}x{} frames, encoder x{}, Bi-LSTM {}x{}, {} parameters; "
                "B={} T={}; {} {}\n",
-               context.info().name, name_of(gemm_backend(context)), o.config, m.input_height,
+               context.info().name, gemm_description(context), o.config, m.input_height,
                m.input_width, m.encoder.width_multiplier, m.lstm_layers, m.lstm_hidden, model.parameter_count(),
                o.batch, o.steps, name_of(config.optimizer.type),
                config.clip.max_norm > 0 ? std::string("+ clip ") + name_of(config.clip.scope) : "");
@@ -163,37 +163,27 @@ void report_step(const StepBenchOptions& o, const StepMeasurement& m, nlohmann::
 // PyTorch's time for the same step, into the report; empty when measured, else why not.
 std::string measure_torch_step(const StepBenchOptions& o, const Config& config, double ours, nlohmann::json& report) {
   const double pairs = double(o.batch * o.steps);
-  std::string output;
-  if (run_command("/usr/bin/python3 -c 'import torch'", output) != 0) {
-    if (!o.json) fmt::print("pytorch: not measured (python3-torch is not installed: apt-get install python3-torch)\n");
-    return "python3-torch is not installed";
+  const TorchBenchmark run = run_torch_benchmark(o.torch_script, "bench", config, o.batch, o.steps, o.repeats);
+  const std::optional<double> theirs = run.number_after("step ");
+  if (run.why_not.empty() && !theirs) {
+    if (!o.json) fmt::print("pytorch: the script printed no step time: {}\n", run.output);
+    return "the script failed (no step time in its output)";
   }
-  const std::string yaml_path =
-      (std::filesystem::temp_directory_path() / fmt::format("magicvo-bench-step-{}.yaml", ::getpid())).string();
-  const std::string command = fmt::format("/usr/bin/python3 {} bench --threads {} --repeats {} {}", o.torch_script,
-                                          std::max(1u, std::thread::hardware_concurrency()), o.repeats,
-                                          torch_magicvo_arguments(config, o.batch, o.steps, yaml_path));
-  const int status = run_command(command, output);
-  std::filesystem::remove(yaml_path);
-  const size_t at = output.find("step ");
-  if (status != 0 || at == std::string::npos) {
-    if (!o.json) fmt::print("pytorch: the script failed (status {}): {}\n", status, output);
-    return fmt::format("the script failed (status {})", status);
+  if (!run.why_not.empty()) {
+    if (!o.json) fmt::print("pytorch: not measured ({}){}\n", run.why_not, run.output.empty() ? "" : ": " + run.output);
+    return run.why_not;
   }
-  const double theirs = std::stod(output.substr(at + 5));
   // The script reports its own peak (its VmHWM): the children's getrusage peak would count the
   // pages the child shared with this process between fork and exec.
-  const size_t peak_at = output.find("peak resident ");
-  const double their_peak = peak_at == std::string::npos ? 0.0 : std::stod(output.substr(peak_at + 14));
   report["pytorch"] = {{"measured", true},
-                       {"step_seconds", theirs},
-                       {"seconds_per_pair", theirs / pairs},
-                       {"peak_rss_mib", their_peak},
-                       {"output", output}};
-  report["ratio"] = ours / theirs;
+                       {"step_seconds", *theirs},
+                       {"seconds_per_pair", *theirs / pairs},
+                       {"peak_rss_mib", run.number_after("peak resident ").value_or(0.0)},
+                       {"output", run.output}};
+  report["ratio"] = ours / *theirs;
   if (!o.json) {
-    fmt::print("pytorch (same step, same machine, this run): {}", output);
-    fmt::print("ratio magicvo-cl / pytorch: {:.2f} (above 1: slower than PyTorch)\n", ours / theirs);
+    fmt::print("pytorch (same step, same machine, this run): {}", run.output);
+    fmt::print("ratio magicvo-cl / pytorch: {:.2f} (above 1: slower than PyTorch)\n", ours / *theirs);
   }
   return "";
 }

@@ -39,6 +39,16 @@ struct StepBenchOptions {
 
 void bench_step(const StepBenchOptions& o);
 
+struct PredictBenchOptions {
+  std::string device, config = shipped_file("configs/paper.yaml");
+  std::string torch_script = shipped_file("scripts/torch_magicvo.py");
+  size_t window = 0, batch = 0, pairs = 0;  // 0: the config's inference window and batch; four passes' pairs
+  int repeats = 3;
+  bool skip_torch = false, json = false;
+};
+
+void bench_predict(const PredictBenchOptions& o);
+
 struct MemoryBenchOptions {
   std::string device;
   size_t megabytes = 512;
