@@ -159,6 +159,27 @@ TEST(ProgramCache, EveryEmbeddedKernelFileBuildsInBothPrecisions) {
   }
 }
 
+// fill writes 16 elements per work-item with one vector store and the last n % 16 one by one: a
+// view at an odd offset whose length spans two whole vectors and a tail gets every element and
+// nothing beside it, in either precision.
+template <typename T>
+void expect_fill_of_view(size_t offset, size_t length) {
+  Context& context = device();
+  const auto values = testing::random_values<T>(100, 11);
+  auto tensor = Tensor<T>::from_host(context, {100}, values);
+  tensor.view(offset, {length}).fill(T(3));
+  const auto after = tensor.download();
+  for (size_t i = 0; i < after.size(); ++i)
+    EXPECT_EQ(after[i], (i >= offset && i < offset + length) ? T(3) : values[i]) << "offset " << offset << " length " << length << " at " << i;
+}
+
+TEST(Tensor, FillCoversWholeVectorsAndTheTail) {
+  for (const auto& [offset, length] : std::vector<std::pair<size_t, size_t>>{{5, 37}, {0, 32}, {17, 15}, {99, 1}}) {
+    expect_fill_of_view<float>(offset, length);
+    expect_fill_of_view<double>(offset, length);
+  }
+}
+
 TEST(Tensor, UploadDownloadFillAndViews) {
   Context& context = device();
   const auto values = testing::random_values<float>(24, 7);

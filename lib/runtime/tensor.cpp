@@ -89,8 +89,8 @@ std::vector<T> Tensor<T>::download() const {
 template <typename T>
 void Tensor<T>::fill(T value) {
   if (numel() == 0) return;
-  launch(*context_, context_->kernel("elementwise", "fill", precision_options<T>()), cl::NDRange(numel()), as_int(numel()),
-         value, *this);
+  launch(*context_, context_->kernel("elementwise", "fill", precision_options<T>()), cl::NDRange(items_of_16(numel())),
+         as_int(numel()), value, *this);
 }
 
 template <typename T>
