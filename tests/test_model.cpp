@@ -646,7 +646,8 @@ TEST(StepProfile, AProfiledStepComputesTheSameBitsAndNamesEveryStage) {
 }
 
 // `bench step --json`: one object whose stages add up to no more than the profiled step, each
-// layer stage with its FLOP rate and each streaming pass with its bandwidth.
+// layer stage with its FLOP rate (the encoder's beside its GEMMs' alone) and each streaming pass
+// with its bandwidth.
 TEST(StepProfile, BenchStepJsonReportsEveryStageConsistently) {
   std::string output;
   ASSERT_EQ(testing::run_command(fmt::format("{} bench step --config {}tiny.yaml --batch 2 --steps 3 --repeats 1 "
@@ -677,6 +678,16 @@ TEST(StepProfile, BenchStepJsonReportsEveryStageConsistently) {
   }
   for (const char* name : {"encoder forward", "encoder backward", "lstm forward", "lstm backward", "optimizer"})
     EXPECT_TRUE(names.count(name)) << name;
+  // The encoder's stages beside the rate of their GEMMs alone, measured in the run: the share is
+  // the one rate over the other.
+  for (const auto& stage : json["stages"]) {
+    const std::string name = stage["stage"];
+    EXPECT_EQ(stage.contains("gemm_alone_gflops"), name.rfind("encoder ", 0) == 0) << name;
+    if (!stage.contains("gemm_alone_gflops")) continue;
+    EXPECT_GT(stage["gemm_alone_gflops"].get<double>(), 0.0) << name;
+    EXPECT_NEAR(stage["of_gemm_alone"].get<double>(),
+                stage["gflops"].get<double>() / stage["gemm_alone_gflops"].get<double>(), 1e-12) << name;
+  }
   EXPECT_GT(json["stages"][json["stages"].size() - 2]["gbytes_per_second"].get<double>(), 0.0);  // the optimizer
 }
 

@@ -35,6 +35,7 @@ namespace {
 // the layers, bytes moved for the streaming passes.
 struct StageWork {
   double flops = 0, bytes = 0;
+  double gemm_flops_per_second = 0;  // the stage's GEMMs alone, where measured (the encoder's)
 };
 
 template <typename T>
@@ -69,6 +70,48 @@ std::map<std::string, StageWork> stage_work(MagicVO<T>& model, const Config& con
   work["gradient norms"].bytes = sizeof(T) * parameters;
   work["optimizer"].bytes = arrays * sizeof(T) * parameters;  // the clipping coefficient applied on the way
   return work;
+}
+
+// The rate of the encoder's GEMMs alone, forward and backward, on the configured backend (on a CPU
+// device the host BLAS, called as the library calls it), timed in this run: per layer the columns
+// algorithm's products for the whole batch (forward W x col; backward dW += dz x col^T and, but for
+// conv1, dcol = W^T x dz), best of `repeats` each. It is the limit the encoder's stages are measured
+// against: what they spend beyond it is im2col, col2im, the layout swaps and the activations.
+template <typename T>
+void measure_encoder_gemms(Context& context, MagicVO<T>& model, const Config& config, size_t batch, size_t steps,
+                           int repeats, std::map<std::string, StageWork>& work) {
+  const ModelConfig& m = config.model;
+  Shape shape = {batch * steps, 2 * m.frame_channels, m.input_height, m.input_width};
+  FlowNetEncoder<T>& encoder = model.encoder();
+  double flops[2] = {0, 0}, seconds[2] = {0, 0};
+  for (size_t i = 0; i < encoder.layer_count(); ++i) {
+    Conv2d<T>& layer = encoder.layer(i);
+    const Shape out = layer.output_shape(shape);
+    const size_t channels = out[1], rows = layer.shape().col_rows(), columns = out[0] * out[2] * out[3];
+    Tensor<T> weight(context, {channels, rows}), col(context, {rows, columns}), product(context, {channels, columns});
+    weight.fill(T(0.01)), col.fill(T(0.5)), product.fill(T(0.25));
+    const double one = 2.0 * double(channels) * double(rows) * double(columns);
+    seconds[0] += best_time(context, repeats, [&] {
+      gemm<T>(Transpose::kNo, Transpose::kNo, channels, columns, rows, T(1), weight, rows, col, columns, T(0), product,
+              columns);
+    });
+    flops[0] += one;
+    seconds[1] += best_time(context, repeats, [&] {
+      gemm<T>(Transpose::kNo, Transpose::kYes, channels, rows, columns, T(1), product, columns, col, columns, T(1),
+              weight, rows);
+    });
+    flops[1] += one;
+    if (i > 0) {
+      seconds[1] += best_time(context, repeats, [&] {
+        gemm<T>(Transpose::kYes, Transpose::kNo, rows, columns, channels, T(1), weight, rows, product, columns, T(0), col,
+                columns);
+      });
+      flops[1] += one;
+    }
+    shape = out;
+  }
+  work["encoder forward"].gemm_flops_per_second = flops[0] / seconds[0];
+  work["encoder backward"].gemm_flops_per_second = flops[1] / seconds[1];
 }
 
 double peak_rss_mib(int who) {
@@ -119,6 +162,7 @@ StepMeasurement measure_step(const StepBenchOptions& o, const Config& config, nl
   }
   context.profile().set_enabled(false);
   measured.work = stage_work(model, config, o.batch, o.steps);
+  measure_encoder_gemms(context, model, config, o.batch, o.steps, o.repeats, measured.work);
   return measured;  // the device memory is released before PyTorch runs
 }
 
@@ -144,6 +188,12 @@ void report_step(const StepBenchOptions& o, const StepMeasurement& m, nlohmann::
     if (w.flops > 0) {
       row["gflops"] = w.flops / stage.seconds / 1e9;
       rate = fmt::format("{:.1f} GFLOP/s", w.flops / stage.seconds / 1e9);
+      if (w.gemm_flops_per_second > 0) {
+        const double of_gemm = w.flops / stage.seconds / w.gemm_flops_per_second;
+        row["gemm_alone_gflops"] = w.gemm_flops_per_second / 1e9;
+        row["of_gemm_alone"] = of_gemm;
+        rate += fmt::format(", {:.0f}% of its GEMMs alone ({:.1f})", 100 * of_gemm, w.gemm_flops_per_second / 1e9);
+      }
     } else if (w.bytes > 0) {
       row["gbytes_per_second"] = w.bytes / stage.seconds / 1e9;
       rate = fmt::format("{:.1f} GB/s", w.bytes / stage.seconds / 1e9);
