@@ -123,6 +123,7 @@ double peak_rss_mib(int who) {
 // The step's best time over the repeats, and the stages of its fastest profiled run.
 struct StepMeasurement {
   double seconds = 0, profiled = std::numeric_limits<double>::infinity();
+  double peak_rss_mib = 0;  // after the steps, before the GEMMs alone add their operands
   std::vector<StageProfile::Stage> stages;
   std::map<std::string, StageWork> work;
 };
@@ -162,6 +163,7 @@ StepMeasurement measure_step(const StepBenchOptions& o, const Config& config, nl
   }
   context.profile().set_enabled(false);
   measured.work = stage_work(model, config, o.batch, o.steps);
+  measured.peak_rss_mib = peak_rss_mib(RUSAGE_SELF);
   measure_encoder_gemms(context, model, config, o.batch, o.steps, o.repeats, measured.work);
   return measured;  // the device memory is released before PyTorch runs
 }
@@ -170,12 +172,12 @@ void report_step(const StepBenchOptions& o, const StepMeasurement& m, nlohmann::
   const double pairs = double(o.batch * o.steps);
   report["step_seconds"] = m.seconds;
   report["seconds_per_pair"] = m.seconds / pairs;
-  report["peak_rss_mib"] = peak_rss_mib(RUSAGE_SELF);
+  report["peak_rss_mib"] = m.peak_rss_mib;
   report["profiled_step_seconds"] = m.profiled;
   nlohmann::json stage_rows = nlohmann::json::array();
   if (!o.json) {
     fmt::print("magicvo-cl: step {:.3f} s, {:.4f} s per pair, peak resident memory {:.0f} MiB\n", m.seconds, m.seconds / pairs,
-               peak_rss_mib(RUSAGE_SELF));
+               m.peak_rss_mib);
     fmt::print("per stage (a profiled step: each stage waits for the device at both ends; 'read back' is the step's "
                "one blocking read)\n{:<24} {:>10} {:>7} {:>12}\n", "stage", "ms", "share", "rate");
   }
