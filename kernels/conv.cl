@@ -29,6 +29,20 @@ kernel void im2col(const int channels, const int height, const int width, const 
   lo = clamp(lo, ow0, ow_end);
   hi = clamp(hi, lo, ow_end);
   global const real* line = x + x_offset + ((image * channels + c) * height + clamp(h, 0, height - 1)) * width - PAD + kw;
+#if STRIDE <= 2
+  // The common case, 16 outputs all inside the image, as vector loads and one vector store (the
+  // element loop below runs scalar on PoCL). Stride 2 takes the even elements of the 31 it needs,
+  // from two loads that end at the last of them (a load past it could leave the buffer).
+  if (lo == ow0 && hi == ow0 + 16) {
+#if STRIDE == 1
+    vstore16(vload16(0, line + ow0), 0, out + ow0);
+#else
+    const real16 first = vload16(0, line + 2 * ow0), second = vload16(0, line + 2 * ow0 + 15);
+    vstore16((real16)(first.even, second.odd), 0, out + ow0);
+#endif
+    return;
+  }
+#endif
   for (int ow = ow0; ow < lo; ++ow) out[ow] = (real)0;
   for (int ow = lo; ow < hi; ++ow) out[ow] = line[ow * STRIDE];
   for (int ow = hi; ow < ow_end; ++ow) out[ow] = (real)0;
@@ -53,9 +67,10 @@ kernel void col2im(const int channels, const int height, const int width, const 
   const int out_area = out_height * out_width;
   const int row_stride = images * out_area;
   global const real* dcol = col + col_offset + image * out_area;
-  real sum[16];
-#pragma unroll
-  for (int j = 0; j < 16; ++j) sum[j] = 0;
+  // The 16 sums as one vector: a run of dcol that lies wholly inside its row is one vector load,
+  // else its elements one by one, 0 where they fall outside (either way every sum adds the same
+  // terms in the same order, so the bits are those of the element loop).
+  real16 sum = (real16)(0);
   for (int kh = 0; kh < KSIZE; ++kh) {
     const int h_numerator = h + PAD - kh;
     int h_rest;
@@ -68,26 +83,49 @@ kernel void col2im(const int channels, const int height, const int width, const 
       const int w_quotient = divide(w_numerator, STRIDE, &w_rest);
       if (w_rest != 0) continue;
       global const real* line = dcol + ((c * KSIZE + kh) * KSIZE + kw) * row_stride + oh * out_width;
-      for (int j = 0; j < count; ++j) {
-        const int ow = q0 + j + w_quotient;
-        const bool hit = ow >= 0 && ow < out_width;
-        const real value = line[hit ? ow : 0];
-        sum[j] += hit ? value : (real)0;
+      const int first = q0 + w_quotient;
+      if (count == 16 && first >= 0 && first + 16 <= out_width) {
+        sum += vload16(0, line + first);
+        continue;
       }
+      real values[16];
+#pragma unroll
+      for (int j = 0; j < 16; ++j) {
+        const int ow = first + j;
+        const bool hit = j < count && ow >= 0 && ow < out_width;
+        const real value = line[hit ? ow : 0];
+        values[j] = hit ? value : (real)0;
+      }
+      sum += vload16(0, values);
     }
   }
   global real* out = dx + dx_offset + ((image * channels + c) * height + h) * width + phase;
-  for (int j = 0; j < count; ++j) out[(q0 + j) * STRIDE] = sum[j];
+#if STRIDE == 1
+  if (count == 16) {
+    vstore16(sum, 0, out + q0);
+    return;
+  }
+#endif
+  real sums[16];
+  vstore16(sum, 0, sums);
+  for (int j = 0; j < count; ++j) out[(q0 + j) * STRIDE] = sums[j];
 }
 
 // dst (inner, outer, area) = src (outer, inner, area) with its two leading axes swapped. Between
 // the batch layout (images, channels, area) and the GEMM's channel-major one (channels, images*area)
 // in either direction: outer = images, inner = channels one way, the reverse the other.
+// 16 elements of the area per work-item (launched over ceil(area / 16)), one vector copy.
 kernel void swap_leading_axes(const int outer, const int inner, const int area, global const real* src,
                               const int src_offset, global real* dst, const int dst_offset) {
-  const int p = get_global_id(0), j = get_global_id(1), i = get_global_id(2);
-  if (p >= area || j >= inner || i >= outer) return;
-  dst[dst_offset + (j * outer + i) * area + p] = src[src_offset + (i * inner + j) * area + p];
+  const int p0 = get_global_id(0) * 16, j = get_global_id(1), i = get_global_id(2);
+  if (p0 >= area || j >= inner || i >= outer) return;
+  global const real* from = src + src_offset + (i * inner + j) * area + p0;
+  global real* to = dst + dst_offset + (j * outer + i) * area + p0;
+  if (p0 + 16 <= area) {
+    vstore16(vload16(0, from), 0, to);
+    return;
+  }
+  for (int p = 0; p < area - p0; ++p) to[p] = from[p];
 }
 
 // Direct convolution, for layers with few output channels (conv1 and conv2 of a narrow encoder),

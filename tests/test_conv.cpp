@@ -79,6 +79,9 @@ const ConvCase kConvCases[] = {
     // FlowNetS-BN's: no bias, no activation; conv5_1's 3x3 on 2x4 maps, and a strided one.
     {{32, 32, 3, 1, 1}, false, 6, 2, 4, false}, {{32, 64, 3, 2, 1}, false, 6, 2, 4, false},
     {{4, 8, 5, 2, 2}, false, 3, 9, 10, false},
+    // Rows wide enough for the kernels' vector paths (16 outputs inside the image: im2col's loads,
+    // col2im's whole runs and stride-1 store, the layout swap), beside their scalar edges.
+    {{3, 4, 3, 1, 1}, true, 2, 5, 37},  {{3, 4, 5, 2, 2}, true, 2, 6, 70},  {{2, 3, 7, 2, 3}, false, 1, 4, 75},
 };
 
 // Both ways of computing forward and the weight gradient, whatever a shape would get by default.

@@ -308,7 +308,7 @@ void Conv2d<T>::forward_into(const Tensor<T>& x, Tensor<T>& y, Tensor<T>& worksp
             product, columns);
     Tensor<T> y_chunk = y.view(n0 * channels * out_area, {m * channels * out_area});
     // (O, m, OHW) -> (m, O, OHW)
-    launch(*context_, swap_axes, cl::NDRange(out_area, m, channels), as_int(channels), as_int(m),
+    launch(*context_, swap_axes, cl::NDRange(items_of_16(out_area), m, channels), as_int(channels), as_int(m),
            as_int(out_area), product, y_chunk);
   }
   bias_activation_forward<T>(y, has_bias() ? &bias_.value : nullptr, channels, out_area, leaky_relu_);
@@ -346,7 +346,7 @@ void Conv2d<T>::backward_from(const Tensor<T>& x, const Tensor<T>& y, Tensor<T>&
     Tensor<T> col = kept_col ? kept_col->view(0, {rows, columns}) : workspace.view(0, {rows, columns});
     Tensor<T> dz = workspace.view(kept_col ? 0 : rows * columns, {channels, columns});
     // (m, O, OHW) -> (O, m, OHW)
-    launch(*context_, swap_axes, cl::NDRange(out_area, channels, m), as_int(m), as_int(channels),
+    launch(*context_, swap_axes, cl::NDRange(items_of_16(out_area), channels, m), as_int(m), as_int(channels),
            as_int(out_area), dy_chunk, dz);
     // dW += dz (O × m·OHW) · col^T (m·OHW × CKK); chunks are added in order.
     if (!kept_col) im2col(x_chunk, m, height, width, out, col);
