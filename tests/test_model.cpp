@@ -691,6 +691,30 @@ TEST(StepProfile, BenchStepJsonReportsEveryStageConsistently) {
   EXPECT_GT(json["stages"][json["stages"].size() - 2]["gbytes_per_second"].get<double>(), 0.0);  // the optimizer
 }
 
+// `bench step --rounds 3`: ours and PyTorch's in turn three times; each side's figure is its best
+// round, the ratio is the one over the other, and every round's ratio is its own pair's.
+TEST(StepProfile, BenchStepRoundsTakeEachSidesBest) {
+  std::string output;
+  ASSERT_EQ(testing::run_command(fmt::format("{} bench step --config {}tiny.yaml --batch 1 --steps 2 --repeats 1 "
+                                             "--rounds 3 --json", MAGICVO_CLI_PATH, kConfigs),
+                                 output),
+            0)
+      << output;
+  const auto json = nlohmann::json::parse(output.substr(output.find('{')));
+  ASSERT_TRUE(json["pytorch"]["measured"].get<bool>()) << json["pytorch"].dump();
+  ASSERT_EQ(json["rounds"].size(), 3u);
+  double ours = 1e300, theirs = 1e300;
+  for (const auto& round : json["rounds"]) {
+    ours = std::min(ours, round["magicvo_cl_seconds"].get<double>());
+    theirs = std::min(theirs, round["pytorch_seconds"].get<double>());
+    EXPECT_NEAR(round["ratio"].get<double>(),
+                round["magicvo_cl_seconds"].get<double>() / round["pytorch_seconds"].get<double>(), 1e-12);
+  }
+  EXPECT_EQ(json["step_seconds"].get<double>(), ours);
+  EXPECT_EQ(json["pytorch"]["step_seconds"].get<double>(), theirs);
+  EXPECT_NEAR(json["ratio"].get<double>(), ours / theirs, 1e-12);
+}
+
 // `bench predict --json`: each rate is the pairs over its own time, the window and batch are the
 // ones asked for, and the ratio is ours over PyTorch's rate for the same batch, window and model.
 TEST(StepProfile, BenchPredictJsonReportsRatesConsistently) {

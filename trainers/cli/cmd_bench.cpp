@@ -56,6 +56,10 @@ void add_bench_command(CLI::App& app) {
   step_command->add_option("--batch", step_options->batch, "windows per step")->check(positive());
   step_command->add_option("--steps", step_options->steps, "frame pairs per window (T)")->check(positive());
   step_command->add_option("--repeats", step_options->repeats, "timed runs")->check(positive());
+  step_command->add_option("--rounds", step_options->rounds,
+                           "ours then PyTorch's, this many times in turn (each side's best counts; above 1 this "
+                           "model stays in memory while PyTorch runs)")
+      ->check(CLI::Range(1, 100));
   step_command->add_option("--torch-script", step_options->torch_script, "the PyTorch baseline")->capture_default_str();
   step_command->add_flag("--no-torch", step_options->skip_torch, "do not run the PyTorch baseline");
   step_command->add_flag("--json", step_options->json, "print one JSON object instead of the table");

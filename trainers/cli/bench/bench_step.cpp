@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <chrono>
 #include <filesystem>
+#include <functional>
 #include <limits>
 #include <map>
 #include <string>
@@ -120,15 +121,20 @@ double peak_rss_mib(int who) {
   return double(usage.ru_maxrss) / 1024.0;  // Linux reports KiB
 }
 
-// The step's best time over the repeats, and the stages of its fastest profiled run.
+// The step's best time over the repeats (and the rounds), each round's, and the stages of its
+// fastest profiled run.
 struct StepMeasurement {
-  double seconds = 0, profiled = std::numeric_limits<double>::infinity();
+  double seconds = std::numeric_limits<double>::infinity(), profiled = std::numeric_limits<double>::infinity();
+  std::vector<double> round_seconds;
   double peak_rss_mib = 0;  // after the steps, before the GEMMs alone add their operands
   std::vector<StageProfile::Stage> stages;
   std::map<std::string, StageWork> work;
 };
 
-StepMeasurement measure_step(const StepBenchOptions& o, const Config& config, nlohmann::json& report) {
+// With --rounds R > 1, `between_rounds(r)` runs after round r's steps (PyTorch's turn), this
+// model still in memory; with one round PyTorch runs after this returns, the memory released.
+StepMeasurement measure_step(const StepBenchOptions& o, const Config& config, nlohmann::json& report,
+                             const std::function<void(int)>& between_rounds) {
   StepMeasurement measured;
   const ModelConfig& m = config.model;
   SyntheticStep synthetic(o.device, config, GemmChoice::kConfigured, o.batch, o.steps);
@@ -148,7 +154,11 @@ StepMeasurement measure_step(const StepBenchOptions& o, const Config& config, nl
                o.batch, o.steps, name_of(config.optimizer.type),
                config.clip.max_norm > 0 ? std::string("+ clip ") + name_of(config.clip.scope) : "");
   auto step = [&] { synthetic.run(); };
-  measured.seconds = best_time(context, o.repeats, step);
+  for (int round = 0; round < o.rounds; ++round) {
+    measured.round_seconds.push_back(best_time(context, o.repeats, step));
+    measured.seconds = std::min(measured.seconds, measured.round_seconds.back());
+    if (o.rounds > 1) between_rounds(round);
+  }
   context.profile().set_enabled(true);
   for (int r = 0; r < o.repeats; ++r) {  // the fastest profiled step's stages
     context.profile().clear();
@@ -165,7 +175,7 @@ StepMeasurement measure_step(const StepBenchOptions& o, const Config& config, nl
   measured.work = stage_work(model, config, o.batch, o.steps);
   measured.peak_rss_mib = peak_rss_mib(RUSAGE_SELF);
   measure_encoder_gemms(context, model, config, o.batch, o.steps, o.repeats, measured.work);
-  return measured;  // the device memory is released before PyTorch runs
+  return measured;  // with one round, the device memory is released before PyTorch runs
 }
 
 void report_step(const StepBenchOptions& o, const StepMeasurement& m, nlohmann::json& report) {
@@ -212,30 +222,59 @@ void report_step(const StepBenchOptions& o, const StepMeasurement& m, nlohmann::
                100 * (m.profiled - staged) / m.profiled, "profiled step", m.profiled * 1e3);
 }
 
-// PyTorch's time for the same step, into the report; empty when measured, else why not.
-std::string measure_torch_step(const StepBenchOptions& o, const Config& config, double ours, nlohmann::json& report) {
+// PyTorch's rounds of the same step: each round's best step, and why not when one could not run.
+struct TorchRounds {
+  std::vector<double> seconds;
+  double peak_rss_mib = 0;
+  std::string output, why_not;
+
+  void run(const StepBenchOptions& o, const Config& config) {
+    if (!why_not.empty()) return;  // a round that failed ends them
+    const TorchBenchmark round = run_torch_benchmark(o.torch_script, "bench", config, o.batch, o.steps, o.repeats);
+    const std::optional<double> theirs = round.number_after("step ");
+    output = round.output;
+    if (!round.why_not.empty()) {
+      why_not = round.why_not;
+    } else if (!theirs) {
+      why_not = "the script failed (no step time in its output)";
+    } else {
+      seconds.push_back(*theirs);
+      // The script reports its own peak (its VmHWM): the children's getrusage peak would count
+      // the pages the child shared with this process between fork and exec.
+      peak_rss_mib = std::max(peak_rss_mib, round.number_after("peak resident ").value_or(0.0));
+    }
+    if (!why_not.empty() && !o.json)
+      fmt::print("pytorch: not measured ({}){}\n", why_not, output.empty() ? "" : ": " + output);
+  }
+};
+
+// PyTorch's best step beside ours, into the report; empty when measured, else why not.
+std::string report_torch_step(const StepBenchOptions& o, const StepMeasurement& ours, const TorchRounds& theirs,
+                              nlohmann::json& report) {
+  if (!theirs.why_not.empty()) return theirs.why_not;
   const double pairs = double(o.batch * o.steps);
-  const TorchBenchmark run = run_torch_benchmark(o.torch_script, "bench", config, o.batch, o.steps, o.repeats);
-  const std::optional<double> theirs = run.number_after("step ");
-  if (run.why_not.empty() && !theirs) {
-    if (!o.json) fmt::print("pytorch: the script printed no step time: {}\n", run.output);
-    return "the script failed (no step time in its output)";
-  }
-  if (!run.why_not.empty()) {
-    if (!o.json) fmt::print("pytorch: not measured ({}){}\n", run.why_not, run.output.empty() ? "" : ": " + run.output);
-    return run.why_not;
-  }
-  // The script reports its own peak (its VmHWM): the children's getrusage peak would count the
-  // pages the child shared with this process between fork and exec.
+  const double best = *std::min_element(theirs.seconds.begin(), theirs.seconds.end());
   report["pytorch"] = {{"measured", true},
-                       {"step_seconds", *theirs},
-                       {"seconds_per_pair", *theirs / pairs},
-                       {"peak_rss_mib", run.number_after("peak resident ").value_or(0.0)},
-                       {"output", run.output}};
-  report["ratio"] = ours / *theirs;
+                       {"step_seconds", best},
+                       {"seconds_per_pair", best / pairs},
+                       {"peak_rss_mib", theirs.peak_rss_mib},
+                       {"output", theirs.output}};
+  report["ratio"] = ours.seconds / best;
+  nlohmann::json rounds = nlohmann::json::array();
+  for (size_t r = 0; r < theirs.seconds.size(); ++r)
+    rounds.push_back({{"magicvo_cl_seconds", ours.round_seconds[r]},
+                      {"pytorch_seconds", theirs.seconds[r]},
+                      {"ratio", ours.round_seconds[r] / theirs.seconds[r]}});
+  report["rounds"] = rounds;
   if (!o.json) {
-    fmt::print("pytorch (same step, same machine, this run): {}", run.output);
-    fmt::print("ratio magicvo-cl / pytorch: {:.2f} (above 1: slower than PyTorch)\n", ours / *theirs);
+    fmt::print("pytorch (same step, same machine, this run): {}", theirs.output);
+    if (o.rounds > 1) {
+      std::string each;
+      for (const auto& round : rounds) each += fmt::format(" {:.2f}", round["ratio"].get<double>());
+      fmt::print("rounds, ours then PyTorch's, {} times: best step {:.3f} s against {:.3f} s; each round's ratio:{}\n",
+                 o.rounds, ours.seconds, best, each);
+    }
+    fmt::print("ratio magicvo-cl / pytorch: {:.2f} (above 1: slower than PyTorch)\n", ours.seconds / best);
   }
   return "";
 }
@@ -250,9 +289,12 @@ void bench_step(const StepBenchOptions& o) {
   const Config config = load_config(o.config);
   if (!o.skip_torch) check_regular_input(o.torch_script, "--torch-script");  // before the minutes of our own step
   nlohmann::json report;
-  const StepMeasurement measured = measure_step(o, config, report);
+  TorchRounds torch;
+  const StepMeasurement measured =
+      measure_step(o, config, report, [&](int) { if (!o.skip_torch) torch.run(o, config); });
   report_step(o, measured, report);
-  const std::string why = o.skip_torch ? "--no-torch" : measure_torch_step(o, config, measured.seconds, report);
+  if (!o.skip_torch && o.rounds == 1) torch.run(o, config);
+  const std::string why = o.skip_torch ? "--no-torch" : report_torch_step(o, measured, torch, report);
   if (!why.empty()) report["pytorch"] = {{"measured", false}, {"why", why}};
   if (o.json) fmt::print("{}\n", report.dump(2));
   // A baseline that ran and failed is an error (a missing PyTorch is said above, and is not).

@@ -34,6 +34,7 @@ struct StepBenchOptions {
   std::string torch_script = shipped_file("scripts/torch_magicvo.py");
   size_t batch = 1, steps = 6;
   int repeats = 2;
+  int rounds = 1;  // ours then PyTorch's, alternately; each side's best over the rounds
   bool skip_torch = false, json = false;
 };
 
