@@ -226,18 +226,18 @@ void report_step(const StepBenchOptions& o, const StepMeasurement& m, nlohmann::
 struct TorchRounds {
   std::vector<double> seconds;
   double peak_rss_mib = 0;
-  std::string output, why_not;
+  std::string output, why_not;  // the fastest round's output (else the failed one's)
 
   void run(const StepBenchOptions& o, const Config& config) {
     if (!why_not.empty()) return;  // a round that failed ends them
     const TorchBenchmark round = run_torch_benchmark(o.torch_script, "bench", config, o.batch, o.steps, o.repeats);
     const std::optional<double> theirs = round.number_after("step ");
-    output = round.output;
     if (!round.why_not.empty()) {
-      why_not = round.why_not;
+      why_not = round.why_not, output = round.output;
     } else if (!theirs) {
-      why_not = "the script failed (no step time in its output)";
+      why_not = "the script failed (no step time in its output)", output = round.output;
     } else {
+      if (seconds.empty() || *theirs < *std::min_element(seconds.begin(), seconds.end())) output = round.output;
       seconds.push_back(*theirs);
       // The script reports its own peak (its VmHWM): the children's getrusage peak would count
       // the pages the child shared with this process between fork and exec.
@@ -267,7 +267,8 @@ std::string report_torch_step(const StepBenchOptions& o, const StepMeasurement& 
                       {"ratio", ours.round_seconds[r] / theirs.seconds[r]}});
   report["rounds"] = rounds;
   if (!o.json) {
-    fmt::print("pytorch (same step, same machine, this run): {}", theirs.output);
+    fmt::print("pytorch (same step, same machine, this run{}): {}", o.rounds > 1 ? ", its best round" : "",
+               theirs.output);
     if (o.rounds > 1) {
       std::string each;
       for (const auto& round : rounds) each += fmt::format(" {:.2f}", round["ratio"].get<double>());
