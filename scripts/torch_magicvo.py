@@ -270,7 +270,7 @@ def bench(a):
         times.append(time.perf_counter() - start)
     best = min(times)
     print(f"torch {torch.__version__} threads {torch.get_num_threads()} B={a.batch} T={a.steps} {a.optimizer}: "
-          f"step {best:.3f} s, {best / (a.batch * a.steps):.3f} s per pair, peak resident {peak_resident_mib():.0f} MiB")
+          f"step {best:.6g} s, {best / (a.batch * a.steps):.6g} s per pair, peak resident {peak_resident_mib():.0f} MiB")
 
 
 def bench_predict(a):
@@ -288,7 +288,7 @@ def bench_predict(a):
             times.append(time.perf_counter() - start)
     best = min(times)
     print(f"torch {torch.__version__} threads {torch.get_num_threads()} eval B={a.batch} T={a.steps}: "
-          f"forward {best:.4f} s, {a.batch * a.steps / best:.2f} pairs per second, "
+          f"forward {best:.6g} s, {a.batch * a.steps / best:.6g} pairs per second, "
           f"peak resident {peak_resident_mib():.0f} MiB")
 
 

@@ -701,6 +701,9 @@ TEST(StepProfile, BenchStepRoundsTakeEachSidesBest) {
             0)
       << output;
   const auto json = nlohmann::json::parse(output.substr(output.find('{')));
+  MAGICVO_REQUIRE(json["pytorch"]["measured"].get<bool>() ||
+                      json["pytorch"]["why"].get<std::string>().find("not installed") == std::string::npos,
+                  "python3-torch is not installed (apt-get install python3-torch)");
   ASSERT_TRUE(json["pytorch"]["measured"].get<bool>()) << json["pytorch"].dump();
   ASSERT_EQ(json["rounds"].size(), 3u);
   double ours = 1e300, theirs = 1e300;
@@ -730,6 +733,9 @@ TEST(StepProfile, BenchPredictJsonReportsRatesConsistently) {
   EXPECT_EQ(json["pairs"].get<size_t>(), 7u);
   EXPECT_NEAR(json["forward_pairs_per_second"].get<double>() * json["forward_seconds"].get<double>(), 6.0, 1e-9);
   EXPECT_NEAR(json["predict_pairs_per_second"].get<double>() * json["predict_seconds"].get<double>(), 7.0, 1e-9);
+  MAGICVO_REQUIRE(json["pytorch"]["measured"].get<bool>() ||
+                      json["pytorch"]["why"].get<std::string>().find("not installed") == std::string::npos,
+                  "python3-torch is not installed (apt-get install python3-torch)");
   ASSERT_TRUE(json["pytorch"]["measured"].get<bool>()) << json["pytorch"].dump();
   const double theirs = json["pytorch"]["forward_pairs_per_second"].get<double>();
   EXPECT_NEAR(theirs * json["pytorch"]["forward_seconds"].get<double>(), 6.0, 1e-9);

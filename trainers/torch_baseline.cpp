@@ -19,7 +19,7 @@ std::string torch_magicvo_arguments(const Config& config, size_t batch, size_t s
 }
 
 std::optional<double> TorchBenchmark::number_after(const std::string& label) const {
-  const size_t at = output.find(label);
+  const size_t at = output.rfind(label);  // the summary line is the script's last
   if (at == std::string::npos) return std::nullopt;
   try {
     return std::stod(output.substr(at + label.size()));

@@ -19,7 +19,8 @@ std::string torch_magicvo_arguments(const Config& config, size_t batch, size_t s
 // (python3-torch missing) or failed (then `output` says how).
 struct TorchBenchmark {
   std::string output, why_not;
-  // The number that follows `label` in the output ("step " -> seconds); none when absent.
+  // The number that follows the last `label` in the output ("step " -> seconds): the summary line
+  // comes last, after any warning; none when absent.
   std::optional<double> number_after(const std::string& label) const;
 };
 TorchBenchmark run_torch_benchmark(const std::string& script, const std::string& mode, const Config& config,

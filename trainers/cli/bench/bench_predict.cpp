@@ -83,13 +83,14 @@ void bench_predict(const PredictBenchOptions& o) {
                  "per second\n",
                  forward, forward_pairs_per_second, pairs, double(pairs) / whole);
   }  // the device memory is released before PyTorch runs
-  std::string why;
+  std::string why, torch_output;
   if (o.skip_torch) {
     why = "--no-torch";
   } else {
     const TorchBenchmark run = run_torch_benchmark(o.torch_script, "bench-predict", config, batch, window, o.repeats);
     const std::optional<double> their_forward = run.number_after("forward ");
     why = run.why_not;
+    torch_output = run.output;
     if (why.empty() && !their_forward) why = "the script failed (no forward time in its output)";
     if (why.empty()) {
       const double their_rate = double(batch * window) / *their_forward;
@@ -104,10 +105,11 @@ void bench_predict(const PredictBenchOptions& o) {
       fmt::print("pytorch: not measured ({}){}\n", why, run.output.empty() ? "" : ": " + run.output);
     }
   }
-  if (!why.empty()) report["pytorch"] = {{"measured", false}, {"why", why}};
+  if (!why.empty()) report["pytorch"] = {{"measured", false}, {"why", why}, {"output", torch_output}};
   if (o.json) fmt::print("{}\n", report.dump(2));
   if (why.rfind("the script failed", 0) == 0)
-    fail("bench predict: PyTorch's baseline {}: {} (its output is above; --no-torch skips it)", why, o.torch_script);
+    fail("bench predict: PyTorch's baseline {}: {} (its output is above, or under --json in pytorch.output; --no-torch skips it)",
+         why, o.torch_script);
 }
 
 }  // namespace magicvo::cli

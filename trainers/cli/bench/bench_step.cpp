@@ -75,9 +75,11 @@ std::map<std::string, StageWork> stage_work(MagicVO<T>& model, const Config& con
 
 // The rate of the encoder's GEMMs alone, forward and backward, on the configured backend (on a CPU
 // device the host BLAS, called as the library calls it), timed in this run: per layer the columns
-// algorithm's products for the whole batch (forward W x col; backward dW += dz x col^T and, but for
-// conv1, dcol = W^T x dz), best of `repeats` each. It is the limit the encoder's stages are measured
-// against: what they spend beyond it is im2col, col2im, the layout swaps and the activations.
+// algorithm's products (forward W x col; backward dW += dz x col^T and, but for conv1,
+// dcol = W^T x dz) over as many images as its workspace takes at once, best of `repeats` each,
+// weighted by the chunks the batch needs. Layers on the direct path are counted as the GEMMs their
+// shapes would run. It is the limit the encoder's stages are measured against: what they spend
+// beyond it is im2col, col2im, the layout swaps, the activations (or a direct kernel's distance).
 template <typename T>
 void measure_encoder_gemms(Context& context, MagicVO<T>& model, const Config& config, size_t batch, size_t steps,
                            int repeats, std::map<std::string, StageWork>& work) {
@@ -88,26 +90,29 @@ void measure_encoder_gemms(Context& context, MagicVO<T>& model, const Config& co
   for (size_t i = 0; i < encoder.layer_count(); ++i) {
     Conv2d<T>& layer = encoder.layer(i);
     const Shape out = layer.output_shape(shape);
-    const size_t channels = out[1], rows = layer.shape().col_rows(), columns = out[0] * out[2] * out[3];
+    const size_t channels = out[1], rows = layer.shape().col_rows(), area = out[2] * out[3];
+    const size_t images = std::clamp<size_t>(layer.workspace_limit() / ((rows + channels) * area), 1, out[0]);
+    const size_t columns = images * area;
+    const double chunks = double(out[0]) / double(images);
     Tensor<T> weight(context, {channels, rows}), col(context, {rows, columns}), product(context, {channels, columns});
     weight.fill(T(0.01)), col.fill(T(0.5)), product.fill(T(0.25));
-    const double one = 2.0 * double(channels) * double(rows) * double(columns);
-    seconds[0] += best_time(context, repeats, [&] {
+    const double whole_batch = 2.0 * double(channels) * double(rows) * double(out[0] * area);
+    seconds[0] += chunks * best_time(context, repeats, [&] {
       gemm<T>(Transpose::kNo, Transpose::kNo, channels, columns, rows, T(1), weight, rows, col, columns, T(0), product,
               columns);
     });
-    flops[0] += one;
-    seconds[1] += best_time(context, repeats, [&] {
+    flops[0] += whole_batch;
+    seconds[1] += chunks * best_time(context, repeats, [&] {
       gemm<T>(Transpose::kNo, Transpose::kYes, channels, rows, columns, T(1), product, columns, col, columns, T(1),
               weight, rows);
     });
-    flops[1] += one;
+    flops[1] += whole_batch;
     if (i > 0) {
-      seconds[1] += best_time(context, repeats, [&] {
+      seconds[1] += chunks * best_time(context, repeats, [&] {
         gemm<T>(Transpose::kYes, Transpose::kNo, rows, columns, channels, T(1), weight, rows, product, columns, T(0), col,
                 columns);
       });
-      flops[1] += one;
+      flops[1] += whole_batch;
     }
     shape = out;
   }
@@ -296,11 +301,12 @@ void bench_step(const StepBenchOptions& o) {
   report_step(o, measured, report);
   if (!o.skip_torch && o.rounds == 1) torch.run(o, config);
   const std::string why = o.skip_torch ? "--no-torch" : report_torch_step(o, measured, torch, report);
-  if (!why.empty()) report["pytorch"] = {{"measured", false}, {"why", why}};
+  if (!why.empty()) report["pytorch"] = {{"measured", false}, {"why", why}, {"output", torch.output}};
   if (o.json) fmt::print("{}\n", report.dump(2));
   // A baseline that ran and failed is an error (a missing PyTorch is said above, and is not).
   if (why.rfind("the script failed", 0) == 0)
-    fail("bench step: PyTorch's baseline {}: {} (its output is above; --no-torch skips it)", why, o.torch_script);
+    fail("bench step: PyTorch's baseline {}: {} (its output is above, or under --json in pytorch.output; --no-torch skips it)", why,
+         o.torch_script);
 }
 
 }  // namespace magicvo::cli
